@@ -23,6 +23,7 @@ import dataclasses
 import math
 
 import jax
+import mujoco
 import jax.numpy as jnp
 import numpy as np
 
@@ -162,5 +163,319 @@ __all__ = [
     "HandDesign",
     "paper_hand",
     "design_from_arrays",
-    "math",
+    "HandGeometry",
+    "build_hand_spec",
+    "hand_model",
+    "CollisionLayout",
+    "collision_layout",
+    "site_layout",
 ]
+
+
+# --------------------------------------------------------------------------------------------
+# Geometry and the MjSpec builder
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class HandGeometry:
+    """Dimensions of the hand (metres). Fig. 2 of the paper has no numbers in its text, so these
+    are a human-scale choice: a 90 mm palm disc and 50 + 40 mm fingers 20 mm thick (a human
+    index finger is ~95 mm long and ~18 mm wide; a palm ~85 mm wide).
+
+    Frames (palm body frame; the wrist pose is this frame's pose in the object frame):
+      * z is the palm normal (the approach direction); the palm *pad* is the face z = 0 and the
+        palm solid fills ``-palm_thickness <= z <= 0``, a ``palm_sides``-gon of circumradius
+        ``palm_radius``.
+      * Finger f sits on the palm rim at angle ``abduction`` about z (0 = +x, where the middle
+        finger starts); at zero flexion it points radially outwards, its link axis at
+        ``z = -link_radius`` so the link pads (the links' +z faces) are flush with the palm pad.
+      * Flexion turns a link about the tangential axis so that positive angles curl it towards
+        +z (over the palm); twist turns a link about its own long axis.
+
+    Attributes:
+      palm_radius: palm disc circumradius; finger bases sit on a circle of this radius.
+      palm_thickness: palm slab thickness.
+      palm_sides: polygon sides of the palm prism (a convex mesh: MJX has no cylinder-mesh).
+      proximal_length, distal_length: link lengths (joint to joint / joint to tip centre).
+      link_radius: capsule radius of both links (finger width = 2 * link_radius).
+      palm_sites_radius: radius of the ring of palm virtual contacts (one more sits at the centre).
+      n_palm_ring_sites: number of palm virtual contacts on that ring.
+      link_site_fractions: positions along each link (fraction of its length) of its pad sites.
+      sphere_spacing: spacing of the collision spheres that approximate links and palm for the
+        distance-field legality check (see :func:`collision_spheres`).
+    """
+
+    palm_radius: float = 0.045
+    palm_thickness: float = 0.02
+    palm_sides: int = 16
+    proximal_length: float = 0.05
+    distal_length: float = 0.04
+    link_radius: float = 0.01
+    palm_sites_radius: float = 0.025
+    n_palm_ring_sites: int = 3
+    link_site_fractions: tuple[float, ...] = (0.25, 0.55, 0.85)
+    sphere_spacing: float = 0.008
+
+    def validate(self) -> HandGeometry:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            vals = v if isinstance(v, tuple) else (v,)
+            if not all(isinstance(x, int | float) and math.isfinite(x) and x > 0 for x in vals):
+                raise ValueError(f"HandGeometry.{f.name}: must be positive and finite, got {v!r}")
+        if self.palm_sides < 3:
+            raise ValueError(f"HandGeometry.palm_sides: need >= 3, got {self.palm_sides}")
+        if any(x >= 1.0 for x in self.link_site_fractions):
+            raise ValueError(
+                f"HandGeometry.link_site_fractions: must be in (0, 1), got {self.link_site_fractions}"
+            )
+        return self
+
+
+LINKS = ("proximal", "distal")
+# Joint axes in the local frames (see HandGeometry): abduction/base rotation about the palm
+# normal, flexion about -y (so +angle lifts +x towards +z), twist about the link axis +x.
+_AXES = {
+    "abduction": (0.0, 0.0, 1.0),
+    "base_rotation": (0.0, 0.0, 1.0),
+    "proximal_flexion": (0.0, -1.0, 0.0),
+    "proximal_twist": (1.0, 0.0, 0.0),
+    "distal_flexion": (0.0, -1.0, 0.0),
+    "distal_twist": (1.0, 0.0, 0.0),
+}
+LOCK_EPS = 1e-6  # MuJoCo needs range[0] < range[1]: a locked DOF gets +-LOCK_EPS around its value.
+
+# contype/conaffinity bits: the hand collides with the object and obstacles, not with itself
+# in MuJoCo (self-collision is the planner's own check, energy.py).
+HAND_CONTYPE, HAND_CONAFFINITY = 1, 0
+WORLD_CONTYPE, WORLD_CONAFFINITY = 0, 1
+
+
+def palm_polygon(geometry: HandGeometry) -> np.ndarray:
+    """``(palm_sides, 2)`` vertices of the palm polygon (x, y), metres."""
+    a = 2 * np.pi * (np.arange(geometry.palm_sides) + 0.5) / geometry.palm_sides
+    return geometry.palm_radius * np.stack([np.cos(a), np.sin(a)], axis=-1)
+
+
+def palm_mesh_vertices(geometry: HandGeometry) -> np.ndarray:
+    """``(2 * palm_sides, 3)`` vertices of the convex palm prism."""
+    p = palm_polygon(geometry)
+    top = np.concatenate([p, np.zeros((len(p), 1))], axis=1)
+    bot = np.concatenate([p, np.full((len(p), 1), -geometry.palm_thickness)], axis=1)
+    return np.concatenate([top, bot], axis=0)
+
+
+def site_layout(geometry: HandGeometry) -> list[tuple[str, str, np.ndarray]]:
+    """Virtual contacts as ``(site name, body name, local position)``; every site's z axis is
+    its pad's outward normal (+z of the body frame at zero twist/flexion)."""
+    g = geometry
+    sites = [("palm/c0", "palm", np.zeros(3))]
+    for k in range(g.n_palm_ring_sites):
+        a = 2 * np.pi * k / g.n_palm_ring_sites + np.pi / g.n_palm_ring_sites
+        pos = np.array([g.palm_sites_radius * np.cos(a), g.palm_sites_radius * np.sin(a), 0.0])
+        sites.append((f"palm/c{k + 1}", "palm", pos))
+    for f in FINGERS:
+        for link, length in zip(LINKS, (g.proximal_length, g.distal_length), strict=True):
+            body = f"{f}/{link}_twist"
+            for k, frac in enumerate(g.link_site_fractions):
+                sites.append((f"{f}/{link}/c{k}", body, np.array([frac * length, 0, g.link_radius])))
+    return sites
+
+
+def _limits(design: HandDesign, i: int) -> tuple[float, float]:
+    lo, hi = float(design.lower[i]), float(design.upper[i])
+    if hi - lo < 2 * LOCK_EPS:
+        mid = 0.5 * (lo + hi)
+        return mid - LOCK_EPS, mid + LOCK_EPS
+    return lo, hi
+
+
+def build_hand_spec(
+    design: HandDesign | None = None,
+    geometry: HandGeometry | None = None,
+    *,
+    free_wrist: bool = True,
+    name: str = "atr_hand",
+) -> mujoco.MjSpec:
+    """Build the hand as a :class:`mujoco.MjSpec` (no XML templates).
+
+    The body tree is ``palm`` (free joint: the wrist pose) then, per finger,
+    ``{f}/abduction -> {f}/base_rotation -> {f}/proximal_flexion -> {f}/proximal_twist ->
+    {f}/distal_flexion -> {f}/distal_twist``, one hinge per body, named like the DOF, in DOF
+    order (so ``qpos[7:]`` is the 24-vector in :data:`DOF_NAMES` order). The keyframe ``init``
+    holds ``design.init``.
+
+    Args:
+      design: joint limits / initial posture (default :func:`paper_hand`).
+      geometry: dimensions (default :class:`HandGeometry`).
+      free_wrist: add the 6-DOF free joint on the palm (the wrist pose relative to the object).
+      name: model name.
+    """
+    design = (paper_hand() if design is None else design).validate()
+    g = (HandGeometry() if geometry is None else geometry).validate()
+    spec = mujoco.MjSpec()
+    spec.modelname = name
+    spec.option.gravity = [0.0, 0.0, 0.0]
+    spec.compiler.degree = False
+    spec.add_mesh(name="palm_mesh", uservert=palm_mesh_vertices(g).ravel().tolist())
+    rgba_palm, rgba_link = [0.55, 0.55, 0.6, 1.0], [0.85, 0.65, 0.45, 1.0]
+
+    palm = spec.worldbody.add_body(name="palm")
+    if free_wrist:
+        palm.add_freejoint(name="wrist")
+    palm.add_geom(
+        name="palm",
+        type=mujoco.mjtGeom.mjGEOM_MESH,
+        meshname="palm_mesh",
+        rgba=rgba_palm,
+        contype=HAND_CONTYPE,
+        conaffinity=HAND_CONAFFINITY,
+        mass=0.3,
+    )
+    bodies = {"palm": palm}
+    for fi, f in enumerate(FINGERS):
+        parent = palm
+        for ji, j in enumerate(JOINTS):
+            dof = 6 * fi + ji
+            if j == "abduction":
+                pos = [0.0, 0.0, -g.link_radius]
+            elif j == "base_rotation":
+                pos = [g.palm_radius, 0.0, 0.0]
+            elif j == "distal_flexion":
+                pos = [g.proximal_length, 0.0, 0.0]
+            else:
+                pos = [0.0, 0.0, 0.0]
+            body = parent.add_body(name=f"{f}/{j}", pos=pos)
+            lo, hi = _limits(design, dof)
+            body.add_joint(
+                name=DOF_NAMES[dof],
+                type=mujoco.mjtJoint.mjJNT_HINGE,
+                axis=list(_AXES[j]),
+                range=[lo, hi],
+                limited=mujoco.mjtLimited.mjLIMITED_TRUE,
+                damping=0.05,
+                armature=1e-4,
+            )
+            if j in ("proximal_twist", "distal_twist"):
+                length = g.proximal_length if j == "proximal_twist" else g.distal_length
+                body.add_geom(
+                    name=f"{f}/{j.split('_')[0]}",
+                    type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                    fromto=[0.0, 0.0, 0.0, length, 0.0, 0.0],
+                    size=[g.link_radius, 0.0, 0.0],
+                    rgba=rgba_link,
+                    contype=HAND_CONTYPE,
+                    conaffinity=HAND_CONAFFINITY,
+                    mass=0.03,
+                )
+            else:
+                # Massless bodies are not allowed for moving bodies: a small inertia.
+                body.add_geom(
+                    type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                    size=[0.002, 0, 0],
+                    contype=0,
+                    conaffinity=0,
+                    group=3,
+                    mass=1e-3,
+                    rgba=[0, 0, 0, 0],
+                )
+            bodies[f"{f}/{j}"] = body
+            parent = body
+    for site_name, body_name, pos in site_layout(g):
+        bodies[body_name].add_site(
+            name=site_name, pos=pos.tolist(), size=[0.002, 0, 0], rgba=[0.1, 0.4, 0.9, 1.0]
+        )
+    init = np.asarray(design.init, np.float64)
+    qpos = np.concatenate([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], init]) if free_wrist else init
+    spec.add_key(name="init", qpos=qpos.tolist())
+    return spec
+
+
+def hand_model(design: HandDesign | None = None, geometry: HandGeometry | None = None):
+    """Compile :func:`build_hand_spec` to a :class:`mujoco.MjModel`."""
+    return build_hand_spec(design, geometry).compile()
+
+
+@dataclasses.dataclass(frozen=True)
+class CollisionLayout:
+    """The hand's legality geometry in body-local frames (numpy; see :func:`collision_layout`).
+
+    Attributes:
+      sphere_body, sphere_pos, sphere_radius: ``(P,)``, ``(P, 3)``, ``(P,)`` spheres whose union
+        is the hand for the distance-field penetration test against object and obstacles.
+      capsule_body, capsule_a, capsule_b, capsule_radius, capsule_finger: the 8 finger-link
+        capsules (segment end points in the link body frame), for finger-finger collision.
+      distal_spheres: indices into the spheres of those on distal links (tested against the palm).
+      max_sag: the largest depth by which the true capsules/palm prism can overlap something
+        that touches the sphere union without entering it (metres; a documented tolerance).
+    """
+
+    sphere_body: tuple[str, ...]
+    sphere_pos: np.ndarray
+    sphere_radius: np.ndarray
+    capsule_body: tuple[str, ...]
+    capsule_a: np.ndarray
+    capsule_b: np.ndarray
+    capsule_radius: np.ndarray
+    capsule_finger: tuple[int, ...]
+    distal_spheres: tuple[int, ...]
+    max_sag: float
+
+
+def collision_layout(geometry: HandGeometry | None = None) -> CollisionLayout:
+    """Spheres and capsules approximating the hand (same shapes as the MJX geoms).
+
+    Links: spheres of the capsule radius along the capsule axis at spacing <=
+    ``sphere_spacing``. Palm: spheres of radius ``palm_thickness / 2`` on the palm mid-plane,
+    on rings of spacing <= ``1.5 * sphere_spacing`` inside the inscribed circle, so the union
+    stays inside the palm prism.
+    """
+    g = (HandGeometry() if geometry is None else geometry).validate()
+    bodies, pos, rad, distal = [], [], [], []
+    sag = 0.0
+    r_palm = 0.5 * g.palm_thickness
+    r_in = g.palm_radius * math.cos(math.pi / g.palm_sides) - r_palm
+    ring_step = 1.5 * g.sphere_spacing
+    n_rings = max(1, math.ceil(r_in / ring_step))
+    bodies.append("palm")
+    pos.append([0.0, 0.0, -r_palm])
+    rad.append(r_palm)
+    for k in range(1, n_rings + 1):
+        rr = r_in * k / n_rings
+        n = max(6, math.ceil(2 * math.pi * rr / ring_step))
+        for a in 2 * np.pi * (np.arange(n) + 0.5 * (k % 2)) / n:
+            bodies.append("palm")
+            pos.append([rr * math.cos(a), rr * math.sin(a), -r_palm])
+            rad.append(r_palm)
+        step = max(2 * math.pi * rr / n, r_in / n_rings)
+        sag = max(sag, r_palm - math.sqrt(max(r_palm**2 - (0.5 * step) ** 2, 0.0)))
+    cap_body, cap_a, cap_b, cap_r, cap_f = [], [], [], [], []
+    for fi, f in enumerate(FINGERS):
+        for link, length in zip(LINKS, (g.proximal_length, g.distal_length), strict=True):
+            body = f"{f}/{link}_twist"
+            n = max(2, math.ceil(length / g.sphere_spacing) + 1)
+            for x in np.linspace(0.0, length, n):
+                if link == "distal":
+                    distal.append(len(bodies))
+                bodies.append(body)
+                pos.append([x, 0.0, 0.0])
+                rad.append(g.link_radius)
+            step = length / (n - 1)
+            sag = max(sag, g.link_radius - math.sqrt(g.link_radius**2 - (0.5 * step) ** 2))
+            cap_body.append(body)
+            cap_a.append([0.0, 0.0, 0.0])
+            cap_b.append([length, 0.0, 0.0])
+            cap_r.append(g.link_radius)
+            cap_f.append(fi)
+    return CollisionLayout(
+        sphere_body=tuple(bodies),
+        sphere_pos=np.asarray(pos, np.float64),
+        sphere_radius=np.asarray(rad, np.float64),
+        capsule_body=tuple(cap_body),
+        capsule_a=np.asarray(cap_a, np.float64),
+        capsule_b=np.asarray(cap_b, np.float64),
+        capsule_radius=np.asarray(cap_r, np.float64),
+        capsule_finger=tuple(cap_f),
+        distal_spheres=tuple(distal),
+        max_sag=sag,
+    )

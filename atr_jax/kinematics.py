@@ -1,0 +1,177 @@
+"""Forward kinematics of the hand, read from the compiled :class:`mujoco.MjModel`'s arrays.
+
+``mjx.kinematics`` computes every body, geom and site of the scene; the planner only needs the
+hand's link frames and its virtual-contact sites, for one (wrist pose, 24 joint angles) at a
+time, millions of times. This module builds a small pytree of the model's kinematic tables
+(``body_pos``, ``body_quat``, ``jnt_axis``, ``jnt_pos``, ``site_pos``, ``site_quat``) and chains
+3x3 rotation matrices (MEASURED.md: quaternion chains made XLA:CPU recompute the chain, 40x
+slower). MuJoCo stays the source of truth: ``tests/test_kinematics.py`` compares every body and
+site with ``mujoco.mj_kinematics`` in float64.
+
+Kernels take ONE configuration; callers ``vmap``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from atr_jax import hand as hand_lib
+
+
+def quat_to_mat(q: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) -> (3, 3) rotation matrix (numpy, float64)."""
+    m = np.zeros(9)
+    mujoco.mju_quat2Mat(m, np.asarray(q, np.float64))
+    return m.reshape(3, 3)
+
+
+def axis_angle_matrix(axis: jax.Array, angle: jax.Array) -> jax.Array:
+    """Rodrigues: rotation by ``angle`` about unit ``axis`` (3,) -> (3, 3)."""
+    k = jnp.array(
+        [[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]],
+        dtype=angle.dtype,
+    )
+    eye = jnp.eye(3, dtype=angle.dtype)
+    return eye + jnp.sin(angle) * k + (1.0 - jnp.cos(angle)) * (k @ k)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class HandKinematics:
+    """Kinematic tables of a hand model (bodies in MuJoCo's topological order, root = palm).
+
+    Array fields (traced; float32): ``body_pos (B, 3)``, ``body_rot (B, 3, 3)`` (the body's
+    fixed offset from its parent), ``joint_axis (B, 3)`` and ``joint_pos (B, 3)`` (the hinge of
+    each body; zeros for the root), ``site_pos (S, 3)`` and ``site_normal (S, 3)`` (site origin
+    and z axis in its body frame). Static fields: ``parent`` (B,), ``joint_dof`` (B,) index
+    into the 24 joint angles or -1, ``site_body`` (S,), names.
+    """
+
+    body_pos: jax.Array
+    body_rot: jax.Array
+    joint_axis: jax.Array
+    joint_pos: jax.Array
+    site_pos: jax.Array
+    site_normal: jax.Array
+    parent: tuple[int, ...] = dataclasses.field(metadata=dict(static=True))
+    joint_dof: tuple[int, ...] = dataclasses.field(metadata=dict(static=True))
+    site_body: tuple[int, ...] = dataclasses.field(metadata=dict(static=True))
+    body_names: tuple[str, ...] = dataclasses.field(metadata=dict(static=True))
+    site_names: tuple[str, ...] = dataclasses.field(metadata=dict(static=True))
+    body_id_offset: int = dataclasses.field(default=0, metadata=dict(static=True))
+
+    @property
+    def n_bodies(self) -> int:
+        return len(self.parent)
+
+    def body_index(self, name: str) -> int:
+        return self.body_names.index(name)
+
+
+def from_model(model: mujoco.MjModel, root: str = "palm", dtype=jnp.float32) -> HandKinematics:
+    """Read the tables of the subtree at body ``root`` of a compiled model (hand or scene).
+
+    The root's pose is an input of :func:`forward` (the wrist pose), so its own free joint is
+    skipped; every other body must carry at most one hinge. Joint angles are indexed in
+    :data:`atr_jax.hand.DOF_NAMES` order by joint name.
+    """
+    root_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, root)
+    if root_id < 0:
+        raise ValueError(f"from_model: no body named {root!r}")
+    ids = [root_id]
+    for b in range(root_id + 1, model.nbody):
+        if model.body_parentid[b] in ids:
+            ids.append(b)
+    local = {b: i for i, b in enumerate(ids)}
+    parent, joint_dof = [], []
+    body_pos, body_rot, joint_axis, joint_pos = [], [], [], []
+    for b in ids:
+        parent.append(-1 if b == root_id else local[int(model.body_parentid[b])])
+        body_pos.append(model.body_pos[b] if b != root_id else np.zeros(3))
+        body_rot.append(quat_to_mat(model.body_quat[b]) if b != root_id else np.eye(3))
+        hinges = [
+            j
+            for j in range(model.body_jntadr[b], model.body_jntadr[b] + model.body_jntnum[b])
+            if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE
+        ]
+        if b == root_id or not hinges:
+            joint_dof.append(-1)
+            joint_axis.append(np.zeros(3))
+            joint_pos.append(np.zeros(3))
+            continue
+        if len(hinges) > 1 or model.body_jntnum[b] != 1:
+            raise ValueError(f"from_model: body {model.body(b).name!r} has more than one joint")
+        j = hinges[0]
+        joint_dof.append(hand_lib.DOF_NAMES.index(model.joint(j).name))
+        joint_axis.append(model.jnt_axis[j])
+        joint_pos.append(model.jnt_pos[j])
+    sites = [s for s in range(model.nsite) if model.site_bodyid[s] in local]
+    site_rot = [quat_to_mat(model.site_quat[s]) for s in sites]
+    arr = lambda x: jnp.asarray(np.asarray(x, np.float64), dtype)  # noqa: E731
+    return HandKinematics(
+        body_pos=arr(body_pos),
+        body_rot=arr(body_rot),
+        joint_axis=arr(joint_axis),
+        joint_pos=arr(joint_pos),
+        site_pos=arr([model.site_pos[s] for s in sites]),
+        site_normal=arr([r[:, 2] for r in site_rot]),
+        parent=tuple(parent),
+        joint_dof=tuple(joint_dof),
+        site_body=tuple(local[int(model.site_bodyid[s])] for s in sites),
+        body_names=tuple(model.body(b).name for b in ids),
+        site_names=tuple(model.site(s).name for s in sites),
+        body_id_offset=root_id,
+    )
+
+
+def forward(
+    kin: HandKinematics, wrist_pos: jax.Array, wrist_rot: jax.Array, q: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """Body frames for one configuration.
+
+    Args:
+      kin: tables from :func:`from_model`.
+      wrist_pos: ``(3,)`` palm origin in the object frame (metres).
+      wrist_rot: ``(3, 3)`` palm orientation (columns = palm axes in the object frame).
+      q: ``(24,)`` joint angles (radians), DOF order.
+
+    Returns:
+      ``xpos (B, 3)`` and ``xmat (B, 3, 3)``, MuJoCo's ``xpos``/``xmat`` for the subtree.
+    """
+    xpos, xmat = [wrist_pos], [wrist_rot]
+    for b in range(1, kin.n_bodies):
+        p = kin.parent[b]
+        pos = xpos[p] + xmat[p] @ kin.body_pos[b]
+        mat = xmat[p] @ kin.body_rot[b]
+        dof = kin.joint_dof[b]
+        if dof >= 0:
+            anchor = pos + mat @ kin.joint_pos[b]
+            mat = mat @ axis_angle_matrix(kin.joint_axis[b], q[dof])
+            pos = anchor - mat @ kin.joint_pos[b]
+        xpos.append(pos)
+        xmat.append(mat)
+    return jnp.stack(xpos), jnp.stack(xmat)
+
+
+def body_points(xpos: jax.Array, xmat: jax.Array, body: tuple[int, ...], local: jax.Array):
+    """World positions of points fixed in bodies: ``local (P, 3)`` in ``body`` (P,) frames."""
+    idx = np.asarray(body)
+    return xpos[idx] + jnp.einsum("pij,pj->pi", xmat[idx], local)
+
+
+def body_vectors(xmat: jax.Array, body: tuple[int, ...], local: jax.Array):
+    """World directions of vectors fixed in bodies: ``local (P, 3)``."""
+    return jnp.einsum("pij,pj->pi", xmat[np.asarray(body)], local)
+
+
+def sites(kin: HandKinematics, xpos: jax.Array, xmat: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Virtual-contact sites: positions ``(S, 3)`` and unit pad normals ``(S, 3)``."""
+    return (
+        body_points(xpos, xmat, kin.site_body, kin.site_pos),
+        body_vectors(xmat, kin.site_body, kin.site_normal),
+    )
