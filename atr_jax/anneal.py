@@ -1,0 +1,653 @@
+"""GraspIt's simulated-annealing grasp planner as a vectorised JAX kernel (GRASPIT.md Sec. 2).
+
+Ingber's "very fast simulated re-annealing" exactly as GraspIt's ``SimAnn`` runs it, for
+thousands of independent chains at once:
+
+* state: wrist pose in GraspIt's axis-angle space relative to the object frame
+  ``(Tx, Ty, Tz, theta, phi, alpha)`` followed by the 24 joint angles (:func:`search_space`);
+* cooling ``T(c, d, k) = T0 exp(-c k^(1/d))`` with a per-chain counter ``k`` that starts at
+  ``K0`` and advances only on iterations that found a legal neighbour;
+* Ingber neighbour on every free variable at once, out-of-limit values redrawn (circular
+  variables wrap), up to ``n_tries`` (11) neighbours per iteration until one is legal;
+* Metropolis acceptance on ``ERR_ADJ``-scaled energies, in log space.
+
+The energy is generic: ``energy_fn(x) -> (energy (), legal () bool)`` for ONE state ``x (n,)``.
+A non-finite energy counts as illegal, so it is never accepted and never becomes best.
+
+API (pure, key first): :func:`init`, :func:`step`, :func:`run` act on ONE chain; :func:`plan`
+adds the chain axis in one place (``jax.vmap`` with explicit ``in_axes``), in chunks of
+``chunk_size`` chains, optionally sharded over a device mesh. Per-chain keys are made by
+``plan`` before chunking, so a chain's result depends only on its key.
+
+Example::
+
+    space = search_space(paper_hand())
+    res = plan(jax.random.key(0), energy_fn, space, n_chains=1024, n_steps=graspit_steps())
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from atr_jax.hand import N_DOF, HandDesign
+
+N_POSE = 6
+N_STATE = N_POSE + N_DOF  # 30
+POSE_NAMES: tuple[str, ...] = ("Tx", "Ty", "Tz", "theta", "phi", "alpha")
+INIT_MODES = ("default", "random")
+TRIES_MODES = ("lazy", "batched")
+
+
+def _f32(x) -> jax.Array:
+    return jnp.asarray(x, dtype=jnp.float32)
+
+
+# ----------------------------------------------------------------------------- state space
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class SearchSpace:
+    """GraspIt ``SearchVariable`` table, all ``(n,)`` arrays (``n = 30`` for the paper hand).
+
+    Attributes:
+      lower, upper: variable limits; ``lower == upper`` means locked (never perturbed).
+      max_jump: GraspIt ``maxJump``: a neighbour moves a variable by ``y * max_jump``, |y| <= 1.
+      circular: bool; circular variables wrap around instead of being redrawn.
+      default: GraspIt's initial value of every variable.
+    """
+
+    lower: jax.Array
+    upper: jax.Array
+    max_jump: jax.Array
+    circular: jax.Array
+    default: jax.Array
+
+    @property
+    def free(self) -> jax.Array:
+        """``(n,)`` bool: variables that the neighbour function perturbs."""
+        return self.upper > self.lower
+
+    def replace(self, **changes) -> SearchSpace:
+        return dataclasses.replace(self, **changes)
+
+    def validate(self) -> SearchSpace:
+        """Check shapes and values eagerly (outside jit); raise ``ValueError`` naming the field."""
+        lo = np.asarray(self.lower, np.float64)
+        n = lo.shape[0] if lo.ndim == 1 else -1
+        for field in ("lower", "upper", "max_jump", "circular", "default"):
+            value = np.asarray(getattr(self, field), np.float64)
+            if value.ndim != 1 or value.shape[0] != n:
+                raise ValueError(f"SearchSpace.{field}: expected shape ({n},), got {value.shape}")
+            bad = ~np.isfinite(value)
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise ValueError(f"SearchSpace.{field}[{i}]: not finite ({value[i]})")
+        hi, mj, x0 = (
+            np.asarray(getattr(self, f), np.float64) for f in ("upper", "max_jump", "default")
+        )
+        for i in range(n):
+            if lo[i] > hi[i]:
+                raise ValueError(
+                    f"SearchSpace.lower[{i}]: {lo[i]} > upper {hi[i]} (inverted limits)"
+                )
+            if not lo[i] <= x0[i] <= hi[i]:
+                raise ValueError(f"SearchSpace.default[{i}]: {x0[i]} outside [{lo[i]}, {hi[i]}]")
+            if mj[i] < 0 or (hi[i] > lo[i] and mj[i] == 0):
+                raise ValueError(
+                    f"SearchSpace.max_jump[{i}]: {mj[i]} must be > 0 for a free variable"
+                )
+        return self
+
+
+def search_space(design: HandDesign, translation_scale: float = 1.0) -> SearchSpace:
+    """GraspIt's axis-angle state space for a hand design (GRASPIT.md Sec. 2, "State space").
+
+    Wrist pose (metres, radians), then one variable per DOF:
+    Tx, Ty in (-0.25, 0.25), default 0, maxJump 0.15; Tz in (-0.25, 0.35), default 0.35,
+    maxJump 0.15; theta in (0, pi), default 0, maxJump pi/5; phi in (-pi, pi) circular,
+    default 0, maxJump pi/2; alpha in (0, pi), default pi/2, maxJump pi/2. Joints: the design's
+    limits, default = lower limit, maxJump = half the range (0 for a locked DOF).
+
+    Args:
+      design: joint limits (24,).
+      translation_scale: multiplies the translation limits, defaults and jumps (GraspIt's
+        mm ranges are for human-scale objects; 1.0 = GraspIt's 250/350/150 mm).
+
+    Returns:
+      a validated :class:`SearchSpace` with ``n = 30`` float32 variables.
+    """
+    s = float(translation_scale)
+    pi = math.pi
+    pose_lo = [-0.25 * s, -0.25 * s, -0.25 * s, 0.0, -pi, 0.0]
+    pose_hi = [0.25 * s, 0.25 * s, 0.35 * s, pi, pi, pi]
+    pose_mj = [0.15 * s, 0.15 * s, 0.15 * s, pi / 5, pi / 2, pi / 2]
+    pose_x0 = [0.0, 0.0, 0.35 * s, 0.0, 0.0, pi / 2]
+    lo_j = _f32(design.lower)
+    hi_j = jnp.maximum(_f32(design.upper), lo_j)  # a locked DOF: upper == lower
+    space = SearchSpace(
+        lower=jnp.concatenate([_f32(pose_lo), lo_j]),
+        upper=jnp.concatenate([_f32(pose_hi), hi_j]),
+        max_jump=jnp.concatenate([_f32(pose_mj), 0.5 * (hi_j - lo_j)]),
+        circular=jnp.concatenate(
+            [jnp.asarray([False, False, False, False, True, False]), jnp.zeros(N_DOF, bool)]
+        ),
+        default=jnp.concatenate([_f32(pose_x0), lo_j]),
+    )
+    return space.validate()
+
+
+def axis_angle_matrix(theta: jax.Array, phi: jax.Array, alpha: jax.Array) -> jax.Array:
+    """Rotation (3, 3) by ``alpha`` about ``(sin th cos ph, sin th sin ph, cos th)`` (Rodrigues)."""
+    st = jnp.sin(theta)
+    axis = jnp.stack([st * jnp.cos(phi), st * jnp.sin(phi), jnp.cos(theta)])
+    zero = jnp.zeros_like(theta)
+    k = jnp.stack(
+        [
+            jnp.stack([zero, -axis[2], axis[1]]),
+            jnp.stack([axis[2], zero, -axis[0]]),
+            jnp.stack([-axis[1], axis[0], zero]),
+        ]
+    )
+    eye = jnp.eye(3, dtype=k.dtype)
+    return eye + jnp.sin(alpha) * k + (1.0 - jnp.cos(alpha)) * (k @ k)
+
+
+def wrist_pose(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Wrist pose of a state ``x (30,)`` in the object frame: ``(pos (3,), rot (3, 3))``."""
+    return x[:3], axis_angle_matrix(x[3], x[4], x[5])
+
+
+def joints(x: jax.Array) -> jax.Array:
+    """Joint angles of a state ``x (30,)``: ``(24,)``."""
+    return x[N_POSE:]
+
+
+# ----------------------------------------------------------------------------- schedule
+
+
+def _param(value, dtype=jnp.float32):
+    return dataclasses.field(default_factory=lambda: jnp.asarray(value, dtype))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class AnnealParams:
+    """GraspIt's ``ANNEAL_DEFAULT`` parameters, scalar ``jax.Array`` leaves (vmappable = sweepable).
+
+    Attributes:
+      t0: initial temperature T0 (1e6).
+      k0: initial step counter K0 (30000, int32).
+      y_c, y_dims: neighbour cooling constants YC (7), YDIMS (8).
+      h_c, h_dims: acceptance cooling constants HC (7), HDIMS (8).
+      nbr_adj: NBR_ADJ (1), multiplies the neighbour temperature.
+      err_adj: ERR_ADJ (1e-6), scales energies before the Metropolis test.
+    """
+
+    t0: jax.Array = _param(1e6)
+    k0: jax.Array = _param(30000, jnp.int32)
+    y_c: jax.Array = _param(7.0)
+    y_dims: jax.Array = _param(8.0)
+    h_c: jax.Array = _param(7.0)
+    h_dims: jax.Array = _param(8.0)
+    nbr_adj: jax.Array = _param(1.0)
+    err_adj: jax.Array = _param(1e-6)
+
+    def replace(self, **changes) -> AnnealParams:
+        return dataclasses.replace(self, **changes)
+
+
+def log_cooling(t0: jax.Array, c: jax.Array, d: jax.Array, k: jax.Array) -> jax.Array:
+    """``log T(c, d, k) = log T0 - c k^(1/d)`` (log space: T reaches 1e-12 and below)."""
+    kf = jnp.asarray(k, jnp.float32)  # exact up to 2^24 steps
+    return jnp.log(t0) - c * kf ** (1.0 / d)
+
+
+def log_temperatures(params: AnnealParams, k: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(log Ty, log Th)`` at step counter ``k``: neighbour (times NBR_ADJ) and acceptance."""
+    log_ty = log_cooling(params.t0, params.y_c, params.y_dims, k) + jnp.log(params.nbr_adj)
+    log_th = log_cooling(params.t0, params.h_c, params.h_dims, k)
+    return log_ty, log_th
+
+
+def graspit_steps(max_steps: int = 125_000, reading: str = "graspit", k0: int = 30_000) -> int:
+    """Real iterations for a GraspIt "max steps" setting.
+
+    GraspIt's planner counts steps from K0, so under ``reading="graspit"`` (the default, used by
+    the paper preset) ``max_steps = 125_000`` means ``125_000 - 30_000 = 95_000`` iterations;
+    ``reading="iterations"`` takes ``max_steps`` literally.
+    """
+    if reading == "graspit":
+        if max_steps <= k0:
+            raise ValueError(f"graspit_steps: max_steps={max_steps} must exceed K0={k0}")
+        return int(max_steps - k0)
+    if reading == "iterations":
+        return int(max_steps)
+    raise ValueError(f"graspit_steps: reading must be 'graspit' or 'iterations', got {reading!r}")
+
+
+# ----------------------------------------------------------------------------- neighbour
+
+
+def _ingber_s(y: jax.Array, log_t: jax.Array, log_l: jax.Array) -> jax.Array:
+    """Inverse of the Ingber map: ``s = sign(y) log(1 + |y|/T) / log(1 + 1/T)`` in [-1, 1]."""
+    return jnp.sign(y) * jnp.log1p(jnp.abs(y) * jnp.exp(-log_t)) / log_l
+
+
+def ingber_y(s: jax.Array, log_t: jax.Array) -> jax.Array:
+    """Ingber's map ``y = sign(s) T ((1 + 1/T)^|s| - 1)`` of ``s = 2u - 1`` in [-1, 1].
+
+    Computed as ``T expm1(|s| log1p(1/T))`` with ``log1p(1/T) = softplus(-log T)``: stable for
+    the T ~ 1e-5 .. 1e-12 of GraspIt's schedule, where ``(1 + 1/T)^s`` in float32 would lose
+    all digits of small steps. ``P(Y <= y) = 1/2 + sign(y)/2 log(1 + |y|/T) / log(1 + 1/T)``.
+    """
+    log_l = jax.nn.softplus(-log_t)
+    return jnp.sign(s) * jnp.exp(log_t) * jnp.expm1(jnp.abs(s) * log_l)
+
+
+def neighbour(key: jax.Array, x: jax.Array, space: SearchSpace, log_ty: jax.Array) -> jax.Array:
+    """Ingber neighbour of one state ``x (n,)``: every free variable moves at once.
+
+    GraspIt redraws an out-of-limit value (up to 100 times, then keeps it as is) and wraps a
+    circular one. Redrawing until in limits samples ``y`` from its distribution truncated to
+    ``[(lo - v)/maxJump, (hi - v)/maxJump]``; we sample that truncated law directly by inverse
+    CDF (one uniform per variable, no loop). This equals GraspIt's law except for its
+    100-failures event, which cannot happen in practice: with ``maxJump <= range / 2`` the
+    allowed interval always holds probability >= 1/2, so P(100 failures) <= 2^-100. A final
+    clip guards float rounding, so an out-of-limit value never appears. Locked variables stay
+    at ``lower``.
+    """
+    u = jax.random.uniform(key, x.shape, dtype=jnp.float32)
+    lo, hi = space.lower, space.upper
+    free, circ = space.free, space.circular
+    mj = jnp.where(free, space.max_jump, 1.0)  # 1.0 avoids 0/0 on locked DOFs (masked below)
+    log_l = jax.nn.softplus(-log_ty)
+    # allowed s-interval: all of [-1, 1] for circular variables, else the in-limits part.
+    a = jnp.clip((lo - x) / mj, -1.0, 0.0)
+    b = jnp.clip((hi - x) / mj, 0.0, 1.0)
+    s_lo = jnp.where(circ, -1.0, _ingber_s(a, log_ty, log_l))
+    s_hi = jnp.where(circ, 1.0, _ingber_s(b, log_ty, log_l))
+    s = s_lo + u * (s_hi - s_lo)
+    v = x + ingber_y(s, log_ty) * mj
+    period = hi - lo
+    v_wrapped = lo + jnp.mod(v - lo, jnp.where(circ, period, 1.0))
+    v = jnp.clip(jnp.where(circ, v_wrapped, v), lo, hi)
+    return jnp.where(free, v, lo)
+
+
+def initial_state(key: jax.Array, space: SearchSpace, init: str = "default") -> jax.Array:
+    """Initial state ``(n,)``: GraspIt's ``default`` values, or ``random`` uniform in limits.
+
+    ``"default"`` is GraspIt's behaviour (and this module's default); ``"random"`` spreads
+    thousands of parallel chains over the space. Locked variables are at ``lower`` either way.
+    """
+    if init == "default":
+        return jnp.where(space.free, space.default, space.lower)
+    if init == "random":
+        u = jax.random.uniform(key, space.lower.shape, dtype=jnp.float32)
+        x = space.lower + u * (space.upper - space.lower)
+        return jnp.where(space.free, jnp.clip(x, space.lower, space.upper), space.lower)
+    raise ValueError(f"init must be one of {INIT_MODES}, got {init!r}")
+
+
+# ----------------------------------------------------------------------------- one chain
+
+
+class AnnealState(NamedTuple):
+    """State of ONE chain (add a leading chain axis under vmap).
+
+    Attributes:
+      x: current state (n,); energy: its energy (+inf before the first accepted neighbour,
+        GraspIt uses 1e8; both make the first legal neighbour always accepted).
+      k: GraspIt step counter (int32), K0 + number of legal iterations.
+      best_x, best_energy: lowest-energy accepted state (+inf if none).
+      n_legal, n_accept: iterations that found a legal neighbour / accepted it.
+      step: iterations run (legal or not).
+      steps_to_threshold: first ``step`` (1-based) after which best_energy < threshold; -1 if never.
+    """
+
+    x: jax.Array
+    energy: jax.Array
+    k: jax.Array
+    best_x: jax.Array
+    best_energy: jax.Array
+    n_legal: jax.Array
+    n_accept: jax.Array
+    step: jax.Array
+    steps_to_threshold: jax.Array
+
+
+def init(key: jax.Array, space: SearchSpace, params: AnnealParams, init: str = "default"):
+    """Initial :class:`AnnealState` of one chain. ``init`` is static ("default" | "random")."""
+    x = initial_state(key, space, init)
+    inf = jnp.full((), jnp.inf, jnp.float32)
+    zero = jnp.zeros((), jnp.int32)
+    return AnnealState(
+        x=x,
+        energy=inf,
+        k=jnp.asarray(params.k0, jnp.int32),
+        best_x=x,
+        best_energy=inf,
+        n_legal=zero,
+        n_accept=zero,
+        step=zero,
+        steps_to_threshold=zero - 1,
+    )
+
+
+def _evaluate(energy_fn, x):
+    energy, legal = energy_fn(x)
+    energy = jnp.asarray(energy, jnp.float32)
+    # a non-finite energy is treated as illegal: never accepted, never best.
+    return energy, jnp.asarray(legal, bool) & jnp.isfinite(energy)
+
+
+def _legal_neighbour(key, x, energy_fn, space, log_ty, n_tries: int, tries: str):
+    """First legal of up to ``n_tries`` neighbours: ``(found, x_new, e_new)``.
+
+    Try ``j`` always uses ``fold_in(key, j)``, so both modes give identical results.
+    ``"lazy"`` evaluates neighbours one at a time in a bounded while_loop (under vmap it runs
+    as many rounds as the chunk's slowest chain); ``"batched"`` evaluates all ``n_tries`` at once.
+    """
+    if tries == "batched":
+        xs = jax.vmap(lambda j: neighbour(jax.random.fold_in(key, j), x, space, log_ty))(
+            jnp.arange(n_tries)
+        )
+        es, ok = jax.vmap(functools.partial(_evaluate, energy_fn))(xs)
+        first = jnp.argmax(ok)
+        return ok[first], xs[first], jnp.where(ok[first], es[first], 0.0)
+    if tries != "lazy":
+        raise ValueError(f"tries must be one of {TRIES_MODES}, got {tries!r}")
+
+    def cond(carry):
+        j, found, _, _ = carry
+        return (~found) & (j < n_tries)
+
+    def body(carry):
+        j, _, _, _ = carry
+        x_try = neighbour(jax.random.fold_in(key, j), x, space, log_ty)
+        e_try, ok = _evaluate(energy_fn, x_try)
+        return j + 1, ok, x_try, jnp.where(ok, e_try, 0.0)
+
+    carry0 = (jnp.zeros((), jnp.int32), jnp.zeros((), bool), x, jnp.zeros((), jnp.float32))
+    _, found, x_new, e_new = jax.lax.while_loop(cond, body, carry0)
+    return found, x_new, e_new
+
+
+def step(
+    key: jax.Array,
+    state: AnnealState,
+    energy_fn,
+    space: SearchSpace,
+    params: AnnealParams,
+    threshold: jax.Array,
+    n_tries: int = 11,
+    tries: str = "lazy",
+) -> AnnealState:
+    """One GraspIt ``SimAnn::iterate`` of one chain.
+
+    Draw up to ``n_tries`` neighbours at ``Ty(k)`` until one is legal; if none, the iteration
+    fails and ``k`` does not advance. Else accept with ``log u < ERR_ADJ (E_cur - E_new) / Th(k)``
+    (always if ``E_new < E_cur``) and advance ``k``.
+    """
+    key_nbr, key_accept = jax.random.split(key)
+    log_ty, log_th = log_temperatures(params, state.k)
+    found, x_new, e_new = _legal_neighbour(
+        key_nbr, state.x, energy_fn, space, log_ty, n_tries, tries
+    )
+    log_u = jnp.log(jax.random.uniform(key_accept, (), dtype=jnp.float32))
+    log_p = params.err_adj * (state.energy - e_new) * jnp.exp(-log_th)  # +inf on the first
+    accept = found & ((e_new < state.energy) | (log_u < log_p))
+    better = accept & (e_new < state.best_energy)
+    best_energy = jnp.where(better, e_new, state.best_energy)
+    n = state.step + 1
+    reached = (state.steps_to_threshold < 0) & (best_energy < threshold)
+    return AnnealState(
+        x=jnp.where(accept, x_new, state.x),
+        energy=jnp.where(accept, e_new, state.energy),
+        k=state.k + found.astype(jnp.int32),
+        best_x=jnp.where(better, x_new, state.best_x),
+        best_energy=best_energy,
+        n_legal=state.n_legal + found.astype(jnp.int32),
+        n_accept=state.n_accept + accept.astype(jnp.int32),
+        step=n,
+        steps_to_threshold=jnp.where(reached, n, state.steps_to_threshold),
+    )
+
+
+def run(
+    key: jax.Array,
+    energy_fn,
+    space: SearchSpace,
+    params: AnnealParams,
+    threshold: jax.Array,
+    *,
+    n_steps: int,
+    n_tries: int = 11,
+    init_mode: str = "default",
+    record_every: int = 0,
+    tries: str = "lazy",
+) -> tuple[AnnealState, jax.Array]:
+    """Run ONE chain for ``n_steps`` iterations (a fixed-length ``lax.scan``).
+
+    The scan's ``xs`` are the iteration indices ``t``; iteration ``t`` uses the key
+    ``fold_in(key_steps, t)`` (pre-splitting ``n_steps`` keys per chain would cost
+    ``8 n_steps`` bytes per chain). The temperatures are a function of the per-chain counter
+    ``k`` (:func:`log_temperatures`), not of ``t``, because ``k`` stalls on failed iterations.
+
+    Returns:
+      ``(final state, trace)``; ``trace (n_steps // record_every,)`` holds the best energy after
+      every ``record_every`` iterations (shape ``(0,)`` when ``record_every == 0``).
+    """
+    key_init, key_steps = jax.random.split(key)
+    state = init(key_init, space, params, init_mode)
+    threshold = jnp.asarray(threshold, jnp.float32)
+
+    def one(state, t):
+        k = jax.random.fold_in(key_steps, t)
+        return step(k, state, energy_fn, space, params, threshold, n_tries, tries), None
+
+    if record_every <= 0:
+        state, _ = jax.lax.scan(one, state, jnp.arange(n_steps, dtype=jnp.int32))
+        return state, jnp.zeros((0,), jnp.float32)
+    n_blocks = n_steps // record_every
+
+    def block(state, b):
+        ts = b * record_every + jnp.arange(record_every, dtype=jnp.int32)
+        state, _ = jax.lax.scan(one, state, ts)
+        return state, state.best_energy
+
+    state, trace = jax.lax.scan(block, state, jnp.arange(n_blocks, dtype=jnp.int32))
+    tail = jnp.arange(n_blocks * record_every, n_steps, dtype=jnp.int32)
+    state, _ = jax.lax.scan(one, state, tail)
+    return state, trace
+
+
+# ----------------------------------------------------------------------------- many chains
+
+
+class PlanResult(NamedTuple):
+    """Per-chain results of :func:`plan`, leading axis C = n_chains.
+
+    best_x (C, n), best_energy (C,) (+inf if no legal state was found), final_x (C, n),
+    final_energy (C,), accept_rate (C,) = accepted / legal iterations, legal_rate (C,) =
+    legal / all iterations, steps_to_threshold (C,) int32 (1-based iteration after which
+    best_energy < threshold, -1 if never), k_final (C,) int32 GraspIt counter at the end,
+    trace (C, n_steps // record_every) best energy every record_every iterations.
+    """
+
+    best_x: jax.Array
+    best_energy: jax.Array
+    final_x: jax.Array
+    final_energy: jax.Array
+    accept_rate: jax.Array
+    legal_rate: jax.Array
+    steps_to_threshold: jax.Array
+    k_final: jax.Array
+    trace: jax.Array
+
+
+_ARRAY = object()  # placeholder for an array leaf in the static half of energy_fn
+
+
+def _partition(fn):
+    """Split a (possibly pytree, e.g. ``jax.tree_util.Partial``) callable into arrays + static."""
+    leaves, treedef = jax.tree_util.tree_flatten(fn)
+    is_arr = [isinstance(leaf, jax.Array | np.ndarray) for leaf in leaves]
+    dynamic = [leaf for leaf, a in zip(leaves, is_arr, strict=True) if a]
+    static = tuple(_ARRAY if a else leaf for leaf, a in zip(leaves, is_arr, strict=True))
+    return dynamic, (treedef, static)
+
+
+def _combine(dynamic, static):
+    treedef, leaves = static
+    it = iter(dynamic)
+    return jax.tree_util.tree_unflatten(treedef, [next(it) if s is _ARRAY else s for s in leaves])
+
+
+@functools.partial(
+    jax.jit,
+    static_argnames=("fn_static", "n_steps", "n_tries", "init_mode", "record_every", "tries"),
+)
+def _plan_chunk(keys, fn_dynamic, space, params, threshold, *, fn_static, **static):
+    energy_fn = _combine(fn_dynamic, fn_static)
+
+    def chain(key, space, params, threshold):
+        state, trace = run(key, energy_fn, space, params, threshold, **static)
+        return state, trace
+
+    # the one place where the chain axis is added.
+    state, trace = jax.vmap(chain, in_axes=(0, None, None, None))(keys, space, params, threshold)
+    n_steps = static["n_steps"]
+    return PlanResult(
+        best_x=state.best_x,
+        best_energy=state.best_energy,
+        final_x=state.x,
+        final_energy=state.energy,
+        accept_rate=state.n_accept.astype(jnp.float32)
+        / jnp.maximum(state.n_legal, 1).astype(jnp.float32),
+        legal_rate=state.n_legal.astype(jnp.float32) / max(n_steps, 1),
+        steps_to_threshold=state.steps_to_threshold,
+        k_final=state.k,
+        trace=trace,
+    )
+
+
+def plan(
+    key: jax.Array,
+    energy_fn,
+    space: SearchSpace,
+    n_chains: int,
+    n_steps: int,
+    params: AnnealParams | None = None,
+    chunk_size: int | None = None,
+    threshold: float = 15.0,
+    init: str = "default",
+    record_every: int = 0,
+    n_tries: int = 11,
+    tries: str = "lazy",
+    mesh: Any = None,
+    axis: str = "chains",
+) -> PlanResult:
+    """Run ``n_chains`` independent GraspIt annealing chains of ``n_steps`` iterations each.
+
+    Args:
+      key: typed key; chain ``i`` uses ``jax.random.split(key, n_chains)[i]``, made before
+        chunking, so results do not depend on ``chunk_size``, ``n_chains`` or the mesh.
+      energy_fn: ``x (n,) -> (energy (), legal () bool)`` for one state, closing over the scene.
+        Pass the same object across calls to reuse compilations; a ``jax.tree_util.Partial``
+        has its array leaves traced (a new scene of the same shapes does not recompile).
+      space: :class:`SearchSpace`; params: :class:`AnnealParams` (GraspIt's by default).
+      n_steps: real iterations (scan length); see :func:`graspit_steps` for GraspIt's reading.
+      chunk_size: chains per jitted call (None: all at once); the last chunk is padded, so one
+        compilation serves every chunk. Memory is bounded by the chunk.
+      threshold: energy under which a grasp counts as found (GRASPIT.md: 15.00).
+      init: "default" (GraspIt's default state) or "random" (uniform within limits per chain).
+      record_every: if > 0, record the best energy every ``record_every`` iterations.
+      n_tries: neighbours drawn per iteration until one is legal (GraspIt: 11).
+      tries: "lazy" (default: evaluate tries one by one, stop at the first legal) or "batched"
+        (evaluate all ``n_tries`` at once); both give the same results. On the 2-core CPU,
+        1024 chains: lazy is 9x faster when first draws are legal (then the annealer's own
+        cost, 11 neighbours, dominates batched) and ties with batched on a costly energy
+        with 30 % illegal draws (lazy then runs ~6-7 rounds, batched 11 in bigger batches).
+      mesh: optional ``jax.sharding.Mesh``; chains are sharded along its ``axis``.
+
+    Returns:
+      :class:`PlanResult` with leading axis ``n_chains``.
+    """
+    if init not in INIT_MODES:
+        raise ValueError(f"plan: init must be one of {INIT_MODES}, got {init!r}")
+    if tries not in TRIES_MODES:
+        raise ValueError(f"plan: tries must be one of {TRIES_MODES}, got {tries!r}")
+    if n_chains < 1 or n_steps < 0 or n_tries < 1:
+        raise ValueError(
+            f"plan: need n_chains >= 1, n_steps >= 0, n_tries >= 1 (got "
+            f"{n_chains}, {n_steps}, {n_tries})"
+        )
+    params = AnnealParams() if params is None else params
+    chain_keys = jax.random.split(key, n_chains)
+    chunk = n_chains if chunk_size is None else max(1, min(int(chunk_size), n_chains))
+    n_dev = 1 if mesh is None else int(mesh.shape[axis])
+    chunk = -(-chunk // n_dev) * n_dev  # a multiple of the mesh size
+    fn_dynamic, fn_static = _partition(energy_fn)
+    threshold = jnp.asarray(threshold, jnp.float32)
+    if mesh is not None:
+        from jax.sharding import NamedSharding, PartitionSpec
+
+        replicated = NamedSharding(mesh, PartitionSpec())
+        space, params, threshold, fn_dynamic = jax.device_put(
+            (space, params, threshold, fn_dynamic), replicated
+        )
+        chain_sharding = NamedSharding(mesh, PartitionSpec(axis))
+    static = dict(
+        fn_static=fn_static,
+        n_steps=int(n_steps),
+        n_tries=int(n_tries),
+        init_mode=init,
+        record_every=int(record_every),
+        tries=tries,
+    )
+    outs = []
+    for start in range(0, n_chains, chunk):
+        keys = chain_keys[start : start + chunk]
+        n_real = keys.shape[0]
+        if n_real < chunk:  # pad with copies of the last key; padded chains are dropped
+            pad = jnp.broadcast_to(keys[-1:], (chunk - n_real,))
+            keys = jnp.concatenate([keys, pad])
+        if mesh is not None:
+            keys = jax.device_put(keys, chain_sharding)
+        out = _plan_chunk(keys, fn_dynamic, space, params, threshold, **static)
+        outs.append(jax.tree_util.tree_map(lambda a, n=n_real: a[:n], out))
+    if len(outs) == 1:
+        return outs[0]
+    return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *outs)
+
+
+__all__ = [
+    "N_STATE",
+    "POSE_NAMES",
+    "AnnealParams",
+    "AnnealState",
+    "PlanResult",
+    "SearchSpace",
+    "axis_angle_matrix",
+    "graspit_steps",
+    "ingber_y",
+    "init",
+    "initial_state",
+    "joints",
+    "log_temperatures",
+    "neighbour",
+    "plan",
+    "run",
+    "search_space",
+    "step",
+    "wrist_pose",
+]

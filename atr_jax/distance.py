@@ -1,0 +1,230 @@
+"""Fast distance queries for the planning kernels: a trilinear signed-distance grid plus exact
+half-spaces.
+
+The exact fields of :mod:`atr_jax.sdf` (edge soups of revolved/extruded profiles) cost ~100
+point-edge tests per query; the planner asks ~120 queries per state, 1e5-1e9 states per
+second. So a scene samples the exact field once on a grid (``DistanceGrid``, ~2 mm nodes,
+built in about a second by the exact JAX kernel, cached on disk) and the kernels interpolate it:
+8 gathers and ~60 flops per query, independent of the object's complexity, and the same
+shapes for every object (one compilation for all objects). Large flat obstacles (tables, the
+door) are exact half-spaces, since a grid cannot hold an unbounded plane.
+
+Accuracy against trimesh's exact answer is tested in ``tests/test_distance.py`` (issue bar:
+<= 1 mm everywhere, <= 0.5 mm for 99 % of points within 50 mm of the surface; direction within
+3 degrees for 99 % of points more than 1 mm away).
+
+Kernels take ONE point; callers vmap.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import os
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+GRID_SHAPE = (96, 96, 192)  # nodes; the object's longest extent lies along the last axis
+PADDING = 0.06  # m of free space sampled around the object's bounding box
+FAR = 1e3
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class DistanceGrid:
+    """Signed distances sampled on a regular grid (metres; negative inside).
+
+    Grid coordinates of a world point ``p``: ``g = (rot @ (p - origin)) * inv_spacing``, node
+    ``(i, j, k)`` at ``g = (i, j, k)``. Values are stored flat (C order) with static ``shape``.
+    Outside the grid box the query is continued by the distance to the box plus the distance
+    of the clamped point (an upper bound that points at a real surface point).
+    """
+
+    rot: jax.Array  # (3, 3)
+    origin: jax.Array  # (3,)
+    inv_spacing: jax.Array  # (3,)
+    values: jax.Array  # (nx * ny * nz, C): C = 1 (distance) or 4 (distance, unit normal)
+    shape: tuple[int, int, int] = dataclasses.field(default=GRID_SHAPE, metadata=dict(static=True))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class HalfSpaces:
+    """Solid half-spaces ``{p : normal . p <= offset}`` (``(K, 3)``, ``(K,)``, valid ``(K,)``)."""
+
+    normal: jax.Array
+    offset: jax.Array
+    valid: jax.Array
+
+
+def half_spaces(planes, k: int = 1) -> HalfSpaces:
+    """Padded :class:`HalfSpaces` from a list of ``(normal (3,), offset)`` (solid below)."""
+    if len(planes) > k:
+        raise ValueError(f"half_spaces: {len(planes)} planes exceed the slot count k={k}")
+    normal = np.zeros((k, 3))
+    normal[:, 2] = 1.0
+    offset = np.full(k, -FAR)
+    valid = np.zeros(k, bool)
+    for i, (n, off) in enumerate(planes):
+        n = np.asarray(n, np.float64)
+        normal[i] = n / np.linalg.norm(n)
+        offset[i] = float(off) / np.linalg.norm(n)
+        valid[i] = True
+    return HalfSpaces(jnp.asarray(normal, jnp.float32), jnp.asarray(offset, jnp.float32), jnp.asarray(valid))
+
+
+def plane_distance(hs: HalfSpaces, p: jax.Array) -> jax.Array:
+    """``()`` signed distance of ``p (3,)`` to the union of the half-spaces."""
+    d = hs.normal @ p - hs.offset
+    return jnp.min(jnp.where(hs.valid, d, FAR))
+
+
+def _corners(grid: DistanceGrid, p: jax.Array):
+    nx, ny, nz = grid.shape
+    local = grid.rot @ (p - grid.origin)
+    g = local * grid.inv_spacing
+    upper = jnp.asarray([nx - 1, ny - 1, nz - 1], p.dtype)
+    gc = jnp.clip(g, 0.0, upper)
+    i0 = jnp.minimum(jnp.floor(gc), upper - 1.0)
+    f = gc - i0
+    i0 = i0.astype(jnp.int32)
+    base = (i0[0] * ny + i0[1]) * nz + i0[2]
+    offs = jnp.asarray([0, 1, nz, nz + 1, ny * nz, ny * nz + 1, ny * nz + nz, ny * nz + nz + 1])
+    c = grid.values[base + offs]  # (8, C): (dx, dy, dz) = 000 001 010 011 100 101 110 111
+    return g, gc, f, c
+
+
+def _trilinear(f, c):
+    fx, fy, fz = f[0], f[1], f[2]
+    c00 = c[0] + fz * (c[1] - c[0])
+    c01 = c[2] + fz * (c[3] - c[2])
+    c10 = c[4] + fz * (c[5] - c[4])
+    c11 = c[6] + fz * (c[7] - c[6])
+    c0 = c00 + fy * (c01 - c00)
+    c1 = c10 + fy * (c11 - c10)
+    value = c0 + fx * (c1 - c0)
+    gx = c1 - c0
+    gy = (c01 - c00) + fx * ((c11 - c10) - (c01 - c00))
+    d_dz0 = (c[1] - c[0]) + fy * ((c[3] - c[2]) - (c[1] - c[0]))
+    d_dz1 = (c[5] - c[4]) + fy * ((c[7] - c[6]) - (c[5] - c[4]))
+    gz = d_dz0 + fx * (d_dz1 - d_dz0)
+    return value, jnp.stack([gx, gy, gz])
+
+
+def grid_distance(grid: DistanceGrid, p: jax.Array) -> jax.Array:
+    """``()`` signed distance of ``p (3,)`` (trilinear inside the box, continued outside)."""
+    g, gc, f, c = _corners(grid, p)
+    value, _ = _trilinear(f, c[:, 0])
+    out = jnp.sqrt(jnp.sum(((g - gc) / grid.inv_spacing) ** 2))
+    return value + out
+
+
+def grid_distance_and_normal(grid: DistanceGrid, p: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(d (), n (3,))``: signed distance and unit outward normal (direction from the closest
+    surface point to ``p`` outside the object)."""
+    g, gc, f, c = _corners(grid, p)
+    value, grad_g = _trilinear(f, c[:, 0])
+    if c.shape[1] == 4:  # stored exact normals (world frame), interpolated
+        n_world = jnp.stack([_trilinear(f, c[:, k])[0] for k in (1, 2, 3)])
+    else:  # gradient of the trilinear interpolant
+        n_world = grid.rot.T @ (grad_g * grid.inv_spacing)
+    n_world = n_world / jnp.maximum(jnp.linalg.norm(n_world), 1e-12)
+    # Outside the box: step from the clamped point to its closest surface point, then to p.
+    off_local = (g - gc) / grid.inv_spacing
+    outside = jnp.sum(off_local**2) > 0
+    surface = grid.rot.T @ (gc / grid.inv_spacing) + grid.origin - value * n_world
+    v = p - surface
+    dv = jnp.linalg.norm(v)
+    d = jnp.where(outside, dv, value)
+    n = jnp.where(outside, v / jnp.maximum(dv, 1e-12), n_world)
+    return d, n
+
+
+# ---------------------------------------------------------------------------- building
+
+
+def grid_frame(lo: np.ndarray, hi: np.ndarray, shape=GRID_SHAPE, padding: float = PADDING):
+    """Rotation, origin and spacing of a grid covering the box ``[lo, hi]`` plus ``padding``,
+    its longest extent along the grid's last axis (a permutation of the world axes)."""
+    lo = np.asarray(lo, np.float64) - padding
+    hi = np.asarray(hi, np.float64) + padding
+    ext = hi - lo
+    order = np.argsort(ext, kind="stable")  # grid axis a <- world axis order[a]
+    rot = np.zeros((3, 3))
+    rot[np.arange(3), order] = 1.0
+    if np.linalg.det(rot) < 0:  # keep a proper rotation: swap the two shorter axes
+        order = order[[1, 0, 2]]
+        rot = np.zeros((3, 3))
+        rot[np.arange(3), order] = 1.0
+    spacing = ext[order] / (np.asarray(shape) - 1)
+    return rot, lo, spacing
+
+
+def grid_nodes(rot, origin, spacing, shape=GRID_SHAPE) -> np.ndarray:
+    """``(nx * ny * nz, 3)`` world positions of the grid nodes (C order)."""
+    axes = [np.arange(n) * s for n, s in zip(shape, spacing, strict=True)]
+    local = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    return local @ rot + origin  # rot is orthonormal: world = rot^T local + origin
+
+
+def cache_dir() -> pathlib.Path:
+    """``$ATR_JAX_CACHE`` or ``~/.cache/atr_jax``."""
+    return pathlib.Path(os.environ.get("ATR_JAX_CACHE", pathlib.Path.home() / ".cache" / "atr_jax"))
+
+
+def build_grid(
+    sdf_points,
+    lo,
+    hi,
+    *,
+    key: str,
+    shape=GRID_SHAPE,
+    padding: float = PADDING,
+    chunk: int = 1 << 16,
+    cache: bool = True,
+) -> DistanceGrid:
+    """Sample an exact signed-distance function on a grid covering ``[lo, hi]``.
+
+    Args:
+      sdf_points: ``(N, 3) -> (N,)`` exact signed distance, or ``(N, 3) -> (N, 4)`` distance
+        and unit outward normal (any array type), e.g. a jitted vmap of
+        :func:`atr_jax.sdf.signed_distance`. With normals the grid interpolates them (better
+        directions near edges than the gradient of the trilinear interpolant).
+      lo, hi: ``(3,)`` bounding box of the geometry (m).
+      key: a string that identifies the geometry (hashed with the grid settings for the cache).
+      shape, padding: grid nodes and the margin around the box.
+      chunk: points per call of ``sdf_points``.
+      cache: read/write ``<cache_dir()>/grid-<sha256>.npz``.
+    """
+    rot, origin, spacing = grid_frame(lo, hi, shape, padding)
+    digest = hashlib.sha256(
+        repr((key, tuple(shape), float(padding), np.round(rot, 9).tolist(), np.round(origin, 9).tolist(),
+              np.round(spacing, 12).tolist())).encode()
+    ).hexdigest()[:24]
+    path = cache_dir() / f"grid-{digest}.npz"
+    values = None
+    if cache and path.exists():
+        try:
+            values = np.load(path)["values"]
+        except (OSError, ValueError, KeyError):
+            values = None
+    if values is None or values.ndim != 2 or values.shape[0] != int(np.prod(shape)):
+        nodes = grid_nodes(rot, origin, spacing, shape).astype(np.float32)
+        parts = [np.asarray(sdf_points(nodes[i : i + chunk])) for i in range(0, len(nodes), chunk)]
+        values = np.concatenate(parts).astype(np.float32)
+        values = values.reshape(len(nodes), -1)
+        if cache:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
+            np.savez(tmp, values=values)
+            os.replace(tmp, path)
+    return DistanceGrid(
+        rot=jnp.asarray(rot, jnp.float32),
+        origin=jnp.asarray(origin, jnp.float32),
+        inv_spacing=jnp.asarray(1.0 / spacing, jnp.float32),
+        values=jnp.asarray(values, jnp.float32),
+        shape=tuple(int(s) for s in shape),
+    )

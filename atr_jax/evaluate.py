@@ -1,0 +1,184 @@
+"""One object, one design: plan -> best preshapes -> autograsp -> epsilon -> prune -> rank
+(paper Sec. IV-A/IV-B).
+
+:func:`evaluate_object` runs ``n_chains`` annealing chains (each chain's best legal state is one
+*planned grasp*, GraspIt's "100 grasps per object"), closes every preshape with autograsp,
+scores it with Ferrari-Canny epsilon, drops the grasps without force closure (epsilon <= 0),
+ranks the rest by contact energy then epsilon, and keeps the top ``top_k`` (paper: 10).
+Every planned grasp's energy is returned too (the stopping rule counts them before pruning).
+
+The planner and the grasp kernels take the scene and the design's limits as traced arguments,
+so one compilation serves every object (same-shaped scenes) and every design.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from atr_jax import anneal, autograsp, energy, quality
+
+
+def state_energy(scene, lower, upper, x):
+    """The annealer's objective for one state ``x (30,)``: ``(energy, legal)``. The
+    translation is relative to the object's centre of mass."""
+    pos, rot = anneal.wrist_pose(x)
+    return energy.energy_and_legality(scene, pos + scene.com, rot, anneal.joints(x), lower, upper)
+
+
+def energy_fn(scene, lower, upper) -> jax.tree_util.Partial:
+    """``x -> (energy, legal)`` as a :class:`jax.tree_util.Partial`, so its arrays are traced
+    and a new scene or design of the same shapes reuses the compiled planner."""
+    return jax.tree_util.Partial(state_energy, scene, lower, upper)
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """Static sizes of one evaluation.
+
+    Attributes:
+      n_chains: planned grasps per object (paper: 100).
+      n_steps: annealing iterations per chain (paper preset: 95,000 = GraspIt's 125,000-step
+        counter, which starts at K0 = 30,000; see :func:`atr_jax.anneal.graspit_steps`).
+      top_k: kept grasps per object (paper: 10).
+      chunk_size: chains per jitted planner call (bounded memory), None = all.
+      threshold: "satisfactory" contact energy (paper: 15.0).
+      init: the chains' initial state, "default" (GraspIt's) or "random".
+      solution: which joint values a kept grasp contributes to the utility index: "grasp"
+        (after autograsp, default) or "preshape" (the planned state).
+    """
+
+    n_chains: int = 64
+    n_steps: int = 5000
+    top_k: int = 10
+    chunk_size: int | None = None
+    threshold: float = 15.0
+    init: str = "random"
+    solution: str = "grasp"
+
+
+class ObjectResult(NamedTuple):
+    """Results for one object (numpy arrays, host side).
+
+    energies (N,): every planned grasp's best contact energy (inf if no legal state);
+    steps_to_threshold (N,) int; epsilon (N,); force_closure (N,) bool;
+    kept_q (top_k, 24) joint values of the kept grasps, kept_mask (top_k,) valid rows,
+    kept_index (top_k,) indices into the N planned grasps (-1: empty slot);
+    preshape_x (N, 30) planned states; grasp_q (N, 24) closed joint values;
+    grasp_wrist (N, 3, 4) closed wrist poses [rot | pos]; timings: seconds per stage.
+    """
+
+    energies: np.ndarray
+    steps_to_threshold: np.ndarray
+    epsilon: np.ndarray
+    force_closure: np.ndarray
+    kept_q: np.ndarray
+    kept_mask: np.ndarray
+    kept_index: np.ndarray
+    preshape_x: np.ndarray
+    grasp_q: np.ndarray
+    grasp_wrist: np.ndarray
+    n_contacts: np.ndarray
+    timings: dict
+
+
+@functools.partial(jax.jit, static_argnames=("n_edges",))
+def grasp_and_score(scene, x, lower, upper, params: autograsp.AutograspParams, n_edges: int = 8):
+    """Autograsp + epsilon for planned states ``x (N, 30)`` -> ``(Grasp, epsilon (N,))``."""
+
+    def one(xi):
+        pos, rot = anneal.wrist_pose(xi)
+        g = autograsp.autograsp(scene, pos + scene.com, rot, anneal.joints(xi), lower, upper, params)
+        w, m = quality.grasp_wrenches(
+            g.contact_pos, g.contact_normal, g.contact_valid, scene.friction, scene.com,
+            scene.max_radius, n_edges=n_edges,
+        )
+        return g, w, m
+
+    grasps, w, m = jax.vmap(one)(x)
+    return grasps, quality.epsilon(w, m)
+
+
+def rank(energies: np.ndarray, eps: np.ndarray, top_k: int) -> np.ndarray:
+    """Indices ``(top_k,)`` of the best force-closure grasps: epsilon > 0, then lowest energy,
+    then highest epsilon; -1 pads when fewer qualify."""
+    ok = np.nonzero((eps > 0) & np.isfinite(energies))[0]
+    order = ok[np.lexsort((-eps[ok], energies[ok]))][:top_k]
+    return np.concatenate([order, -np.ones(top_k - len(order), np.int64)])
+
+
+def evaluate_object(
+    key: jax.Array,
+    scene,
+    lower: jax.Array,
+    upper: jax.Array,
+    config: EvalConfig = EvalConfig(),
+    anneal_params: anneal.AnnealParams | None = None,
+    grasp_params: autograsp.AutograspParams | None = None,
+    mesh=None,
+) -> ObjectResult:
+    """Plan, grasp, score, prune and rank for one object (see the module docstring)."""
+    grasp_params = autograsp.AutograspParams() if grasp_params is None else grasp_params
+    design_space = anneal.search_space(_LimitsView(lower, upper))
+    t0 = time.perf_counter()
+    plan = anneal.plan(
+        key,
+        energy_fn(scene, lower, upper),
+        design_space,
+        config.n_chains,
+        config.n_steps,
+        params=anneal_params,
+        chunk_size=config.chunk_size,
+        threshold=config.threshold,
+        init=config.init,
+        mesh=mesh,
+    )
+    best_x = jax.block_until_ready(plan.best_x)
+    t1 = time.perf_counter()
+    grasps, eps = grasp_and_score(scene, best_x, lower, upper, grasp_params)
+    eps = np.asarray(jax.block_until_ready(eps), np.float64)
+    t2 = time.perf_counter()
+    energies = np.asarray(plan.best_energy, np.float64)
+    found = np.isfinite(energies)
+    eps = np.where(found, eps, -1.0)  # a chain that never found a legal state has no grasp
+    q_grasp = np.asarray(grasps.q, np.float64)
+    q_source = q_grasp if config.solution == "grasp" else np.asarray(best_x[:, 6:], np.float64)
+    kept = rank(energies, eps, config.top_k)
+    mask = kept >= 0
+    kept_q = np.where(mask[:, None], q_source[np.maximum(kept, 0)], 0.0)
+    wrist = np.concatenate(
+        [np.asarray(grasps.wrist_rot, np.float64), np.asarray(grasps.wrist_pos, np.float64)[:, :, None]],
+        axis=2,
+    )
+    t3 = time.perf_counter()
+    return ObjectResult(
+        energies=energies,
+        steps_to_threshold=np.asarray(plan.steps_to_threshold),
+        epsilon=eps,
+        force_closure=eps > 0,
+        kept_q=kept_q,
+        kept_mask=mask,
+        kept_index=kept,
+        preshape_x=np.asarray(best_x, np.float64),
+        grasp_q=q_grasp,
+        grasp_wrist=wrist,
+        n_contacts=np.asarray(grasps.contact_valid).sum(axis=1),
+        timings={"plan": t1 - t0, "grasp": t2 - t1, "rank": t3 - t2},
+    )
+
+
+class _LimitsView(NamedTuple):
+    """Duck-typed design (``lower``/``upper``) for :func:`atr_jax.anneal.search_space`."""
+
+    lower: jax.Array
+    upper: jax.Array
+
+
+__all__ = ["EvalConfig", "ObjectResult", "evaluate_object", "energy_fn", "grasp_and_score", "rank",
+           "state_energy", "jnp"]

@@ -1,0 +1,227 @@
+"""Hand + object + obstacles as one MuJoCo model, put on the device with MJX, plus the pytree of
+everything the planning kernels need (paper Sec. III-A/B).
+
+:func:`compile_scene` returns a :class:`CompiledScene`:
+
+* ``model`` / ``mjx_model``: the MuJoCo model (hand with a free wrist, the object's convex
+  pieces and the obstacles as static geoms) and its MJX counterpart - used by rendering, the
+  autograsp reference and anything that wants MuJoCo's collision;
+* ``scene``: a :class:`Scene` pytree - the hand's kinematic tables (read from ``model``), the
+  object's exact distance field, the object-plus-obstacles field for penetration tests, the
+  legality spheres and capsules, and the object's physical constants. Scenes of different
+  objects have identical shapes, so a batch of objects is a stacked ``Scene``
+  (:func:`stack_scenes`) and the kernels compile once for all objects.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import itertools
+from typing import TYPE_CHECKING
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from atr_jax import hand as hand_lib
+from atr_jax import distance, kinematics, sdf
+
+if TYPE_CHECKING:
+    from atr_jax.objects import GraspObject
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Scene:
+    """Traced data of one hand-object scene (float32 leaves; static index tables).
+
+    Attributes:
+      kin: the hand's kinematic tables.
+      field: the object's distance grid with normals (energy, contacts; metres).
+      collide_field: distance grid of the object and its bounded obstacles (penetration test).
+      planes: unbounded obstacles (tables, the door) as exact half-spaces.
+      sphere_pos, sphere_radius: ``(P, 3)`` body-local centres and ``(P,)`` radii of the
+        legality spheres; ``sphere_body`` their body indices (static).
+      capsule_a, capsule_b, capsule_radius: ``(8, 3)``, ``(8, 3)``, ``(8,)`` finger-link capsules.
+      palm_radius, palm_thickness: palm prism size (for the distal-link/palm test).
+      com: ``(3,)`` object centre of mass; friction, max_radius: scalars (m).
+    """
+
+    kin: kinematics.HandKinematics
+    field: distance.DistanceGrid
+    collide_field: distance.DistanceGrid
+    planes: distance.HalfSpaces
+    sphere_pos: jax.Array
+    sphere_radius: jax.Array
+    capsule_a: jax.Array
+    capsule_b: jax.Array
+    capsule_radius: jax.Array
+    palm_radius: jax.Array
+    palm_thickness: jax.Array
+    com: jax.Array
+    friction: jax.Array
+    max_radius: jax.Array
+    sphere_body: tuple[int, ...] = dataclasses.field(metadata=dict(static=True))
+    capsule_body: tuple[int, ...] = dataclasses.field(metadata=dict(static=True))
+    capsule_pairs: tuple[tuple[int, int], ...] = dataclasses.field(metadata=dict(static=True))
+    distal_spheres: tuple[int, ...] = dataclasses.field(metadata=dict(static=True))
+    palm_sector: tuple[int, ...] = dataclasses.field(metadata=dict(static=True))
+
+
+@dataclasses.dataclass(frozen=True)
+class CompiledScene:
+    """A compiled scene: MuJoCo model, MJX model (or None) and the kernel pytree."""
+
+    model: mujoco.MjModel
+    mjx_model: object
+    scene: Scene
+    spec: mujoco.MjSpec
+    obj: GraspObject
+    design: hand_lib.HandDesign
+    geometry: hand_lib.HandGeometry
+
+
+def add_object(spec: mujoco.MjSpec, obj: GraspObject) -> None:
+    """Add ``obj``'s convex pieces and its obstacles to ``spec`` as static geoms (world frame =
+    object frame)."""
+    body = spec.worldbody.add_body(name="object")
+    for k, piece in enumerate(obj.pieces):
+        name = f"object_piece{k}"
+        spec.add_mesh(name=name, uservert=np.asarray(piece.vertices, np.float64).ravel().tolist())
+        body.add_geom(
+            name=name,
+            type=mujoco.mjtGeom.mjGEOM_MESH,
+            meshname=name,
+            rgba=[0.3, 0.6, 0.35, 1.0],
+            contype=hand_lib.WORLD_CONTYPE,
+            conaffinity=hand_lib.WORLD_CONAFFINITY,
+            friction=[obj.friction, 0.005, 0.0001],
+        )
+    for k, obstacle in enumerate(obj.obstacles):
+        name = f"obstacle{k}"
+        # MJX collides meshes as convex hulls; obstacles are convex by construction.
+        hull = obstacle.convex_hull
+        spec.add_mesh(name=name, uservert=np.asarray(hull.vertices, np.float64).ravel().tolist())
+        spec.worldbody.add_geom(
+            name=name,
+            type=mujoco.mjtGeom.mjGEOM_MESH,
+            meshname=name,
+            rgba=[0.7, 0.3, 0.3, 0.35],
+            contype=hand_lib.WORLD_CONTYPE,
+            conaffinity=hand_lib.WORLD_CONAFFINITY,
+        )
+
+
+@functools.cache
+def _exact_fns():
+    def dn(field, p):
+        d, n = sdf.distance_and_normal(field, p)
+        return jnp.concatenate([d[None], n])
+
+    return (
+        jax.jit(jax.vmap(dn, in_axes=(None, 0))),
+        jax.jit(jax.vmap(lambda f, p: sdf.signed_distance(f, p)[None], in_axes=(None, 0))),
+    )
+
+
+def object_grids(obj: GraspObject, shape=distance.GRID_SHAPE):
+    """``(field, collide_field)`` distance grids of an object (cached on disk by geometry)."""
+    dn, sd = _exact_fns()
+    lo, hi = np.asarray(obj.mesh.bounds[0]), np.asarray(obj.mesh.bounds[1])
+    key = f"{obj.name}:" + hashlib.sha256(
+        np.ascontiguousarray(np.asarray(obj.mesh.vertices, np.float64)).tobytes()
+        + np.ascontiguousarray(np.asarray(obj.mesh.faces, np.int64)).tobytes()
+    ).hexdigest()
+    field = distance.build_grid(lambda p: dn(obj.field, p), lo, hi, key=key + ":dn", shape=shape)
+    for mesh in obj.obstacles:
+        lo = np.minimum(lo, mesh.bounds[0])
+        hi = np.maximum(hi, mesh.bounds[1])
+    if isinstance(obj.field, sdf.EdgeField) and isinstance(obj.obstacle_field, sdf.EdgeField):
+        both = sdf.union(obj.field, obj.obstacle_field)
+        collide = distance.build_grid(lambda p: sd(both, p), lo, hi, key=key + ":collide", shape=shape)
+    else:  # a user mesh (GridField) with edge-field obstacles: min of the two
+        def both_fn(p):
+            return np.minimum(np.asarray(sd(obj.field, p)), np.asarray(sd(obj.obstacle_field, p)))
+
+        collide = distance.build_grid(both_fn, lo, hi, key=key + ":collide", shape=shape)
+    return field, collide
+
+
+def make_scene(
+    model: mujoco.MjModel, obj: GraspObject, geometry: hand_lib.HandGeometry
+) -> Scene:
+    """Build the :class:`Scene` pytree from a compiled model holding the hand."""
+    kin = kinematics.from_model(model)
+    field, collide = object_grids(obj)
+    layout = hand_lib.collision_layout(geometry)
+    body = {name: i for i, name in enumerate(kin.body_names)}
+    fingers = layout.capsule_finger
+    pairs = tuple(
+        (i, j) for i, j in itertools.combinations(range(len(fingers)), 2) if fingers[i] != fingers[j]
+    )
+    f32 = lambda x: jnp.asarray(np.asarray(x, np.float64), jnp.float32)  # noqa: E731
+    return Scene(
+        kin=kin,
+        field=field,
+        collide_field=collide,
+        planes=distance.half_spaces(getattr(obj, "planes", ())),
+        sphere_pos=f32(layout.sphere_pos),
+        sphere_radius=f32(layout.sphere_radius),
+        capsule_a=f32(layout.capsule_a),
+        capsule_b=f32(layout.capsule_b),
+        capsule_radius=f32(layout.capsule_radius),
+        palm_radius=f32(geometry.palm_radius),
+        palm_thickness=f32(geometry.palm_thickness),
+        com=f32(obj.com),
+        friction=f32(obj.friction),
+        max_radius=f32(obj.max_radius),
+        sphere_body=tuple(body[b] for b in layout.sphere_body),
+        capsule_body=tuple(body[b] for b in layout.capsule_body),
+        capsule_pairs=pairs,
+        distal_spheres=layout.distal_spheres,
+        palm_sector=_palm_sectors(layout),
+    )
+
+
+def _palm_sectors(layout: hand_lib.CollisionLayout, n_sectors: int = 4) -> tuple[int, ...]:
+    """Palm contact sector (quadrant about the palm centre) of each sphere; -1 off the palm."""
+    pos = layout.sphere_pos
+    ang = np.arctan2(pos[:, 1], pos[:, 0]) + np.pi
+    sector = np.floor(ang / (2 * np.pi / n_sectors)).astype(int) % n_sectors
+    return tuple(int(s) if b == "palm" else -1 for s, b in zip(sector, layout.sphere_body, strict=True))
+
+
+def compile_scene(
+    design: hand_lib.HandDesign | None,
+    obj: GraspObject,
+    geometry: hand_lib.HandGeometry | None = None,
+    *,
+    mjx: bool = True,
+) -> CompiledScene:
+    """Compile hand + object + obstacles (MuJoCo, then MJX with ``mjx=True``) and the kernel
+    pytree. ``design`` sets the joint limits in the MuJoCo model (the kernels take limits as
+    arguments, so one scene serves every design of an ATR run)."""
+    design = hand_lib.paper_hand() if design is None else design
+    geometry = hand_lib.HandGeometry() if geometry is None else geometry
+    spec = hand_lib.build_hand_spec(design, geometry, name=f"atr_hand_{obj.name}")
+    add_object(spec, obj)
+    model = spec.compile()
+    mjx_model = None
+    if mjx:
+        from mujoco import mjx as mjx_lib
+
+        mjx_model = mjx_lib.put_model(model)
+    return CompiledScene(model, mjx_model, make_scene(model, obj, geometry), spec, obj, design, geometry)
+
+
+def stack_scenes(scenes: list[Scene]) -> Scene:
+    """Stack same-shaped scenes along a new leading (object) axis."""
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *scenes)
+
+
+def index_scene(scenes: Scene, i) -> Scene:
+    """The ``i``-th scene of a stacked batch."""
+    return jax.tree.map(lambda x: x[i], scenes)
