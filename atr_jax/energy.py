@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from atr_jax import distance, kinematics
+from atr_jax import distance, kinematics, sdf
 
 MM = 1000.0  # GraspIt energies are in millimetre-based units.
 ALIGN_WEIGHT = 50.0  # GraspIt's weight of the normal-alignment term.
@@ -77,9 +77,22 @@ def contact_terms(field, site_pos: jax.Array, site_normal: jax.Array) -> tuple[j
 
 
 def contact_energy(field, site_pos: jax.Array, site_normal: jax.Array) -> jax.Array:
-    """GraspIt's hand-contacts energy ``()`` (mm-based units) of sites ``(S, 3)``."""
+    """GraspIt's hand-contacts energy ``()`` (mm-based units) of sites ``(S, 3)`` on a
+    :class:`~atr_jax.distance.DistanceGrid` (the planner's fast field)."""
     dist, align = contact_terms(field, site_pos, site_normal)
     return jnp.mean(dist + align)
+
+
+def exact_contact_energy(field, site_pos: jax.Array, site_normal: jax.Array) -> jax.Array:
+    """The same energy on an exact :mod:`atr_jax.sdf` field (used to re-score planned grasps)."""
+    d, n = jax.vmap(sdf.distance_and_normal, in_axes=(None, 0))(field, site_pos)
+    cos = -jnp.sign(d) * jnp.sum(site_normal * n, axis=-1)
+    return jnp.mean(jnp.abs(d) * MM + ALIGN_WEIGHT * (1.0 - cos))
+
+
+def state_points(scene, wrist_pos, wrist_rot, q):
+    """Alias of :func:`hand_points` (kept for symmetry with :func:`energy_and_legality`)."""
+    return hand_points(scene, wrist_pos, wrist_rot, q)
 
 
 def segment_distance(p1, q1, p2, q2) -> jax.Array:

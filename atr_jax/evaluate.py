@@ -32,6 +32,16 @@ def state_energy(scene, lower, upper, x):
     return energy.energy_and_legality(scene, pos + scene.com, rot, anneal.joints(x), lower, upper)
 
 
+def exact_state_energy(scene, x):
+    """Contact energy of ``x (30,)`` on the object's exact field (re-scoring; no legality)."""
+    pos, rot = anneal.wrist_pose(x)
+    pts = energy.hand_points(scene, pos + scene.com, rot, anneal.joints(x))
+    return energy.exact_contact_energy(scene.exact_field, pts.site_pos, pts.site_normal)
+
+
+_exact_energies = jax.jit(jax.vmap(exact_state_energy, in_axes=(None, 0)))
+
+
 def energy_fn(scene, lower, upper) -> jax.tree_util.Partial:
     """``x -> (energy, legal)`` as a :class:`jax.tree_util.Partial`, so its arrays are traced
     and a new scene or design of the same shapes reuses the compiled planner."""
@@ -66,7 +76,8 @@ class EvalConfig:
 class ObjectResult(NamedTuple):
     """Results for one object (numpy arrays, host side).
 
-    energies (N,): every planned grasp's best contact energy (inf if no legal state);
+    energies (N,): every planned grasp's contact energy on the exact field (inf if the chain
+    found no legal state); planner_energies (N,): the same on the planner's grid;
     steps_to_threshold (N,) int; epsilon (N,); force_closure (N,) bool;
     kept_q (top_k, 24) joint values of the kept grasps, kept_mask (top_k,) valid rows,
     kept_index (top_k,) indices into the N planned grasps (-1: empty slot);
@@ -75,6 +86,7 @@ class ObjectResult(NamedTuple):
     """
 
     energies: np.ndarray
+    planner_energies: np.ndarray
     steps_to_threshold: np.ndarray
     epsilon: np.ndarray
     force_closure: np.ndarray
@@ -144,8 +156,10 @@ def evaluate_object(
     grasps, eps = grasp_and_score(scene, best_x, lower, upper, grasp_params)
     eps = np.asarray(jax.block_until_ready(eps), np.float64)
     t2 = time.perf_counter()
-    energies = np.asarray(plan.best_energy, np.float64)
-    found = np.isfinite(energies)
+    planner_energies = np.asarray(plan.best_energy, np.float64)
+    found = np.isfinite(planner_energies)
+    # Re-score the planned grasps on the exact field (the planner used the fast grid).
+    energies = np.where(found, np.asarray(_exact_energies(scene, best_x), np.float64), np.inf)
     eps = np.where(found, eps, -1.0)  # a chain that never found a legal state has no grasp
     q_grasp = np.asarray(grasps.q, np.float64)
     q_source = q_grasp if config.solution == "grasp" else np.asarray(best_x[:, 6:], np.float64)
@@ -159,6 +173,7 @@ def evaluate_object(
     t3 = time.perf_counter()
     return ObjectResult(
         energies=energies,
+        planner_energies=planner_energies,
         steps_to_threshold=np.asarray(plan.steps_to_threshold),
         epsilon=eps,
         force_closure=eps > 0,

@@ -43,6 +43,7 @@ class Scene:
       field: the object's distance grid with normals (energy, contacts; metres).
       collide_field: distance grid of the object and its bounded obstacles (penetration test).
       planes: unbounded obstacles (tables, the door) as exact half-spaces.
+      exact_field: the object's exact field (:mod:`atr_jax.sdf`), for re-scoring planned grasps.
       sphere_pos, sphere_radius: ``(P, 3)`` body-local centres and ``(P,)`` radii of the
         legality spheres; ``sphere_body`` their body indices (static).
       capsule_a, capsule_b, capsule_radius: ``(8, 3)``, ``(8, 3)``, ``(8,)`` finger-link capsules.
@@ -54,6 +55,7 @@ class Scene:
     field: distance.DistanceGrid
     collide_field: distance.DistanceGrid
     planes: distance.HalfSpaces
+    exact_field: object
     sphere_pos: jax.Array
     sphere_radius: jax.Array
     capsule_a: jax.Array
@@ -136,7 +138,8 @@ def object_grids(obj: GraspObject, shape=distance.GRID_SHAPE):
         + np.ascontiguousarray(np.asarray(obj.mesh.faces, np.int64)).tobytes()
     ).hexdigest()
     field = distance.build_grid(lambda p: dn(obj.field, p), lo, hi, key=key + ":dn", shape=shape)
-    for mesh in obj.obstacles:
+    planes, bounded = split_obstacles(obj)
+    for mesh in bounded:
         lo = np.minimum(lo, mesh.bounds[0])
         hi = np.maximum(hi, mesh.bounds[1])
     if isinstance(obj.field, sdf.EdgeField) and isinstance(obj.obstacle_field, sdf.EdgeField):
@@ -148,6 +151,32 @@ def object_grids(obj: GraspObject, shape=distance.GRID_SHAPE):
 
         collide = distance.build_grid(both_fn, lo, hi, key=key + ":collide", shape=shape)
     return field, collide
+
+
+PLANE_MIN_EXTENT = 0.4  # m: an obstacle this wide in two directions is a table/door plane
+
+
+def split_obstacles(obj: GraspObject):
+    """``(planes, bounded)``: large flat obstacles (tables, the door) as half-spaces
+    ``(normal, offset)`` - solid on the side away from the object - and the rest (plugs) as
+    meshes. A grid cannot hold an unbounded plane; inside the grid both representations agree."""
+    planes, bounded = [], []
+    com = np.asarray(obj.com, np.float64)
+    for mesh in obj.obstacles:
+        lo, hi = mesh.bounds
+        ext = hi - lo
+        thin = int(np.argmin(ext))
+        if np.sort(ext)[1] >= PLANE_MIN_EXTENT:
+            normal = np.zeros(3)
+            if com[thin] >= hi[thin]:  # object above the slab: solid below its top face
+                normal[thin] = 1.0
+                planes.append((normal, hi[thin]))
+            else:
+                normal[thin] = -1.0
+                planes.append((normal, -lo[thin]))
+        else:
+            bounded.append(mesh)
+    return planes, bounded
 
 
 def make_scene(
@@ -167,7 +196,8 @@ def make_scene(
         kin=kin,
         field=field,
         collide_field=collide,
-        planes=distance.half_spaces(getattr(obj, "planes", ())),
+        planes=distance.half_spaces(split_obstacles(obj)[0]),
+        exact_field=obj.field,
         sphere_pos=f32(layout.sphere_pos),
         sphere_radius=f32(layout.sphere_radius),
         capsule_a=f32(layout.capsule_a),

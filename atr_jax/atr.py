@@ -1,0 +1,236 @@
+"""The ATR loop (paper Sec. II, IV, V): plan -> evaluate -> pool -> utility -> demote -> stop?
+
+:func:`run` iterates over hand designs. Each iteration evaluates the current design on every
+object (:func:`atr_jax.evaluate.evaluate_object`: N planned grasps, top k kept), pools the kept
+grasps (paper: 10 x 8 = 80), records the metrics of Table III and Figs. 8-9, and demotes the
+``n_demote`` least-utilised DOFs with the pure step :func:`atr_jax.atr_step.demote`. It stops
+when fewer than ``min_fraction`` of the iteration's planned grasps reach contact energy below
+``energy_threshold`` (Sec. IV-D); the *minimum-complexity design* is the last design that still
+met the criterion. Every completed iteration is checkpointed atomically, so a killed run
+resumes (``resume=True``) and ends with the same report as an uninterrupted one.
+
+The pure step functions live in :mod:`atr_jax.atr_step` and are re-exported here.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from atr_jax import atr_step, evaluate, objects, scene as scene_lib
+from atr_jax import hand as hand_lib
+from atr_jax.atr_step import (  # noqa: F401  (re-exported API)
+    DemotionParams,
+    demote,
+    levels,
+    quality_fraction,
+    should_stop,
+    utility_index,
+)
+from atr_jax.config import RunConfig
+
+CHECKPOINT = "checkpoint.json"
+
+
+def _atomic_json(path: Path, data) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, indent=1, default=_json_default))
+    os.replace(tmp, path)
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray | jax.Array):
+        return np.asarray(o).tolist()
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def _design_to_dict(d: hand_lib.HandDesign) -> dict:
+    return {k: np.asarray(getattr(d, k), np.float64).tolist()
+            for k in ("lower", "upper", "init", "bound_lower", "bound_upper")}
+
+
+def _design_from_dict(d: dict) -> hand_lib.HandDesign:
+    return hand_lib.design_from_arrays(d["lower"], d["upper"], d["init"], d["bound_lower"], d["bound_upper"])
+
+
+def _finite_mean(x: np.ndarray) -> float:
+    x = x[np.isfinite(x)]
+    return float(x.mean()) if len(x) else float("nan")
+
+
+def iteration_row(index: int, design: hand_lib.HandDesign, results, config: RunConfig,
+                  demoted: list[int], params: DemotionParams) -> dict:
+    """The report row of one evaluated design (schema in :mod:`atr_jax.report`)."""
+    energies = np.concatenate([r.energies for r in results])
+    steps = np.concatenate([r.steps_to_threshold for r in results])
+    reached = steps[steps > 0]
+    rng = np.asarray(design.motion_range, np.float64)
+    per_object = {
+        name: {
+            "mean_energy": _finite_mean(r.energies),
+            "quality_fraction": float(np.mean(r.energies < config.energy_threshold)),
+            "n_force_closure": int(r.force_closure.sum()),
+            "n_kept": int(r.kept_mask.sum()),
+            "timings": r.timings,
+        }
+        for name, r in zip(config.objects, results, strict=True)
+    }
+    return {
+        "index": index,
+        "levels": np.asarray(atr_step.levels(design, params)).astype(int).tolist(),
+        "lower": np.asarray(design.lower, np.float64).tolist(),
+        "upper": np.asarray(design.upper, np.float64).tolist(),
+        "init": np.asarray(design.init, np.float64).tolist(),
+        "aggregate_range_rad": float(rng.sum()),
+        "active_dofs": int((rng > atr_step.RANGE_TOL).sum()),
+        "mean_energy": _finite_mean(energies),
+        "quality_fraction": float(np.mean(energies < config.energy_threshold)),
+        "planning_seconds": float(sum(r.timings["plan"] for r in results)),
+        "median_steps_to_threshold": float(np.median(reached)) if len(reached) else None,
+        "n_planned": int(len(energies)),
+        "n_force_closure": int(sum(int(r.force_closure.sum()) for r in results)),
+        "demoted": [int(i) for i in demoted],
+        "objects": per_object,
+    }
+
+
+def check_out_dir(out_dir: Path, resume: bool) -> None:
+    """Refuse a non-empty output directory unless resuming (nothing is written on error)."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"out: {str(out_dir)!r} exists and is not a directory")
+    if resume:
+        if not (out_dir / CHECKPOINT).is_file():
+            raise ValueError(f"resume: no {CHECKPOINT} in {str(out_dir)!r}")
+    elif out_dir.exists() and any(out_dir.iterdir()):
+        raise ValueError(f"out: {str(out_dir)!r} is not empty (use --resume to continue a run)")
+
+
+def run(config: RunConfig, out_dir, *, resume: bool = False, progress: bool = True,
+        write_outputs: bool = True, mesh=None, log=print) -> dict:
+    """Run the ATR loop and write its outputs into ``out_dir`` (see the module docstring).
+
+    Returns the report dict (schema: :func:`atr_jax.report.validate_report`).
+    """
+    from tqdm.auto import tqdm
+
+    config = config.validate()
+    out_dir = Path(out_dir)
+    check_out_dir(out_dir, resume)
+    t_start = time.perf_counter()
+    params = DemotionParams().replace(
+        energy_threshold=jnp.float32(config.energy_threshold),
+        min_fraction=jnp.float32(config.min_fraction),
+    )
+    objs = [objects.load(n, friction=config.friction or None) for n in config.objects]
+    design = hand_lib.paper_hand()
+    scenes = [scene_lib.compile_scene(design, o, mjx=False).scene for o in objs]
+    eval_cfg = evaluate.EvalConfig(
+        n_chains=config.n_chains, n_steps=config.n_iterations, top_k=config.top_k,
+        chunk_size=config.chunk_size or None, threshold=config.energy_threshold,
+        init=config.init, solution=config.solution,
+    )
+    state = {"rows": [], "solutions": {}, "grasps": {}, "design": _design_to_dict(design),
+             "pending_demoted": [], "min_complexity": None, "stopped_because": None,
+             "seconds": 0.0}
+    if resume:
+        saved = json.loads((out_dir / CHECKPOINT).read_text())
+        if saved["config"] != config.to_dict():
+            raise ValueError("resume: the checkpoint was written with a different config")
+        state = saved["state"]
+        log(f"resuming after iteration {len(state['rows']) - 1}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if not resume:
+        _atomic_json(out_dir / "config.json", config.to_dict())
+    key = jax.random.key(config.seed)
+    bar = tqdm(total=config.max_iterations + 1, desc="ATR iterations", disable=not progress,
+               initial=len(state["rows"]))
+    while state["stopped_because"] is None:
+        i = len(state["rows"])
+        design = _design_from_dict(state["design"])
+        t_iter = time.perf_counter()
+        results = []
+        for j, (name, sc) in enumerate(tqdm(list(zip(config.objects, scenes, strict=True)),
+                                             desc=f"iteration {i}", leave=False, disable=not progress)):
+            k = jax.random.fold_in(jax.random.fold_in(key, i), objects.NAMES.index(name))
+            del j
+            results.append(evaluate.evaluate_object(k, sc, design.lower, design.upper, eval_cfg, mesh=mesh))
+        row = iteration_row(i, design, results, config, state["pending_demoted"], params)
+        row["seconds"] = time.perf_counter() - t_iter
+        kept = np.concatenate([r.kept_q[r.kept_mask] for r in results])
+        state["rows"].append(row)
+        state["solutions"][str(i)] = kept.tolist()
+        state["grasps"][str(i)] = {
+            name: {"q": r.grasp_q[r.kept_index[0]].tolist(), "wrist": r.grasp_wrist[r.kept_index[0]].tolist(),
+                   "epsilon": float(r.epsilon[r.kept_index[0]]), "energy": float(r.energies[r.kept_index[0]])}
+            for name, r in zip(config.objects, results, strict=True) if r.kept_index[0] >= 0
+        }
+        met = row["quality_fraction"] >= config.min_fraction
+        if met:
+            state["min_complexity"] = i
+        if not met:
+            state["stopped_because"] = (
+                f"quality fraction {row['quality_fraction']:.3f} < {config.min_fraction} "
+                f"(energy < {config.energy_threshold}) at iteration {i}"
+            )
+        elif i >= config.max_iterations:
+            state["stopped_because"] = f"reached max_iterations = {config.max_iterations}"
+        elif len(kept) == 0:
+            state["stopped_because"] = f"no force-closure grasp kept at iteration {i}"
+        elif not np.any(np.asarray(design.motion_range) > atr_step.RANGE_TOL):
+            state["stopped_because"] = "every DOF is locked"
+        else:
+            sol = jnp.zeros((len(config.objects) * config.top_k, 24), jnp.float32)
+            mask = jnp.arange(sol.shape[0]) < len(kept)
+            sol = sol.at[: len(kept)].set(jnp.asarray(kept, jnp.float32))
+            new_design, demoted = atr_step.demote(
+                design, sol, n_demote=config.n_demote, mask=mask, variant=config.utility_variant,
+                params=params,
+            )
+            state["design"] = _design_to_dict(new_design)
+            state["pending_demoted"] = list(atr_step.demoted_indices(demoted))
+        state["seconds"] += row["seconds"]
+        _atomic_json(out_dir / CHECKPOINT, {"config": config.to_dict(), "state": state})
+        bar.update(1)
+        bar.set_postfix(q=f"{row['quality_fraction']:.2f}", E=f"{row['mean_energy']:.1f}",
+                        dofs=row["active_dofs"])
+    bar.close()
+    report = {
+        "config": config.to_dict(),
+        "iterations": state["rows"],
+        "minimum_complexity_iteration": int(state["min_complexity"] or 0),
+        "stopped_because": state["stopped_because"]
+        + ("" if state["min_complexity"] is not None else "; the original design already failed"),
+        "device": f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind} x{jax.device_count()}",
+        "jax_version": jax.__version__,
+        "seconds_total": float(state["seconds"]),
+        "wall_seconds_this_process": time.perf_counter() - t_start,
+    }
+    if write_outputs:
+        write_outputs_for(report, state, out_dir)
+    return report
+
+
+def write_outputs_for(report: dict, state: dict, out_dir: Path) -> None:
+    """Report files (Table III, figures, MJCF, report.md/json) and the design analysis."""
+    from atr_jax import analysis, report as report_lib
+
+    report_lib.write_all(report, out_dir)
+    sols = {int(k): np.asarray(v, np.float64).reshape(-1, 24) for k, v in state["solutions"].items()}
+    usable = {k: v for k, v in sols.items() if len(v) >= 3}
+    if 0 in usable and report["minimum_complexity_iteration"] in usable:
+        analysis.write_analysis(report, usable, out_dir)
+    _atomic_json(out_dir / "grasps.json", state["grasps"])
+
+
+__all__ = ["run", "iteration_row", "check_out_dir", "DemotionParams", "demote", "levels",
+           "quality_fraction", "should_stop", "utility_index"]

@@ -1,0 +1,175 @@
+"""The ``atr-jax`` command line: ``run``, ``show``, ``bench``, ``analyse``, ``assets``.
+
+Bad input (unknown config key, wrong type, unknown object, a non-empty output directory
+without ``--resume``, ...) prints one line ``atr-jax: error: ...`` naming the field and exits
+with code 2, writing nothing. JAX is imported only after device flags are set.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+
+class UsageError(ValueError):
+    """Bad input: exit code 2."""
+
+
+def _set_device_flags(args) -> None:
+    n = getattr(args, "cpu_devices", None)
+    if n:
+        flags = os.environ.get("XLA_FLAGS", "")
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={int(n)}".strip()
+    if getattr(args, "platform", None):
+        os.environ["JAX_PLATFORMS"] = args.platform
+
+
+def _cmd_run(args) -> int:
+    from atr_jax import config as config_lib
+
+    if args.preset not in config_lib.PRESETS:
+        raise UsageError(f"--preset: unknown preset {args.preset!r}; expected one of {config_lib.PRESET_NAMES}")
+    base = config_lib.PRESETS[args.preset]
+    cfg = config_lib.load(args.config, base) if args.config else base
+    changes = {}
+    if args.seed is not None:
+        changes["seed"] = args.seed
+    if args.objects:
+        changes["objects"] = tuple(args.objects)
+    if changes:
+        cfg = config_lib.from_dict(changes, cfg)
+    cfg = cfg.validate()
+    out = Path(args.out) if args.out else Path("runs") / f"{cfg.preset}-seed{cfg.seed}"
+    from atr_jax import atr
+
+    atr.check_out_dir(out, args.resume)  # before any JAX work: nothing written on error
+    mesh = None
+    if args.distributed:
+        import jax
+
+        jax.distributed.initialize()
+    if args.shard:
+        from atr_jax import parallel
+
+        mesh = parallel.chain_mesh()
+    report = atr.run(cfg, out, resume=args.resume, progress=not args.quiet, mesh=mesh)
+    from atr_jax import report as report_lib
+
+    report_lib.print_table3(report)
+    s = report_lib.summary(report)
+    print(json.dumps({k: v for k, v in s.items() if not isinstance(v, list | dict)}, indent=1, default=str))
+    print(f"outputs in {out}/ ({report['seconds_total']:.1f} s on {report['device']})")
+    return 0
+
+
+def _cmd_show(args) -> int:
+    from atr_jax import objects, render
+
+    out = Path(args.out)
+    if args.what == "hand":
+        render.render_hand(path=out, backend=args.backend)
+    elif args.what == "objects":
+        render.render_objects_grid(out)
+    elif args.what in objects.NAMES:
+        render.render_object(args.what, out, backend=args.backend)
+    else:
+        raise UsageError(
+            f"show: unknown target {args.what!r}; expected 'hand', 'objects' or one of {objects.NAMES}"
+        )
+    print(out)
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    from atr_jax import bench
+
+    rows = bench.run(args.what, batches=args.batch, json_lines=args.json, object_name=args.object,
+                     steps=args.steps)
+    if not args.json:
+        print(bench.format_table(rows))
+    return 0
+
+
+def _cmd_analyse(args) -> int:
+    from atr_jax import atr
+
+    d = Path(args.dir)
+    if not (d / "checkpoint.json").is_file():
+        raise UsageError(f"analyse: no checkpoint.json in {str(d)!r} (not a finished atr-jax run)")
+    saved = json.loads((d / "checkpoint.json").read_text())
+    report = json.loads((d / "report.json").read_text())
+    atr.write_outputs_for(report, saved["state"], d)
+    print(f"rebuilt reports and figures in {d}/")
+    return 0
+
+
+def _cmd_assets(args) -> int:
+    from atr_jax import assets
+
+    if args.check:
+        stale = assets.check_assets(args.dir)
+        for s in stale:
+            print(f"stale: {s}")
+        return 1 if stale else 0
+    assets.write_assets(args.dir)
+    print(f"wrote {args.dir}/")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="atr-jax", description=__doc__.splitlines()[0])
+    p.add_argument("--cpu-devices", type=int, default=None,
+                   help="force N host (CPU) devices, e.g. to test sharding without GPUs")
+    p.add_argument("--platform", default=None, help="JAX platform (cpu, cuda); default: JAX's choice")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="run the ATR loop (default: the 'cpu' preset)")
+    r.add_argument("--preset", default="cpu", help="smoke | cpu | paper (default cpu)")
+    r.add_argument("--config", default=None, help="TOML (or JSON) file overriding the preset")
+    r.add_argument("--seed", type=int, default=None)
+    r.add_argument("--objects", nargs="+", default=None, help="object names (default: all eight)")
+    r.add_argument("--out", default=None, help="output directory (default runs/<preset>-seed<N>)")
+    r.add_argument("--resume", action="store_true", help="continue a killed run in --out")
+    r.add_argument("--shard", action="store_true", help="shard chains over all local devices")
+    r.add_argument("--distributed", action="store_true",
+                   help="call jax.distributed.initialize() first (multi-host; see README)")
+    r.add_argument("--quiet", action="store_true", help="no progress bars")
+    r.set_defaults(fn=_cmd_run)
+    s = sub.add_parser("show", help="render the hand or an object to a PNG")
+    s.add_argument("what", help="hand | objects | an object name")
+    s.add_argument("--out", required=True, help="PNG path")
+    s.add_argument("--backend", default="auto", choices=("auto", "mujoco", "matplotlib"))
+    s.set_defaults(fn=_cmd_show)
+    b = sub.add_parser("bench", help="kernel benchmarks (table, or --json lines)")
+    b.add_argument("what", choices=("energy", "anneal", "quality", "autograsp", "all"))
+    b.add_argument("--batch", type=int, nargs="+", default=None, help="batch sizes")
+    b.add_argument("--steps", type=int, default=None, help="annealing steps (bench anneal)")
+    b.add_argument("--object", default="two_liter_bottle")
+    b.add_argument("--json", action="store_true", help="one JSON object per line")
+    b.set_defaults(fn=_cmd_bench)
+    a = sub.add_parser("analyse", help="(re)build reports, PCA and figures of a finished run")
+    a.add_argument("dir")
+    a.set_defaults(fn=_cmd_analyse)
+    s2 = sub.add_parser("assets", help="regenerate (or --check) the committed assets/")
+    s2.add_argument("--dir", default="assets")
+    s2.add_argument("--check", action="store_true")
+    s2.set_defaults(fn=_cmd_assets)
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _set_device_flags(args)
+    try:
+        return args.fn(args)
+    except (UsageError, ValueError) as e:
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        print(f"atr-jax: error: {msg}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,186 @@
+"""Run configuration: a frozen dataclass with presets and strict TOML/JSON loading.
+
+Every field is validated eagerly (before anything is traced); a bad value raises
+``ValueError`` naming the field and the value, which the CLI turns into exit code 2.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import tomllib
+from pathlib import Path
+from typing import get_type_hints
+
+from atr_jax.objects import NAMES as OBJECT_NAMES
+
+PRESET_NAMES = ("smoke", "cpu", "paper")
+STEP_READINGS = ("graspit", "iterations")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """Settings of one ATR run (sizes are static; everything else is a plain number).
+
+    Attributes:
+      preset: the preset this config started from (informational).
+      objects: object names (default: the paper's eight).
+      n_chains: annealing chains = planned grasps per object (paper: 100).
+      n_steps: GraspIt's step budget per chain (read by ``step_reading``).
+      step_reading: "graspit" (the counter starts at K0 = 30000, so 125,000 steps = 95,000
+        iterations) or "iterations" (n_steps real iterations).
+      top_k: kept grasps per object (paper: 10).
+      chunk_size: chains per device call (0 = all at once).
+      energy_threshold, min_fraction: the stopping rule (paper: 15.0, 0.6).
+      n_demote: DOFs demoted per iteration (paper: 4).
+      utility_variant: "range" (std / motion range, the paper's text) or "spread" (eq. 1).
+      max_iterations: design iterations after the original, at most.
+      init: the chains' initial state, "random" (uniform in the limits) or "default" (GraspIt's).
+      solution: joint values a kept grasp contributes, "grasp" (after autograsp) or "preshape".
+      friction: overrides every object's friction (0 = keep the objects' own, 1.0).
+      seed: PRNG seed.
+    """
+
+    preset: str = "cpu"
+    objects: tuple[str, ...] = OBJECT_NAMES
+    n_chains: int = 24
+    n_steps: int = 2500
+    step_reading: str = "iterations"
+    top_k: int = 10
+    chunk_size: int = 0
+    energy_threshold: float = 15.0
+    min_fraction: float = 0.6
+    n_demote: int = 4
+    utility_variant: str = "range"
+    max_iterations: int = 8
+    init: str = "random"
+    solution: str = "grasp"
+    friction: float = 0.0
+    seed: int = 0
+
+    @property
+    def n_iterations(self) -> int:
+        """Real annealing iterations per chain."""
+        if self.step_reading == "graspit":
+            return max(self.n_steps - 30_000, 0)
+        return self.n_steps
+
+    def validate(self) -> RunConfig:
+        hints = get_type_hints(RunConfig)
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            t = hints[f.name]
+            if t is int and (not isinstance(v, int) or isinstance(v, bool)):
+                raise ValueError(f"config.{f.name}: expected an integer, got {v!r}")
+            if t is float and (not isinstance(v, int | float) or isinstance(v, bool)):
+                raise ValueError(f"config.{f.name}: expected a number, got {v!r}")
+            if t is str and not isinstance(v, str):
+                raise ValueError(f"config.{f.name}: expected a string, got {v!r}")
+        checks = [
+            ("preset", self.preset in PRESET_NAMES + ("custom",)),
+            ("n_chains", self.n_chains >= 1),
+            ("n_steps", self.n_steps >= 1 and self.n_iterations >= 1),
+            ("step_reading", self.step_reading in STEP_READINGS),
+            ("top_k", 1 <= self.top_k <= self.n_chains),
+            ("chunk_size", self.chunk_size >= 0),
+            ("energy_threshold", self.energy_threshold > 0),
+            ("min_fraction", 0 <= self.min_fraction <= 1),
+            ("n_demote", 1 <= self.n_demote <= 24),
+            ("utility_variant", self.utility_variant in ("range", "spread")),
+            ("max_iterations", 0 <= self.max_iterations <= 24),
+            ("init", self.init in ("random", "default")),
+            ("solution", self.solution in ("grasp", "preshape")),
+            ("friction", self.friction >= 0),
+            ("seed", self.seed >= 0),
+        ]
+        for name, ok in checks:
+            if not ok:
+                raise ValueError(f"config.{name}: invalid value {getattr(self, name)!r}")
+        if not isinstance(self.objects, tuple) or not self.objects:
+            raise ValueError(f"config.objects: expected a non-empty list, got {self.objects!r}")
+        for o in self.objects:
+            if o not in OBJECT_NAMES:
+                raise ValueError(f"config.objects: unknown object {o!r}; expected one of {OBJECT_NAMES}")
+        if len(set(self.objects)) != len(self.objects):
+            raise ValueError(f"config.objects: duplicate names in {self.objects!r}")
+        return self
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["objects"] = list(self.objects)
+        return d
+
+    def replace(self, **changes) -> RunConfig:
+        return dataclasses.replace(self, **changes)
+
+
+PRESETS: dict[str, RunConfig] = {
+    # About a minute on a 2-core CPU, still real grasps.
+    "smoke": RunConfig(
+        preset="smoke", objects=("two_liter_bottle", "coffee_cup"), n_chains=8, n_steps=600,
+        top_k=4, max_iterations=1,
+    ),
+    # The default: all eight objects, sized to finish in under 10 minutes on a laptop CPU.
+    "cpu": RunConfig(preset="cpu"),
+    # The paper's counts: 100 plans per object, top 10, the 125,000-step budget (GPU).
+    "paper": RunConfig(
+        preset="paper", n_chains=100, n_steps=125_000, step_reading="graspit", top_k=10,
+        max_iterations=10, chunk_size=0,
+    ),
+}
+
+
+def from_dict(d: dict, base: RunConfig | None = None) -> RunConfig:
+    """Config from a mapping (e.g. parsed TOML); unknown keys and wrong types are errors."""
+    if not isinstance(d, dict):
+        raise ValueError(f"config: expected a table, got {type(d).__name__}")
+    if "preset" in d and base is None:
+        if d["preset"] not in PRESETS:
+            raise ValueError(f"config.preset: unknown preset {d['preset']!r}; expected one of {PRESET_NAMES}")
+        base = PRESETS[d["preset"]]
+    base = PRESETS["cpu"] if base is None else base
+    names = {f.name for f in dataclasses.fields(RunConfig)}
+    changes = {}
+    for k, v in d.items():
+        if k not in names:
+            raise ValueError(f"config.{k}: unknown key (known: {', '.join(sorted(names))})")
+        if k == "objects":
+            if not isinstance(v, list | tuple) or not all(isinstance(x, str) for x in v):
+                raise ValueError(f"config.objects: expected a list of names, got {v!r}")
+            v = tuple(v)
+        changes[k] = v
+    return dataclasses.replace(base, **changes).validate()
+
+
+def load(path: str | Path, base: RunConfig | None = None) -> RunConfig:
+    """Load a ``.toml`` or ``.json`` config file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"config: no such file {str(path)!r}")
+    try:
+        if path.suffix == ".json":
+            d = json.loads(path.read_text())
+        else:
+            d = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"config: cannot parse {str(path)!r}: {e}") from None
+    return from_dict(d, base)
+
+
+def to_toml(config: RunConfig) -> str:
+    """TOML text of a config (round-trips through :func:`load`)."""
+    lines = []
+    for k, v in config.to_dict().items():
+        if isinstance(v, str):
+            lines.append(f"{k} = {json.dumps(v)}")
+        elif isinstance(v, list):
+            lines.append(f"{k} = [{', '.join(json.dumps(x) for x in v)}]")
+        elif isinstance(v, bool):
+            lines.append(f"{k} = {'true' if v else 'false'}")
+        else:
+            lines.append(f"{k} = {v!r}")
+    return "\n".join(lines) + "\n"
+
+
+def save(config: RunConfig, path: str | Path) -> None:
+    Path(path).write_text(to_toml(config))
