@@ -41,7 +41,9 @@ def test_fk_matches_mujoco_float64():
         err_site = max(err_site, np.abs(data.site_xpos - spos[i]).max())
         zaxes = data.site_xmat.reshape(-1, 3, 3)[:, :, 2]
         err_site = max(err_site, np.abs(zaxes - snorm[i]).max())
-    print(f"FK max error vs mj_kinematics: pos {err_pos:.2e} m, mat {err_mat:.2e}, site {err_site:.2e}")
+    print(
+        f"FK max error vs mj_kinematics: pos {err_pos:.2e} m, mat {err_mat:.2e}, site {err_site:.2e}"
+    )
     assert err_pos < 1e-12 and err_mat < 1e-12 and err_site < 1e-12
 
 
@@ -53,7 +55,12 @@ def test_fk_float32_close_to_float64():
     pos, quat, q = _random_configs(rng, design, 16)
     rot = np.stack([kinematics.quat_to_mat(x) for x in quat])
     fk = jax.vmap(kinematics.forward, in_axes=(None, 0, 0, 0))
-    xpos, _ = fk(kin, jnp.asarray(pos, jnp.float32), jnp.asarray(rot, jnp.float32), jnp.asarray(q, jnp.float32))
+    xpos, _ = fk(
+        kin,
+        jnp.asarray(pos, jnp.float32),
+        jnp.asarray(rot, jnp.float32),
+        jnp.asarray(q, jnp.float32),
+    )
     data = mujoco.MjData(model)
     data.qpos[:] = np.concatenate([pos[0], quat[0], q[0]])
     mujoco.mj_kinematics(model, data)

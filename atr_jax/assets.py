@@ -1,0 +1,232 @@
+"""Committed model files: the paper hand as MJCF and the eight objects (paper Sec. III-A/B, Table I,
+Figs. 2-5) as meshes, so they can be used without atr-jax (MuJoCo viewer, GraspIt, Blender).
+
+``write_assets(out_dir)`` writes::
+
+    hand_paper.xml                    build_hand_spec(paper_hand()).to_xml() (wrist free joint)
+    objects/<name>.stl                object surface, metres, binary STL
+    objects/<name>_obstacle<k>.stl    its obstacles (support plane, cavity plug, door)
+    MANIFEST.json                     sha256 of each file's canonical form + the atr_jax version
+
+The digests are of a *canonical* form, not of the file bytes, so a stale check does not trip on
+an exporter's header or whitespace: for meshes, the triangle soup (face order, winding) at the
+STL's float32 precision, rounded to 1e-9 m; for the MJCF, its C14N 2.0 canonical XML.
+
+``python -m atr_jax.assets [--out DIR] [--check]`` regenerates, or checks (exit 1, listing the
+stale files). :func:`check_assets` is the same check as a function.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+import tempfile
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import trimesh
+
+import atr_jax
+from atr_jax import hand as hand_lib
+from atr_jax import objects as objects_lib
+
+HAND_XML = "hand_paper.xml"
+MANIFEST = "MANIFEST.json"
+OBJECT_DIR = "objects"
+ROUND_M = 9  # decimals (1e-9 m) of the canonical mesh vertices
+JOINT_RANGE_TOL = 1e-5  # rad: to_xml writes 6 significant digits
+CANONICAL_NOTE = (
+    "mesh: sha256 of the float64 triangle soup (faces in order, vertices at float32 STL precision "
+    "rounded to 1e-9 m); xml: sha256 of C14N 2.0 canonical XML (whitespace stripped)"
+)
+
+
+# ---------------------------------------------------------------------------------------------
+# Canonical digests
+# ---------------------------------------------------------------------------------------------
+
+
+def mesh_digest(mesh: trimesh.Trimesh) -> str:
+    """sha256 of a mesh's canonical form: ``(F, 3, 3)`` triangles, float32 (what binary STL
+    stores) then rounded to 1e-9 m, ``-0.0`` folded into ``0.0``."""
+    tri = np.asarray(mesh.vertices, np.float64)[np.asarray(mesh.faces, np.int64)]
+    tri = np.round(tri.astype(np.float32).astype(np.float64), ROUND_M) + 0.0
+    h = hashlib.sha256(np.asarray(tri.shape, np.int64).tobytes())
+    h.update(np.ascontiguousarray(tri).tobytes())
+    return h.hexdigest()
+
+
+def xml_digest(text: str) -> str:
+    """sha256 of the XML's C14N 2.0 form (attribute order and whitespace do not matter)."""
+    canonical = ET.canonicalize(xml_data=text, strip_text=True)
+    return hashlib.sha256(canonical.encode()).hexdigest()
+
+
+def file_digest(path) -> str:
+    """Canonical digest of an asset file on disk (``.stl`` or ``.xml``)."""
+    path = Path(path)
+    if path.suffix == ".stl":
+        # process=False: the triangle soup exactly as stored, no vertex merging.
+        return mesh_digest(trimesh.load(path, file_type="stl", process=False, force="mesh"))
+    if path.suffix == ".xml":
+        return xml_digest(path.read_text())
+    raise ValueError(f"path: no canonical form for {path.suffix!r} files ({path})")
+
+
+# ---------------------------------------------------------------------------------------------
+# Generation
+# ---------------------------------------------------------------------------------------------
+
+
+def hand_xml() -> str:
+    """The paper hand's MJCF, checked to load in MuJoCo with the compiled model's joint ranges."""
+    design = hand_lib.paper_hand()
+    reference = hand_lib.build_hand_spec(design).compile()
+    text = hand_lib.build_hand_spec(design).to_xml()
+    loaded = mujoco.MjModel.from_xml_string(text)
+    if (loaded.nq, loaded.nsite, loaded.njnt) != (reference.nq, reference.nsite, reference.njnt):
+        raise RuntimeError(
+            f"{HAND_XML}: reloaded model has nq/nsite/njnt "
+            f"{loaded.nq}/{loaded.nsite}/{loaded.njnt}, "
+            f"expected {reference.nq}/{reference.nsite}/{reference.njnt}"
+        )
+    err = float(np.abs(loaded.jnt_range - reference.jnt_range).max())
+    if err > JOINT_RANGE_TOL:
+        raise RuntimeError(
+            f"{HAND_XML}: joint ranges differ by {err:.3g} rad after to_xml (6 digits)"
+        )
+    return text
+
+
+def object_meshes() -> dict[str, trimesh.Trimesh]:
+    """``objects/<name>.stl`` and ``objects/<name>_obstacle<k>.stl`` -> mesh (metres)."""
+    out = {}
+    for name in objects_lib.NAMES:
+        obj = objects_lib.load(name)
+        out[f"{OBJECT_DIR}/{name}.stl"] = obj.mesh
+        for k, obstacle in enumerate(obj.obstacles):
+            out[f"{OBJECT_DIR}/{name}_obstacle{k}.stl"] = obstacle
+    return out
+
+
+def _fresh() -> tuple[str, dict[str, trimesh.Trimesh], dict]:
+    """``(hand XML, meshes, manifest)`` as the current code generates them."""
+    xml = hand_xml()
+    meshes = object_meshes()
+    files = {HAND_XML: {"sha256": xml_digest(xml), "kind": "mjcf"}}
+    for rel, mesh in meshes.items():
+        files[rel] = {"sha256": mesh_digest(mesh), "kind": "mesh", "faces": int(len(mesh.faces))}
+    manifest = {
+        "atr_jax_version": atr_jax.__version__,
+        "mujoco_version": mujoco.__version__,
+        "canonical": CANONICAL_NOTE,
+        "files": dict(sorted(files.items())),
+    }
+    return xml, meshes, manifest
+
+
+def _atomic_write(path: Path, payload: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(payload)
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600 files
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_assets(out_dir="assets") -> dict:
+    """(Re)write every asset and ``MANIFEST.json`` under ``out_dir``; remove ``objects/*.stl``
+    files that are no longer generated. Returns the manifest."""
+    out = Path(out_dir)
+    xml, meshes, manifest = _fresh()
+    _atomic_write(out / HAND_XML, xml.encode())
+    for rel, mesh in meshes.items():
+        _atomic_write(out / rel, mesh.export(file_type="stl"))  # binary STL
+    for old in sorted((out / OBJECT_DIR).glob("*.stl")):
+        if f"{OBJECT_DIR}/{old.name}" not in meshes:
+            old.unlink()
+    _atomic_write(out / MANIFEST, (json.dumps(manifest, indent=1) + "\n").encode())
+    return manifest
+
+
+def check_assets(out_dir="assets") -> list[str]:
+    """Asset files (paths relative to ``out_dir``) that are missing, differ from what the current
+    code generates, or are left over; ``MANIFEST.json`` when it is missing or its digests are
+    not the current ones. ``[]`` means up to date. (The recorded versions are informational.)"""
+    out = Path(out_dir)
+    _, meshes, manifest = _fresh()
+    stale = []
+    for rel, entry in manifest["files"].items():
+        path = out / rel
+        if not path.is_file():
+            stale.append(rel)
+            continue
+        try:
+            digest = file_digest(path)
+        except Exception:  # noqa: BLE001 - an unreadable file is a stale file
+            digest = None
+        if digest != entry["sha256"]:
+            stale.append(rel)
+    if (out / OBJECT_DIR).is_dir():
+        for extra in sorted((out / OBJECT_DIR).glob("*.stl")):
+            if f"{OBJECT_DIR}/{extra.name}" not in meshes:
+                stale.append(f"{OBJECT_DIR}/{extra.name}")
+    try:
+        recorded = json.loads((out / MANIFEST).read_text())["files"]
+        current = {k: v["sha256"] for k, v in manifest["files"].items()}
+        if {k: v.get("sha256") for k, v in recorded.items()} != current:
+            stale.append(MANIFEST)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        stale.append(MANIFEST)
+    return sorted(stale)
+
+
+def main(argv=None) -> int:
+    """``python -m atr_jax.assets [--out DIR] [--check]``."""
+    p = argparse.ArgumentParser(
+        prog="python -m atr_jax.assets", description="regenerate (or --check) the committed assets"
+    )
+    p.add_argument("--out", "--dir", dest="out", default="assets", help="assets directory")
+    p.add_argument("--check", action="store_true", help="exit 1, listing stale files, if stale")
+    args = p.parse_args(argv)
+    if args.check:
+        stale = check_assets(args.out)
+        for rel in stale:
+            print(f"stale: {rel}", file=sys.stderr)
+        if stale:
+            print(
+                f"{len(stale)} stale; run: python -m atr_jax.assets --out {args.out}",
+                file=sys.stderr,
+            )
+            return 1
+        print(f"{args.out}/ is up to date")
+        return 0
+    manifest = write_assets(args.out)
+    print(f"wrote {len(manifest['files'])} files and {MANIFEST} to {args.out}/")
+    return 0
+
+
+__all__ = [
+    "HAND_XML",
+    "MANIFEST",
+    "check_assets",
+    "file_digest",
+    "hand_xml",
+    "main",
+    "mesh_digest",
+    "object_meshes",
+    "write_assets",
+    "xml_digest",
+]
+
+if __name__ == "__main__":
+    raise SystemExit(main())
