@@ -228,3 +228,44 @@ def build_grid(
         values=jnp.asarray(values, jnp.float32),
         shape=tuple(int(s) for s in shape),
     )
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class CellGrid:
+    """A distance-only grid stored cell-major: row ``c`` holds the 8 corner values of cell
+    ``c`` (float16), so a query is one contiguous 16-byte gather instead of 8 scattered ones
+    (measured 1.8-2.7x faster on the 2-core CPU). Used for the penetration test (93 queries
+    per state); same frame conventions as :class:`DistanceGrid`."""
+
+    rot: jax.Array
+    origin: jax.Array
+    inv_spacing: jax.Array
+    corners: jax.Array  # ((nx-1)(ny-1)(nz-1), 8) float16
+    shape: tuple[int, int, int] = dataclasses.field(default=GRID_SHAPE, metadata=dict(static=True))
+
+
+def to_cells(grid: DistanceGrid, dtype=jnp.float16) -> CellGrid:
+    """Cell-major copy of a grid's distance channel (float16: ~1e-3 relative precision, i.e.
+    <= 0.06 mm within the 60 mm margin)."""
+    nx, ny, nz = grid.shape
+    v = np.asarray(grid.values)[:, 0].reshape(nx, ny, nz)
+    corners = np.stack(
+        [v[dx : nx - 1 + dx, dy : ny - 1 + dy, dz : nz - 1 + dz] for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)],
+        axis=-1,
+    ).reshape(-1, 8)
+    return CellGrid(grid.rot, grid.origin, grid.inv_spacing, jnp.asarray(corners, dtype), grid.shape)
+
+
+def cell_distance(grid: CellGrid, p: jax.Array) -> jax.Array:
+    """``()`` signed distance of ``p (3,)`` from a :class:`CellGrid` (as :func:`grid_distance`)."""
+    nx, ny, nz = grid.shape
+    g = (grid.rot @ (p - grid.origin)) * grid.inv_spacing
+    upper = jnp.asarray([nx - 1, ny - 1, nz - 1], p.dtype)
+    gc = jnp.clip(g, 0.0, upper)
+    i0 = jnp.minimum(jnp.floor(gc), upper - 1.0)
+    f = gc - i0
+    i0 = i0.astype(jnp.int32)
+    c = grid.corners[(i0[0] * (ny - 1) + i0[1]) * (nz - 1) + i0[2]].astype(p.dtype)
+    value, _ = _trilinear(f, c)
+    return value + jnp.sqrt(jnp.sum(((g - gc) / grid.inv_spacing) ** 2))

@@ -64,7 +64,7 @@ def hand_points(scene, wrist_pos: jax.Array, wrist_rot: jax.Array, q: jax.Array)
 def collide_distance(scene, p: jax.Array) -> jax.Array:
     """``()`` signed distance of ``p (3,)`` to the object and all its obstacles."""
     return jnp.minimum(
-        distance.grid_distance(scene.collide_field, p), distance.plane_distance(scene.planes, p)
+        distance.cell_distance(scene.collide_field, p), distance.plane_distance(scene.planes, p)
     )
 
 

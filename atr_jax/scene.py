@@ -53,7 +53,7 @@ class Scene:
 
     kin: kinematics.HandKinematics
     field: distance.DistanceGrid
-    collide_field: distance.DistanceGrid
+    collide_field: distance.CellGrid
     planes: distance.HalfSpaces
     exact_field: object
     sphere_pos: jax.Array
@@ -195,7 +195,7 @@ def make_scene(
     return Scene(
         kin=kin,
         field=field,
-        collide_field=collide,
+        collide_field=distance.to_cells(collide),
         planes=distance.half_spaces(split_obstacles(obj)[0]),
         exact_field=obj.field,
         sphere_pos=f32(layout.sphere_pos),
