@@ -41,8 +41,9 @@ from atr_jax.hand import N_DOF, HandDesign
 N_POSE = 6
 N_STATE = N_POSE + N_DOF  # 30
 POSE_NAMES: tuple[str, ...] = ("Tx", "Ty", "Tz", "theta", "phi", "alpha")
-INIT_MODES = ("default", "random")
-TRIES_MODES = ("lazy", "batched")
+INIT_MODES = ("default", "random", "random_legal")
+N_INIT_DRAWS = 32  # candidates drawn by init="random_legal"
+TRIES_MODES = ("async", "lazy", "batched")
 
 
 def _f32(x) -> jax.Array:
@@ -324,9 +325,26 @@ class AnnealState(NamedTuple):
     steps_to_threshold: jax.Array
 
 
-def init(key: jax.Array, space: SearchSpace, params: AnnealParams, init: str = "default"):
-    """Initial :class:`AnnealState` of one chain. ``init`` is static ("default" | "random")."""
-    x = initial_state(key, space, init)
+def init(key: jax.Array, space: SearchSpace, params: AnnealParams, init: str = "default",
+         energy_fn=None):
+    """Initial :class:`AnnealState` of one chain. ``init`` is static.
+
+    ``"random_legal"`` draws :data:`N_INIT_DRAWS` uniform states and starts from the first legal
+    one (GraspIt's default state if none is): a chain started inside the object would otherwise
+    stay stuck, its tiny low-temperature neighbours all illegal, and under ``vmap`` one stuck
+    chain makes every iteration of its chunk run all ``n_tries`` evaluations.
+    """
+    if init == "random_legal":
+        if energy_fn is None:
+            raise ValueError("init='random_legal' needs energy_fn")
+        cands = jax.vmap(lambda j: initial_state(jax.random.fold_in(key, j), space, "random"))(
+            jnp.arange(N_INIT_DRAWS)
+        )
+        _, legal = jax.vmap(lambda c: _evaluate(energy_fn, c))(cands)
+        first = jnp.argmax(legal)
+        x = jnp.where(jnp.any(legal), cands[first], initial_state(key, space, "default"))
+    else:
+        x = initial_state(key, space, init)
     inf = jnp.full((), jnp.inf, jnp.float32)
     zero = jnp.zeros((), jnp.int32)
     return AnnealState(
@@ -402,6 +420,11 @@ def step(
     found, x_new, e_new = _legal_neighbour(
         key_nbr, state.x, energy_fn, space, log_ty, n_tries, tries
     )
+    return _finish_iteration(state, found, x_new, e_new, key_accept, log_th, params, threshold)
+
+
+def _finish_iteration(state, found, x_new, e_new, key_accept, log_th, params, threshold):
+    """Metropolis on the iteration's legal neighbour (if ``found``) and the bookkeeping."""
     log_u = jnp.log(jax.random.uniform(key_accept, (), dtype=jnp.float32))
     log_p = params.err_adj * (state.energy - e_new) * jnp.exp(-log_th)  # +inf on the first
     accept = found & ((e_new < state.energy) | (log_u < log_p))
@@ -420,6 +443,55 @@ def step(
         step=n,
         steps_to_threshold=jnp.where(reached, n, state.steps_to_threshold),
     )
+
+
+def run_async(
+    key: jax.Array,
+    energy_fn,
+    space: SearchSpace,
+    params: AnnealParams,
+    threshold: jax.Array,
+    *,
+    n_steps: int,
+    n_tries: int = 11,
+    init_mode: str = "default",
+    record_every: int = 0,
+) -> tuple[AnnealState, jax.Array]:
+    """:func:`run` with one energy evaluation per loop turn (``tries="async"``).
+
+    Each turn draws ONE neighbour; a legal one (or the ``n_tries``-th illegal one) completes
+    the chain's current iteration. Chains therefore progress independently: under ``vmap`` a
+    turn costs one batched evaluation, instead of as many as the chunk's unluckiest chain needs
+    (``"lazy"``: ~6 rounds per iteration for 256 chains). Keys are those of ``"lazy"``, so the
+    results are identical. The loop ends when every chain has run ``n_steps`` iterations.
+    """
+    key_init, key_steps = jax.random.split(key)
+    state = init(key_init, space, params, init_mode, energy_fn)
+    threshold = jnp.asarray(threshold, jnp.float32)
+    n_blocks = n_steps // record_every if record_every > 0 else 0
+    trace0 = jnp.full((n_blocks,), jnp.inf, jnp.float32)
+
+    def cond(carry):
+        return carry[0].step < n_steps
+
+    def body(carry):
+        state, j, trace = carry
+        key_nbr, key_accept = jax.random.split(jax.random.fold_in(key_steps, state.step))
+        log_ty, log_th = log_temperatures(params, state.k)
+        x_try = neighbour(jax.random.fold_in(key_nbr, j), state.x, space, log_ty)
+        e_try, ok = _evaluate(energy_fn, x_try)
+        done = ok | (j + 1 >= n_tries)
+        nxt = _finish_iteration(state, ok, x_try, jnp.where(ok, e_try, 0.0), key_accept, log_th,
+                                params, threshold)
+        state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), nxt, state)
+        if n_blocks:
+            at = state.step // record_every - 1
+            rec = done & (state.step % record_every == 0) & (at < n_blocks)
+            trace = jnp.where(rec, trace.at[jnp.clip(at, 0, n_blocks - 1)].set(state.best_energy), trace)
+        return state, jnp.where(done, 0, j + 1), trace
+
+    state, _, trace = jax.lax.while_loop(cond, body, (state, jnp.zeros((), jnp.int32), trace0))
+    return state, trace
 
 
 def run(
@@ -447,7 +519,7 @@ def run(
       every ``record_every`` iterations (shape ``(0,)`` when ``record_every == 0``).
     """
     key_init, key_steps = jax.random.split(key)
-    state = init(key_init, space, params, init_mode)
+    state = init(key_init, space, params, init_mode, energy_fn)
     threshold = jnp.asarray(threshold, jnp.float32)
 
     def one(state, t):
@@ -520,8 +592,10 @@ def _plan_chunk(keys, fn_dynamic, space, params, threshold, *, fn_static, **stat
     energy_fn = _combine(fn_dynamic, fn_static)
 
     def chain(key, space, params, threshold):
-        state, trace = run(key, energy_fn, space, params, threshold, **static)
-        return state, trace
+        if static["tries"] == "async":
+            kw = {k: v for k, v in static.items() if k != "tries"}
+            return run_async(key, energy_fn, space, params, threshold, **kw)
+        return run(key, energy_fn, space, params, threshold, **static)
 
     # the one place where the chain axis is added.
     state, trace = jax.vmap(chain, in_axes=(0, None, None, None))(keys, space, params, threshold)
@@ -552,7 +626,7 @@ def plan(
     init: str = "default",
     record_every: int = 0,
     n_tries: int = 11,
-    tries: str = "lazy",
+    tries: str = "async",
     mesh: Any = None,
     axis: str = "chains",
 ) -> PlanResult:

@@ -81,10 +81,10 @@ def bench_anneal(batches=(64, 1024), steps=1000, object_name="two_liter_bottle")
     rows = []
     for b in batches:
         t0 = time.perf_counter()
-        jax.block_until_ready(anneal.plan(jax.random.key(0), fn, space, b, steps, init="random").best_energy)
+        jax.block_until_ready(anneal.plan(jax.random.key(0), fn, space, b, steps, init="random_legal").best_energy)
         first = time.perf_counter() - t0
         t0 = time.perf_counter()
-        res = anneal.plan(jax.random.key(1), fn, space, b, steps, init="random")
+        res = anneal.plan(jax.random.key(1), fn, space, b, steps, init="random_legal")
         jax.block_until_ready(res.best_energy)
         dt = time.perf_counter() - t0
         rows.append({
@@ -103,7 +103,7 @@ def bench_autograsp(batches=(64, 512), object_name="two_liter_bottle", steps=300
     sc, design = _scene(object_name), hand.paper_hand()
     fn = evaluate.energy_fn(sc, design.lower, design.upper)
     space = anneal.search_space(design)
-    plan = anneal.plan(jax.random.key(0), fn, space, max(batches), steps, init="random")
+    plan = anneal.plan(jax.random.key(0), fn, space, max(batches), steps, init="random_legal")
     rows = []
     params = autograsp.AutograspParams()
     for b in batches:

@@ -35,7 +35,8 @@ class RunConfig:
       n_demote: DOFs demoted per iteration (paper: 4).
       utility_variant: "range" (std / motion range, the paper's text) or "spread" (eq. 1).
       max_iterations: design iterations after the original, at most.
-      init: the chains' initial state, "random" (uniform in the limits) or "default" (GraspIt's).
+      init: the chains' initial state, "random_legal" (uniform in the limits, first legal of
+        32 draws), "random" or "default" (GraspIt's).
       solution: joint values a kept grasp contributes, "grasp" (after autograsp) or "preshape".
       friction: overrides every object's friction (0 = keep the objects' own, 1.0).
       seed: PRNG seed.
@@ -53,7 +54,7 @@ class RunConfig:
     n_demote: int = 4
     utility_variant: str = "range"
     max_iterations: int = 8
-    init: str = "random"
+    init: str = "random_legal"
     solution: str = "grasp"
     friction: float = 0.0
     seed: int = 0
@@ -88,7 +89,7 @@ class RunConfig:
             ("n_demote", 1 <= self.n_demote <= 24),
             ("utility_variant", self.utility_variant in ("range", "spread")),
             ("max_iterations", 0 <= self.max_iterations <= 24),
-            ("init", self.init in ("random", "default")),
+            ("init", self.init in ("random_legal", "random", "default")),
             ("solution", self.solution in ("grasp", "preshape")),
             ("friction", self.friction >= 0),
             ("seed", self.seed >= 0),

@@ -59,7 +59,8 @@ class EvalConfig:
       top_k: kept grasps per object (paper: 10).
       chunk_size: chains per jitted planner call (bounded memory), None = all.
       threshold: "satisfactory" contact energy (paper: 15.0).
-      init: the chains' initial state, "default" (GraspIt's) or "random".
+      init: the chains' initial state: "random_legal" (uniform, first legal of 32 draws),
+        "random" or "default" (GraspIt's).
       solution: which joint values a kept grasp contributes to the utility index: "grasp"
         (after autograsp, default) or "preshape" (the planned state).
     """
@@ -69,7 +70,7 @@ class EvalConfig:
     top_k: int = 10
     chunk_size: int | None = None
     threshold: float = 15.0
-    init: str = "random"
+    init: str = "random_legal"
     solution: str = "grasp"
 
 

@@ -25,7 +25,7 @@ def main(argv=None):
     p.add_argument("--chains", type=int, default=64)
     p.add_argument("--steps", type=int, default=20_000)
     p.add_argument("--every", type=int, default=500)
-    p.add_argument("--init", default="random")
+    p.add_argument("--init", default="random_legal")
     p.add_argument("--k0", type=int, default=30_000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--chunk", type=int, default=0)
