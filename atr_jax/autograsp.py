@@ -5,7 +5,8 @@
    <= ``gap_tol`` = 0.1 mm) with the object or an obstacle. Sphere tracing on the distance field
    replaces GraspIt's 10 mm steps with bisection: each step moves by the current clearance
    (capped at ``approach_step``), which can never penetrate, so the gap ends in
-   [0, gap_tol]. If nothing is met within ``approach_max`` the hand goes back to its preshape
+   [0, gap_tol]; a preshape already in collision first backs off along -normal (at most
+   ``approach_max``). If nothing is met within ``approach_max`` the hand goes back to its preshape
    (GraspIt's approachToContact fails and the fingers close from where the hand was).
 2. **Close.** Only flexion DOFs move, each toward its upper limit, distal joints at
    ``distal_ratio`` (50 %) of the proximal velocity. A finger is parametrised by its closing time
@@ -130,11 +131,16 @@ def approach(scene, wrist_pos, wrist_rot, q, params: AutograspParams):
 
     def body(s, _):
         c = clearance(s)
-        move = jnp.where(c > params.gap_tol, jnp.minimum(c, params.approach_step), 0.0)
-        return jnp.minimum(s + move, params.approach_max), None
+        # In collision (c < 0): back off along -normal (GraspIt backs off first), overshooting
+        # by gap_tol / 2 so the trace leaves the surface in finitely many steps.
+        back = jnp.maximum(c - 0.5 * params.gap_tol, -params.approach_step)
+        fwd = jnp.minimum(c, params.approach_step)
+        move = jnp.where(c > params.gap_tol, fwd, jnp.where(c < 0, back, 0.0))
+        return jnp.clip(s + move, -params.approach_max, params.approach_max), None
 
     s, _ = jax.lax.scan(body, jnp.zeros_like(wrist_pos[0]), None, length=params.approach_iters)
-    approached = clearance(s) <= params.gap_tol
+    c = clearance(s)
+    approached = (c >= 0) & (c <= params.gap_tol)
     s = jnp.where(approached, s, 0.0)
     return wrist_pos + s * normal, approached
 
@@ -206,7 +212,8 @@ def close(scene, wrist_pos, wrist_rot, q0, lower, upper, params: AutograspParams
         p_stop = jnp.where(resolve & (hit_prox | hit_dist), jnp.minimum(s.p_stop, t), s.p_stop)
         d_stop = jnp.where(resolve & hit_dist, jnp.minimum(s.d_stop, t), s.d_stop)
         hi = jnp.where(resolve, jnp.inf, hi)
-        clear = jnp.where(resolve, jnp.inf, clear)  # recomputed by the next march
+        # Keep ``clear`` (the clearance at t of the links that were moving, a lower bound for
+        # those still moving): resetting it to inf made the next march jump straight to t_end.
         return _CloseState(t, hi, hit_prox, hit_dist, p_stop, d_stop, clear), None
 
     inf = jnp.full((4,), jnp.inf, q0.dtype)

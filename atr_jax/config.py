@@ -116,17 +116,24 @@ class RunConfig:
 
 
 PRESETS: dict[str, RunConfig] = {
-    # About a minute on a 2-core CPU, still real grasps.
+    # About a minute on a 2-core CPU: two objects, one demotion step. Its threshold is raised
+    # (the budget is ~100x below the paper's) so that the loop demotes once.
     "smoke": RunConfig(
-        preset="smoke", objects=("two_liter_bottle", "coffee_cup"), n_chains=8, n_steps=600,
-        top_k=4, max_iterations=1,
+        preset="smoke", objects=("two_liter_bottle", "aerosol_can"), n_chains=12, n_steps=800,
+        top_k=4, max_iterations=1, energy_threshold=55.0,
     ),
-    # The default: all eight objects, sized to finish in under 10 minutes on a laptop CPU.
-    "cpu": RunConfig(preset="cpu"),
+    # The default: all eight objects, sized for a 2-core laptop CPU (< 10 min). It plans ~30x
+    # fewer iterations than the paper, so its contact energies are ~2x higher; its threshold is
+    # about the pooled 60th percentile of the original hand's energies at this budget, so that
+    # the loop runs several iterations before the stopping rule fires (the paper preset: 15).
+    "cpu": RunConfig(
+        preset="cpu", n_chains=24, n_steps=3000, top_k=10, max_iterations=5,
+        energy_threshold=38.0,
+    ),
     # The paper's counts: 100 plans per object, top 10, the 125,000-step budget (GPU).
     "paper": RunConfig(
         preset="paper", n_chains=100, n_steps=125_000, step_reading="graspit", top_k=10,
-        max_iterations=10, chunk_size=0,
+        max_iterations=10, energy_threshold=15.0,
     ),
 }
 

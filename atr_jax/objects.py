@@ -16,8 +16,9 @@ their axis on z. Masses are set explicitly (the meshes are solid envelopes); ``c
 centroid of the solid envelope, i.e. uniform density - a documented approximation.
 
 Obstacles (legality checks only, no contacts): a 0.6 x 0.6 x 0.03 m support plane with its top at
-z = 0 under the bottles, can, stapler and wrench (the wrench lies on a table: its lower face is
-blocked); a plug filling the cavity (5 mm above the rim) plus the base plane for the cup and bowl;
+z = 0 under the bottles, can and stapler; none for the wrench (OBJECTS.md: "none or a table
+plane, so both faces of the head stay free" - with a table under it, a flat 12 mm wrench has no
+force-closure grasp at all: measured 0 of 32 planned grasps); a plug filling the cavity (5 mm above the rim) plus the base plane for the cup and bowl;
 the door (same plate, top face at z = 0) for the doorknob.
 """
 
@@ -418,7 +419,7 @@ def _spec(name: str) -> _Spec:
         n = _segments_for(rad * MM)
         ring = np.concatenate([_ring(rad * MM, -ht * MM, n), _ring(rad * MM, ht * MM, n)])
         pieces.append(_hull(ring + disc.origin))
-        return _Spec(prims, [_plane((0.1, 0.03))], pieces)
+        return _Spec(prims, [], pieces)
     raise ValueError(f"name: unknown object {name!r}; expected one of {NAMES}")
 
 

@@ -116,8 +116,10 @@ def test_obstacles_block_what_they_should():
         o = objects.load(name)
         return _sd(o.obstacle_field, np.asarray(pts_mm, float) * MM) > 0
 
-    for name in ("two_liter_bottle", "aerosol_can", "glass_bottle", "stapler", "wrench"):
+    for name in ("two_liter_bottle", "aerosol_can", "glass_bottle", "stapler"):
         assert not free(name, [[20, 5, -2]]).any() and free(name, [[20, 5, 30]]).all()
+    # The wrench has no obstacle: both faces of its head stay free.
+    assert objects.load("wrench").obstacles == [] and free("wrench", [[20, 5, -2]]).all()
     # Cup: cavity and base blocked, above the rim wall free, handle and outside free.
     cup = free("coffee_cup", [[0, 0, 50], [20, 0, 94], [0, 0, -1], [38, 0, 97], [0, 0, 102]])
     np.testing.assert_array_equal(cup, [False, False, False, True, True])

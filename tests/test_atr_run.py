@@ -1,0 +1,87 @@
+"""`atr-jax run --preset smoke` end to end: every output file, the schema, resume after a kill."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import mujoco
+import numpy as np
+import pytest
+
+from atr_jax import cli, report
+
+FILES = [
+    "config.json", "report.json", "report.md", "table3.csv", "table3.md", "fig8_planning.png",
+    "fig9_energy_quality.png", "table3_heatmap.png", "hand_iter00.xml", "hand_iter01.xml",
+    "checkpoint.json",
+]
+TIMING_KEYS = {"planning_seconds", "seconds", "timings"}
+
+
+def _strip_timings(obj):
+    if isinstance(obj, dict):
+        return {k: _strip_timings(v) for k, v in obj.items() if k not in TIMING_KEYS}
+    if isinstance(obj, list):
+        return [_strip_timings(v) for v in obj]
+    return obj
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("smoke") / "run"
+    assert cli.main(["run", "--preset", "smoke", "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+def test_smoke_writes_every_file(smoke_run):
+    for f in FILES:
+        assert (smoke_run / f).is_file(), f
+    rep = json.loads((smoke_run / "report.json").read_text())
+    report.validate_report(rep)
+    first = rep["iterations"][0]["levels"]
+    assert first == [4] * 6 + [1] + [4] * 17  # Table III "Original": all 4, middle abduction 1
+    assert rep["iterations"][1]["demoted"] and len(rep["iterations"][1]["demoted"]) == 4
+    for k in range(len(rep["iterations"])):
+        m = mujoco.MjModel.from_xml_path(str(smoke_run / f"hand_iter{k:02d}.xml"))
+        assert m.nq == 31
+    assert rep["iterations"][0]["n_force_closure"] > 0  # real grasps with epsilon > 0
+    energies_ok = [it["mean_energy"] for it in rep["iterations"]]
+    assert all(np.isfinite(energies_ok))
+
+
+def test_resume_after_kill_gives_same_report(smoke_run, tmp_path):
+    out = tmp_path / "killed"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "atr_jax.cli", "run", "--preset", "smoke", "--out", str(out), "--quiet"],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )
+    ckpt = out / "checkpoint.json"
+    t0 = time.time()
+    while time.time() - t0 < 600:
+        if ckpt.is_file():
+            rows = json.loads(ckpt.read_text())["state"]["rows"]
+            if len(rows) == 1:
+                break
+        if proc.poll() is not None:
+            break
+        time.sleep(0.2)
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    assert ckpt.is_file() and not (out / "report.json").exists(), "the run was not killed mid-way"
+    assert cli.main(["run", "--preset", "smoke", "--out", str(out), "--resume", "--quiet"]) == 0
+    a = json.loads((smoke_run / "report.json").read_text())
+    b = json.loads((out / "report.json").read_text())
+    assert _strip_timings(a["iterations"]) == _strip_timings(b["iterations"])
+    assert a["minimum_complexity_iteration"] == b["minimum_complexity_iteration"]
+    assert a["stopped_because"] == b["stopped_because"]
+
+
+def test_analyse_rebuilds(smoke_run):
+    (smoke_run / "table3.md").unlink()
+    assert cli.main(["analyse", str(smoke_run)]) == 0
+    assert (smoke_run / "table3.md").is_file()
