@@ -1,0 +1,107 @@
+"""evaluate.py: rank() on hand-made arrays, evaluate_object on a tiny run, grasp_and_score
+batched vs one at a time."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from atr_jax import autograsp, evaluate, hand, objects, scene
+
+OBJECT = "two_liter_bottle"
+CONFIG = evaluate.EvalConfig(n_chains=8, n_steps=300, top_k=3)
+
+
+def test_rank_filters_orders_and_pads():
+    inf = np.inf
+    energies = np.array([5.0, 3.0, inf, 3.0, 1.0, 7.0, 3.0])
+    eps = np.array([0.1, 0.2, 0.5, 0.3, -0.1, 0.0, 0.3])
+    # Force closure (eps > 0) and a found grasp (finite energy): 0, 1, 3, 6. Lowest energy first;
+    # 1, 3, 6 tie at 3.0 -> higher epsilon first (3 and 6 tie again: stable, lower index first).
+    np.testing.assert_array_equal(evaluate.rank(energies, eps, 6), [3, 6, 1, 0, -1, -1])
+    np.testing.assert_array_equal(evaluate.rank(energies, eps, 2), [3, 6])
+    out = evaluate.rank(energies, -np.abs(eps), 3)  # nothing in force closure
+    np.testing.assert_array_equal(out, [-1, -1, -1])
+    assert np.issubdtype(out.dtype, np.integer)
+    np.testing.assert_array_equal(evaluate.rank(np.array([2.0]), np.array([1e-9]), 1), [0])
+
+
+@pytest.fixture(scope="module")
+def compiled():
+    return scene.compile_scene(None, objects.load(OBJECT), mjx=False)
+
+
+@pytest.fixture(scope="module")
+def result(compiled):
+    d = hand.paper_hand()
+    return evaluate.evaluate_object(jax.random.key(0), compiled.scene, d.lower, d.upper, CONFIG)
+
+
+def test_evaluate_object(result):
+    r, n, k = result, CONFIG.n_chains, CONFIG.top_k
+    shapes = {
+        "energies": (n,), "planner_energies": (n,), "steps_to_threshold": (n,), "epsilon": (n,),
+        "force_closure": (n,), "kept_q": (k, 24), "kept_mask": (k,), "kept_index": (k,),
+        "preshape_x": (n, 30), "grasp_q": (n, 24), "grasp_wrist": (n, 3, 4), "n_contacts": (n,),
+    }  # fmt: skip
+    for field, shape in shapes.items():
+        assert np.shape(getattr(r, field)) == shape, field
+    assert set(r.timings) == {"plan", "grasp", "rank"}
+    found = np.isfinite(r.planner_energies)
+    assert found.sum() >= n // 2  # 300 iterations from random legal starts find legal states
+    assert np.all(np.isfinite(r.energies[found])) and np.all(np.isinf(r.energies[~found]))
+    assert np.all(r.epsilon[~found] == -1.0)
+    np.testing.assert_array_equal(r.force_closure, r.epsilon > 0)
+    assert np.all((r.n_contacts >= 0) & (r.n_contacts <= autograsp.N_SLOTS))
+    # The planner's grid energies agree with the exact re-scoring.
+    np.testing.assert_allclose(r.planner_energies[found], r.energies[found], rtol=3e-2)
+    # Closed grasps: only flexion moved from the planned state; wrists are proper rotations.
+    pre_q = r.preshape_x[:, 6:]
+    other = np.setdiff1d(np.arange(hand.N_DOF), hand.FLEXION)
+    np.testing.assert_allclose(r.grasp_q[found][:, other], pre_q[found][:, other], atol=1e-6)
+    rot = r.grasp_wrist[found, :, :3]
+    np.testing.assert_allclose(
+        rot @ np.swapaxes(rot, 1, 2), np.broadcast_to(np.eye(3), rot.shape), atol=1e-5
+    )
+    # Kept: valid distinct indices of force-closure grasps, ranked by energy then epsilon.
+    kept = r.kept_index
+    np.testing.assert_array_equal(r.kept_mask, kept >= 0)
+    valid = kept[kept >= 0]
+    n_ok = int(np.sum(r.force_closure & np.isfinite(r.energies)))
+    assert len(valid) == min(k, n_ok)
+    assert np.all(kept[len(valid) :] == -1) and np.all(r.kept_mask[: len(valid)])
+    assert len(set(valid.tolist())) == len(valid) and np.all(valid < n)
+    assert np.all(r.epsilon[valid] > 0)
+    e, ep = r.energies[valid], r.epsilon[valid]
+    assert np.all((np.diff(e) > 0) | ((np.diff(e) == 0) & (np.diff(ep) <= 0)))
+    # No better force-closure grasp was left out.
+    rest = np.setdiff1d(np.nonzero(r.force_closure & found)[0], valid)
+    if len(valid) == k and len(rest):
+        assert r.energies[rest].min() >= e[-1]
+    rel = np.abs(r.planner_energies[found] - r.energies[found]) / r.energies[found]
+    print(
+        f"found {found.sum()}/{n}, force closure {n_ok}, kept {valid.tolist()}, "
+        f"energies {np.round(e, 2).tolist()}, planner/exact max rel {rel.max():.1e}"
+    )
+    np.testing.assert_array_equal(kept, evaluate.rank(r.energies, r.epsilon, k))
+    np.testing.assert_array_equal(r.kept_q[r.kept_mask], r.grasp_q[valid])
+    np.testing.assert_array_equal(r.kept_q[~r.kept_mask], 0.0)
+
+
+def test_grasp_and_score_batch_equals_loop(compiled, result):
+    """One-grasp calls give what the vmapped call inside evaluate_object gave (all 8 chains in
+    one batch): same closed joints, wrist, contact count and epsilon."""
+    d = hand.paper_hand()
+    params = autograsp.AutograspParams()
+    for i in np.nonzero(np.isfinite(result.planner_energies))[0][:3]:
+        x = jnp.asarray(result.preshape_x[i : i + 1], jnp.float32)
+        one, eps = evaluate.grasp_and_score(compiled.scene, x, d.lower, d.upper, params)
+        np.testing.assert_allclose(np.asarray(one.q[0]), result.grasp_q[i], atol=1e-5)
+        np.testing.assert_allclose(
+            np.asarray(one.wrist_pos[0]), result.grasp_wrist[i, :, 3], atol=1e-6
+        )
+        np.testing.assert_allclose(
+            np.asarray(one.wrist_rot[0]), result.grasp_wrist[i, :, :3], atol=1e-6
+        )
+        assert int(np.asarray(one.contact_valid[0]).sum()) == result.n_contacts[i]
+        np.testing.assert_allclose(float(eps[0]), result.epsilon[i], atol=1e-4)
