@@ -584,11 +584,10 @@ def _combine(dynamic, static):
     return jax.tree_util.tree_unflatten(treedef, [next(it) if s is _ARRAY else s for s in leaves])
 
 
-@functools.partial(
-    jax.jit,
-    static_argnames=("fn_static", "n_steps", "n_tries", "init_mode", "record_every", "tries"),
-)
-def _plan_chunk(keys, fn_dynamic, space, params, threshold, *, fn_static, **static):
+_STATIC = ("fn_static", "n_steps", "n_tries", "init_mode", "record_every", "tries")
+
+
+def _plan_chunk_body(keys, fn_dynamic, space, params, threshold, *, fn_static, **static):
     energy_fn = _combine(fn_dynamic, fn_static)
 
     def chain(key, space, params, threshold):
@@ -614,6 +613,17 @@ def _plan_chunk(keys, fn_dynamic, space, params, threshold, *, fn_static, **stat
     )
 
 
+_plan_chunk = jax.jit(_plan_chunk_body, static_argnames=_STATIC)
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def _plan_chunk_objects(keys, fn_dynamic, space, params, threshold, **static):
+    # The object axis: every array of the energy function (the stacked scenes) and the keys
+    # carry a leading object axis; one program plans the chains of every object at once.
+    body = functools.partial(_plan_chunk_body, **static)
+    return jax.vmap(body, in_axes=(0, 0, None, None, None))(keys, fn_dynamic, space, params, threshold)
+
+
 def plan(
     key: jax.Array,
     energy_fn,
@@ -629,6 +639,7 @@ def plan(
     tries: str = "async",
     mesh: Any = None,
     axis: str = "chains",
+    objects: bool = False,
 ) -> PlanResult:
     """Run ``n_chains`` independent GraspIt annealing chains of ``n_steps`` iterations each.
 
@@ -652,6 +663,10 @@ def plan(
         cost, 11 neighbours, dominates batched) and ties with batched on a costly energy
         with 30 % illegal draws (lazy then runs ~6-7 rounds, batched 11 in bigger batches).
       mesh: optional ``jax.sharding.Mesh``; chains are sharded along its ``axis``.
+      objects: plan several objects in one program: ``key`` is then a ``(O,)`` batch of keys
+        (object ``o``'s chains use ``split(key[o], n_chains)``, as a per-object call would) and
+        every array leaf of ``energy_fn`` has a leading axis ``O`` (stacked same-shaped scenes).
+        On a GPU this divides the number of sequential loop turns by ``O``.
 
     Returns:
       :class:`PlanResult` with leading axis ``n_chains``.
@@ -666,7 +681,10 @@ def plan(
             f"{n_chains}, {n_steps}, {n_tries})"
         )
     params = AnnealParams() if params is None else params
-    chain_keys = jax.random.split(key, n_chains)
+    if objects:
+        chain_keys = jax.vmap(lambda k: jax.random.split(k, n_chains))(key)  # (O, C)
+    else:
+        chain_keys = jax.random.split(key, n_chains)
     chunk = n_chains if chunk_size is None else max(1, min(int(chunk_size), n_chains))
     n_dev = 1 if mesh is None else int(mesh.shape[axis])
     chunk = -(-chunk // n_dev) * n_dev  # a multiple of the mesh size
@@ -679,7 +697,7 @@ def plan(
         space, params, threshold, fn_dynamic = jax.device_put(
             (space, params, threshold, fn_dynamic), replicated
         )
-        chain_sharding = NamedSharding(mesh, PartitionSpec(axis))
+        chain_sharding = NamedSharding(mesh, PartitionSpec(None, axis) if objects else PartitionSpec(axis))
     static = dict(
         fn_static=fn_static,
         n_steps=int(n_steps),
@@ -689,19 +707,22 @@ def plan(
         tries=tries,
     )
     outs = []
+    ax = 1 if objects else 0  # the chain axis
     for start in range(0, n_chains, chunk):
-        keys = chain_keys[start : start + chunk]
-        n_real = keys.shape[0]
+        keys = jax.lax.slice_in_dim(chain_keys, start, min(start + chunk, n_chains), axis=ax)
+        n_real = keys.shape[ax]
         if n_real < chunk:  # pad with copies of the last key; padded chains are dropped
-            pad = jnp.broadcast_to(keys[-1:], (chunk - n_real,))
-            keys = jnp.concatenate([keys, pad])
+            last = jax.lax.slice_in_dim(keys, n_real - 1, n_real, axis=ax)
+            pad = jnp.repeat(last, chunk - n_real, axis=ax)
+            keys = jnp.concatenate([keys, pad], axis=ax)
         if mesh is not None:
             keys = jax.device_put(keys, chain_sharding)
-        out = _plan_chunk(keys, fn_dynamic, space, params, threshold, **static)
-        outs.append(jax.tree_util.tree_map(lambda a, n=n_real: a[:n], out))
+        fn = _plan_chunk_objects if objects else _plan_chunk
+        out = fn(keys, fn_dynamic, space, params, threshold, **static)
+        outs.append(jax.tree_util.tree_map(lambda a, n=n_real: jax.lax.slice_in_dim(a, 0, n, axis=ax), out))
     if len(outs) == 1:
         return outs[0]
-    return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *outs)
+    return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a, axis=ax), *outs)
 
 
 __all__ = [

@@ -158,12 +158,15 @@ def run(config: RunConfig, out_dir, *, resume: bool = False, progress: bool = Tr
         i = len(state["rows"])
         design = _design_from_dict(state["design"])
         t_iter = time.perf_counter()
-        results = []
-        for j, (name, sc) in enumerate(tqdm(list(zip(config.objects, scenes, strict=True)),
-                                             desc=f"iteration {i}", leave=False, disable=not progress)):
-            k = jax.random.fold_in(jax.random.fold_in(key, i), objects.NAMES.index(name))
-            del j
-            results.append(evaluate.evaluate_object(k, sc, design.lower, design.upper, eval_cfg, mesh=mesh))
+        keys = [jax.random.fold_in(jax.random.fold_in(key, i), objects.NAMES.index(n)) for n in config.objects]
+        if config.batch_objects:
+            results = evaluate.evaluate_objects(keys, scenes, design.lower, design.upper, eval_cfg, mesh=mesh)
+        else:
+            results = [
+                evaluate.evaluate_object(k, sc, design.lower, design.upper, eval_cfg, mesh=mesh)
+                for k, sc in tqdm(list(zip(keys, scenes, strict=True)), desc=f"iteration {i} objects",
+                                  leave=False, disable=not progress)
+            ]
         row = iteration_row(i, design, results, config, state["pending_demoted"], params)
         row["seconds"] = time.perf_counter() - t_iter
         kept = np.concatenate([r.kept_q[r.kept_mask] for r in results])
@@ -204,20 +207,26 @@ def run(config: RunConfig, out_dir, *, resume: bool = False, progress: bool = Tr
         bar.set_postfix(q=f"{row['quality_fraction']:.2f}", E=f"{row['mean_energy']:.1f}",
                         dofs=row["active_dofs"])
     bar.close()
-    report = {
+    report = build_report(config, state)
+    report["wall_seconds_this_process"] = time.perf_counter() - t_start
+    if write_outputs:
+        write_outputs_for(report, state, out_dir)
+    return report
+
+
+def build_report(config: RunConfig, state: dict) -> dict:
+    """The report dict from a run's checkpoint state (a partial run reports what it has)."""
+    stopped = state["stopped_because"] or f"interrupted after iteration {len(state['rows']) - 1} (partial)"
+    return {
         "config": config.to_dict(),
         "iterations": state["rows"],
         "minimum_complexity_iteration": int(state["min_complexity"] or 0),
-        "stopped_because": state["stopped_because"]
+        "stopped_because": stopped
         + ("" if state["min_complexity"] is not None else "; the original design already failed"),
         "device": f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind} x{jax.device_count()}",
         "jax_version": jax.__version__,
         "seconds_total": float(state["seconds"]),
-        "wall_seconds_this_process": time.perf_counter() - t_start,
     }
-    if write_outputs:
-        write_outputs_for(report, state, out_dir)
-    return report
 
 
 def write_outputs_for(report: dict, state: dict, out_dir: Path) -> None:

@@ -100,7 +100,13 @@ def _cmd_analyse(args) -> int:
     if not (d / "checkpoint.json").is_file():
         raise UsageError(f"analyse: no checkpoint.json in {str(d)!r} (not a finished atr-jax run)")
     saved = json.loads((d / "checkpoint.json").read_text())
-    report = json.loads((d / "report.json").read_text())
+    if (d / "report.json").is_file():
+        report = json.loads((d / "report.json").read_text())
+    else:  # a killed or still-running run: report what its checkpoint holds
+        from atr_jax import config as config_lib
+
+        report = atr.build_report(config_lib.from_dict(saved["config"]), saved["state"])
+        print(f"no report.json: partial report ({report['stopped_because']})")
     atr.write_outputs_for(report, saved["state"], d)
     print(f"rebuilt reports and figures in {d}/")
     return 0

@@ -39,6 +39,8 @@ class RunConfig:
         32 draws), "random" or "default" (GraspIt's).
       solution: joint values a kept grasp contributes, "grasp" (after autograsp) or "preshape".
       friction: overrides every object's friction (0 = keep the objects' own, 1.0).
+      batch_objects: plan every object's chains in one program (vmapped object axis): on a
+        GPU this divides the sequential loop turns by the object count; same results.
       seed: PRNG seed.
     """
 
@@ -57,6 +59,7 @@ class RunConfig:
     init: str = "random_legal"
     solution: str = "grasp"
     friction: float = 0.0
+    batch_objects: bool = False
     seed: int = 0
 
     @property
@@ -75,6 +78,8 @@ class RunConfig:
                 raise ValueError(f"config.{f.name}: expected an integer, got {v!r}")
             if t is float and (not isinstance(v, int | float) or isinstance(v, bool)):
                 raise ValueError(f"config.{f.name}: expected a number, got {v!r}")
+            if t is bool and not isinstance(v, bool):
+                raise ValueError(f"config.{f.name}: expected true or false, got {v!r}")
             if t is str and not isinstance(v, str):
                 raise ValueError(f"config.{f.name}: expected a string, got {v!r}")
         checks = [
@@ -133,7 +138,7 @@ PRESETS: dict[str, RunConfig] = {
     # The paper's counts: 100 plans per object, top 10, the 125,000-step budget (GPU).
     "paper": RunConfig(
         preset="paper", n_chains=100, n_steps=125_000, step_reading="graspit", top_k=10,
-        max_iterations=10, energy_threshold=15.0,
+        max_iterations=10, energy_threshold=15.0, batch_objects=True,
     ),
 }
 
@@ -142,7 +147,7 @@ def from_dict(d: dict, base: RunConfig | None = None) -> RunConfig:
     """Config from a mapping (e.g. parsed TOML); unknown keys and wrong types are errors."""
     if not isinstance(d, dict):
         raise ValueError(f"config: expected a table, got {type(d).__name__}")
-    if "preset" in d and base is None:
+    if "preset" in d:  # a file's preset chooses the defaults it overrides
         if d["preset"] not in PRESETS:
             raise ValueError(f"config.preset: unknown preset {d['preset']!r}; expected one of {PRESET_NAMES}")
         base = PRESETS[d["preset"]]

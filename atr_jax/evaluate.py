@@ -137,7 +137,6 @@ def evaluate_object(
     mesh=None,
 ) -> ObjectResult:
     """Plan, grasp, score, prune and rank for one object (see the module docstring)."""
-    grasp_params = autograsp.AutograspParams() if grasp_params is None else grasp_params
     design_space = anneal.search_space(_LimitsView(lower, upper))
     t0 = time.perf_counter()
     plan = anneal.plan(
@@ -152,7 +151,56 @@ def evaluate_object(
         init=config.init,
         mesh=mesh,
     )
-    best_x = jax.block_until_ready(plan.best_x)
+    jax.block_until_ready(plan.best_x)
+    return _finish(scene, plan, lower, upper, config, grasp_params, time.perf_counter() - t0)
+
+
+def evaluate_objects(
+    keys: list,
+    scenes: list,
+    lower: jax.Array,
+    upper: jax.Array,
+    config: EvalConfig = EvalConfig(),
+    anneal_params: anneal.AnnealParams | None = None,
+    grasp_params: autograsp.AutograspParams | None = None,
+    mesh=None,
+) -> list[ObjectResult]:
+    """:func:`evaluate_object` for several same-shaped scenes, planned in ONE program (the
+    object axis is vmapped: on a GPU one loop turn serves every object's chains). Object ``o``
+    gets the same chains as ``evaluate_object(keys[o], scenes[o], ...)``. Each result's
+    ``timings["plan"]`` is the shared planning time divided evenly between the objects."""
+    from atr_jax import scene as scene_lib
+
+    stacked = scene_lib.stack_scenes(scenes)
+    n_obj = len(scenes)
+    lo = jnp.broadcast_to(lower, (n_obj, lower.shape[0]))
+    hi = jnp.broadcast_to(upper, (n_obj, upper.shape[0]))
+    t0 = time.perf_counter()
+    plan = anneal.plan(
+        jnp.stack(keys),
+        energy_fn(stacked, lo, hi),
+        anneal.search_space(_LimitsView(lower, upper)),
+        config.n_chains,
+        config.n_steps,
+        params=anneal_params,
+        chunk_size=config.chunk_size,
+        threshold=config.threshold,
+        init=config.init,
+        mesh=mesh,
+        objects=True,
+    )
+    jax.block_until_ready(plan.best_x)
+    share = (time.perf_counter() - t0) / n_obj
+    return [
+        _finish(sc, jax.tree_util.tree_map(lambda a, o=o: a[o], plan), lower, upper, config, grasp_params, share)
+        for o, sc in enumerate(scenes)
+    ]
+
+
+def _finish(scene, plan, lower, upper, config: EvalConfig, grasp_params, plan_seconds: float) -> ObjectResult:
+    """Autograsp, epsilon, exact re-scoring, pruning and ranking of one object's plan."""
+    grasp_params = autograsp.AutograspParams() if grasp_params is None else grasp_params
+    best_x = plan.best_x
     t1 = time.perf_counter()
     grasps, eps = grasp_and_score(scene, best_x, lower, upper, grasp_params)
     eps = np.asarray(jax.block_until_ready(eps), np.float64)
@@ -185,7 +233,7 @@ def evaluate_object(
         grasp_q=q_grasp,
         grasp_wrist=wrist,
         n_contacts=np.asarray(grasps.contact_valid).sum(axis=1),
-        timings={"plan": t1 - t0, "grasp": t2 - t1, "rank": t3 - t2},
+        timings={"plan": plan_seconds, "grasp": t2 - t1, "rank": t3 - t2},
     )
 
 
@@ -196,5 +244,5 @@ class _LimitsView(NamedTuple):
     upper: jax.Array
 
 
-__all__ = ["EvalConfig", "ObjectResult", "evaluate_object", "energy_fn", "grasp_and_score", "rank",
+__all__ = ["EvalConfig", "ObjectResult", "evaluate_object", "evaluate_objects", "energy_fn", "grasp_and_score", "rank",
            "state_energy", "jnp"]
