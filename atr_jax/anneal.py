@@ -325,8 +325,9 @@ class AnnealState(NamedTuple):
     steps_to_threshold: jax.Array
 
 
-def init(key: jax.Array, space: SearchSpace, params: AnnealParams, init: str = "default",
-         energy_fn=None):
+def init(
+    key: jax.Array, space: SearchSpace, params: AnnealParams, init: str = "default", energy_fn=None
+):
     """Initial :class:`AnnealState` of one chain. ``init`` is static.
 
     ``"random_legal"`` draws :data:`N_INIT_DRAWS` uniform states and starts from the first legal
@@ -481,13 +482,16 @@ def run_async(
         x_try = neighbour(jax.random.fold_in(key_nbr, j), state.x, space, log_ty)
         e_try, ok = _evaluate(energy_fn, x_try)
         done = ok | (j + 1 >= n_tries)
-        nxt = _finish_iteration(state, ok, x_try, jnp.where(ok, e_try, 0.0), key_accept, log_th,
-                                params, threshold)
+        nxt = _finish_iteration(
+            state, ok, x_try, jnp.where(ok, e_try, 0.0), key_accept, log_th, params, threshold
+        )
         state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), nxt, state)
         if n_blocks:
             at = state.step // record_every - 1
             rec = done & (state.step % record_every == 0) & (at < n_blocks)
-            trace = jnp.where(rec, trace.at[jnp.clip(at, 0, n_blocks - 1)].set(state.best_energy), trace)
+            trace = jnp.where(
+                rec, trace.at[jnp.clip(at, 0, n_blocks - 1)].set(state.best_energy), trace
+            )
         return state, jnp.where(done, 0, j + 1), trace
 
     state, _, trace = jax.lax.while_loop(cond, body, (state, jnp.zeros((), jnp.int32), trace0))
@@ -621,7 +625,9 @@ def _plan_chunk_objects(keys, fn_dynamic, space, params, threshold, **static):
     # The object axis: every array of the energy function (the stacked scenes) and the keys
     # carry a leading object axis; one program plans the chains of every object at once.
     body = functools.partial(_plan_chunk_body, **static)
-    return jax.vmap(body, in_axes=(0, 0, None, None, None))(keys, fn_dynamic, space, params, threshold)
+    return jax.vmap(body, in_axes=(0, 0, None, None, None))(
+        keys, fn_dynamic, space, params, threshold
+    )
 
 
 def plan(
@@ -697,7 +703,9 @@ def plan(
         space, params, threshold, fn_dynamic = jax.device_put(
             (space, params, threshold, fn_dynamic), replicated
         )
-        chain_sharding = NamedSharding(mesh, PartitionSpec(None, axis) if objects else PartitionSpec(axis))
+        chain_sharding = NamedSharding(
+            mesh, PartitionSpec(None, axis) if objects else PartitionSpec(axis)
+        )
     static = dict(
         fn_static=fn_static,
         n_steps=int(n_steps),
@@ -719,7 +727,9 @@ def plan(
             keys = jax.device_put(keys, chain_sharding)
         fn = _plan_chunk_objects if objects else _plan_chunk
         out = fn(keys, fn_dynamic, space, params, threshold, **static)
-        outs.append(jax.tree_util.tree_map(lambda a, n=n_real: jax.lax.slice_in_dim(a, 0, n, axis=ax), out))
+        outs.append(
+            jax.tree_util.tree_map(lambda a, n=n_real: jax.lax.slice_in_dim(a, 0, n, axis=ax), out)
+        )
     if len(outs) == 1:
         return outs[0]
     return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a, axis=ax), *outs)

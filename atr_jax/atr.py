@@ -23,8 +23,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from atr_jax import atr_step, evaluate, objects, scene as scene_lib
+from atr_jax import atr_step, evaluate, objects
 from atr_jax import hand as hand_lib
+from atr_jax import scene as scene_lib
 from atr_jax.atr_step import (  # noqa: F401  (re-exported API)
     DemotionParams,
     demote,
@@ -55,12 +56,23 @@ def _json_default(o):
 
 
 def _design_to_dict(d: hand_lib.HandDesign) -> dict:
-    return {k: np.asarray(getattr(d, k), np.float64).tolist()
-            for k in ("lower", "upper", "init", "bound_lower", "bound_upper")}
+    return {
+        k: np.asarray(getattr(d, k), np.float64).tolist()
+        for k in ("lower", "upper", "init", "bound_lower", "bound_upper")
+    }
 
 
 def _design_from_dict(d: dict) -> hand_lib.HandDesign:
-    return hand_lib.design_from_arrays(d["lower"], d["upper"], d["init"], d["bound_lower"], d["bound_upper"])
+    return hand_lib.design_from_arrays(
+        d["lower"], d["upper"], d["init"], d["bound_lower"], d["bound_upper"]
+    )
+
+
+def _design_from_rows(row: dict) -> hand_lib.HandDesign:
+    base = hand_lib.paper_hand()
+    return hand_lib.design_from_arrays(
+        row["lower"], row["upper"], row["init"], base.bound_lower, base.bound_upper
+    )
 
 
 def _finite_mean(x: np.ndarray) -> float:
@@ -68,8 +80,14 @@ def _finite_mean(x: np.ndarray) -> float:
     return float(x.mean()) if len(x) else float("nan")
 
 
-def iteration_row(index: int, design: hand_lib.HandDesign, results, config: RunConfig,
-                  demoted: list[int], params: DemotionParams) -> dict:
+def iteration_row(
+    index: int,
+    design: hand_lib.HandDesign,
+    results,
+    config: RunConfig,
+    demoted: list[int],
+    params: DemotionParams,
+) -> dict:
     """The report row of one evaluated design (schema in :mod:`atr_jax.report`)."""
     energies = np.concatenate([r.energies for r in results])
     steps = np.concatenate([r.steps_to_threshold for r in results])
@@ -115,8 +133,16 @@ def check_out_dir(out_dir: Path, resume: bool) -> None:
         raise ValueError(f"out: {str(out_dir)!r} is not empty (use --resume to continue a run)")
 
 
-def run(config: RunConfig, out_dir, *, resume: bool = False, progress: bool = True,
-        write_outputs: bool = True, mesh=None, log=print) -> dict:
+def run(
+    config: RunConfig,
+    out_dir,
+    *,
+    resume: bool = False,
+    progress: bool = True,
+    write_outputs: bool = True,
+    mesh=None,
+    log=print,
+) -> dict:
     """Run the ATR loop and write its outputs into ``out_dir`` (see the module docstring).
 
     Returns the report dict (schema: :func:`atr_jax.report.validate_report`).
@@ -135,13 +161,24 @@ def run(config: RunConfig, out_dir, *, resume: bool = False, progress: bool = Tr
     design = hand_lib.paper_hand()
     scenes = [scene_lib.compile_scene(design, o, mjx=False).scene for o in objs]
     eval_cfg = evaluate.EvalConfig(
-        n_chains=config.n_chains, n_steps=config.n_iterations, top_k=config.top_k,
-        chunk_size=config.chunk_size or None, threshold=config.energy_threshold,
-        init=config.init, solution=config.solution,
+        n_chains=config.n_chains,
+        n_steps=config.n_iterations,
+        top_k=config.top_k,
+        chunk_size=config.chunk_size or None,
+        threshold=config.energy_threshold,
+        init=config.init,
+        solution=config.solution,
     )
-    state = {"rows": [], "solutions": {}, "grasps": {}, "design": _design_to_dict(design),
-             "pending_demoted": [], "min_complexity": None, "stopped_because": None,
-             "seconds": 0.0}
+    state = {
+        "rows": [],
+        "solutions": {},
+        "grasps": {},
+        "design": _design_to_dict(design),
+        "pending_demoted": [],
+        "min_complexity": None,
+        "stopped_because": None,
+        "seconds": 0.0,
+    }
     if resume:
         saved = json.loads((out_dir / CHECKPOINT).read_text())
         if saved["config"] != config.to_dict():
@@ -152,20 +189,33 @@ def run(config: RunConfig, out_dir, *, resume: bool = False, progress: bool = Tr
     if not resume:
         _atomic_json(out_dir / "config.json", config.to_dict())
     key = jax.random.key(config.seed)
-    bar = tqdm(total=config.max_iterations + 1, desc="ATR iterations", disable=not progress,
-               initial=len(state["rows"]))
+    bar = tqdm(
+        total=config.max_iterations + 1,
+        desc="ATR iterations",
+        disable=not progress,
+        initial=len(state["rows"]),
+    )
     while state["stopped_because"] is None:
         i = len(state["rows"])
         design = _design_from_dict(state["design"])
         t_iter = time.perf_counter()
-        keys = [jax.random.fold_in(jax.random.fold_in(key, i), objects.NAMES.index(n)) for n in config.objects]
+        keys = [
+            jax.random.fold_in(jax.random.fold_in(key, i), objects.NAMES.index(n))
+            for n in config.objects
+        ]
         if config.batch_objects:
-            results = evaluate.evaluate_objects(keys, scenes, design.lower, design.upper, eval_cfg, mesh=mesh)
+            results = evaluate.evaluate_objects(
+                keys, scenes, design.lower, design.upper, eval_cfg, mesh=mesh
+            )
         else:
             results = [
                 evaluate.evaluate_object(k, sc, design.lower, design.upper, eval_cfg, mesh=mesh)
-                for k, sc in tqdm(list(zip(keys, scenes, strict=True)), desc=f"iteration {i} objects",
-                                  leave=False, disable=not progress)
+                for k, sc in tqdm(
+                    list(zip(keys, scenes, strict=True)),
+                    desc=f"iteration {i} objects",
+                    leave=False,
+                    disable=not progress,
+                )
             ]
         row = iteration_row(i, design, results, config, state["pending_demoted"], params)
         row["seconds"] = time.perf_counter() - t_iter
@@ -173,9 +223,14 @@ def run(config: RunConfig, out_dir, *, resume: bool = False, progress: bool = Tr
         state["rows"].append(row)
         state["solutions"][str(i)] = kept.tolist()
         state["grasps"][str(i)] = {
-            name: {"q": r.grasp_q[r.kept_index[0]].tolist(), "wrist": r.grasp_wrist[r.kept_index[0]].tolist(),
-                   "epsilon": float(r.epsilon[r.kept_index[0]]), "energy": float(r.energies[r.kept_index[0]])}
-            for name, r in zip(config.objects, results, strict=True) if r.kept_index[0] >= 0
+            name: {
+                "q": r.grasp_q[r.kept_index[0]].tolist(),
+                "wrist": r.grasp_wrist[r.kept_index[0]].tolist(),
+                "epsilon": float(r.epsilon[r.kept_index[0]]),
+                "energy": float(r.energies[r.kept_index[0]]),
+            }
+            for name, r in zip(config.objects, results, strict=True)
+            if r.kept_index[0] >= 0
         }
         met = row["quality_fraction"] >= config.min_fraction
         if met:
@@ -196,7 +251,11 @@ def run(config: RunConfig, out_dir, *, resume: bool = False, progress: bool = Tr
             mask = jnp.arange(sol.shape[0]) < len(kept)
             sol = sol.at[: len(kept)].set(jnp.asarray(kept, jnp.float32))
             new_design, demoted = atr_step.demote(
-                design, sol, n_demote=config.n_demote, mask=mask, variant=config.utility_variant,
+                design,
+                sol,
+                n_demote=config.n_demote,
+                mask=mask,
+                variant=config.utility_variant,
                 params=params,
             )
             state["design"] = _design_to_dict(new_design)
@@ -204,8 +263,11 @@ def run(config: RunConfig, out_dir, *, resume: bool = False, progress: bool = Tr
         state["seconds"] += row["seconds"]
         _atomic_json(out_dir / CHECKPOINT, {"config": config.to_dict(), "state": state})
         bar.update(1)
-        bar.set_postfix(q=f"{row['quality_fraction']:.2f}", E=f"{row['mean_energy']:.1f}",
-                        dofs=row["active_dofs"])
+        bar.set_postfix(
+            q=f"{row['quality_fraction']:.2f}",
+            E=f"{row['mean_energy']:.1f}",
+            dofs=row["active_dofs"],
+        )
     bar.close()
     report = build_report(config, state)
     report["wall_seconds_this_process"] = time.perf_counter() - t_start
@@ -216,7 +278,10 @@ def run(config: RunConfig, out_dir, *, resume: bool = False, progress: bool = Tr
 
 def build_report(config: RunConfig, state: dict) -> dict:
     """The report dict from a run's checkpoint state (a partial run reports what it has)."""
-    stopped = state["stopped_because"] or f"interrupted after iteration {len(state['rows']) - 1} (partial)"
+    stopped = (
+        state["stopped_because"]
+        or f"interrupted after iteration {len(state['rows']) - 1} (partial)"
+    )
     return {
         "config": config.to_dict(),
         "iterations": state["rows"],
@@ -230,16 +295,36 @@ def build_report(config: RunConfig, state: dict) -> dict:
 
 
 def write_outputs_for(report: dict, state: dict, out_dir: Path) -> None:
-    """Report files (Table III, figures, MJCF, report.md/json) and the design analysis."""
-    from atr_jax import analysis, report as report_lib
+    """Report files (Table III, figures, MJCF, report.md/json), the design analysis (PCA,
+    coupling, compliance) and pictures of the minimum-complexity hand (Fig. 6: initial, fully
+    open, fully closed) and of one kept grasp per object with it (Fig. 7)."""
+    from atr_jax import analysis, render
+    from atr_jax import report as report_lib
 
     report_lib.write_all(report, out_dir)
-    sols = {int(k): np.asarray(v, np.float64).reshape(-1, 24) for k, v in state["solutions"].items()}
+    final = report["minimum_complexity_iteration"]
+    design = _design_from_rows(report["iterations"][final])
+    render.render_hand(design, path=out_dir / "fig6_final_hand.png")
+    grasps = state["grasps"].get(str(final), {})
+    if grasps:
+        render.render_grasps(grasps, design, out_dir / "fig7_grasps.png")
+    sols = {
+        int(k): np.asarray(v, np.float64).reshape(-1, 24) for k, v in state["solutions"].items()
+    }
     usable = {k: v for k, v in sols.items() if len(v) >= 3}
     if 0 in usable and report["minimum_complexity_iteration"] in usable:
         analysis.write_analysis(report, usable, out_dir)
     _atomic_json(out_dir / "grasps.json", state["grasps"])
 
 
-__all__ = ["run", "iteration_row", "check_out_dir", "DemotionParams", "demote", "levels",
-           "quality_fraction", "should_stop", "utility_index"]
+__all__ = [
+    "run",
+    "iteration_row",
+    "check_out_dir",
+    "DemotionParams",
+    "demote",
+    "levels",
+    "quality_fraction",
+    "should_stop",
+    "utility_index",
+]

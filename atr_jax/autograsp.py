@@ -185,14 +185,17 @@ def close(scene, wrist_pos, wrist_rot, q0, lower, upper, params: AutograspParams
 
     def body(s: _CloseState, _):
         done = finished(s) | (s.t >= params.t_max)
-        t_end = jnp.minimum(jnp.maximum(jnp.minimum(s.p_stop, t_lim_p), jnp.minimum(s.d_stop, t_lim_d)), params.t_max)
+        t_end = jnp.minimum(
+            jnp.maximum(jnp.minimum(s.p_stop, t_lim_p), jnp.minimum(s.d_stop, t_lim_d)),
+            params.t_max,
+        )
         safe = jnp.maximum(s.clear, 0.0) / lever
         march = jnp.minimum(s.t + jnp.maximum(safe, params.march_step), t_end)
         bracket = jnp.isfinite(s.hi)
         cand = jnp.where(done, s.t, jnp.where(bracket, 0.5 * (s.t + s.hi), march))
         c_prox, c_dist = evaluate(angles(cand, s.p_stop, s.d_stop))
         prox_moving = cand < jnp.minimum(s.p_stop, t_lim_p) + 0.0
-        prox_moves = (s.t < jnp.minimum(s.p_stop, t_lim_p))
+        prox_moves = s.t < jnp.minimum(s.p_stop, t_lim_p)
         dist_moves = prox_moves | (s.t < jnp.minimum(s.d_stop, t_lim_d))
         del prox_moving
         hit_p = prox_moves & (c_prox < 0)
@@ -205,7 +208,9 @@ def close(scene, wrist_pos, wrist_rot, q0, lower, upper, params: AutograspParams
         clear = jnp.where(
             hit | done,
             s.clear,
-            jnp.minimum(jnp.where(prox_moves, c_prox, jnp.inf), jnp.where(dist_moves, c_dist, jnp.inf)),
+            jnp.minimum(
+                jnp.where(prox_moves, c_prox, jnp.inf), jnp.where(dist_moves, c_dist, jnp.inf)
+            ),
         )
         # Resolve a bracket that is short enough: stop the touching link's joints at t.
         resolve = jnp.isfinite(hi) & (hi - t <= t_tol)
@@ -228,7 +233,9 @@ def contacts(scene, pts: energy.HandPoints, params: AutograspParams):
     """Contact slots (see :class:`Grasp`) from the closest sphere of each link/palm sector."""
     link, palm_groups = _sphere_groups(scene)
     groups = np.concatenate([link, palm_groups], axis=1)  # (P, 12)
-    d, n = jax.vmap(distance.grid_distance_and_normal, in_axes=(None, 0))(scene.field, pts.sphere_pos)
+    d, n = jax.vmap(distance.grid_distance_and_normal, in_axes=(None, 0))(
+        scene.field, pts.sphere_pos
+    )
     gap = d - scene.sphere_radius
     gmin = _group_min(gap, groups)  # (12,)
     # First sphere attaining the group minimum (min, then argmax of equality: MEASURED.md).
@@ -239,7 +246,9 @@ def contacts(scene, pts: energy.HandPoints, params: AutograspParams):
     return closest, -n[k], valid, gmin
 
 
-def autograsp(scene, wrist_pos, wrist_rot, q, lower, upper, params: AutograspParams | None = None) -> Grasp:
+def autograsp(
+    scene, wrist_pos, wrist_rot, q, lower, upper, params: AutograspParams | None = None
+) -> Grasp:
     """Approach + close + contacts for ONE preshape (see the module docstring).
 
     Args:
@@ -255,9 +264,20 @@ def autograsp(scene, wrist_pos, wrist_rot, q, lower, upper, params: AutograspPar
     cpos, cnormal, cvalid, _ = contacts(scene, pts, params)
     link_c = link_clearances(scene, pts)
     sd = jax.vmap(energy.collide_distance, in_axes=(None, 0))(scene, pts.sphere_pos)
-    palm_c = jnp.min(jnp.where(np.asarray(scene.sphere_body) == 0, sd - scene.sphere_radius, jnp.inf))
-    return Grasp(pos, wrist_rot, q_closed, approached, cpos, cnormal, cvalid,
-                 jnp.concatenate([link_c, palm_c[None]]), done)
+    palm_c = jnp.min(
+        jnp.where(np.asarray(scene.sphere_body) == 0, sd - scene.sphere_radius, jnp.inf)
+    )
+    return Grasp(
+        pos,
+        wrist_rot,
+        q_closed,
+        approached,
+        cpos,
+        cnormal,
+        cvalid,
+        jnp.concatenate([link_c, palm_c[None]]),
+        done,
+    )
 
 
 def autograsp_batch(scene, wrist_pos, wrist_rot, q, lower, upper, params=None) -> Grasp:

@@ -66,8 +66,17 @@ def bench_energy(batches=(256, 4096, 65536), object_name="two_liter_bottle", min
         compiled = fn.lower(sc, design.lower, design.upper, x).compile()
         compile_s = time.perf_counter() - t0
         dt = _time(compiled, (sc, design.lower, design.upper, x), min_seconds)
-        rows.append({"name": "energy", "batch": b, "evals_per_s": b / dt, "seconds": dt,
-                     "compile_s": compile_s, "device": device_name(), "object": object_name})
+        rows.append(
+            {
+                "name": "energy",
+                "batch": b,
+                "evals_per_s": b / dt,
+                "seconds": dt,
+                "compile_s": compile_s,
+                "device": device_name(),
+                "object": object_name,
+            }
+        )
     return rows
 
 
@@ -81,18 +90,27 @@ def bench_anneal(batches=(64, 1024), steps=1000, object_name="two_liter_bottle")
     rows = []
     for b in batches:
         t0 = time.perf_counter()
-        jax.block_until_ready(anneal.plan(jax.random.key(0), fn, space, b, steps, init="random_legal").best_energy)
+        jax.block_until_ready(
+            anneal.plan(jax.random.key(0), fn, space, b, steps, init="random_legal").best_energy
+        )
         first = time.perf_counter() - t0
         t0 = time.perf_counter()
         res = anneal.plan(jax.random.key(1), fn, space, b, steps, init="random_legal")
         jax.block_until_ready(res.best_energy)
         dt = time.perf_counter() - t0
-        rows.append({
-            "name": "anneal", "batch": b, "steps": steps, "iterations_per_s": b * steps / dt,
-            "evals_per_s": b * steps / dt / float(np.mean(np.asarray(res.legal_rate))),
-            "seconds": dt, "compile_s": max(first - dt, 0.0), "device": device_name(),
-            "median_best_energy": float(np.median(np.asarray(res.best_energy))),
-        })
+        rows.append(
+            {
+                "name": "anneal",
+                "batch": b,
+                "steps": steps,
+                "iterations_per_s": b * steps / dt,
+                "evals_per_s": b * steps / dt / float(np.mean(np.asarray(res.legal_rate))),
+                "seconds": dt,
+                "compile_s": max(first - dt, 0.0),
+                "device": device_name(),
+                "median_best_energy": float(np.median(np.asarray(res.best_energy))),
+            }
+        )
     return rows
 
 
@@ -109,11 +127,21 @@ def bench_autograsp(batches=(64, 512), object_name="two_liter_bottle", steps=300
     for b in batches:
         x = plan.best_x[:b]
         t0 = time.perf_counter()
-        compiled = evaluate.grasp_and_score.lower(sc, x, design.lower, design.upper, params).compile()
+        compiled = evaluate.grasp_and_score.lower(
+            sc, x, design.lower, design.upper, params
+        ).compile()
         compile_s = time.perf_counter() - t0
         dt = _time(compiled, (sc, x, design.lower, design.upper, params), 0.5, 5)
-        rows.append({"name": "autograsp", "batch": b, "grasps_per_s": b / dt, "seconds": dt,
-                     "compile_s": compile_s, "device": device_name()})
+        rows.append(
+            {
+                "name": "autograsp",
+                "batch": b,
+                "grasps_per_s": b / dt,
+                "seconds": dt,
+                "compile_s": compile_s,
+                "device": device_name(),
+            }
+        )
     return rows
 
 
@@ -123,7 +151,9 @@ def bench_quality_rows(batches=(1024, 4096)):
     return quality.bench_quality(batch_sizes=batches)
 
 
-def run(what: str, batches=None, json_lines: bool = False, object_name="two_liter_bottle", steps=None):
+def run(
+    what: str, batches=None, json_lines: bool = False, object_name="two_liter_bottle", steps=None
+):
     rows = []
     kw = {} if batches is None else {"batches": tuple(batches)}
     if what in ("energy", "all"):
@@ -146,7 +176,15 @@ def _emit(rows, json_lines):
 
 def format_table(rows) -> str:
     """A plain-text table of benchmark rows."""
-    cols = ["name", "batch", "evals_per_s", "iterations_per_s", "grasps_per_s", "compile_s", "device"]
+    cols = [
+        "name",
+        "batch",
+        "evals_per_s",
+        "iterations_per_s",
+        "grasps_per_s",
+        "compile_s",
+        "device",
+    ]
     cols = [c for c in cols if any(c in r for r in rows)]
 
     def fmt(v):

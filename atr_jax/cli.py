@@ -31,7 +31,9 @@ def _cmd_run(args) -> int:
     from atr_jax import config as config_lib
 
     if args.preset not in config_lib.PRESETS:
-        raise UsageError(f"--preset: unknown preset {args.preset!r}; expected one of {config_lib.PRESET_NAMES}")
+        raise UsageError(
+            f"--preset: unknown preset {args.preset!r}; expected one of {config_lib.PRESET_NAMES}"
+        )
     base = config_lib.PRESETS[args.preset]
     cfg = config_lib.load(args.config, base) if args.config else base
     changes = {}
@@ -60,7 +62,11 @@ def _cmd_run(args) -> int:
 
     report_lib.print_table3(report)
     s = report_lib.summary(report)
-    print(json.dumps({k: v for k, v in s.items() if not isinstance(v, list | dict)}, indent=1, default=str))
+    print(
+        json.dumps(
+            {k: v for k, v in s.items() if not isinstance(v, list | dict)}, indent=1, default=str
+        )
+    )
     print(f"outputs in {out}/ ({report['seconds_total']:.1f} s on {report['device']})")
     return 0
 
@@ -86,8 +92,13 @@ def _cmd_show(args) -> int:
 def _cmd_bench(args) -> int:
     from atr_jax import bench
 
-    rows = bench.run(args.what, batches=args.batch, json_lines=args.json, object_name=args.object,
-                     steps=args.steps)
+    rows = bench.run(
+        args.what,
+        batches=args.batch,
+        json_lines=args.json,
+        object_name=args.object,
+        steps=args.steps,
+    )
     if not args.json:
         print(bench.format_table(rows))
     return 0
@@ -127,9 +138,15 @@ def _cmd_assets(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="atr-jax", description=__doc__.splitlines()[0])
-    p.add_argument("--cpu-devices", type=int, default=None,
-                   help="force N host (CPU) devices, e.g. to test sharding without GPUs")
-    p.add_argument("--platform", default=None, help="JAX platform (cpu, cuda); default: JAX's choice")
+    p.add_argument(
+        "--cpu-devices",
+        type=int,
+        default=None,
+        help="force N host (CPU) devices, e.g. to test sharding without GPUs",
+    )
+    p.add_argument(
+        "--platform", default=None, help="JAX platform (cpu, cuda); default: JAX's choice"
+    )
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run the ATR loop (default: the 'cpu' preset)")
     r.add_argument("--preset", default="cpu", help="smoke | cpu | paper (default cpu)")
@@ -139,8 +156,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default=None, help="output directory (default runs/<preset>-seed<N>)")
     r.add_argument("--resume", action="store_true", help="continue a killed run in --out")
     r.add_argument("--shard", action="store_true", help="shard chains over all local devices")
-    r.add_argument("--distributed", action="store_true",
-                   help="call jax.distributed.initialize() first (multi-host; see README)")
+    r.add_argument(
+        "--distributed",
+        action="store_true",
+        help="call jax.distributed.initialize() first (multi-host; see README)",
+    )
     r.add_argument("--quiet", action="store_true", help="no progress bars")
     r.set_defaults(fn=_cmd_run)
     s = sub.add_parser("show", help="render the hand or an object to a PNG")

@@ -106,7 +106,9 @@ class RunConfig:
             raise ValueError(f"config.objects: expected a non-empty list, got {self.objects!r}")
         for o in self.objects:
             if o not in OBJECT_NAMES:
-                raise ValueError(f"config.objects: unknown object {o!r}; expected one of {OBJECT_NAMES}")
+                raise ValueError(
+                    f"config.objects: unknown object {o!r}; expected one of {OBJECT_NAMES}"
+                )
         if len(set(self.objects)) != len(self.objects):
             raise ValueError(f"config.objects: duplicate names in {self.objects!r}")
         return self
@@ -124,21 +126,36 @@ PRESETS: dict[str, RunConfig] = {
     # About a minute on a 2-core CPU: two objects, one demotion step. Its threshold is raised
     # (the budget is ~100x below the paper's) so that the loop demotes once.
     "smoke": RunConfig(
-        preset="smoke", objects=("two_liter_bottle", "aerosol_can"), n_chains=12, n_steps=800,
-        top_k=4, max_iterations=1, energy_threshold=55.0,
+        preset="smoke",
+        objects=("two_liter_bottle", "aerosol_can"),
+        n_chains=12,
+        n_steps=800,
+        top_k=4,
+        max_iterations=1,
+        energy_threshold=55.0,
     ),
     # The default: all eight objects, sized for a 2-core laptop CPU (< 10 min). It plans ~30x
     # fewer iterations than the paper, so its contact energies are ~2x higher; its threshold is
     # about the pooled 60th percentile of the original hand's energies at this budget, so that
     # the loop runs several iterations before the stopping rule fires (the paper preset: 15).
     "cpu": RunConfig(
-        preset="cpu", n_chains=24, n_steps=3000, top_k=10, max_iterations=5,
+        preset="cpu",
+        n_chains=24,
+        n_steps=3000,
+        top_k=10,
+        max_iterations=5,
         energy_threshold=38.0,
     ),
     # The paper's counts: 100 plans per object, top 10, the 125,000-step budget (GPU).
     "paper": RunConfig(
-        preset="paper", n_chains=100, n_steps=125_000, step_reading="graspit", top_k=10,
-        max_iterations=10, energy_threshold=15.0, batch_objects=True,
+        preset="paper",
+        n_chains=100,
+        n_steps=125_000,
+        step_reading="graspit",
+        top_k=10,
+        max_iterations=10,
+        energy_threshold=15.0,
+        batch_objects=True,
     ),
 }
 
@@ -149,7 +166,9 @@ def from_dict(d: dict, base: RunConfig | None = None) -> RunConfig:
         raise ValueError(f"config: expected a table, got {type(d).__name__}")
     if "preset" in d:  # a file's preset chooses the defaults it overrides
         if d["preset"] not in PRESETS:
-            raise ValueError(f"config.preset: unknown preset {d['preset']!r}; expected one of {PRESET_NAMES}")
+            raise ValueError(
+                f"config.preset: unknown preset {d['preset']!r}; expected one of {PRESET_NAMES}"
+            )
         base = PRESETS[d["preset"]]
     base = PRESETS["cpu"] if base is None else base
     names = {f.name for f in dataclasses.fields(RunConfig)}

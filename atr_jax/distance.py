@@ -73,7 +73,9 @@ def half_spaces(planes, k: int = 1) -> HalfSpaces:
         normal[i] = n / np.linalg.norm(n)
         offset[i] = float(off) / np.linalg.norm(n)
         valid[i] = True
-    return HalfSpaces(jnp.asarray(normal, jnp.float32), jnp.asarray(offset, jnp.float32), jnp.asarray(valid))
+    return HalfSpaces(
+        jnp.asarray(normal, jnp.float32), jnp.asarray(offset, jnp.float32), jnp.asarray(valid)
+    )
 
 
 def plane_distance(hs: HalfSpaces, p: jax.Array) -> jax.Array:
@@ -201,8 +203,16 @@ def build_grid(
     """
     rot, origin, spacing = grid_frame(lo, hi, shape, padding)
     digest = hashlib.sha256(
-        repr((key, tuple(shape), float(padding), np.round(rot, 9).tolist(), np.round(origin, 9).tolist(),
-              np.round(spacing, 12).tolist())).encode()
+        repr(
+            (
+                key,
+                tuple(shape),
+                float(padding),
+                np.round(rot, 9).tolist(),
+                np.round(origin, 9).tolist(),
+                np.round(spacing, 12).tolist(),
+            )
+        ).encode()
     ).hexdigest()[:24]
     path = cache_dir() / f"grid-{digest}.npz"
     values = None
@@ -251,10 +261,17 @@ def to_cells(grid: DistanceGrid, dtype=jnp.float16) -> CellGrid:
     nx, ny, nz = grid.shape
     v = np.asarray(grid.values)[:, 0].reshape(nx, ny, nz)
     corners = np.stack(
-        [v[dx : nx - 1 + dx, dy : ny - 1 + dy, dz : nz - 1 + dz] for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)],
+        [
+            v[dx : nx - 1 + dx, dy : ny - 1 + dy, dz : nz - 1 + dz]
+            for dx in (0, 1)
+            for dy in (0, 1)
+            for dz in (0, 1)
+        ],
         axis=-1,
     ).reshape(-1, 8)
-    return CellGrid(grid.rot, grid.origin, grid.inv_spacing, jnp.asarray(corners, dtype), grid.shape)
+    return CellGrid(
+        grid.rot, grid.origin, grid.inv_spacing, jnp.asarray(corners, dtype), grid.shape
+    )
 
 
 def cell_distance(grid: CellGrid, p: jax.Array) -> jax.Array:

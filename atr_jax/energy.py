@@ -68,7 +68,9 @@ def collide_distance(scene, p: jax.Array) -> jax.Array:
     )
 
 
-def contact_terms(field, site_pos: jax.Array, site_normal: jax.Array) -> tuple[jax.Array, jax.Array]:
+def contact_terms(
+    field, site_pos: jax.Array, site_normal: jax.Array
+) -> tuple[jax.Array, jax.Array]:
     """Per-contact ``(|p_i|, alignment_i)`` in GraspIt units: mm and ``50 (1 - c.p/|p|)``."""
     d, n = jax.vmap(distance.grid_distance_and_normal, in_axes=(None, 0))(field, site_pos)
     # p = closest - x = -d n, so p/|p| = -sign(d) n; at d = 0 the alignment term is 50.
@@ -102,7 +104,9 @@ def segment_distance(p1, q1, p2, q2) -> jax.Array:
     a, e = jnp.dot(d1, d1), jnp.dot(d2, d2)
     f, c, b = jnp.dot(d2, r), jnp.dot(d1, r), jnp.dot(d1, d2)
     denom = a * e - b * b
-    s = jnp.where(denom > 1e-12 * a * e, jnp.clip((b * f - c * e) / jnp.maximum(denom, 1e-30), 0, 1), 0.0)
+    s = jnp.where(
+        denom > 1e-12 * a * e, jnp.clip((b * f - c * e) / jnp.maximum(denom, 1e-30), 0, 1), 0.0
+    )
     t = (b * s + f) / jnp.maximum(e, 1e-30)
     s = jnp.where(t < 0, jnp.clip(-c / jnp.maximum(a, 1e-30), 0, 1), s)
     s = jnp.where(t > 1, jnp.clip((b - c) / jnp.maximum(a, 1e-30), 0, 1), s)

@@ -107,10 +107,17 @@ def grasp_and_score(scene, x, lower, upper, params: autograsp.AutograspParams, n
 
     def one(xi):
         pos, rot = anneal.wrist_pose(xi)
-        g = autograsp.autograsp(scene, pos + scene.com, rot, anneal.joints(xi), lower, upper, params)
+        g = autograsp.autograsp(
+            scene, pos + scene.com, rot, anneal.joints(xi), lower, upper, params
+        )
         w, m = quality.grasp_wrenches(
-            g.contact_pos, g.contact_normal, g.contact_valid, scene.friction, scene.com,
-            scene.max_radius, n_edges=n_edges,
+            g.contact_pos,
+            g.contact_normal,
+            g.contact_valid,
+            scene.friction,
+            scene.com,
+            scene.max_radius,
+            n_edges=n_edges,
         )
         return g, w, m
 
@@ -192,12 +199,22 @@ def evaluate_objects(
     jax.block_until_ready(plan.best_x)
     share = (time.perf_counter() - t0) / n_obj
     return [
-        _finish(sc, jax.tree_util.tree_map(lambda a, o=o: a[o], plan), lower, upper, config, grasp_params, share)
+        _finish(
+            sc,
+            jax.tree_util.tree_map(lambda a, o=o: a[o], plan),
+            lower,
+            upper,
+            config,
+            grasp_params,
+            share,
+        )
         for o, sc in enumerate(scenes)
     ]
 
 
-def _finish(scene, plan, lower, upper, config: EvalConfig, grasp_params, plan_seconds: float) -> ObjectResult:
+def _finish(
+    scene, plan, lower, upper, config: EvalConfig, grasp_params, plan_seconds: float
+) -> ObjectResult:
     """Autograsp, epsilon, exact re-scoring, pruning and ranking of one object's plan."""
     grasp_params = autograsp.AutograspParams() if grasp_params is None else grasp_params
     best_x = plan.best_x
@@ -216,7 +233,10 @@ def _finish(scene, plan, lower, upper, config: EvalConfig, grasp_params, plan_se
     mask = kept >= 0
     kept_q = np.where(mask[:, None], q_source[np.maximum(kept, 0)], 0.0)
     wrist = np.concatenate(
-        [np.asarray(grasps.wrist_rot, np.float64), np.asarray(grasps.wrist_pos, np.float64)[:, :, None]],
+        [
+            np.asarray(grasps.wrist_rot, np.float64),
+            np.asarray(grasps.wrist_pos, np.float64)[:, :, None],
+        ],
         axis=2,
     )
     t3 = time.perf_counter()
@@ -244,5 +264,14 @@ class _LimitsView(NamedTuple):
     upper: jax.Array
 
 
-__all__ = ["EvalConfig", "ObjectResult", "evaluate_object", "evaluate_objects", "energy_fn", "grasp_and_score", "rank",
-           "state_energy", "jnp"]
+__all__ = [
+    "EvalConfig",
+    "ObjectResult",
+    "evaluate_object",
+    "evaluate_objects",
+    "energy_fn",
+    "grasp_and_score",
+    "rank",
+    "state_energy",
+    "jnp",
+]

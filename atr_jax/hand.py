@@ -23,8 +23,8 @@ import dataclasses
 import math
 
 import jax
-import mujoco
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 FINGERS: tuple[str, ...] = ("left", "middle", "right", "opposing")
@@ -91,7 +91,9 @@ class HandDesign:
             bad = ~np.isfinite(value)
             if bad.any():
                 i = int(np.argmax(bad))
-                raise ValueError(f"HandDesign.{field}[{i}] ({self.names[i]}): not finite ({value[i]})")
+                raise ValueError(
+                    f"HandDesign.{field}[{i}] ({self.names[i]}): not finite ({value[i]})"
+                )
         lo, hi, q0 = (np.asarray(getattr(self, f), np.float64) for f in ("lower", "upper", "init"))
         tol = 1e-6
         for i in range(N_DOF):
@@ -278,7 +280,9 @@ def site_layout(geometry: HandGeometry) -> list[tuple[str, str, np.ndarray]]:
         for link, length in zip(LINKS, (g.proximal_length, g.distal_length), strict=True):
             body = f"{f}/{link}_twist"
             for k, frac in enumerate(g.link_site_fractions):
-                sites.append((f"{f}/{link}/c{k}", body, np.array([frac * length, 0, g.link_radius])))
+                sites.append(
+                    (f"{f}/{link}/c{k}", body, np.array([frac * length, 0, g.link_radius]))
+                )
     return sites
 
 

@@ -32,7 +32,9 @@ def replicate(x, mesh: Mesh):
     return jax.device_put(x, NamedSharding(mesh, PartitionSpec()))
 
 
-def chunk_size_for(bytes_per_chain: int, device=None, fraction: float = 0.5, cap: int = 1 << 20) -> int:
+def chunk_size_for(
+    bytes_per_chain: int, device=None, fraction: float = 0.5, cap: int = 1 << 20
+) -> int:
     """Chains per chunk that fit in ``fraction`` of a device's memory (CPU: 4 GiB assumed)."""
     device = jax.devices()[0] if device is None else device
     limit = 4 << 30

@@ -26,8 +26,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from atr_jax import hand as hand_lib
 from atr_jax import distance, kinematics, sdf
+from atr_jax import hand as hand_lib
 
 if TYPE_CHECKING:
     from atr_jax.objects import GraspObject
@@ -133,10 +133,13 @@ def object_grids(obj: GraspObject, shape=distance.GRID_SHAPE):
     """``(field, collide_field)`` distance grids of an object (cached on disk by geometry)."""
     dn, sd = _exact_fns()
     lo, hi = np.asarray(obj.mesh.bounds[0]), np.asarray(obj.mesh.bounds[1])
-    key = f"{obj.name}:" + hashlib.sha256(
-        np.ascontiguousarray(np.asarray(obj.mesh.vertices, np.float64)).tobytes()
-        + np.ascontiguousarray(np.asarray(obj.mesh.faces, np.int64)).tobytes()
-    ).hexdigest()
+    key = (
+        f"{obj.name}:"
+        + hashlib.sha256(
+            np.ascontiguousarray(np.asarray(obj.mesh.vertices, np.float64)).tobytes()
+            + np.ascontiguousarray(np.asarray(obj.mesh.faces, np.int64)).tobytes()
+        ).hexdigest()
+    )
     field = distance.build_grid(lambda p: dn(obj.field, p), lo, hi, key=key + ":dn", shape=shape)
     planes, bounded = split_obstacles(obj)
     for mesh in bounded:
@@ -144,8 +147,11 @@ def object_grids(obj: GraspObject, shape=distance.GRID_SHAPE):
         hi = np.maximum(hi, mesh.bounds[1])
     if isinstance(obj.field, sdf.EdgeField) and isinstance(obj.obstacle_field, sdf.EdgeField):
         both = sdf.union(obj.field, obj.obstacle_field)
-        collide = distance.build_grid(lambda p: sd(both, p), lo, hi, key=key + ":collide", shape=shape)
+        collide = distance.build_grid(
+            lambda p: sd(both, p), lo, hi, key=key + ":collide", shape=shape
+        )
     else:  # a user mesh (GridField) with edge-field obstacles: min of the two
+
         def both_fn(p):
             return np.minimum(np.asarray(sd(obj.field, p)), np.asarray(sd(obj.obstacle_field, p)))
 
@@ -179,9 +185,7 @@ def split_obstacles(obj: GraspObject):
     return planes, bounded
 
 
-def make_scene(
-    model: mujoco.MjModel, obj: GraspObject, geometry: hand_lib.HandGeometry
-) -> Scene:
+def make_scene(model: mujoco.MjModel, obj: GraspObject, geometry: hand_lib.HandGeometry) -> Scene:
     """Build the :class:`Scene` pytree from a compiled model holding the hand."""
     kin = kinematics.from_model(model)
     field, collide = object_grids(obj)
@@ -189,7 +193,9 @@ def make_scene(
     body = {name: i for i, name in enumerate(kin.body_names)}
     fingers = layout.capsule_finger
     pairs = tuple(
-        (i, j) for i, j in itertools.combinations(range(len(fingers)), 2) if fingers[i] != fingers[j]
+        (i, j)
+        for i, j in itertools.combinations(range(len(fingers)), 2)
+        if fingers[i] != fingers[j]
     )
     f32 = lambda x: jnp.asarray(np.asarray(x, np.float64), jnp.float32)  # noqa: E731
     return Scene(
@@ -221,7 +227,9 @@ def _palm_sectors(layout: hand_lib.CollisionLayout, n_sectors: int = 4) -> tuple
     pos = layout.sphere_pos
     ang = np.arctan2(pos[:, 1], pos[:, 0]) + np.pi
     sector = np.floor(ang / (2 * np.pi / n_sectors)).astype(int) % n_sectors
-    return tuple(int(s) if b == "palm" else -1 for s, b in zip(sector, layout.sphere_body, strict=True))
+    return tuple(
+        int(s) if b == "palm" else -1 for s, b in zip(sector, layout.sphere_body, strict=True)
+    )
 
 
 def compile_scene(
@@ -244,7 +252,9 @@ def compile_scene(
         from mujoco import mjx as mjx_lib
 
         mjx_model = mjx_lib.put_model(model)
-    return CompiledScene(model, mjx_model, make_scene(model, obj, geometry), spec, obj, design, geometry)
+    return CompiledScene(
+        model, mjx_model, make_scene(model, obj, geometry), spec, obj, design, geometry
+    )
 
 
 def stack_scenes(scenes: list[Scene]) -> Scene:

@@ -40,27 +40,49 @@ def main(argv=None):
     if args.k0 != 30_000:
         params = params.replace(k0=jax.numpy.int32(args.k0))
     t0 = time.perf_counter()
-    res = anneal.plan(jax.random.key(args.seed), fn, anneal.search_space(design), args.chains, args.steps,
-                      params=params, init=args.init, record_every=args.every,
-                      chunk_size=args.chunk or None)
+    res = anneal.plan(
+        jax.random.key(args.seed),
+        fn,
+        anneal.search_space(design),
+        args.chains,
+        args.steps,
+        params=params,
+        init=args.init,
+        record_every=args.every,
+        chunk_size=args.chunk or None,
+    )
     trace = np.asarray(jax.block_until_ready(res.trace))
     dt = time.perf_counter() - t0
     it = (np.arange(trace.shape[1]) + 1) * args.every
     q = np.nanpercentile(np.where(np.isfinite(trace), trace, np.nan), [10, 50, 90], axis=0)
     below = np.mean(trace < 15.0, axis=0)
-    print(f"{args.object}: {args.chains} chains x {args.steps} iterations in {dt:.1f} s "
-          f"(incl. compile) on {jax.devices()[0].device_kind}")
+    print(
+        f"{args.object}: {args.chains} chains x {args.steps} iterations in {dt:.1f} s "
+        f"(incl. compile) on {jax.devices()[0].device_kind}"
+    )
     print(f"{'iteration':>9} {'p10':>7} {'median':>7} {'p90':>7} {'<15':>5}")
     for j in range(0, len(it), max(1, len(it) // 20)):
         print(f"{it[j]:9d} {q[0, j]:7.2f} {q[1, j]:7.2f} {q[2, j]:7.2f} {below[j]:5.2f}")
-    print(f"final: median best {np.median(np.asarray(res.best_energy)):.2f}, share < 15: "
-          f"{np.mean(np.asarray(res.best_energy) < 15):.2f}, accept {np.mean(np.asarray(res.accept_rate)):.3f}, "
-          f"legal {np.mean(np.asarray(res.legal_rate)):.3f}")
+    print(
+        f"final: median best {np.median(np.asarray(res.best_energy)):.2f}, share < 15: "
+        f"{np.mean(np.asarray(res.best_energy) < 15):.2f}, accept {np.mean(np.asarray(res.accept_rate)):.3f}, "
+        f"legal {np.mean(np.asarray(res.legal_rate)):.3f}"
+    )
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"iteration": it.tolist(), "p10": q[0].tolist(), "median": q[1].tolist(),
-                       "p90": q[2].tolist(), "share_below_15": below.tolist(), "seconds": dt,
-                       "device": jax.devices()[0].device_kind, "chains": args.chains}, f)
+            json.dump(
+                {
+                    "iteration": it.tolist(),
+                    "p10": q[0].tolist(),
+                    "median": q[1].tolist(),
+                    "p90": q[2].tolist(),
+                    "share_below_15": below.tolist(),
+                    "seconds": dt,
+                    "device": jax.devices()[0].device_kind,
+                    "chains": args.chains,
+                },
+                f,
+            )
     if args.out:
         import matplotlib
 

@@ -14,8 +14,16 @@ import pytest
 from atr_jax import cli, report
 
 FILES = [
-    "config.json", "report.json", "report.md", "table3.csv", "table3.md", "fig8_planning.png",
-    "fig9_energy_quality.png", "table3_heatmap.png", "hand_iter00.xml", "hand_iter01.xml",
+    "config.json",
+    "report.json",
+    "report.md",
+    "table3.csv",
+    "table3.md",
+    "fig8_planning.png",
+    "fig9_energy_quality.png",
+    "table3_heatmap.png",
+    "hand_iter00.xml",
+    "hand_iter01.xml",
     "checkpoint.json",
 ]
 TIMING_KEYS = {"planning_seconds", "seconds", "timings"}
@@ -56,8 +64,20 @@ def test_resume_after_kill_gives_same_report(smoke_run, tmp_path):
     out = tmp_path / "killed"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "atr_jax.cli", "run", "--preset", "smoke", "--out", str(out), "--quiet"],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        [
+            sys.executable,
+            "-m",
+            "atr_jax.cli",
+            "run",
+            "--preset",
+            "smoke",
+            "--out",
+            str(out),
+            "--quiet",
+        ],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
     )
     ckpt = out / "checkpoint.json"
     t0 = time.time()

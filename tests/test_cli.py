@@ -10,8 +10,13 @@ from atr_jax import cli, config
 
 
 def _run(args, tmp_path):
-    return subprocess.run([sys.executable, "-m", "atr_jax.cli", *args], cwd=tmp_path, capture_output=True,
-                          text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "atr_jax.cli", *args],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 @pytest.mark.parametrize(

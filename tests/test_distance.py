@@ -29,14 +29,18 @@ def _check(name, n=3000, seed=0):
     inside = obj.mesh.contains(p)
     keep = ~inside & (dist <= 0.05)
     p, closest, dist = p[keep], closest[keep], dist[keep]
-    d, nrm = jax.vmap(distance.grid_distance_and_normal, in_axes=(None, 0))(grid, jnp.asarray(p, jnp.float32))
+    d, nrm = jax.vmap(distance.grid_distance_and_normal, in_axes=(None, 0))(
+        grid, jnp.asarray(p, jnp.float32)
+    )
     d, nrm = np.asarray(d, np.float64), np.asarray(nrm, np.float64)
     err = np.abs(d - dist) * 1000.0
     true_dir = (p - closest) / np.maximum(dist[:, None], 1e-12)
     far = dist > 1e-3
     ang = np.degrees(np.arccos(np.clip(np.sum(nrm[far] * true_dir[far], axis=1), -1, 1)))
-    print(f"{name}: n={len(p)} distance err max {err.max():.3f} mm p99 {np.percentile(err, 99):.3f} mm; "
-          f"direction p99 {np.percentile(ang, 99):.2f} deg")
+    print(
+        f"{name}: n={len(p)} distance err max {err.max():.3f} mm p99 {np.percentile(err, 99):.3f} mm; "
+        f"direction p99 {np.percentile(ang, 99):.2f} deg"
+    )
     assert err.max() <= 1.0
     assert np.percentile(err, 99) <= 0.5
     assert np.percentile(ang, 99) <= 3.0
@@ -71,7 +75,9 @@ def test_grid_sign_and_obstacles():
 
 def test_half_spaces():
     hs = distance.half_spaces([((0, 0, 2.0), 0.2)], k=2)
-    np.testing.assert_allclose(float(distance.plane_distance(hs, jnp.asarray([0.0, 0.0, 0.3]))), 0.2, atol=1e-6)
+    np.testing.assert_allclose(
+        float(distance.plane_distance(hs, jnp.asarray([0.0, 0.0, 0.3]))), 0.2, atol=1e-6
+    )
     with pytest.raises(ValueError, match="k=2"):
         distance.half_spaces([((0, 0, 1), 0)] * 3, k=2)
 
@@ -85,9 +91,13 @@ def test_grid_cache_roundtrip(tmp_path, monkeypatch):
         return (np.linalg.norm(p, axis=1) - 0.05)[:, None]
 
     shape = (16, 16, 24)
-    g1 = distance.build_grid(sphere, [-0.05] * 3, [0.05] * 3, key="sphere", shape=shape, padding=0.01)
+    g1 = distance.build_grid(
+        sphere, [-0.05] * 3, [0.05] * 3, key="sphere", shape=shape, padding=0.01
+    )
     n_calls = len(calls)
-    g2 = distance.build_grid(sphere, [-0.05] * 3, [0.05] * 3, key="sphere", shape=shape, padding=0.01)
+    g2 = distance.build_grid(
+        sphere, [-0.05] * 3, [0.05] * 3, key="sphere", shape=shape, padding=0.01
+    )
     assert len(calls) == n_calls  # second build read the cache
     np.testing.assert_array_equal(np.asarray(g1.values), np.asarray(g2.values))
     d = float(distance.grid_distance(g1, jnp.asarray([0.0, 0.0, 0.07])))

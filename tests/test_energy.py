@@ -24,7 +24,9 @@ def _legal_states(sc, design, n, seed=0, want=24):
     x = jax.vmap(lambda k: anneal.initial_state(k, space, "random"))(keys)
     # Pull the wrist towards the object so that sites are within ~0-150 mm of the surface.
     x = x.at[:, :3].multiply(0.5)
-    e, legal = jax.vmap(evaluate.state_energy, in_axes=(None, None, None, 0))(sc, design.lower, design.upper, x)
+    e, legal = jax.vmap(evaluate.state_energy, in_axes=(None, None, None, 0))(
+        sc, design.lower, design.upper, x
+    )
     idx = np.nonzero(np.asarray(legal))[0][:want]
     return np.asarray(x)[idx], np.asarray(e)[idx]
 
@@ -52,12 +54,18 @@ def test_energy_matches_float64_reference(compiled):
     sc = compiled.scene
     x, e_grid = _legal_states(sc, design, 512)
     assert len(x) >= 10
-    e_exact = np.asarray(jax.vmap(evaluate.exact_state_energy, in_axes=(None, 0))(sc, jnp.asarray(x)))
-    ref = np.array([_reference_energy(compiled.model, compiled.obj.mesh, compiled.obj.com, xi) for xi in x])
+    e_exact = np.asarray(
+        jax.vmap(evaluate.exact_state_energy, in_axes=(None, 0))(sc, jnp.asarray(x))
+    )
+    ref = np.array(
+        [_reference_energy(compiled.model, compiled.obj.mesh, compiled.obj.com, xi) for xi in x]
+    )
     rel_exact = np.abs(e_exact - ref) / ref
     rel_grid = np.abs(e_grid - ref) / ref
-    print(f"energy rel. error vs float64 reference: exact field max {rel_exact.max():.2e}, "
-          f"grid max {rel_grid.max():.2e} median {np.median(rel_grid):.2e} (n={len(x)})")
+    print(
+        f"energy rel. error vs float64 reference: exact field max {rel_exact.max():.2e}, "
+        f"grid max {rel_grid.max():.2e} median {np.median(rel_grid):.2e} (n={len(x)})"
+    )
     # The exact field differs from the faceted mesh only by the facet sagitta (< 0.1 mm).
     assert rel_exact.max() <= 1e-3
     # The planner's grid (2 mm nodes, interpolated normals; beyond its 60 mm margin an upper
@@ -137,7 +145,9 @@ def test_vmap_equals_loop(compiled):
     design = hand.paper_hand()
     sc = compiled.scene
     x, _ = _legal_states(sc, design, 128, want=8)
-    batched = jax.vmap(evaluate.state_energy, in_axes=(None, None, None, 0))(sc, design.lower, design.upper, jnp.asarray(x))
+    batched = jax.vmap(evaluate.state_energy, in_axes=(None, None, None, 0))(
+        sc, design.lower, design.upper, jnp.asarray(x)
+    )
     for i in range(len(x)):
         e, legal = evaluate.state_energy(sc, design.lower, design.upper, jnp.asarray(x[i]))
         np.testing.assert_allclose(float(e), float(batched[0][i]), rtol=1e-5)
