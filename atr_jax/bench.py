@@ -104,7 +104,7 @@ def bench_anneal(batches=(64, 1024), steps=1000, object_name="two_liter_bottle")
                 "batch": b,
                 "steps": steps,
                 "iterations_per_s": b * steps / dt,
-                "evals_per_s": b * steps / dt / float(np.mean(np.asarray(res.legal_rate))),
+                "legal_rate": float(np.mean(np.asarray(res.legal_rate))),
                 "seconds": dt,
                 "compile_s": max(first - dt, 0.0),
                 "device": device_name(),
