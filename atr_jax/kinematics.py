@@ -22,6 +22,12 @@ import numpy as np
 
 from atr_jax import hand as hand_lib
 
+HIGHEST = jax.lax.Precision.HIGHEST  # full float32 on GPUs too (XLA may default to TF32)
+
+
+def _mv(a, v):
+    return jnp.matmul(a, v, precision=HIGHEST)
+
 
 def quat_to_mat(q: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z) -> (3, 3) rotation matrix (numpy, float64)."""
@@ -37,7 +43,7 @@ def axis_angle_matrix(axis: jax.Array, angle: jax.Array) -> jax.Array:
         dtype=angle.dtype,
     )
     eye = jnp.eye(3, dtype=angle.dtype)
-    return eye + jnp.sin(angle) * k + (1.0 - jnp.cos(angle)) * (k @ k)
+    return eye + jnp.sin(angle) * k + (1.0 - jnp.cos(angle)) * _mv(k, k)
 
 
 @jax.tree_util.register_dataclass
@@ -146,13 +152,13 @@ def forward(
     xpos, xmat = [wrist_pos], [wrist_rot]
     for b in range(1, kin.n_bodies):
         p = kin.parent[b]
-        pos = xpos[p] + xmat[p] @ kin.body_pos[b]
-        mat = xmat[p] @ kin.body_rot[b]
+        pos = xpos[p] + _mv(xmat[p], kin.body_pos[b])
+        mat = _mv(xmat[p], kin.body_rot[b])
         dof = kin.joint_dof[b]
         if dof >= 0:
-            anchor = pos + mat @ kin.joint_pos[b]
-            mat = mat @ axis_angle_matrix(kin.joint_axis[b], q[dof])
-            pos = anchor - mat @ kin.joint_pos[b]
+            anchor = pos + _mv(mat, kin.joint_pos[b])
+            mat = _mv(mat, axis_angle_matrix(kin.joint_axis[b], q[dof]))
+            pos = anchor - _mv(mat, kin.joint_pos[b])
         xpos.append(pos)
         xmat.append(mat)
     return jnp.stack(xpos), jnp.stack(xmat)
@@ -161,12 +167,12 @@ def forward(
 def body_points(xpos: jax.Array, xmat: jax.Array, body: tuple[int, ...], local: jax.Array):
     """World positions of points fixed in bodies: ``local (P, 3)`` in ``body`` (P,) frames."""
     idx = np.asarray(body)
-    return xpos[idx] + jnp.einsum("pij,pj->pi", xmat[idx], local)
+    return xpos[idx] + jnp.einsum("pij,pj->pi", xmat[idx], local, precision=HIGHEST)
 
 
 def body_vectors(xmat: jax.Array, body: tuple[int, ...], local: jax.Array):
     """World directions of vectors fixed in bodies: ``local (P, 3)``."""
-    return jnp.einsum("pij,pj->pi", xmat[np.asarray(body)], local)
+    return jnp.einsum("pij,pj->pi", xmat[np.asarray(body)], local, precision=HIGHEST)
 
 
 def sites(kin: HandKinematics, xpos: jax.Array, xmat: jax.Array) -> tuple[jax.Array, jax.Array]:

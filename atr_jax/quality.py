@@ -58,6 +58,13 @@ _WOLFE_GAP = 1e-6
 _BLOCK_TOL = 1e-6
 
 
+def _mm(a: jax.Array, b: jax.Array) -> jax.Array:
+    """``a @ b`` in full float32. On GPUs XLA's default matmul precision may use TF32 (10-bit
+    mantissa), which breaks the exact facet solves and ratio tests here (a GPU run measured
+    relative errors up to 1.0 against qhull before this)."""
+    return jnp.matmul(a, b, precision=jax.lax.Precision.HIGHEST)
+
+
 def _unit_directions(n: int, seed: int = 0) -> np.ndarray:
     """``(n + 12, 6)`` float32: the 12 signed axes then ``n`` random unit vectors (a constant)."""
     rng = np.random.default_rng(seed)
@@ -184,8 +191,8 @@ def _ratio_test(w, b, y, d, exclude):
     Returns:
       ``(t, j, bounded)``: step, blocking row, and whether any row blocks.
     """
-    s = w @ d
-    slack = jnp.maximum(b - w @ y, 0.0)
+    s = _mm(w, d)
+    slack = jnp.maximum(b - _mm(w, y), 0.0)
     blocks = (s > _BLOCK_TOL * jnp.linalg.norm(d)) & ~exclude
     t_all = jnp.where(blocks, slack / jnp.where(blocks, s, 1.0), jnp.inf)
     t = jnp.min(t_all)
@@ -214,7 +221,7 @@ def _search_one_start(w, b, u, n_hops):
 
     def project(v, qs):
         for q in qs:
-            v = v - (q @ v) * q
+            v = v - _mm(q, v) * q
         return v
 
     # Face walk, unrolled over the static step k: the ray from the origin along u, then 5
@@ -247,40 +254,40 @@ def _search_one_start(w, b, u, n_hops):
         unbounded = unbounded | ~bounded
     basis = jnp.stack(picked).astype(jnp.int32)
     binv = jnp.linalg.inv(w[basis])
-    y = binv @ b[basis]
+    y = _mm(binv, b[basis])
 
     # Edge hops (simplex pivots on P): edge i of the vertex relaxes basis row i, direction
     # d_i = -binv[:, i]. All 6 edges are ratio-tested and the one whose far end has the largest
     # |y| is taken (|y|^2 is convex along an edge, so the endpoints decide). This local search
     # on the vertex graph escapes more local optima than first-order (steepest-edge) pricing,
     # which stops as soon as the facet contains its own foot point (GraspIt's stop rule).
-    slack0 = jnp.maximum(b - w @ y, 0.0)
+    slack0 = jnp.maximum(b - _mm(w, y), 0.0)
 
     def hop(_, st):
         y, binv, basis, in_basis, slack, unbounded, rec = st
         dm = -binv
-        s = w @ dm  # (K, 6): w_j . d_i
+        s = _mm(w, dm)  # (K, 6): w_j . d_i
         dn = jnp.linalg.norm(dm, axis=0)
         blocks = (s > _BLOCK_TOL * dn[None, :]) & ~in_basis[:, None]
         t_all = jnp.where(blocks, slack[:, None] / jnp.where(blocks, s, 1.0), jnp.inf)
         t = jnp.min(t_all, axis=0)  # (6,)
         edge_unb = ~jnp.any(blocks, axis=0)
-        g = y @ dm
+        g = _mm(y, dm)
         t_fin = jnp.where(edge_unb, 0.0, t)
         gain = 2.0 * t_fin * g + t_fin * t_fin * dn * dn
         i = jnp.argmax(gain)
         j = jnp.argmax(t_all[:, i] == t[i])
         # A relative threshold keeps float32 round-off from pivoting between ties.
-        move = (gain[i] > 1e-6 * (y @ y)) & ~unbounded
+        move = (gain[i] > 1e-6 * _mm(y, y)) & ~unbounded
         # Sherman-Morrison for replacing basis row i by w_j: B' = B + e_i (w_j - B_i)^T.
         col = binv[:, i]
         v = w[j] - w[basis[i]]
-        vb = v @ binv
+        vb = _mm(v, binv)
         binv_new = binv - col[:, None] * vb[None, :] / (1.0 + vb[i])
         basis_new = jnp.where(rows6 == i, j, basis)
         krange = jnp.arange(kk)
         in_basis_new = (in_basis & (krange != basis[i])) | (krange == j)
-        y_new = binv_new @ b[basis_new]
+        y_new = _mm(binv_new, b[basis_new])
         slack_new = jnp.maximum(slack - t[i] * s[:, i], 0.0)
         y = jnp.where(move, y_new, y)
         binv = jnp.where(move, binv_new, binv)
@@ -331,20 +338,20 @@ def _min_norm_point(w: jax.Array, valid: jax.Array, n_iter: int) -> jax.Array:
 
     def body(_, st):
         idx, on, lam, x, minor = st
-        dots = jnp.where(valid, w @ x, jnp.inf)
+        dots = jnp.where(valid, _mm(w, x), jnp.inf)
         dmin = jnp.min(dots)
         j = jnp.argmax(dots == dmin).astype(jnp.int32)
         in_corral = jnp.any(on & (idx == j))
         # Wolfe's stop test, relative to float32 rounding of w . x (~1e-7 |x|, |w| <= 1), so
         # points very near the hull still converge.
-        gap_tol = _WOLFE_GAP * jnp.sqrt(x @ x) + 1e-20
-        add = (x @ x - dmin > gap_tol) & ~minor & ~in_corral & jnp.any(~on)
+        gap_tol = _WOLFE_GAP * jnp.sqrt(_mm(x, x)) + 1e-20
+        add = (_mm(x, x) - dmin > gap_tol) & ~minor & ~in_corral & jnp.any(~on)
         free = jnp.argmax(~on)
         idx = jnp.where(add & (slots == free), j, idx)
         on = on | (add & (slots == free))
         active = add | minor
         p = jnp.where(on[:, None], w[idx], 0.0)  # (m, 6)
-        gram = p @ p.T + jnp.diag(jnp.where(on, 0.0, 1.0).astype(dtype))
+        gram = _mm(p, p.T) + jnp.diag(jnp.where(on, 0.0, 1.0).astype(dtype))
         onf = on.astype(dtype)
         kkt = jnp.concatenate(
             [
@@ -371,7 +378,7 @@ def _min_norm_point(w: jax.Array, valid: jax.Array, n_iter: int) -> jax.Array:
         lam = jnp.where(active, lam_new, lam)
         on = jnp.where(active, on_new, on)
         minor = active & ~pos
-        x = jnp.where(on[:, None], w[idx], 0.0).T @ lam
+        x = _mm(jnp.where(on[:, None], w[idx], 0.0).T, lam)
         return idx, on, lam, x, minor
 
     x0 = w[j0]
@@ -396,7 +403,7 @@ def _epsilon_one(w, mask, n_group, n_starts, n_hops, n_wolfe):
     ws = w / scale
 
     def support(u):  # h(u) over valid wrenches; (..., 6) -> (...)
-        return jnp.max(jnp.where(mask[:, None], ws @ u.T, -jnp.inf), axis=0)
+        return jnp.max(jnp.where(mask[:, None], _mm(ws, u.T), -jnp.inf), axis=0)
 
     dirs = jnp.asarray(_unit_directions(n_starts * n_group), dtype)
     h_dirs = support(dirs)  # (D,)
