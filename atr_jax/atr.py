@@ -222,6 +222,9 @@ def run(
         kept = np.concatenate([r.kept_q[r.kept_mask] for r in results])
         state["rows"].append(row)
         state["solutions"][str(i)] = kept.tolist()
+        state.setdefault("energies", {})[str(i)] = np.concatenate(
+            [r.energies for r in results]
+        ).tolist()
         state["grasps"][str(i)] = {
             name: {
                 "q": r.grasp_q[r.kept_index[0]].tolist(),
