@@ -22,14 +22,15 @@ the planner. All statistics are computed in float64 numpy.
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from atr_jax.atr_step import RANGE_TOL, levels_from_range
+from atr_jax.fileio import atomic_write
 from atr_jax.hand import DOF_NAMES
 
 __all__ = [
@@ -532,36 +533,14 @@ def compliance_markdown(rows: Sequence[ComplianceRow], title: str | None = None)
 
 
 # ----------------------------------------------------------------------------------- figures
-def _atomic_path(path) -> tuple[str, str]:
-    path = os.fspath(path)
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=os.path.splitext(path)[1])
-    os.close(fd)
-    return path, tmp
-
-
 def _save_figure(fig, path) -> str:
-    path, tmp = _atomic_path(path)
-    try:
-        fig.savefig(tmp, format="png", dpi=120, bbox_inches="tight")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-    return path
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
+    return os.fspath(atomic_write(path, buf.getvalue()))
 
 
 def _write_text(path, text: str) -> str:
-    path, tmp = _atomic_path(path)
-    try:
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-    return path
+    return os.fspath(atomic_write(path, text))
 
 
 def _figure(figsize):

@@ -21,9 +21,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import os
 import sys
-import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -34,6 +32,7 @@ import trimesh
 import atr_jax
 from atr_jax import hand as hand_lib
 from atr_jax import objects as objects_lib
+from atr_jax.fileio import atomic_write as _atomic_write
 
 HAND_XML = "hand_paper.xml"
 MANIFEST = "MANIFEST.json"
@@ -128,19 +127,6 @@ def _fresh() -> tuple[str, dict[str, trimesh.Trimesh], dict]:
         "files": dict(sorted(files.items())),
     }
     return xml, meshes, manifest
-
-
-def _atomic_write(path: Path, payload: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(payload)
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600 files
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def write_assets(out_dir="assets") -> dict:

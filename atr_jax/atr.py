@@ -15,7 +15,6 @@ The pure step functions live in :mod:`atr_jax.atr_step` and are re-exported here
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 
@@ -35,24 +34,9 @@ from atr_jax.atr_step import (  # noqa: F401  (re-exported API)
     utility_index,
 )
 from atr_jax.config import RunConfig
+from atr_jax.fileio import atomic_json as _atomic_json
 
 CHECKPOINT = "checkpoint.json"
-
-
-def _atomic_json(path: Path, data) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=1, default=_json_default))
-    os.replace(tmp, path)
-
-
-def _json_default(o):
-    if isinstance(o, np.ndarray | jax.Array):
-        return np.asarray(o).tolist()
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 def _design_to_dict(d: hand_lib.HandDesign) -> dict:

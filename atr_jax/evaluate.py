@@ -150,16 +150,22 @@ def evaluate_object(
         key,
         energy_fn(scene, lower, upper),
         design_space,
-        config.n_chains,
-        config.n_steps,
+        **_plan_kwargs(config, anneal_params, mesh),
+    )
+    jax.block_until_ready(plan.best_x)
+    return _finish(scene, plan, lower, upper, config, grasp_params, time.perf_counter() - t0)
+
+
+def _plan_kwargs(config: EvalConfig, anneal_params, mesh) -> dict:
+    return dict(
+        n_chains=config.n_chains,
+        n_steps=config.n_steps,
         params=anneal_params,
         chunk_size=config.chunk_size,
         threshold=config.threshold,
         init=config.init,
         mesh=mesh,
     )
-    jax.block_until_ready(plan.best_x)
-    return _finish(scene, plan, lower, upper, config, grasp_params, time.perf_counter() - t0)
 
 
 def evaluate_objects(
@@ -187,13 +193,7 @@ def evaluate_objects(
         jnp.stack(keys),
         energy_fn(stacked, lo, hi),
         anneal.search_space(_LimitsView(lower, upper)),
-        config.n_chains,
-        config.n_steps,
-        params=anneal_params,
-        chunk_size=config.chunk_size,
-        threshold=config.threshold,
-        init=config.init,
-        mesh=mesh,
+        **_plan_kwargs(config, anneal_params, mesh),
         objects=True,
     )
     jax.block_until_ready(plan.best_x)

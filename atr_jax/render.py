@@ -23,7 +23,6 @@ import functools
 import io
 import math
 import os
-import tempfile
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -33,6 +32,7 @@ import numpy as np
 
 from atr_jax import hand as hand_lib
 from atr_jax import objects as objects_lib
+from atr_jax.fileio import atomic_write as _atomic_write
 from atr_jax.scene import PLANE_MIN_EXTENT  # obstacles this wide are table/door planes
 
 BACKENDS = ("auto", "mujoco", "matplotlib")
@@ -576,21 +576,6 @@ def _render_panels(
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi, facecolor="white")
     return _atomic_write(path, buf.getvalue())
-
-
-def _atomic_write(path, payload: bytes) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(payload)
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600 files
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 # ---------------------------------------------------------------------------------------------

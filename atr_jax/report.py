@@ -36,14 +36,11 @@ Regenerate everything from a saved run: ``python -m atr_jax.report report.json O
 
 from __future__ import annotations
 
-import contextlib
 import io
 import json
 import math
 import numbers
-import os
 import sys
-import tempfile
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -53,6 +50,7 @@ from typing import NamedTuple
 import numpy as np
 
 from atr_jax import hand
+from atr_jax.fileio import atomic_write as _atomic_write
 
 FINGER_LABELS = ("LEFT", "MIDDLE", "RIGHT", "OPPOSING")
 THETA_LABELS = tuple(f"θ{k}" for k in range(1, 7))  # theta_1..theta_6 = hand.JOINTS
@@ -721,26 +719,6 @@ def write_hand_mjcf(design_arrays, path, geometry=None, name="atr_hand") -> Path
 # ---------------------------------------------------------------------------------------------
 # Files
 # ---------------------------------------------------------------------------------------------
-
-
-def _atomic_write(path, data: str | bytes) -> Path:
-    """Write ``data`` to a temp file beside ``path``, fsync, then ``os.replace`` (atomic on
-    POSIX): readers never see a half-written file, and a failure leaves no temp file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data.encode("utf-8") if isinstance(data, str) else data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600 files
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-    return path
 
 
 def _json_default(o):
