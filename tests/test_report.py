@@ -339,7 +339,9 @@ def test_atomic_write_failure_leaves_nothing(tmp_path, monkeypatch):
     def boom(src, dst):
         raise OSError("disk full")
 
-    monkeypatch.setattr(rp.os, "replace", boom)
+    from atr_jax import fileio
+
+    monkeypatch.setattr(fileio.os, "replace", boom)
     with pytest.raises(OSError, match="disk full"):
         rp._atomic_write(tmp_path / "x.txt", "data")
     assert list(tmp_path.iterdir()) == []
