@@ -194,10 +194,8 @@ def close(scene, wrist_pos, wrist_rot, q0, lower, upper, params: AutograspParams
         bracket = jnp.isfinite(s.hi)
         cand = jnp.where(done, s.t, jnp.where(bracket, 0.5 * (s.t + s.hi), march))
         c_prox, c_dist = evaluate(angles(cand, s.p_stop, s.d_stop))
-        prox_moving = cand < jnp.minimum(s.p_stop, t_lim_p) + 0.0
         prox_moves = s.t < jnp.minimum(s.p_stop, t_lim_p)
         dist_moves = prox_moves | (s.t < jnp.minimum(s.d_stop, t_lim_d))
-        del prox_moving
         hit_p = prox_moves & (c_prox < 0)
         hit_d = dist_moves & (c_dist < 0)
         hit = (hit_p | hit_d) & ~done
