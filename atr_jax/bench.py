@@ -12,7 +12,6 @@ import json
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 GRASPIT_REFERENCE = {
@@ -199,4 +198,4 @@ def format_table(rows) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["bench_energy", "bench_anneal", "bench_autograsp", "run", "format_table", "jnp"]
+__all__ = ["bench_energy", "bench_anneal", "bench_autograsp", "run", "format_table"]

@@ -73,6 +73,11 @@ def contact_terms(
 ) -> tuple[jax.Array, jax.Array]:
     """Per-contact ``(|p_i|, alignment_i)`` in GraspIt units: mm and ``50 (1 - c.p/|p|)``."""
     d, n = jax.vmap(distance.grid_distance_and_normal, in_axes=(None, 0))(field, site_pos)
+    return _terms(d, n, site_normal)
+
+
+def _terms(d, n, site_normal):
+    """GraspIt's per-contact terms from signed distances ``d`` and outward normals ``n``."""
     # p = closest - x = -d n, so p/|p| = -sign(d) n; at d = 0 the alignment term is 50.
     cos = -jnp.sign(d) * jnp.sum(site_normal * n, axis=-1)
     return jnp.abs(d) * MM, ALIGN_WEIGHT * (1.0 - cos)
@@ -88,13 +93,8 @@ def contact_energy(field, site_pos: jax.Array, site_normal: jax.Array) -> jax.Ar
 def exact_contact_energy(field, site_pos: jax.Array, site_normal: jax.Array) -> jax.Array:
     """The same energy on an exact :mod:`atr_jax.sdf` field (used to re-score planned grasps)."""
     d, n = jax.vmap(sdf.distance_and_normal, in_axes=(None, 0))(field, site_pos)
-    cos = -jnp.sign(d) * jnp.sum(site_normal * n, axis=-1)
-    return jnp.mean(jnp.abs(d) * MM + ALIGN_WEIGHT * (1.0 - cos))
-
-
-def state_points(scene, wrist_pos, wrist_rot, q):
-    """Alias of :func:`hand_points` (kept for symmetry with :func:`energy_and_legality`)."""
-    return hand_points(scene, wrist_pos, wrist_rot, q)
+    dist, align = _terms(d, n, site_normal)
+    return jnp.mean(dist + align)
 
 
 def segment_distance(p1, q1, p2, q2) -> jax.Array:

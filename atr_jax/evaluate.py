@@ -144,20 +144,19 @@ def evaluate_object(
     mesh=None,
 ) -> ObjectResult:
     """Plan, grasp, score, prune and rank for one object (see the module docstring)."""
-    design_space = anneal.search_space(_LimitsView(lower, upper))
     t0 = time.perf_counter()
     plan = anneal.plan(
         key,
         energy_fn(scene, lower, upper),
-        design_space,
-        **_plan_kwargs(config, anneal_params, mesh),
+        **_plan_kwargs(config, lower, upper, anneal_params, mesh),
     )
     jax.block_until_ready(plan.best_x)
     return _finish(scene, plan, lower, upper, config, grasp_params, time.perf_counter() - t0)
 
 
-def _plan_kwargs(config: EvalConfig, anneal_params, mesh) -> dict:
+def _plan_kwargs(config: EvalConfig, lower, upper, anneal_params, mesh) -> dict:
     return dict(
+        space=anneal.search_space(_LimitsView(lower, upper)),
         n_chains=config.n_chains,
         n_steps=config.n_steps,
         params=anneal_params,
@@ -192,8 +191,7 @@ def evaluate_objects(
     plan = anneal.plan(
         jnp.stack(keys),
         energy_fn(stacked, lo, hi),
-        anneal.search_space(_LimitsView(lower, upper)),
-        **_plan_kwargs(config, anneal_params, mesh),
+        **_plan_kwargs(config, lower, upper, anneal_params, mesh),
         objects=True,
     )
     jax.block_until_ready(plan.best_x)
@@ -273,5 +271,4 @@ __all__ = [
     "grasp_and_score",
     "rank",
     "state_energy",
-    "jnp",
 ]
