@@ -634,14 +634,23 @@ def _plan_chunk_objects(keys, fn_dynamic, space, params, threshold, **static):
     )
 
 
-def plan(
+class _Prepared(NamedTuple):
+    fn: Any  # the jitted chunk program
+    args: tuple  # its array arguments after the keys
+    static: dict  # its static arguments
+    chunk_keys: Any  # (start, chunk) -> (placed keys of the chunk, real chains in it)
+    chunk: int
+    axis: int  # the chain axis of keys and results
+
+
+def _prepare(
     key: jax.Array,
     energy_fn,
     space: SearchSpace,
     n_chains: int,
     n_steps: int,
     params: AnnealParams | None = None,
-    chunk_size: int | None = None,
+    chunk_size: int | str | None = None,
     threshold: float = 15.0,
     init: str = "default",
     record_every: int = 0,
@@ -650,37 +659,9 @@ def plan(
     mesh: Any = None,
     axis: str = "chains",
     objects: bool = False,
-) -> PlanResult:
-    """Run ``n_chains`` independent GraspIt annealing chains of ``n_steps`` iterations each.
-
-    Args:
-      key: typed key; chain ``i`` uses ``jax.random.split(key, n_chains)[i]``, made before
-        chunking, so results do not depend on ``chunk_size``, ``n_chains`` or the mesh.
-      energy_fn: ``x (n,) -> (energy (), legal () bool)`` for one state, closing over the scene.
-        Pass the same object across calls to reuse compilations; a ``jax.tree_util.Partial``
-        has its array leaves traced (a new scene of the same shapes does not recompile).
-      space: :class:`SearchSpace`; params: :class:`AnnealParams` (GraspIt's by default).
-      n_steps: real iterations (scan length); see :func:`graspit_steps` for GraspIt's reading.
-      chunk_size: chains per jitted call (None: all at once); the last chunk is padded, so one
-        compilation serves every chunk. Memory is bounded by the chunk.
-      threshold: energy under which a grasp counts as found (GRASPIT.md: 15.00).
-      init: "default" (GraspIt's default state) or "random" (uniform within limits per chain).
-      record_every: if > 0, record the best energy every ``record_every`` iterations.
-      n_tries: neighbours drawn per iteration until one is legal (GraspIt: 11).
-      tries: "lazy" (default: evaluate tries one by one, stop at the first legal) or "batched"
-        (evaluate all ``n_tries`` at once); both give the same results. On the 2-core CPU,
-        1024 chains: lazy is 9x faster when first draws are legal (then the annealer's own
-        cost, 11 neighbours, dominates batched) and ties with batched on a costly energy
-        with 30 % illegal draws (lazy then runs ~6-7 rounds, batched 11 in bigger batches).
-      mesh: optional ``jax.sharding.Mesh``; chains are sharded along its ``axis``.
-      objects: plan several objects in one program: ``key`` is then a ``(O,)`` batch of keys
-        (object ``o``'s chains use ``split(key[o], n_chains)``, as a per-object call would) and
-        every array leaf of ``energy_fn`` has a leading axis ``O`` (stacked same-shaped scenes).
-        On a GPU this divides the number of sequential loop turns by ``O``.
-
-    Returns:
-      :class:`PlanResult` with leading axis ``n_chains``.
-    """
+    memory_budget: int | None = None,
+) -> _Prepared:
+    """Validation, keys, placement and the chunk choice of :func:`plan` (same arguments)."""
     if init not in INIT_MODES:
         raise ValueError(f"plan: init must be one of {INIT_MODES}, got {init!r}")
     if tries not in TRIES_MODES:
@@ -695,9 +676,9 @@ def plan(
         chain_keys = jax.vmap(lambda k: jax.random.split(k, n_chains))(key)  # (O, C)
     else:
         chain_keys = jax.random.split(key, n_chains)
-    chunk = n_chains if chunk_size is None else max(1, min(int(chunk_size), n_chains))
+    if isinstance(chunk_size, str) and chunk_size != "auto":
+        raise ValueError(f"plan: chunk_size must be an int, None or 'auto', got {chunk_size!r}")
     n_dev = 1 if mesh is None else int(mesh.shape[axis])
-    chunk = -(-chunk // n_dev) * n_dev  # a multiple of the mesh size
     fn_dynamic, fn_static = _partition(energy_fn)
     threshold = jnp.asarray(threshold, jnp.float32)
     if mesh is not None:
@@ -718,25 +699,142 @@ def plan(
         record_every=int(record_every),
         tries=tries,
     )
-    outs = []
     ax = 1 if objects else 0  # the chain axis
-    for start in range(0, n_chains, chunk):
+    fn = _plan_chunk_objects if objects else _plan_chunk
+
+    def chunk_keys(start, chunk):
         keys = jax.lax.slice_in_dim(chain_keys, start, min(start + chunk, n_chains), axis=ax)
         n_real = keys.shape[ax]
         if n_real < chunk:  # pad with copies of the last key; padded chains are dropped
             last = jax.lax.slice_in_dim(keys, n_real - 1, n_real, axis=ax)
             pad = jnp.repeat(last, chunk - n_real, axis=ax)
             keys = jnp.concatenate([keys, pad], axis=ax)
-        if mesh is not None:
+        if mesh is not None and jax.process_count() > 1:
+            # a key array cannot be device_put onto other processes' devices: place its raw
+            # data (the same on every process, made from the same key) and re-wrap it.
+            host = np.asarray(jax.random.key_data(keys))
+            data = jax.make_array_from_callback(host.shape, chain_sharding, lambda i, h=host: h[i])
+            keys = jax.random.wrap_key_data(data, impl=jax.random.key_impl(keys))
+        elif mesh is not None:
             keys = jax.device_put(keys, chain_sharding)
-        fn = _plan_chunk_objects if objects else _plan_chunk
-        out = fn(keys, fn_dynamic, space, params, threshold, **static)
+        return keys, n_real
+
+    if chunk_size == "auto":  # the largest chunk whose compiled program fits the budget
+        from atr_jax import parallel
+
+        if memory_budget is None:
+            first = jax.devices()[0] if mesh is None else mesh.devices.flat[0]
+            memory_budget = parallel.device_memory_budget(first)
+
+        def bytes_at(c):
+            keys = chunk_keys(0, c)[0]
+            lowered = fn.lower(keys, fn_dynamic, space, params, threshold, **static)
+            return parallel.program_bytes(lowered.compile())
+
+        chunk = parallel.choose_chunk(bytes_at, n_chains, memory_budget, n_dev, what="plan")
+    else:
+        chunk = n_chains if chunk_size is None else max(1, min(int(chunk_size), n_chains))
+        chunk = -(-chunk // n_dev) * n_dev  # a multiple of the mesh size
+    return _Prepared(fn, (fn_dynamic, space, params, threshold), static, chunk_keys, chunk, ax)
+
+
+def plan(
+    key: jax.Array,
+    energy_fn,
+    space: SearchSpace,
+    n_chains: int,
+    n_steps: int,
+    params: AnnealParams | None = None,
+    chunk_size: int | str | None = None,
+    threshold: float = 15.0,
+    init: str = "default",
+    record_every: int = 0,
+    n_tries: int = 11,
+    tries: str = "async",
+    mesh: Any = None,
+    axis: str = "chains",
+    objects: bool = False,
+    memory_budget: int | None = None,
+) -> PlanResult:
+    """Run ``n_chains`` independent GraspIt annealing chains of ``n_steps`` iterations each.
+
+    Args:
+      key: typed key; chain ``i`` uses ``jax.random.split(key, n_chains)[i]``, made before
+        chunking, so results do not depend on ``chunk_size``, ``n_chains`` or the mesh.
+      energy_fn: ``x (n,) -> (energy (), legal () bool)`` for one state, closing over the scene.
+        Pass the same object across calls to reuse compilations; a ``jax.tree_util.Partial``
+        has its array leaves traced (a new scene of the same shapes does not recompile).
+      space: :class:`SearchSpace`; params: :class:`AnnealParams` (GraspIt's by default).
+      n_steps: real iterations (scan length); see :func:`graspit_steps` for GraspIt's reading.
+      chunk_size: chains per jitted call (None: all at once); the last chunk is padded, so one
+        compilation serves every chunk. Memory is bounded by the chunk. ``"auto"``: the
+        largest chunk whose compiled program (XLA's memory analysis, per device) fits
+        ``memory_budget``; raises :class:`atr_jax.parallel.DoesNotFit` before running when
+        one chain per device does not fit.
+      threshold: energy under which a grasp counts as found (GRASPIT.md: 15.00).
+      init: "default" (GraspIt's default state) or "random" (uniform within limits per chain).
+      record_every: if > 0, record the best energy every ``record_every`` iterations.
+      n_tries: neighbours drawn per iteration until one is legal (GraspIt: 11).
+      tries: "lazy" (default: evaluate tries one by one, stop at the first legal) or "batched"
+        (evaluate all ``n_tries`` at once); both give the same results. On the 2-core CPU,
+        1024 chains: lazy is 9x faster when first draws are legal (then the annealer's own
+        cost, 11 neighbours, dominates batched) and ties with batched on a costly energy
+        with 30 % illegal draws (lazy then runs ~6-7 rounds, batched 11 in bigger batches).
+      mesh: optional ``jax.sharding.Mesh``; chains are sharded along its ``axis``.
+      memory_budget: device bytes for ``chunk_size="auto"`` (default:
+        :func:`atr_jax.parallel.device_memory_budget` of the mesh's first device).
+      objects: plan several objects in one program: ``key`` is then a ``(O,)`` batch of keys
+        (object ``o``'s chains use ``split(key[o], n_chains)``, as a per-object call would) and
+        every array leaf of ``energy_fn`` has a leading axis ``O`` (stacked same-shaped scenes).
+        On a GPU this divides the number of sequential loop turns by ``O``.
+
+    Returns:
+      :class:`PlanResult` with leading axis ``n_chains``.
+    """
+    p = _prepare(
+        key,
+        energy_fn,
+        space,
+        n_chains,
+        n_steps,
+        params,
+        chunk_size,
+        threshold,
+        init,
+        record_every,
+        n_tries,
+        tries,
+        mesh,
+        axis,
+        objects,
+        memory_budget,
+    )
+    outs = []
+    ax = p.axis
+    for start in range(0, n_chains, p.chunk):
+        keys, n_real = p.chunk_keys(start, p.chunk)
+        out = p.fn(keys, *p.args, **p.static)
         outs.append(
             jax.tree_util.tree_map(lambda a, n=n_real: jax.lax.slice_in_dim(a, 0, n, axis=ax), out)
         )
-    if len(outs) == 1:
-        return outs[0]
-    return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a, axis=ax), *outs)
+    res = outs[0]
+    if len(outs) > 1:
+        res = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a, axis=ax), *outs)
+    if mesh is not None and jax.process_count() > 1:
+        # a multi-process mesh: every process gets every chain's results (host-local arrays).
+        from jax.experimental import multihost_utils
+
+        res = jax.tree_util.tree_map(
+            jnp.asarray, multihost_utils.process_allgather(res, tiled=True)
+        )
+    return res
+
+
+def plan_chunk_size(*args, **kwargs) -> int:
+    """The chunk :func:`plan` would use with the same arguments, without running anything
+    (``chunk_size="auto"`` compiles the program to measure it; the compilation is cached).
+    Raises :class:`atr_jax.parallel.DoesNotFit` where :func:`plan` would."""
+    return _prepare(*args, **kwargs).chunk
 
 
 __all__ = [
@@ -755,6 +853,7 @@ __all__ = [
     "log_temperatures",
     "neighbour",
     "plan",
+    "plan_chunk_size",
     "run",
     "search_space",
     "step",

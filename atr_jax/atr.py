@@ -35,6 +35,7 @@ from atr_jax.atr_step import (  # noqa: F401  (re-exported API)
 )
 from atr_jax.config import RunConfig
 from atr_jax.fileio import atomic_json as _atomic_json
+from atr_jax.fileio import json_default as _json_default
 
 CHECKPOINT = "checkpoint.json"
 
@@ -117,6 +118,32 @@ def check_out_dir(out_dir: Path, resume: bool) -> None:
         raise ValueError(f"out: {str(out_dir)!r} is not empty (use --resume to continue a run)")
 
 
+def _from_process_0(fn):
+    """``fn()`` on process 0, its JSON value (or its ``ValueError``) given to every process.
+
+    Multi-process runs (``jax.distributed``): only process 0 reads and writes ``out_dir``, and
+    every process continues from process 0's state, so all of them plan the same designs and
+    stop together. A single process just calls ``fn``.
+    """
+    if jax.process_count() == 1:
+        return fn()
+    from jax.experimental import multihost_utils
+
+    payload = b""
+    if jax.process_index() == 0:
+        try:
+            payload = json.dumps({"value": fn()}, default=_json_default).encode()
+        except (ValueError, OSError) as e:  # bad input: every process raises it
+            payload = json.dumps({"error": str(e)}).encode()
+    n = int(multihost_utils.broadcast_one_to_all(np.int32(len(payload))))
+    buf = np.zeros(n, np.uint8)
+    buf[: len(payload)] = np.frombuffer(payload, np.uint8)
+    msg = json.loads(bytes(np.asarray(multihost_utils.broadcast_one_to_all(buf))).decode())
+    if "error" in msg:
+        raise ValueError(msg["error"])
+    return msg["value"]
+
+
 def run(
     config: RunConfig,
     out_dir,
@@ -129,13 +156,16 @@ def run(
 ) -> dict:
     """Run the ATR loop and write its outputs into ``out_dir`` (see the module docstring).
 
-    Returns the report dict (schema: :func:`atr_jax.report.validate_report`).
+    Returns the report dict (schema: :func:`atr_jax.report.validate_report`). In a
+    multi-process run (``mesh`` over several processes) every process computes and returns
+    the report; only process 0 touches ``out_dir``.
     """
     from tqdm.auto import tqdm
 
     config = config.validate()
     out_dir = Path(out_dir)
-    check_out_dir(out_dir, resume)
+    primary = jax.process_index() == 0  # the only process that reads or writes out_dir
+    _from_process_0(lambda: check_out_dir(out_dir, resume))
     t_start = time.perf_counter()
     params = DemotionParams().replace(
         energy_threshold=jnp.float32(config.energy_threshold),
@@ -148,10 +178,15 @@ def run(
         n_chains=config.n_chains,
         n_steps=config.n_iterations,
         top_k=config.top_k,
-        chunk_size=config.chunk_size or None,
+        chunk_size=config.chunk_size or "auto",
+        memory_budget=config.memory_budget,
         threshold=config.energy_threshold,
         init=config.init,
         solution=config.solution,
+    )
+    # Memory pre-check (compiles the programs; cached for the run): before anything is written.
+    eval_cfg = evaluate.check_memory(
+        scenes, design.lower, design.upper, eval_cfg, mesh, config.batch_objects
     )
     state = {
         "rows": [],
@@ -164,13 +199,14 @@ def run(
         "seconds": 0.0,
     }
     if resume:
-        saved = json.loads((out_dir / CHECKPOINT).read_text())
+        saved = _from_process_0(lambda: json.loads((out_dir / CHECKPOINT).read_text()))
         if saved["config"] != config.to_dict():
             raise ValueError("resume: the checkpoint was written with a different config")
         state = saved["state"]
         log(f"resuming after iteration {len(state['rows']) - 1}")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    if not resume:
+    if primary:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    if primary and not resume:
         _atomic_json(out_dir / "config.json", config.to_dict())
     key = jax.random.key(config.seed)
     bar = tqdm(
@@ -248,7 +284,10 @@ def run(
             state["design"] = _design_to_dict(new_design)
             state["pending_demoted"] = list(atr_step.demoted_indices(demoted))
         state["seconds"] += row["seconds"]
-        _atomic_json(out_dir / CHECKPOINT, {"config": config.to_dict(), "state": state})
+        if jax.process_count() > 1:
+            state = _from_process_0(lambda state=state: state)
+        if primary:
+            _atomic_json(out_dir / CHECKPOINT, {"config": config.to_dict(), "state": state})
         bar.update(1)
         bar.set_postfix(
             q=f"{row['quality_fraction']:.2f}",
@@ -258,7 +297,7 @@ def run(
     bar.close()
     report = build_report(config, state)
     report["wall_seconds_this_process"] = time.perf_counter() - t_start
-    if write_outputs:
+    if write_outputs and primary:
         write_outputs_for(report, state, out_dir)
     return report
 

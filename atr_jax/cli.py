@@ -41,23 +41,39 @@ def _cmd_run(args) -> int:
         changes["seed"] = args.seed
     if args.objects:
         changes["objects"] = tuple(args.objects)
+    if args.chunk_size is not None:
+        changes["chunk_size"] = args.chunk_size
+    if args.memory_budget_gb is not None:
+        changes["memory_budget_gb"] = args.memory_budget_gb
     if changes:
         cfg = config_lib.from_dict(changes, cfg)
     cfg = cfg.validate()
     out = Path(args.out) if args.out else Path("runs") / f"{cfg.preset}-seed{cfg.seed}"
-    from atr_jax import atr
+    from atr_jax import atr, parallel
 
-    atr.check_out_dir(out, args.resume)  # before any JAX work: nothing written on error
+    dist = {
+        "--coordinator": args.coordinator,
+        "--num-processes": args.num_processes,
+        "--process-id": args.process_id,
+    }
+    for flag, value in dist.items():
+        if value is not None and not args.distributed:
+            raise UsageError(f"{flag}: needs --distributed")
     mesh = None
     if args.distributed:
-        import jax
-
-        jax.distributed.initialize()
-    if args.shard:
-        from atr_jax import parallel
-
+        # every process joins first; atr.run then checks --out on process 0 only (the others'
+        # disks may not hold it) and stops every process on an error, writing nothing.
+        parallel.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+    else:
+        atr.check_out_dir(out, args.resume)  # before any JAX work: nothing written on error
+    if args.shard or args.distributed:  # --distributed: the mesh spans every process
         mesh = parallel.chain_mesh()
     report = atr.run(cfg, out, resume=args.resume, progress=not args.quiet, mesh=mesh)
+    import jax
+
+    if jax.process_index() != 0:
+        print(f"process {jax.process_index()} of {jax.process_count()} done (outputs: process 0)")
+        return 0
     from atr_jax import report as report_lib
 
     report_lib.print_table3(report)
@@ -92,6 +108,17 @@ def _cmd_show(args) -> int:
 def _cmd_bench(args) -> int:
     from atr_jax import bench
 
+    if args.what == "suite":
+        out = args.out or str(Path("benchmarks") / "results" / args.size)
+        res = bench.run_suite(
+            args.size,
+            out,
+            max_chains=args.max_chains,
+            devices=args.devices,
+            object_name=args.object,
+        )
+        print(f"wrote {', '.join(res['files'])} in {out}/ ({res['wall_s']:.0f} s)", file=sys.stderr)
+        return 0
     rows = bench.run(
         args.what,
         batches=args.batch,
@@ -155,12 +182,33 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--objects", nargs="+", default=None, help="object names (default: all eight)")
     r.add_argument("--out", default=None, help="output directory (default runs/<preset>-seed<N>)")
     r.add_argument("--resume", action="store_true", help="continue a killed run in --out")
+    r.add_argument(
+        "--chunk-size",
+        type=int,
+        default=None,
+        help="chains per device call (default 0 = the largest that fits device memory)",
+    )
+    r.add_argument(
+        "--memory-budget-gb",
+        type=float,
+        default=None,
+        help="device memory the run may use (default: 90%% of what is free)",
+    )
     r.add_argument("--shard", action="store_true", help="shard chains over all local devices")
     r.add_argument(
         "--distributed",
         action="store_true",
-        help="call jax.distributed.initialize() first (multi-host; see README)",
+        help="multi-host: jax.distributed.initialize() first, shard over every process's "
+        "devices; only process 0 writes (see README)",
     )
+    r.add_argument(
+        "--coordinator",
+        default=None,
+        metavar="HOST:PORT",
+        help="with --distributed: process 0's address (default: auto-detect the cluster)",
+    )
+    r.add_argument("--num-processes", type=int, default=None, help="with --distributed")
+    r.add_argument("--process-id", type=int, default=None, help="with --distributed: 0..N-1")
     r.add_argument("--quiet", action="store_true", help="no progress bars")
     r.set_defaults(fn=_cmd_run)
     s = sub.add_parser("show", help="render the hand or an object to a PNG")
@@ -169,11 +217,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--backend", default="auto", choices=("auto", "mujoco", "matplotlib"))
     s.set_defaults(fn=_cmd_show)
     b = sub.add_parser("bench", help="kernel benchmarks (table, or --json lines)")
-    b.add_argument("what", choices=("energy", "anneal", "quality", "autograsp", "all"))
+    b.add_argument("what", choices=("energy", "anneal", "quality", "autograsp", "all", "suite"))
     b.add_argument("--batch", type=int, nargs="+", default=None, help="batch sizes")
     b.add_argument("--steps", type=int, default=None, help="annealing steps (bench anneal)")
     b.add_argument("--object", default="two_liter_bottle")
     b.add_argument("--json", action="store_true", help="one JSON object per line")
+    b.add_argument("--size", default="cpu", choices=("tiny", "cpu", "gpu"), help="bench suite")
+    b.add_argument("--out", default=None, help="bench suite: folder (benchmarks/results/<size>)")
+    b.add_argument("--max-chains", type=int, default=None, help="bench suite: chain sweep cap")
+    b.add_argument("--devices", type=int, default=None, help="bench suite: device sweep cap")
     b.set_defaults(fn=_cmd_bench)
     a = sub.add_parser("analyse", help="(re)build reports, PCA and figures of a finished run")
     a.add_argument("dir")

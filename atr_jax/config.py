@@ -30,7 +30,11 @@ class RunConfig:
       step_reading: "graspit" (the counter starts at K0 = 30000, so 125,000 steps = 95,000
         iterations) or "iterations" (n_steps real iterations).
       top_k: kept grasps per object (paper: 10).
-      chunk_size: chains per device call (0 = all at once).
+      chunk_size: chains (and grasps) per device call; 0 = automatic: the largest chunk whose
+        compiled programs fit the memory budget (XLA's memory analysis), checked before the
+        run starts - a run that cannot fit stops there with an error.
+      memory_budget_gb: device memory the run may use, GiB (0 = 90 % of the free memory:
+        GPU allocator limit minus use; CPU: available RAM split over the local devices).
       energy_threshold, min_fraction: the stopping rule (paper: 15.0, 0.6).
       n_demote: DOFs demoted per iteration (paper: 4).
       utility_variant: "range" (std / motion range, the paper's text) or "spread" (eq. 1).
@@ -51,6 +55,7 @@ class RunConfig:
     step_reading: str = "iterations"
     top_k: int = 10
     chunk_size: int = 0
+    memory_budget_gb: float = 0.0
     energy_threshold: float = 15.0
     min_fraction: float = 0.6
     n_demote: int = 4
@@ -68,6 +73,11 @@ class RunConfig:
         if self.step_reading == "graspit":
             return max(self.n_steps - 30_000, 0)
         return self.n_steps
+
+    @property
+    def memory_budget(self) -> int | None:
+        """``memory_budget_gb`` in bytes (None: from the device)."""
+        return int(self.memory_budget_gb * (1 << 30)) if self.memory_budget_gb > 0 else None
 
     def validate(self) -> RunConfig:
         hints = get_type_hints(RunConfig)
@@ -89,6 +99,7 @@ class RunConfig:
             ("step_reading", self.step_reading in STEP_READINGS),
             ("top_k", 1 <= self.top_k <= self.n_chains),
             ("chunk_size", self.chunk_size >= 0),
+            ("memory_budget_gb", self.memory_budget_gb >= 0),
             ("energy_threshold", self.energy_threshold > 0),
             ("min_fraction", 0 <= self.min_fraction <= 1),
             ("n_demote", 1 <= self.n_demote <= 24),

@@ -57,7 +57,11 @@ class EvalConfig:
       n_steps: annealing iterations per chain (paper preset: 95,000 = GraspIt's 125,000-step
         counter, which starts at K0 = 30,000; see :func:`atr_jax.anneal.graspit_steps`).
       top_k: kept grasps per object (paper: 10).
-      chunk_size: chains per jitted planner call (bounded memory), None = all.
+      chunk_size: chains (and grasps) per jitted call (bounded memory): an int, None = all at
+        once, or "auto" = the largest that fits ``memory_budget`` (XLA's memory analysis of
+        the compiled programs; :class:`atr_jax.parallel.DoesNotFit` before anything runs when
+        even one chain per device does not fit).
+      memory_budget: device bytes for ``chunk_size="auto"`` (None: 90 % of the free memory).
       threshold: "satisfactory" contact energy (paper: 15.0).
       init: the chains' initial state: "random_legal" (uniform, first legal of 32 draws),
         "random" or "default" (GraspIt's).
@@ -68,7 +72,8 @@ class EvalConfig:
     n_chains: int = 64
     n_steps: int = 5000
     top_k: int = 10
-    chunk_size: int | None = None
+    chunk_size: int | str | None = None
+    memory_budget: int | None = None
     threshold: float = 15.0
     init: str = "random_legal"
     solution: str = "grasp"
@@ -125,6 +130,76 @@ def grasp_and_score(scene, x, lower, upper, params: autograsp.AutograspParams, n
     return grasps, quality.epsilon(w, m)
 
 
+def grasp_in_chunks(scene, x, lower, upper, params, chunk_size=None, memory_budget=None):
+    """:func:`grasp_and_score` over ``x (N, 30)`` in chunks of ``chunk_size`` rows (None: all;
+    "auto": the largest chunk whose compiled program fits ``memory_budget`` bytes, default
+    90 % of the free device memory). The last chunk is padded, so one compilation serves all."""
+    from atr_jax import parallel
+
+    n = x.shape[0]
+
+    def rows(start, c):
+        xs = x[start : start + c]
+        if xs.shape[0] < c:
+            xs = jnp.concatenate([xs, jnp.repeat(xs[-1:], c - xs.shape[0], axis=0)])
+        return xs
+
+    if chunk_size == "auto":
+        budget = parallel.device_memory_budget() if memory_budget is None else memory_budget
+
+        def bytes_at(c):
+            compiled = grasp_and_score.lower(scene, rows(0, c), lower, upper, params).compile()
+            return parallel.program_bytes(compiled)
+
+        chunk = parallel.choose_chunk(bytes_at, n, budget, what="autograsp")
+    else:
+        chunk = n if chunk_size is None else max(1, min(int(chunk_size), n))
+    if chunk >= n:
+        return grasp_and_score(scene, x, lower, upper, params)
+    outs = [
+        grasp_and_score(scene, rows(s, chunk), lower, upper, params) for s in range(0, n, chunk)
+    ]
+    return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a)[:n], *outs)
+
+
+def check_memory(scenes, lower, upper, config: EvalConfig, mesh=None, batch_objects=False):
+    """Resolve ``config.chunk_size="auto"`` to ints before a run starts (compiling the planner
+    and the grasp program; the compilations are cached for the run). Returns ``config`` with
+    ``chunk_size`` an int (or unchanged when it is not "auto"). Raises
+    :class:`atr_jax.parallel.DoesNotFit` when the run cannot fit the device."""
+    if config.chunk_size != "auto":
+        return config
+    from atr_jax import scene as scene_lib
+
+    key = jax.random.key(0)
+    if batch_objects:
+        n_obj = len(scenes)
+        fn = energy_fn(
+            scene_lib.stack_scenes(scenes),
+            jnp.broadcast_to(lower, (n_obj, lower.shape[0])),
+            jnp.broadcast_to(upper, (n_obj, upper.shape[0])),
+        )
+        key = jax.random.split(key, n_obj)
+    else:
+        fn = energy_fn(scenes[0], lower, upper)
+    chunk = anneal.plan_chunk_size(
+        key, fn, **_plan_kwargs(config, lower, upper, None, mesh), objects=batch_objects
+    )
+    x = jnp.zeros((config.n_chains, anneal.N_STATE), jnp.float32)
+    params = autograsp.AutograspParams()
+    budget = config.memory_budget
+    from atr_jax import parallel
+
+    budget = parallel.device_memory_budget() if budget is None else budget
+
+    def bytes_at(c):
+        compiled = grasp_and_score.lower(scenes[0], x[:1].repeat(c, 0), lower, upper, params)
+        return parallel.program_bytes(compiled.compile())
+
+    grasp_chunk = parallel.choose_chunk(bytes_at, config.n_chains, budget, what="autograsp")
+    return dataclasses.replace(config, chunk_size=min(chunk, grasp_chunk))
+
+
 def rank(energies: np.ndarray, eps: np.ndarray, top_k: int) -> np.ndarray:
     """Indices ``(top_k,)`` of the best force-closure grasps: epsilon > 0, then lowest energy,
     then highest epsilon; -1 pads when fewer qualify."""
@@ -164,6 +239,7 @@ def _plan_kwargs(config: EvalConfig, lower, upper, anneal_params, mesh) -> dict:
         threshold=config.threshold,
         init=config.init,
         mesh=mesh,
+        memory_budget=config.memory_budget,
     )
 
 
@@ -217,7 +293,9 @@ def _finish(
     grasp_params = autograsp.AutograspParams() if grasp_params is None else grasp_params
     best_x = plan.best_x
     t1 = time.perf_counter()
-    grasps, eps = grasp_and_score(scene, best_x, lower, upper, grasp_params)
+    grasps, eps = grasp_in_chunks(
+        scene, best_x, lower, upper, grasp_params, config.chunk_size, config.memory_budget
+    )
     eps = np.asarray(jax.block_until_ready(eps), np.float64)
     t2 = time.perf_counter()
     planner_energies = np.asarray(plan.best_energy, np.float64)

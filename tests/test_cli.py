@@ -95,3 +95,18 @@ def test_show_hand(tmp_path):
     out = tmp_path / "hand.png"
     assert cli.main(["show", "hand", "--out", str(out), "--backend", "matplotlib"]) == 0
     assert out.stat().st_size > 10_000
+
+
+def test_run_that_cannot_fit_says_so_before_starting(tmp_path, capsys):
+    # 1 MiB of device memory cannot hold the object's distance grids: the memory pre-check
+    # (XLA's analysis of the compiled planner) stops the run before anything is written.
+    out = tmp_path / "out"
+    rc = cli.main(
+        ["run", "--preset", "smoke", "--objects", "two_liter_bottle", "--memory-budget-gb", "0.001", "--out", str(out), "--quiet"]
+    )
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "MiB" in err[0] and "budget" in err[0], err
+    assert not out.exists()
+    assert cli.main(["run", "--preset", "smoke", "--memory-budget-gb", "-1", "--out", str(out)]) == 2
+    assert not out.exists()

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from atr_jax import anneal, parallel
 from atr_jax.hand import paper_hand
@@ -59,4 +60,59 @@ def test_mesh_helpers():
     assert len(x.sharding.device_set) == 4
     r = parallel.replicate(jnp.ones(3), mesh)
     assert r.sharding.is_fully_replicated
-    assert parallel.chunk_size_for(1 << 20) >= 1
+    assert parallel.device_memory_budget() > 0
+
+
+def test_choose_chunk_affine_model():
+    calls = []
+
+    def bytes_at(c):  # 1000 fixed + 10 per row
+        calls.append(c)
+        return 1000 + 10 * c
+
+    assert parallel.choose_chunk(bytes_at, 50, 10**6) == 50  # fits: one compilation
+    assert calls == [50]
+    assert parallel.choose_chunk(bytes_at, 500, 1000 + 10 * 123) == 123
+    assert parallel.choose_chunk(bytes_at, 500, 1000 + 10 * 123, multiple=4) == 120
+    assert parallel.choose_chunk(bytes_at, 7, 10**6, multiple=4) == 8  # rounded up to the mesh
+    with pytest.raises(parallel.DoesNotFit, match="plan: the smallest chunk \(4 per call"):
+        parallel.choose_chunk(bytes_at, 500, 1030, multiple=4, what="plan")
+
+
+def test_auto_chunk_fits_budget_and_matches_unchunked():
+    fn = jax.tree_util.Partial(_toy, _centres(1)[0])
+    key = jax.random.key(3)
+    full = anneal.plan(key, fn, SPACE, 16, 60, init="random")
+    # the same program's bytes at 16 and 4 chains, measured as plan measures them
+    sizes = {}
+    for c in (16, 4):
+        sizes[c] = parallel.program_bytes(
+            anneal._plan_chunk.lower(
+                jax.random.split(key, c),
+                *anneal._partition(fn)[:1],
+                SPACE,
+                anneal.AnnealParams(),
+                jnp.float32(15.0),
+                fn_static=anneal._partition(fn)[1],
+                n_steps=60,
+                n_tries=11,
+                init_mode="random",
+                record_every=0,
+                tries="async",
+            ).compile()
+        )
+    assert sizes[16] > sizes[4] > 0
+    budget = (sizes[16] + sizes[4]) // 2
+    chunk = anneal.plan_chunk_size(key, fn, SPACE, 16, 60, init="random", chunk_size="auto", memory_budget=budget)
+    assert 4 <= chunk < 16
+    auto = anneal.plan(key, fn, SPACE, 16, 60, init="random", chunk_size="auto", memory_budget=budget)
+    _close(full, auto)
+    mesh = parallel.chain_mesh()
+    chunk4 = anneal.plan_chunk_size(
+        key, fn, SPACE, 16, 60, init="random", chunk_size="auto", memory_budget=10**9, mesh=mesh
+    )
+    assert chunk4 == 16
+    with pytest.raises(parallel.DoesNotFit, match="more than the budget"):
+        anneal.plan(key, fn, SPACE, 16, 60, init="random", chunk_size="auto", memory_budget=16)
+    with pytest.raises(ValueError, match="chunk_size"):
+        anneal.plan(key, fn, SPACE, 16, 60, chunk_size="big")
