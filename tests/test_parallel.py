@@ -75,7 +75,7 @@ def test_choose_chunk_affine_model():
     assert parallel.choose_chunk(bytes_at, 500, 1000 + 10 * 123) == 123
     assert parallel.choose_chunk(bytes_at, 500, 1000 + 10 * 123, multiple=4) == 120
     assert parallel.choose_chunk(bytes_at, 7, 10**6, multiple=4) == 8  # rounded up to the mesh
-    with pytest.raises(parallel.DoesNotFit, match="plan: the smallest chunk \(4 per call"):
+    with pytest.raises(parallel.DoesNotFit, match=r"plan: the smallest chunk \(4 per call"):
         parallel.choose_chunk(bytes_at, 500, 1030, multiple=4, what="plan")
 
 
