@@ -153,8 +153,14 @@ def run(
     write_outputs: bool = True,
     mesh=None,
     log=print,
+    time_limit: float | None = None,
 ) -> dict:
     """Run the ATR loop and write its outputs into ``out_dir`` (see the module docstring).
+
+    ``time_limit`` (seconds): pause at the first iteration boundary where the next iteration,
+    estimated by the last one, would end past the limit (at least one iteration runs per
+    call); the checkpoint is written, ``report["paused"]`` is True and no final outputs are
+    written - ``resume=True`` continues (e.g. on clusters or machines with time limits).
 
     Returns the report dict (schema: :func:`atr_jax.report.validate_report`). In a
     multi-process run (``mesh`` over several processes) every process computes and returns
@@ -215,8 +221,16 @@ def run(
         disable=not progress,
         initial=len(state["rows"]),
     )
+    done_here = 0  # iterations completed by this call
+    paused = False
     while state["stopped_because"] is None:
         i = len(state["rows"])
+        if time_limit is not None and done_here and state["rows"]:
+            # stop at an iteration boundary when the next iteration (estimated by the last
+            # one) would end past the limit; the checkpoint is already written.
+            if time.perf_counter() - t_start + state["rows"][-1]["seconds"] > time_limit:
+                paused = True
+                break
         design = _design_from_dict(state["design"])
         t_iter = time.perf_counter()
         keys = [
@@ -288,6 +302,7 @@ def run(
             state = _from_process_0(lambda state=state: state)
         if primary:
             _atomic_json(out_dir / CHECKPOINT, {"config": config.to_dict(), "state": state})
+        done_here += 1
         bar.update(1)
         bar.set_postfix(
             q=f"{row['quality_fraction']:.2f}",
@@ -297,6 +312,13 @@ def run(
     bar.close()
     report = build_report(config, state)
     report["wall_seconds_this_process"] = time.perf_counter() - t_start
+    report["paused"] = paused
+    if paused:
+        log(
+            f"paused after iteration {len(state['rows']) - 1} (time limit {time_limit:g} s); "
+            f"continue with --resume"
+        )
+        return report
     if write_outputs and primary:
         write_outputs_for(report, state, out_dir)
     return report

@@ -27,6 +27,9 @@ def _set_device_flags(args) -> None:
         os.environ["JAX_PLATFORMS"] = args.platform
 
 
+EXIT_PAUSED = 3  # `atr-jax run --time-limit`: paused at an iteration boundary, resumable
+
+
 def _cmd_run(args) -> int:
     from atr_jax import config as config_lib
 
@@ -68,8 +71,20 @@ def _cmd_run(args) -> int:
         atr.check_out_dir(out, args.resume)  # before any JAX work: nothing written on error
     if args.shard or args.distributed:  # --distributed: the mesh spans every process
         mesh = parallel.chain_mesh()
-    report = atr.run(cfg, out, resume=args.resume, progress=not args.quiet, mesh=mesh)
+    if args.time_limit is not None and args.time_limit <= 0:
+        raise UsageError(f"--time-limit: must be > 0 seconds, got {args.time_limit}")
+    report = atr.run(
+        cfg,
+        out,
+        resume=args.resume,
+        progress=not args.quiet,
+        mesh=mesh,
+        time_limit=args.time_limit,
+    )
     import jax
+
+    if report.get("paused"):
+        return EXIT_PAUSED
 
     if jax.process_index() != 0:
         print(f"process {jax.process_index()} of {jax.process_count()} done (outputs: process 0)")
@@ -209,6 +224,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--num-processes", type=int, default=None, help="with --distributed")
     r.add_argument("--process-id", type=int, default=None, help="with --distributed: 0..N-1")
+    r.add_argument(
+        "--time-limit",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="pause at an iteration boundary before this much wall time is spent "
+        f"(checkpointed; exit code {EXIT_PAUSED}; continue with --resume)",
+    )
     r.add_argument("--quiet", action="store_true", help="no progress bars")
     r.set_defaults(fn=_cmd_run)
     s = sub.add_parser("show", help="render the hand or an object to a PNG")

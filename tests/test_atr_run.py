@@ -105,3 +105,19 @@ def test_analyse_rebuilds(smoke_run):
     (smoke_run / "table3.md").unlink()
     assert cli.main(["analyse", str(smoke_run)]) == 0
     assert (smoke_run / "table3.md").is_file()
+
+
+def test_time_limit_pauses_at_iteration_boundary_then_resumes(smoke_run, tmp_path):
+    out = tmp_path / "paused"
+    args = ["run", "--preset", "smoke", "--out", str(out), "--quiet"]
+    assert cli.main([*args, "--time-limit", "0.001"]) == cli.EXIT_PAUSED  # one iteration runs
+    rows = json.loads((out / "checkpoint.json").read_text())["state"]["rows"]
+    assert len(rows) == 1 and not (out / "report.json").exists()
+    other = tmp_path / "other"
+    assert cli.main(["run", "--preset", "smoke", "--out", str(other), "--time-limit", "-5"]) == 2
+    assert not other.exists()
+    assert cli.main([*args, "--resume", "--time-limit", "1e6"]) == 0
+    a = json.loads((smoke_run / "report.json").read_text())
+    b = json.loads((out / "report.json").read_text())
+    assert _strip_timings(a["iterations"]) == _strip_timings(b["iterations"])
+    assert a["stopped_because"] == b["stopped_because"]

@@ -102,11 +102,24 @@ def test_run_that_cannot_fit_says_so_before_starting(tmp_path, capsys):
     # (XLA's analysis of the compiled planner) stops the run before anything is written.
     out = tmp_path / "out"
     rc = cli.main(
-        ["run", "--preset", "smoke", "--objects", "two_liter_bottle", "--memory-budget-gb", "0.001", "--out", str(out), "--quiet"]
+        [
+            "run",
+            "--preset",
+            "smoke",
+            "--objects",
+            "two_liter_bottle",
+            "--memory-budget-gb",
+            "0.001",
+            "--out",
+            str(out),
+            "--quiet",
+        ]
     )
     assert rc == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "MiB" in err[0] and "budget" in err[0], err
     assert not out.exists()
-    assert cli.main(["run", "--preset", "smoke", "--memory-budget-gb", "-1", "--out", str(out)]) == 2
+    assert (
+        cli.main(["run", "--preset", "smoke", "--memory-budget-gb", "-1", "--out", str(out)]) == 2
+    )
     assert not out.exists()

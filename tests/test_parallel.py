@@ -24,7 +24,9 @@ def _centres(n):
 
 
 def _close(a, b):
-    np.testing.assert_allclose(np.asarray(a.best_energy), np.asarray(b.best_energy), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(a.best_energy), np.asarray(b.best_energy), rtol=1e-4, atol=1e-5
+    )
     np.testing.assert_array_equal(np.asarray(a.k_final), np.asarray(b.k_final))
 
 
@@ -43,14 +45,18 @@ def test_object_batch_equals_per_object_and_sharded():
     res = anneal.plan(keys, batched_fn, SPACE, 8, 120, init="random", objects=True)
     assert res.best_energy.shape == (3, 8)
     for o in range(3):
-        single = anneal.plan(keys[o], jax.tree_util.Partial(_toy, centres[o]), SPACE, 8, 120, init="random")
+        single = anneal.plan(
+            keys[o], jax.tree_util.Partial(_toy, centres[o]), SPACE, 8, 120, init="random"
+        )
         _close(jax.tree_util.tree_map(lambda v, o=o: v[o], res), single)
     mesh = parallel.chain_mesh()
     assert mesh.devices.size == 4
     sharded = anneal.plan(keys, batched_fn, SPACE, 8, 120, init="random", objects=True, mesh=mesh)
     assert len(sharded.best_energy.sharding.device_set) == 4
     _close(res, sharded)
-    chunked = anneal.plan(keys, batched_fn, SPACE, 8, 120, init="random", objects=True, chunk_size=4)
+    chunked = anneal.plan(
+        keys, batched_fn, SPACE, 8, 120, init="random", objects=True, chunk_size=4
+    )
     _close(res, chunked)
 
 
@@ -103,9 +109,13 @@ def test_auto_chunk_fits_budget_and_matches_unchunked():
         )
     assert sizes[16] > sizes[4] > 0
     budget = (sizes[16] + sizes[4]) // 2
-    chunk = anneal.plan_chunk_size(key, fn, SPACE, 16, 60, init="random", chunk_size="auto", memory_budget=budget)
+    chunk = anneal.plan_chunk_size(
+        key, fn, SPACE, 16, 60, init="random", chunk_size="auto", memory_budget=budget
+    )
     assert 4 <= chunk < 16
-    auto = anneal.plan(key, fn, SPACE, 16, 60, init="random", chunk_size="auto", memory_budget=budget)
+    auto = anneal.plan(
+        key, fn, SPACE, 16, 60, init="random", chunk_size="auto", memory_budget=budget
+    )
     _close(full, auto)
     mesh = parallel.chain_mesh()
     chunk4 = anneal.plan_chunk_size(
