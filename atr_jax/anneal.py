@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from atr_jax import linalg
 from atr_jax.hand import N_DOF, HandDesign
 
 N_POSE = 6
@@ -158,11 +159,7 @@ def axis_angle_matrix(theta: jax.Array, phi: jax.Array, alpha: jax.Array) -> jax
         ]
     )
     eye = jnp.eye(3, dtype=k.dtype)
-    return (
-        eye
-        + jnp.sin(alpha) * k
-        + (1.0 - jnp.cos(alpha)) * jnp.matmul(k, k, precision=jax.lax.Precision.HIGHEST)
-    )
+    return eye + jnp.sin(alpha) * k + (1.0 - jnp.cos(alpha)) * linalg.matmul(k, k)
 
 
 def wrist_pose(x: jax.Array) -> tuple[jax.Array, jax.Array]:

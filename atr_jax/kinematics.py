@@ -21,12 +21,9 @@ import mujoco
 import numpy as np
 
 from atr_jax import hand as hand_lib
+from atr_jax import linalg
 
-HIGHEST = jax.lax.Precision.HIGHEST  # full float32 on GPUs too (XLA may default to TF32)
-
-
-def _mv(a, v):
-    return jnp.matmul(a, v, precision=HIGHEST)
+_mv = linalg.matmul  # exact float32, fused (see atr_jax.linalg)
 
 
 def quat_to_mat(q: np.ndarray) -> np.ndarray:
@@ -167,12 +164,12 @@ def forward(
 def body_points(xpos: jax.Array, xmat: jax.Array, body: tuple[int, ...], local: jax.Array):
     """World positions of points fixed in bodies: ``local (P, 3)`` in ``body`` (P,) frames."""
     idx = np.asarray(body)
-    return xpos[idx] + jnp.einsum("pij,pj->pi", xmat[idx], local, precision=HIGHEST)
+    return xpos[idx] + linalg.matvec(xmat[idx], local)
 
 
 def body_vectors(xmat: jax.Array, body: tuple[int, ...], local: jax.Array):
     """World directions of vectors fixed in bodies: ``local (P, 3)``."""
-    return jnp.einsum("pij,pj->pi", xmat[np.asarray(body)], local, precision=HIGHEST)
+    return linalg.matvec(xmat[np.asarray(body)], local)
 
 
 def sites(kin: HandKinematics, xpos: jax.Array, xmat: jax.Array) -> tuple[jax.Array, jax.Array]:
