@@ -720,7 +720,10 @@ def _prepare(
         from atr_jax import parallel
 
         if memory_budget is None:
-            first = jax.devices()[0] if mesh is None else mesh.devices.flat[0]
+            first = jax.local_devices()[0]
+            if mesh is not None:  # the mesh's first device of this process
+                me = jax.process_index()
+                first = next(d for d in np.ravel(mesh.devices) if d.process_index == me)
             memory_budget = parallel.device_memory_budget(first)
 
         def bytes_at(c):

@@ -122,6 +122,11 @@ def test_auto_chunk_fits_budget_and_matches_unchunked():
         key, fn, SPACE, 16, 60, init="random", chunk_size="auto", memory_budget=10**9, mesh=mesh
     )
     assert chunk4 == 16
+    # the default budget (this process's first mesh device) holds the toy problem at once
+    assert (
+        anneal.plan_chunk_size(key, fn, SPACE, 16, 60, init="random", chunk_size="auto", mesh=mesh)
+        == 16
+    )
     with pytest.raises(parallel.DoesNotFit, match="more than the budget"):
         anneal.plan(key, fn, SPACE, 16, 60, init="random", chunk_size="auto", memory_budget=16)
     with pytest.raises(ValueError, match="chunk_size"):
