@@ -36,7 +36,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from atr_jax import linalg
 from atr_jax.hand import N_DOF, HandDesign
 
 N_POSE = 6
@@ -159,7 +158,11 @@ def axis_angle_matrix(theta: jax.Array, phi: jax.Array, alpha: jax.Array) -> jax
         ]
     )
     eye = jnp.eye(3, dtype=k.dtype)
-    return eye + jnp.sin(alpha) * k + (1.0 - jnp.cos(alpha)) * linalg.matmul(k, k)
+    return (
+        eye
+        + jnp.sin(alpha) * k
+        + (1.0 - jnp.cos(alpha)) * jnp.matmul(k, k, precision=jax.lax.Precision.HIGHEST)
+    )
 
 
 def wrist_pose(x: jax.Array) -> tuple[jax.Array, jax.Array]:

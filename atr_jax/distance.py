@@ -27,12 +27,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from atr_jax import linalg
-
 GRID_SHAPE = (96, 96, 192)  # nodes; the object's longest extent lies along the last axis
 PADDING = 0.06  # m of free space sampled around the object's bounding box
 FAR = 1e3
-_mv = linalg.matmul  # exact float32, fused (see atr_jax.linalg)
+HIGHEST = jax.lax.Precision.HIGHEST  # full float32 on GPUs too (XLA may default to TF32)
+
+
+def _mv(a, v):
+    return jnp.matmul(a, v, precision=HIGHEST)
 
 
 @jax.tree_util.register_dataclass

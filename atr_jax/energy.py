@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from atr_jax import distance, kinematics, linalg, sdf
+from atr_jax import distance, kinematics, sdf
 
 MM = 1000.0  # GraspIt energies are in millimetre-based units.
 ALIGN_WEIGHT = 50.0  # GraspIt's weight of the normal-alignment term.
@@ -101,8 +101,8 @@ def segment_distance(p1, q1, p2, q2) -> jax.Array:
     """Distance between segments ``p1q1`` and ``p2q2`` (each ``(3,)``); Ericson 5.1.9,
     branch-free (clamps instead of cases)."""
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a, e = linalg.dot(d1, d1), linalg.dot(d2, d2)
-    f, c, b = linalg.dot(d2, r), linalg.dot(d1, r), linalg.dot(d1, d2)
+    a, e = jnp.dot(d1, d1), jnp.dot(d2, d2)
+    f, c, b = jnp.dot(d2, r), jnp.dot(d1, r), jnp.dot(d1, d2)
     denom = a * e - b * b
     s = jnp.where(
         denom > 1e-12 * a * e, jnp.clip((b * f - c * e) / jnp.maximum(denom, 1e-30), 0, 1), 0.0
@@ -117,7 +117,7 @@ def segment_distance(p1, q1, p2, q2) -> jax.Array:
 def palm_distance(scene, palm_pos, palm_rot, points) -> jax.Array:
     """Signed distance ``(P,)`` of points to the palm (a cylinder of the palm's circumradius,
     a conservative stand-in for the polygonal prism)."""
-    local = linalg.matmul(points - palm_pos[None, :], palm_rot)
+    local = jnp.matmul(points - palm_pos[None, :], palm_rot, precision=jax.lax.Precision.HIGHEST)
     half = 0.5 * scene.palm_thickness
     dr = jnp.linalg.norm(local[:, :2], axis=-1) - scene.palm_radius
     dz = jnp.abs(local[:, 2] + half) - half

@@ -21,9 +21,12 @@ import mujoco
 import numpy as np
 
 from atr_jax import hand as hand_lib
-from atr_jax import linalg
 
-_mv = linalg.matmul  # exact float32, fused (see atr_jax.linalg)
+HIGHEST = jax.lax.Precision.HIGHEST  # full float32 on GPUs too (XLA may default to TF32)
+
+
+def _mv(a, v):
+    return jnp.matmul(a, v, precision=HIGHEST)
 
 
 def quat_to_mat(q: np.ndarray) -> np.ndarray:
@@ -164,12 +167,12 @@ def forward(
 def body_points(xpos: jax.Array, xmat: jax.Array, body: tuple[int, ...], local: jax.Array):
     """World positions of points fixed in bodies: ``local (P, 3)`` in ``body`` (P,) frames."""
     idx = np.asarray(body)
-    return xpos[idx] + linalg.matvec(xmat[idx], local)
+    return xpos[idx] + jnp.einsum("pij,pj->pi", xmat[idx], local, precision=HIGHEST)
 
 
 def body_vectors(xmat: jax.Array, body: tuple[int, ...], local: jax.Array):
     """World directions of vectors fixed in bodies: ``local (P, 3)``."""
-    return linalg.matvec(xmat[np.asarray(body)], local)
+    return jnp.einsum("pij,pj->pi", xmat[np.asarray(body)], local, precision=HIGHEST)
 
 
 def sites(kin: HandKinematics, xpos: jax.Array, xmat: jax.Array) -> tuple[jax.Array, jax.Array]:
