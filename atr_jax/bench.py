@@ -960,6 +960,145 @@ def _ratio(rate, ref):
     return rate / mid
 
 
+def _vs(rate_key: str, ref_key: str):
+    return (lambda r: _ratio(r.get(rate_key), _GRASPIT[ref_key]), "vs GraspIt", "x")
+
+
+def _const(text: str, header: str):
+    return (lambda r: text, header, "str")
+
+
+def _device_intro(results, rows) -> str:
+    notes = sorted({r["note"] for r in rows if r.get("note")})
+    sub = " Subprocess with forced host devices." if any(r.get("subprocess") for r in rows) else ""
+    return "efficiency = rate(d) / (d rate(1))." + sub + "".join(f" **Note:** {n}." for n in notes)
+
+
+# (section, title, intro(results, rows) or None, columns) of :func:`format_suite_markdown`.
+_SUITE_TABLES = (
+    (
+        "energy",
+        "## Contact energy + legality (evaluations/s)",
+        None,
+        [
+            ("batch", "batch", "g"),
+            ("evals_per_s", "evals/s", "g"),
+            ("seconds", "s per call", "g"),
+            ("compile_s", "compile s", "s"),
+            _const("5.5-7.6e3", "GraspIt evals/s"),
+            _vs("evals_per_s", "energy"),
+        ],
+    ),
+    (
+        "anneal",
+        '## Annealing (GraspIt schedule, `init="random_legal"`)',
+        None,
+        [
+            ("batch", "chains", "g"),
+            ("steps", "steps", "g"),
+            ("iterations_per_s", "chain-iterations/s", "g"),
+            ("legal_rate", "legal rate", "g"),
+            ("seconds", "s", "s"),
+            ("compile_s", "compile s", "s"),
+            (
+                lambda r: 125_000 * r["seconds"] / r["steps"] if "seconds" in r else None,
+                "125k-iteration plan, all chains (s)",
+                "s",
+            ),
+            _const("1,000 (one chain); 122 s", "GraspIt"),
+            _vs("iterations_per_s", "anneal_one_chain"),
+        ],
+    ),
+    (
+        "autograsp",
+        "## Autograsp + epsilon (grasps/s, planned preshapes)",
+        None,
+        [
+            ("batch", "batch", "g"),
+            ("grasps_per_s", "grasps/s", "g"),
+            ("seconds", "s per call", "g"),
+            ("compile_s", "compile s", "s"),
+            _const("45-82 (epsilon alone)", "GraspIt grasps/s"),
+        ],
+    ),
+    (
+        "quality",
+        "## Epsilon quality (grasps/s) against scipy qhull, same wrench sets",
+        None,
+        [
+            ("name", "method", "str"),
+            ("batch", "batch", "g"),
+            ("k", "wrenches", "g"),
+            ("grasps_per_s", "grasps/s", "g"),
+            ("compile_s", "compile s", "s"),
+            ("max_rel_err_inside", "max rel. error vs qhull", "e"),
+            _const("45-82", "GraspIt (qhull) grasps/s"),
+            _vs("grasps_per_s", "qhull"),
+        ],
+    ),
+    (
+        "atr_iteration",
+        "## One ATR iteration (original design: plan, autograsp, epsilon, rank)",
+        lambda results, rows: (
+            "Warm timings (the second of two `atr.run` calls); `compile s` = first call - warm "
+            "call (compilation and the scenes' first set-up)."
+        ),
+        [
+            ("objects", "objects", "g"),
+            ("chains", "chains/object", "g"),
+            ("steps", "iterations/chain", "g"),
+            ("seconds", "iteration s", "s"),
+            ("plan_s", "plan s", "s"),
+            ("grasp_s", "grasp s", "s"),
+            ("rank_s", "rank s", "s"),
+            ("compile_s", "compile s", "s"),
+            ("first_wall_s", "first call wall s", "s"),
+            ("iterations_per_s", "chain-iterations/s", "g"),
+            ("quality_fraction", "quality fraction", "g"),
+            ("graspit_planning_s_est", "GraspIt planning s (1,000 it/s)", "s"),
+        ],
+    ),
+    (
+        "chain_scaling",
+        lambda results: (
+            '## Annealing against the chain count (`init="default"`, chunked above '
+            f"{results['size'].get('chain_chunk')} chains)"
+        ),
+        lambda results, rows: (
+            "`s per turn` = seconds / (chunks x iterations): an iteration is >= 1 loop turn "
+            "(async tries), so this bounds one turn's time from above."
+        ),
+        [
+            ("chains", "chains", "g"),
+            ("steps", "steps", "g"),
+            ("n_chunks", "chunks", "g"),
+            ("iterations_per_s", "chain-iterations/s", "g"),
+            ("seconds_per_turn", "s per turn", "g"),
+            ("seconds", "s", "s"),
+            ("compile_s", "compile s", "s"),
+            ("legal_rate", "legal rate", "g"),
+            _const("1,000 (one chain)", "GraspIt"),
+            _vs("iterations_per_s", "anneal_one_chain"),
+        ],
+    ),
+    (
+        "device_scaling",
+        "## Annealing against the device count (same problem, `parallel.chain_mesh`)",
+        _device_intro,
+        [
+            ("devices", "devices", "g"),
+            ("chains", "chains", "g"),
+            ("steps", "steps", "g"),
+            ("iterations_per_s", "chain-iterations/s", "g"),
+            ("speedup", "speedup", "x"),
+            ("efficiency", "efficiency", "%"),
+            ("seconds_per_turn", "s per turn", "g"),
+            ("compile_s", "compile s", "s"),
+        ],
+    ),
+)
+
+
 def format_suite_markdown(results: dict) -> str:
     """The suite's tables (one per section, GraspIt's numbers beside the measured ones)."""
     m, sec = results["machine"], results["sections"]
@@ -985,171 +1124,13 @@ def format_suite_markdown(results: dict) -> str:
         "compile time is measured apart from execution everywhere",
         "",
     ]
-    ref = _GRASPIT
-    if "energy" in sec:
-        out += [
-            "## Contact energy + legality (evaluations/s)",
-            "",
-            _md_table(
-                sec["energy"],
-                [
-                    ("batch", "batch", "g"),
-                    ("evals_per_s", "evals/s", "g"),
-                    ("seconds", "s per call", "g"),
-                    ("compile_s", "compile s", "s"),
-                    (lambda r: "5.5-7.6e3", "GraspIt evals/s", "str"),
-                    (lambda r: _ratio(r.get("evals_per_s"), ref["energy"]), "vs GraspIt", "x"),
-                ],
-            ),
-            "",
-        ]
-    if "anneal" in sec:
-        out += [
-            '## Annealing (GraspIt schedule, `init="random_legal"`)',
-            "",
-            _md_table(
-                sec["anneal"],
-                [
-                    ("batch", "chains", "g"),
-                    ("steps", "steps", "g"),
-                    ("iterations_per_s", "chain-iterations/s", "g"),
-                    ("legal_rate", "legal rate", "g"),
-                    ("seconds", "s", "s"),
-                    ("compile_s", "compile s", "s"),
-                    (
-                        lambda r: 125_000 * r["seconds"] / r["steps"] if "seconds" in r else None,
-                        "125k-iteration plan, all chains (s)",
-                        "s",
-                    ),
-                    (lambda r: "1,000 (one chain); 122 s", "GraspIt", "str"),
-                    (
-                        lambda r: _ratio(r.get("iterations_per_s"), ref["anneal_one_chain"]),
-                        "vs GraspIt",
-                        "x",
-                    ),
-                ],
-            ),
-            "",
-        ]
-    if "autograsp" in sec:
-        out += [
-            "## Autograsp + epsilon (grasps/s, planned preshapes)",
-            "",
-            _md_table(
-                sec["autograsp"],
-                [
-                    ("batch", "batch", "g"),
-                    ("grasps_per_s", "grasps/s", "g"),
-                    ("seconds", "s per call", "g"),
-                    ("compile_s", "compile s", "s"),
-                    (lambda r: "45-82 (epsilon alone)", "GraspIt grasps/s", "str"),
-                ],
-            ),
-            "",
-        ]
-    if "quality" in sec:
-        out += [
-            "## Epsilon quality (grasps/s) against scipy qhull, same wrench sets",
-            "",
-            _md_table(
-                sec["quality"],
-                [
-                    ("name", "method", "str"),
-                    ("batch", "batch", "g"),
-                    ("k", "wrenches", "g"),
-                    ("grasps_per_s", "grasps/s", "g"),
-                    ("compile_s", "compile s", "s"),
-                    ("max_rel_err_inside", "max rel. error vs qhull", "e"),
-                    (lambda r: "45-82", "GraspIt (qhull) grasps/s", "str"),
-                    (lambda r: _ratio(r.get("grasps_per_s"), ref["qhull"]), "vs GraspIt", "x"),
-                ],
-            ),
-            "",
-        ]
-    if "atr_iteration" in sec:
-        out += [
-            "## One ATR iteration (original design: plan, autograsp, epsilon, rank)",
-            "",
-            "Warm timings (the second of two `atr.run` calls); `compile s` = first call - warm "
-            "call (compilation and the scenes' first set-up).",
-            "",
-            _md_table(
-                sec["atr_iteration"],
-                [
-                    ("objects", "objects", "g"),
-                    ("chains", "chains/object", "g"),
-                    ("steps", "iterations/chain", "g"),
-                    ("seconds", "iteration s", "s"),
-                    ("plan_s", "plan s", "s"),
-                    ("grasp_s", "grasp s", "s"),
-                    ("rank_s", "rank s", "s"),
-                    ("compile_s", "compile s", "s"),
-                    ("first_wall_s", "first call wall s", "s"),
-                    ("iterations_per_s", "chain-iterations/s", "g"),
-                    ("quality_fraction", "quality fraction", "g"),
-                    ("graspit_planning_s_est", "GraspIt planning s (1,000 it/s)", "s"),
-                ],
-            ),
-            "",
-        ]
-    if "chain_scaling" in sec:
-        out += [
-            '## Annealing against the chain count (`init="default"`, chunked above '
-            f"{results['size'].get('chain_chunk')} chains)",
-            "",
-            "`s per turn` = seconds / (chunks x iterations): an iteration is >= 1 loop turn "
-            "(async tries), so this bounds one turn's time from above.",
-            "",
-            _md_table(
-                sec["chain_scaling"],
-                [
-                    ("chains", "chains", "g"),
-                    ("steps", "steps", "g"),
-                    ("n_chunks", "chunks", "g"),
-                    ("iterations_per_s", "chain-iterations/s", "g"),
-                    ("seconds_per_turn", "s per turn", "g"),
-                    ("seconds", "s", "s"),
-                    ("compile_s", "compile s", "s"),
-                    ("legal_rate", "legal rate", "g"),
-                    (lambda r: "1,000 (one chain)", "GraspIt", "str"),
-                    (
-                        lambda r: _ratio(r.get("iterations_per_s"), ref["anneal_one_chain"]),
-                        "vs GraspIt",
-                        "x",
-                    ),
-                ],
-            ),
-            "",
-        ]
-    if "device_scaling" in sec:
-        rows = sec["device_scaling"]
-        notes = sorted({r["note"] for r in rows if r.get("note")})
-        out += [
-            "## Annealing against the device count (same problem, `parallel.chain_mesh`)",
-            "",
-            "efficiency = rate(d) / (d rate(1))."
-            + (
-                " Subprocess with forced host devices."
-                if any(r.get("subprocess") for r in rows)
-                else ""
-            )
-            + "".join(f" **Note:** {n}." for n in notes),
-            "",
-            _md_table(
-                rows,
-                [
-                    ("devices", "devices", "g"),
-                    ("chains", "chains", "g"),
-                    ("steps", "steps", "g"),
-                    ("iterations_per_s", "chain-iterations/s", "g"),
-                    ("speedup", "speedup", "x"),
-                    ("efficiency", "efficiency", "%"),
-                    ("seconds_per_turn", "s per turn", "g"),
-                    ("compile_s", "compile s", "s"),
-                ],
-            ),
-            "",
-        ]
+    for key, title, intro, cols in _SUITE_TABLES:
+        if key in sec:
+            rows = sec[key]
+            text = intro(results, rows) if intro else None
+            out += [title(results) if callable(title) else title, ""]
+            out += [text, ""] if text else []
+            out += [_md_table(rows, cols), ""]
     st = results.get("stage_seconds", {})
     if st:
         out += [

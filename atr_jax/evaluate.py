@@ -130,36 +130,55 @@ def grasp_and_score(scene, x, lower, upper, params: autograsp.AutograspParams, n
     return grasps, quality.epsilon(w, m)
 
 
+def _pad_rows(x, start: int, c: int):
+    """Rows ``start .. start + c`` of ``x``, padded with copies of the last row."""
+    xs = x[start : start + c]
+    if xs.shape[0] < c:
+        xs = jnp.concatenate([xs, jnp.repeat(xs[-1:], c - xs.shape[0], axis=0)])
+    return xs
+
+
+def _grasp_chunk(scene, x, lower, upper, params, chunk_size, memory_budget) -> int:
+    """Rows per :func:`grasp_and_score` call for ``x (N, 30)`` (see :func:`grasp_in_chunks`)."""
+    n = x.shape[0]
+    if chunk_size != "auto":
+        return n if chunk_size is None else max(1, min(int(chunk_size), n))
+    from atr_jax import parallel
+
+    budget = parallel.device_memory_budget() if memory_budget is None else memory_budget
+
+    def bytes_at(c):
+        lowered = grasp_and_score.lower(scene, _pad_rows(x, 0, c), lower, upper, params)
+        return parallel.program_bytes(lowered.compile())
+
+    return parallel.choose_chunk(bytes_at, n, budget, what="autograsp")
+
+
 def grasp_in_chunks(scene, x, lower, upper, params, chunk_size=None, memory_budget=None):
     """:func:`grasp_and_score` over ``x (N, 30)`` in chunks of ``chunk_size`` rows (None: all;
     "auto": the largest chunk whose compiled program fits ``memory_budget`` bytes, default
     90 % of the free device memory). The last chunk is padded, so one compilation serves all."""
-    from atr_jax import parallel
-
     n = x.shape[0]
-
-    def rows(start, c):
-        xs = x[start : start + c]
-        if xs.shape[0] < c:
-            xs = jnp.concatenate([xs, jnp.repeat(xs[-1:], c - xs.shape[0], axis=0)])
-        return xs
-
-    if chunk_size == "auto":
-        budget = parallel.device_memory_budget() if memory_budget is None else memory_budget
-
-        def bytes_at(c):
-            compiled = grasp_and_score.lower(scene, rows(0, c), lower, upper, params).compile()
-            return parallel.program_bytes(compiled)
-
-        chunk = parallel.choose_chunk(bytes_at, n, budget, what="autograsp")
-    else:
-        chunk = n if chunk_size is None else max(1, min(int(chunk_size), n))
+    chunk = _grasp_chunk(scene, x, lower, upper, params, chunk_size, memory_budget)
     if chunk >= n:
         return grasp_and_score(scene, x, lower, upper, params)
     outs = [
-        grasp_and_score(scene, rows(s, chunk), lower, upper, params) for s in range(0, n, chunk)
+        grasp_and_score(scene, _pad_rows(x, s, chunk), lower, upper, params)
+        for s in range(0, n, chunk)
     ]
     return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a)[:n], *outs)
+
+
+def _objects_energy_fn(scenes, lower, upper) -> jax.tree_util.Partial:
+    """:func:`energy_fn` over stacked same-shaped scenes (a leading object axis everywhere)."""
+    from atr_jax import scene as scene_lib
+
+    n_obj = len(scenes)
+    return energy_fn(
+        scene_lib.stack_scenes(scenes),
+        jnp.broadcast_to(lower, (n_obj, lower.shape[0])),
+        jnp.broadcast_to(upper, (n_obj, upper.shape[0])),
+    )
 
 
 def check_memory(scenes, lower, upper, config: EvalConfig, mesh=None, batch_objects=False):
@@ -169,34 +188,19 @@ def check_memory(scenes, lower, upper, config: EvalConfig, mesh=None, batch_obje
     :class:`atr_jax.parallel.DoesNotFit` when the run cannot fit the device."""
     if config.chunk_size != "auto":
         return config
-    from atr_jax import scene as scene_lib
-
     key = jax.random.key(0)
     if batch_objects:
-        n_obj = len(scenes)
-        fn = energy_fn(
-            scene_lib.stack_scenes(scenes),
-            jnp.broadcast_to(lower, (n_obj, lower.shape[0])),
-            jnp.broadcast_to(upper, (n_obj, upper.shape[0])),
-        )
-        key = jax.random.split(key, n_obj)
+        fn = _objects_energy_fn(scenes, lower, upper)
+        key = jax.random.split(key, len(scenes))
     else:
         fn = energy_fn(scenes[0], lower, upper)
     chunk = anneal.plan_chunk_size(
         key, fn, **_plan_kwargs(config, lower, upper, None, mesh), objects=batch_objects
     )
     x = jnp.zeros((config.n_chains, anneal.N_STATE), jnp.float32)
-    params = autograsp.AutograspParams()
-    budget = config.memory_budget
-    from atr_jax import parallel
-
-    budget = parallel.device_memory_budget() if budget is None else budget
-
-    def bytes_at(c):
-        compiled = grasp_and_score.lower(scenes[0], x[:1].repeat(c, 0), lower, upper, params)
-        return parallel.program_bytes(compiled.compile())
-
-    grasp_chunk = parallel.choose_chunk(bytes_at, config.n_chains, budget, what="autograsp")
+    grasp_chunk = _grasp_chunk(
+        scenes[0], x, lower, upper, autograsp.AutograspParams(), "auto", config.memory_budget
+    )
     return dataclasses.replace(config, chunk_size=min(chunk, grasp_chunk))
 
 
@@ -257,16 +261,11 @@ def evaluate_objects(
     object axis is vmapped: on a GPU one loop turn serves every object's chains). Object ``o``
     gets the same chains as ``evaluate_object(keys[o], scenes[o], ...)``. Each result's
     ``timings["plan"]`` is the shared planning time divided evenly between the objects."""
-    from atr_jax import scene as scene_lib
-
-    stacked = scene_lib.stack_scenes(scenes)
     n_obj = len(scenes)
-    lo = jnp.broadcast_to(lower, (n_obj, lower.shape[0]))
-    hi = jnp.broadcast_to(upper, (n_obj, upper.shape[0]))
     t0 = time.perf_counter()
     plan = anneal.plan(
         jnp.stack(keys),
-        energy_fn(stacked, lo, hi),
+        _objects_energy_fn(scenes, lower, upper),
         **_plan_kwargs(config, lower, upper, anneal_params, mesh),
         objects=True,
     )

@@ -105,3 +105,40 @@ def test_grasp_and_score_batch_equals_loop(compiled, result):
         )
         assert int(np.asarray(one.contact_valid[0]).sum()) == result.n_contacts[i]
         np.testing.assert_allclose(float(eps[0]), result.epsilon[i], atol=1e-4)
+
+
+def test_objects_in_one_program_equal_per_object_and_memory_check(compiled):
+    d = hand.paper_hand()
+    scenes = [
+        compiled.scene,
+        scene.compile_scene(None, objects.load("aerosol_can"), mjx=False).scene,
+    ]
+    cfg = evaluate.EvalConfig(n_chains=4, n_steps=60, top_k=2)
+    keys = [jax.random.key(5), jax.random.key(6)]
+    batched = evaluate.evaluate_objects(keys, scenes, d.lower, d.upper, cfg)
+    for k, sc, b in zip(keys, scenes, batched, strict=True):
+        single = evaluate.evaluate_object(k, sc, d.lower, d.upper, cfg)
+        np.testing.assert_allclose(
+            b.planner_energies, single.planner_energies, rtol=1e-4, atol=1e-5
+        )
+        np.testing.assert_array_equal(b.steps_to_threshold, single.steps_to_threshold)
+    auto = evaluate.EvalConfig(n_chains=4, n_steps=60, top_k=2, chunk_size="auto")
+    for batch_objects in (True, False):
+        resolved = evaluate.check_memory(
+            scenes, d.lower, d.upper, auto, batch_objects=batch_objects
+        )
+        assert resolved.chunk_size == 4  # a few chains fit the CPU at once
+    grasps, eps = evaluate.grasp_in_chunks(
+        scenes[0],
+        jnp.asarray(batched[0].preshape_x, jnp.float32),
+        d.lower,
+        d.upper,
+        autograsp.AutograspParams(),
+        chunk_size=3,
+    )
+    np.testing.assert_allclose(
+        np.asarray(eps)[batched[0].force_closure],
+        batched[0].epsilon[batched[0].force_closure],
+        rtol=1e-4,
+        atol=1e-6,
+    )
