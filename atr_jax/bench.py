@@ -682,6 +682,7 @@ def machine_info() -> dict:
         # a copy without .git (e.g. on a remote device machine) may name it in the environment
         "git_commit": _git("rev-parse", "--short", "HEAD") or os.environ.get("ATR_JAX_GIT_COMMIT"),
         "versions": _versions(),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
     }
     status = _git("status", "--porcelain", "--untracked-files=no")
     info["git_dirty"] = None if status is None else bool(status)
