@@ -194,6 +194,7 @@ def run(
     eval_cfg = evaluate.check_memory(
         scenes, design.lower, design.upper, eval_cfg, mesh, config.batch_objects
     )
+    setup_seconds = time.perf_counter() - t_start  # scenes, grids, compiling the programs
     state = {
         "rows": [],
         "solutions": {},
@@ -210,6 +211,7 @@ def run(
             raise ValueError("resume: the checkpoint was written with a different config")
         state = saved["state"]
         log(f"resuming after iteration {len(state['rows']) - 1}")
+    state["setup_seconds"] = [*state.get("setup_seconds", []), setup_seconds]
     if primary:
         out_dir.mkdir(parents=True, exist_ok=True)
     if primary and not resume:
@@ -339,6 +341,8 @@ def build_report(config: RunConfig, state: dict) -> dict:
         "device": f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind} x{jax.device_count()}",
         "jax_version": jax.__version__,
         "seconds_total": float(state["seconds"]),
+        # set-up of every call that ran (scenes, distance grids, compiling the programs)
+        "setup_seconds": float(sum(state.get("setup_seconds", []))),
     }
 
 

@@ -19,6 +19,9 @@ angles in radians)::
      "device": str, "jax_version": str, "seconds_total": float}
 
 Row ``i`` describes design ``i`` and its evaluation; ``demoted`` is empty for the Original.
+Optional (written by :func:`atr_jax.atr.run`, shown in ``report.md`` where present): a row's
+``"seconds"`` (the whole iteration) and ``"objects": {name: {"timings": {"plan", "grasp",
+"rank"}, ...}}``; the report's ``"setup_seconds"`` (scenes, grids, compilation).
 Table III marks the demoted cells (the paper prints them bold).
 
 Outputs of :func:`write_all` (each written atomically: temp file in the same folder, then
@@ -241,6 +244,8 @@ def validate_report(report) -> None:
         if not isinstance(report[key], str):
             raise ValueError(f"report.{key}: expected a str, got {report[key]!r}")
     _check_real(report["seconds_total"], "report.seconds_total", lo=0.0)
+    if report.get("setup_seconds") is not None:
+        _check_real(report["setup_seconds"], "report.setup_seconds", lo=0.0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -472,6 +477,40 @@ def _fmt(x, spec: str) -> str:
     return "-" if x is None else format(x, spec)
 
 
+STAGES = ("plan", "grasp", "rank")  # the per-object ``timings`` keys of an iteration row
+
+
+def stage_seconds(iteration: dict) -> dict:
+    """Wall seconds of one iteration's stages, summed over its objects: ``plan`` (annealing),
+    ``grasp`` (autograsp + epsilon), ``rank`` (pruning and ranking), and ``total`` (the whole
+    iteration, compilation included where it happened). A value the row does not hold (e.g. a
+    report from an older version) is None."""
+    objs = iteration.get("objects") or {}
+    out = {}
+    for k in STAGES:
+        vals = [o.get("timings", {}).get(k) for o in objs.values() if isinstance(o, dict)]
+        out[k] = float(sum(vals)) if vals and all(v is not None for v in vals) else None
+    out["total"] = None if iteration.get("seconds") is None else float(iteration["seconds"])
+    return out
+
+
+def stage_seconds_markdown(report) -> str:
+    """The wall time per stage and iteration as a markdown table (one row per design)."""
+    lines = [
+        "| iteration | planning | autograsp + epsilon | ranking | whole iteration |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    cols = (*STAGES, "total")
+    sums = dict.fromkeys(cols, 0.0)
+    for r, it in zip(table3_rows(report), report["iterations"], strict=True):
+        st = stage_seconds(it)
+        for k in cols:
+            sums[k] = None if sums[k] is None or st[k] is None else sums[k] + st[k]
+        lines.append(f"| {r.label} | " + " | ".join(_fmt(st[k], ".2f") for k in cols) + " |")
+    lines.append("| all | " + " | ".join(_fmt(sums[k], ".2f") for k in cols) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def write_report_md(report, out_dir) -> Path:
     """Write ``report.md``: run header, paper-vs-this-run table, Table III (this run and the
     paper's), per-iteration metrics, figure links and the config."""
@@ -490,11 +529,17 @@ def write_report_md(report, out_dir) -> Path:
             f"| {it['n_force_closure']} |"
         )
     config = json.dumps(report["config"], indent=2, default=_json_default)
+    setup = (
+        ""
+        if report.get("setup_seconds") is None
+        else f"\n- set-up: {float(report['setup_seconds']):.1f} s (scenes, distance grids, "
+        "compiling the programs; before the first iteration of each call)"
+    )
     text = f"""# ATR run report
 
 - device: {report["device"]}
 - jax: {report["jax_version"]}
-- total time: {float(report["seconds_total"]):.1f} s
+- total time: {float(report["seconds_total"]):.1f} s (the iterations){setup}
 - stopped because: {report["stopped_because"]}
 
 ## Paper (Hammond et al., Sec. V) vs this run
@@ -512,6 +557,13 @@ Changes compare the Original design with the minimum-complexity design.
 
 {chr(10).join(metrics)}
 
+## Wall time per stage (s)
+
+Summed over the objects; the whole iteration also holds what is not a stage (the demotion
+step, the checkpoint). The planning and autograsp programs compile in the set-up above (the
+memory check); the small ones (ranking, demotion) in the first iteration of each call.
+
+{stage_seconds_markdown(report)}
 ## Figures
 
 - [Fig. 8: planning time and aggregate motion range](fig8_planning.png)

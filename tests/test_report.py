@@ -354,3 +354,43 @@ def test_cli_regenerates(written, tmp_path, capsys):
     assert (tmp_path / "table3.md").read_text() == (out / "table3.md").read_text()
     assert "6*" in capsys.readouterr().out
     assert rp.main([]) == 2
+
+
+# ------------------------------------------------------------------------------ stage times
+def _with_stage_times(report):
+    """A copy of ``report`` whose rows hold per-object stage timings and iteration seconds."""
+    r = json.loads(json.dumps(report))
+    for i, it in enumerate(r["iterations"]):
+        it["seconds"] = 10.0 + i
+        it["objects"] = {
+            "a": {"timings": {"plan": 2.0 + i, "grasp": 0.5, "rank": 0.125}},
+            "b": {"timings": {"plan": 3.0, "grasp": 0.25, "rank": 0.125}},
+        }
+    r["setup_seconds"] = 47.5
+    return r
+
+
+def test_stage_seconds_sum_the_objects(report):
+    r = _with_stage_times(report)
+    st = rp.stage_seconds(r["iterations"][3])
+    assert st == {"plan": 8.0, "grasp": 0.75, "rank": 0.25, "total": 13.0}
+    # Rows without timings (older reports) give None, and the table still renders.
+    assert rp.stage_seconds(report["iterations"][0]) == dict.fromkeys(
+        ("plan", "grasp", "rank", "total")
+    )
+    assert "| Original | - | - | - | - |" in rp.stage_seconds_markdown(report)
+
+
+def test_report_md_has_stage_table(report, tmp_path):
+    r = _with_stage_times(report)
+    rp.validate_report(r)
+    md = rp.write_report_md(r, tmp_path).read_text()
+    assert "## Wall time per stage (s)" in md
+    assert "set-up: 47.5 s" in md
+    n = len(r["iterations"])
+    plan = sum(2.0 + i + 3.0 for i in range(n))
+    total = sum(10.0 + i for i in range(n))
+    assert f"| all | {plan:.2f} | {0.75 * n:.2f} | {0.25 * n:.2f} | {total:.2f} |" in md
+    bad = dict(r, setup_seconds=-1.0)
+    with pytest.raises(ValueError, match="report.setup_seconds"):
+        rp.validate_report(bad)
