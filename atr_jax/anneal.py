@@ -775,11 +775,13 @@ def plan(
         ``memory_budget``; raises :class:`atr_jax.parallel.DoesNotFit` before running when
         one chain per device does not fit.
       threshold: energy under which a grasp counts as found (GRASPIT.md: 15.00).
-      init: "default" (GraspIt's default state) or "random" (uniform within limits per chain).
+      init: "default" (GraspIt's default state), "random" (uniform within limits per chain)
+        or "random_legal" (uniform, the first legal of several draws).
       record_every: if > 0, record the best energy every ``record_every`` iterations.
       n_tries: neighbours drawn per iteration until one is legal (GraspIt: 11).
-      tries: "lazy" (default: evaluate tries one by one, stop at the first legal) or "batched"
-        (evaluate all ``n_tries`` at once); both give the same results. On the 2-core CPU,
+      tries: "async" (default: one neighbour per loop turn per chain, see :func:`run_async`),
+        "lazy" (evaluate tries one by one, stop at the first legal) or "batched" (evaluate
+        all ``n_tries`` at once); all give the same results. On the 2-core CPU,
         1024 chains: lazy is 9x faster when first draws are legal (then the annealer's own
         cost, 11 neighbours, dominates batched) and ties with batched on a costly energy
         with 30 % illegal draws (lazy then runs ~6-7 rounds, batched 11 in bigger batches).
@@ -794,24 +796,7 @@ def plan(
     Returns:
       :class:`PlanResult` with leading axis ``n_chains``.
     """
-    p = _prepare(
-        key,
-        energy_fn,
-        space,
-        n_chains,
-        n_steps,
-        params,
-        chunk_size,
-        threshold,
-        init,
-        record_every,
-        n_tries,
-        tries,
-        mesh,
-        axis,
-        objects,
-        memory_budget,
-    )
+    p = _prepare(**locals())  # the first statement: locals() are exactly the arguments
     outs = []
     ax = p.axis
     for start in range(0, n_chains, p.chunk):

@@ -300,8 +300,7 @@ def run(
             state["design"] = _design_to_dict(new_design)
             state["pending_demoted"] = list(atr_step.demoted_indices(demoted))
         state["seconds"] += row["seconds"]
-        if jax.process_count() > 1:
-            state = _from_process_0(lambda state=state: state)
+        state = _from_process_0(lambda state=state: state)  # the same state on every process
         if primary:
             _atomic_json(out_dir / CHECKPOINT, {"config": config.to_dict(), "state": state})
         done_here += 1

@@ -28,6 +28,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from atr_jax import fileio
+
 GRASPIT_REFERENCE = {
     "anneal iterations/s (one chain)": 1_000,
     "energy evaluations/s": "5.5-7.6e3",
@@ -854,24 +856,23 @@ def run_suite(
         stage_seconds[stage] = time.perf_counter() - t0
         sections[stage] = rows
         if out_dir is not None:  # a run killed later still leaves the finished stages
-            _write_partial(out_dir, sz, machine, object_name, sections, stage_seconds)
+            partial = _suite_results(sz, machine, object_name, sections, stage_seconds)
+            fileio.atomic_json(Path(out_dir) / "results.json", {**partial, "partial": True})
         errs = [r["error"] for r in rows if "error" in r]
         say(
             f"[suite {sz.name}] {stage}: {stage_seconds[stage]:.1f} s"
             + (f", {len(errs)} error(s): {errs[0]}" if errs else "")
         )
     machine["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
-    results = {
-        "suite": sz.name,
-        "size": dataclasses.asdict(sz),
-        "machine": machine,
-        "object": object_name,
-        "sections": sections,
-        "stage_seconds": stage_seconds,
-        "wall_s": time.perf_counter() - t_suite,
-        "graspit_reference": GRASPIT_REFERENCE,
-    }
-    results = _clean(results)
+    results = _suite_results(
+        sz,
+        machine,
+        object_name,
+        sections,
+        stage_seconds,
+        wall_s=time.perf_counter() - t_suite,
+        graspit_reference=GRASPIT_REFERENCE,
+    )
     md = format_suite_markdown(results)
     if out_dir is not None:
         results["files"] = write_suite(results, out_dir, markdown=md)
@@ -880,26 +881,24 @@ def run_suite(
     return results
 
 
-def _write_partial(out_dir, sz, machine, object_name, sections, stage_seconds) -> None:
-    from atr_jax import fileio
-
-    partial = {
-        "suite": sz.name,
-        "size": dataclasses.asdict(sz),
-        "machine": machine,
-        "object": object_name,
-        "sections": sections,
-        "stage_seconds": stage_seconds,
-        "partial": True,
-    }
-    fileio.atomic_json(Path(out_dir) / "results.json", _clean(partial))
+def _suite_results(sz, machine, object_name, sections, stage_seconds, **extra) -> dict:
+    """The suite's results dict (JSON-safe), also for the partial file after each stage."""
+    return _clean(
+        {
+            "suite": sz.name,
+            "size": dataclasses.asdict(sz),
+            "machine": machine,
+            "object": object_name,
+            "sections": sections,
+            "stage_seconds": stage_seconds,
+            **extra,
+        }
+    )
 
 
 def write_suite(results: dict, out_dir, markdown: str | None = None) -> list[str]:
     """Write ``results.json``, ``results.md`` and the PNG plots into ``out_dir`` (a failure
     to plot, e.g. no matplotlib, is recorded in ``results["plot_error"]``)."""
-    from atr_jax import fileio
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     try:
@@ -1163,8 +1162,6 @@ def _save(fig, path: Path) -> None:
     import io
 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    from atr_jax import fileio
 
     FigureCanvasAgg(fig)
     buf = io.BytesIO()

@@ -47,7 +47,6 @@ def device_memory_budget(device=None, fraction: float = 0.9) -> int:
     what is free in the device's allocator (GPU: ``bytes_limit - bytes_in_use``), or of the
     host's available memory (CPU devices, which share it: divided by the local device count)."""
     device = jax.devices()[0] if device is None else device
-    stats = {}
     try:
         stats = device.memory_stats() or {}
     except Exception:  # noqa: BLE001 - CPU devices may not report memory

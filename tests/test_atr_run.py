@@ -26,15 +26,6 @@ FILES = [
     "hand_iter01.xml",
     "checkpoint.json",
 ]
-TIMING_KEYS = {"planning_seconds", "seconds", "timings"}
-
-
-def _strip_timings(obj):
-    if isinstance(obj, dict):
-        return {k: _strip_timings(v) for k, v in obj.items() if k not in TIMING_KEYS}
-    if isinstance(obj, list):
-        return [_strip_timings(v) for v in obj]
-    return obj
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +51,7 @@ def test_smoke_writes_every_file(smoke_run):
     assert all(np.isfinite(energies_ok))
 
 
-def test_resume_after_kill_gives_same_report(smoke_run, tmp_path):
+def test_resume_after_kill_gives_same_report(smoke_run, tmp_path, strip_timings):
     out = tmp_path / "killed"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(
@@ -96,7 +87,7 @@ def test_resume_after_kill_gives_same_report(smoke_run, tmp_path):
     assert cli.main(["run", "--preset", "smoke", "--out", str(out), "--resume", "--quiet"]) == 0
     a = json.loads((smoke_run / "report.json").read_text())
     b = json.loads((out / "report.json").read_text())
-    assert _strip_timings(a["iterations"]) == _strip_timings(b["iterations"])
+    assert strip_timings(a["iterations"]) == strip_timings(b["iterations"])
     assert a["minimum_complexity_iteration"] == b["minimum_complexity_iteration"]
     assert a["stopped_because"] == b["stopped_because"]
 
@@ -107,7 +98,7 @@ def test_analyse_rebuilds(smoke_run):
     assert (smoke_run / "table3.md").is_file()
 
 
-def test_time_limit_pauses_at_iteration_boundary_then_resumes(smoke_run, tmp_path):
+def test_time_limit_pauses_at_iteration_boundary_then_resumes(smoke_run, tmp_path, strip_timings):
     out = tmp_path / "paused"
     args = ["run", "--preset", "smoke", "--out", str(out), "--quiet"]
     assert cli.main([*args, "--time-limit", "0.001"]) == cli.EXIT_PAUSED  # one iteration runs
@@ -119,5 +110,5 @@ def test_time_limit_pauses_at_iteration_boundary_then_resumes(smoke_run, tmp_pat
     assert cli.main([*args, "--resume", "--time-limit", "1e6"]) == 0
     a = json.loads((smoke_run / "report.json").read_text())
     b = json.loads((out / "report.json").read_text())
-    assert _strip_timings(a["iterations"]) == _strip_timings(b["iterations"])
+    assert strip_timings(a["iterations"]) == strip_timings(b["iterations"])
     assert a["stopped_because"] == b["stopped_because"]

@@ -134,15 +134,6 @@ top_k = 2
 max_iterations = 1
 min_fraction = 0.0
 """
-TIMING_KEYS = {"planning_seconds", "seconds", "timings"}
-
-
-def _strip(obj):
-    if isinstance(obj, dict):
-        return {k: _strip(v) for k, v in obj.items() if k not in TIMING_KEYS}
-    if isinstance(obj, list):
-        return [_strip(v) for v in obj]
-    return obj
 
 
 def _assert_close(a, b, path="report"):
@@ -161,7 +152,7 @@ def _assert_close(a, b, path="report"):
 
 
 @pytest.mark.slow
-def test_cli_two_processes_only_process_0_writes(tmp_path):
+def test_cli_two_processes_only_process_0_writes(tmp_path, strip_timings):
     """``atr-jax run --distributed``: process 1 gets its own --out and must not create it."""
     from atr_jax import cli
 
@@ -201,7 +192,7 @@ def test_cli_two_processes_only_process_0_writes(tmp_path):
     a = json.loads((out / "report.json").read_text())
     b = json.loads((ref / "report.json").read_text())
     assert len(a["iterations"]) == 2  # the original design and one demotion
-    _assert_close(_strip(a["iterations"]), _strip(b["iterations"]))
+    _assert_close(strip_timings(a["iterations"]), strip_timings(b["iterations"]))
     assert a["minimum_complexity_iteration"] == b["minimum_complexity_iteration"]
     assert a["stopped_because"] == b["stopped_because"]
 
