@@ -255,6 +255,7 @@ def run(
             ]
         row = iteration_row(i, design, results, config, state["pending_demoted"], params)
         row["seconds"] = time.perf_counter() - t_iter
+        row["device"] = _device_label()  # provenance: a resumed run may change machines
         kept = np.concatenate([r.kept_q[r.kept_mask] for r in results])
         state["rows"].append(row)
         state["solutions"][str(i)] = kept.tolist()
@@ -325,6 +326,29 @@ def run(
     return report
 
 
+def _device_label() -> str:
+    d = jax.devices()[0]
+    return f"{d.platform}:{d.device_kind} x{jax.device_count()}"
+
+
+def report_devices(rows: list[dict], current: str) -> str:
+    """The report's ``device``: ``current`` when every row ran there (or there are no rows),
+    else each consecutive stretch of iterations with its device, e.g. ``"gpu:NVIDIA H100 x1
+    (iterations 0-6); cpu:cpu x1 (iteration 7)"`` - a run resumed on another machine says so.
+    Rows written before rows recorded their device say ``"not recorded"``."""
+    labels = [r.get("device") or "not recorded" for r in rows]
+    if all(lab == current for lab in labels):
+        return current
+    parts, start = [], 0
+    for i in range(1, len(labels) + 1):
+        if i == len(labels) or labels[i] != labels[start]:
+            a, b = rows[start]["index"], rows[i - 1]["index"]
+            span = f"iteration {a}" if a == b else f"iterations {a}-{b}"
+            parts.append(f"{labels[start]} ({span})")
+            start = i
+    return "; ".join(parts)
+
+
 def build_report(config: RunConfig, state: dict) -> dict:
     """The report dict from a run's checkpoint state (a partial run reports what it has)."""
     stopped = (
@@ -337,7 +361,7 @@ def build_report(config: RunConfig, state: dict) -> dict:
         "minimum_complexity_iteration": int(state["min_complexity"] or 0),
         "stopped_because": stopped
         + ("" if state["min_complexity"] is not None else "; the original design already failed"),
-        "device": f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind} x{jax.device_count()}",
+        "device": report_devices(state["rows"], _device_label()),
         "jax_version": jax.__version__,
         "seconds_total": float(state["seconds"]),
         # set-up of every call that ran (scenes, distance grids, compiling the programs)

@@ -20,7 +20,7 @@ angles in radians)::
 
 Row ``i`` describes design ``i`` and its evaluation; ``demoted`` is empty for the Original.
 Optional (written by :func:`atr_jax.atr.run`, shown in ``report.md`` where present): a row's
-``"seconds"`` (the whole iteration) and ``"objects": {name: {"timings": {"plan", "grasp",
+``"seconds"`` (the whole iteration), ``"device"`` (where it ran) and ``"objects": {name: {"timings": {"plan", "grasp",
 "rank"}, ...}}``; the report's ``"setup_seconds"`` (scenes, grids, compilation).
 Table III marks the demoted cells (the paper prints them bold).
 
@@ -210,6 +210,8 @@ def _check_iteration(it, i: int) -> None:
         raise ValueError(f"{w}.demoted: repeated DOF index in {list(demoted)}")
     if i == 0 and demoted:
         raise ValueError(f"{w}.demoted: the Original design has no demotions, got {demoted}")
+    if it.get("device") is not None and not isinstance(it["device"], str):
+        raise ValueError(f"{w}.device: expected a str, got {it['device']!r}")
 
 
 def validate_report(report) -> None:
@@ -496,9 +498,12 @@ def stage_seconds(iteration: dict) -> dict:
 
 def stage_seconds_markdown(report) -> str:
     """The wall time per stage and iteration as a markdown table (one row per design)."""
+    # a device column only where a row recorded it (a resumed run may have changed machines)
+    dev = any(it.get("device") for it in report["iterations"])
     lines = [
-        "| iteration | planning | autograsp + epsilon | ranking | whole iteration |",
-        "|---|---:|---:|---:|---:|",
+        "| iteration | planning | autograsp + epsilon | ranking | whole iteration |"
+        + (" device |" if dev else ""),
+        "|---|---:|---:|---:|---:|" + ("---|" if dev else ""),
     ]
     cols = (*STAGES, "total")
     sums = dict.fromkeys(cols, 0.0)
@@ -506,8 +511,13 @@ def stage_seconds_markdown(report) -> str:
         st = stage_seconds(it)
         for k in cols:
             sums[k] = None if sums[k] is None or st[k] is None else sums[k] + st[k]
-        lines.append(f"| {r.label} | " + " | ".join(_fmt(st[k], ".2f") for k in cols) + " |")
-    lines.append("| all | " + " | ".join(_fmt(sums[k], ".2f") for k in cols) + " |")
+        where = f" {it.get('device') or 'not recorded'} |" if dev else ""
+        lines.append(
+            f"| {r.label} | " + " | ".join(_fmt(st[k], ".2f") for k in cols) + " |" + where
+        )
+    lines.append(
+        "| all | " + " | ".join(_fmt(sums[k], ".2f") for k in cols) + " |" + (" |" if dev else "")
+    )
     return "\n".join(lines) + "\n"
 
 

@@ -12,7 +12,8 @@ jax.config.update("jax_num_cpu_devices", 4)
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
 
-TIMING_KEYS = {"planning_seconds", "seconds", "timings"}
+# wall times, and the machine a row ran on (provenance, not a result)
+TIMING_KEYS = {"planning_seconds", "seconds", "timings", "device"}
 
 
 def _strip_timings(obj):
@@ -25,6 +26,6 @@ def _strip_timings(obj):
 
 @pytest.fixture
 def strip_timings():
-    """``strip_timings(obj)``: ``obj`` without its wall-time fields (two runs that give the
-    same report differ only in these)."""
+    """``strip_timings(obj)``: ``obj`` without its wall-time and device fields (two runs that
+    give the same report differ only in these)."""
     return _strip_timings

@@ -394,3 +394,36 @@ def test_report_md_has_stage_table(report, tmp_path):
     bad = dict(r, setup_seconds=-1.0)
     with pytest.raises(ValueError, match="report.setup_seconds"):
         rp.validate_report(bad)
+
+
+def test_stage_table_names_each_rows_device(report, tmp_path):
+    r = _with_stage_times(report)
+    n = len(r["iterations"])
+    for i, it in enumerate(r["iterations"]):
+        it["device"] = "gpu:NVIDIA H100 80GB HBM3 x1" if i < n - 1 else "cpu:cpu x1"
+    rp.validate_report(r)
+    md = rp.stage_seconds_markdown(r)
+    assert md.splitlines()[0].endswith("| device |")
+    body = md.splitlines()[2:-1]
+    assert sum(line.endswith("| gpu:NVIDIA H100 80GB HBM3 x1 |") for line in body) == n - 1
+    assert body[-1].endswith("| cpu:cpu x1 |")
+    assert "device" not in rp.stage_seconds_markdown(report).splitlines()[0]  # none recorded
+    r["iterations"][1]["device"] = 3
+    with pytest.raises(ValueError, match=r"report.iterations\[1\].device: expected a str"):
+        rp.validate_report(r)
+
+
+def test_report_devices_names_each_stretch_of_a_resumed_run():
+    from atr_jax.atr import report_devices
+
+    rows = [{"index": i, "device": d} for i, d in enumerate(["gpu:H100 x1"] * 3 + ["cpu:cpu x1"])]
+    assert report_devices(rows[:3], "gpu:H100 x1") == "gpu:H100 x1"
+    assert report_devices([], "cpu:cpu x1") == "cpu:cpu x1"
+    assert (
+        report_devices(rows, "cpu:cpu x1")
+        == "gpu:H100 x1 (iterations 0-2); cpu:cpu x1 (iteration 3)"
+    )
+    old = [{"index": 0}, {"index": 1, "device": "cpu:cpu x1"}]  # a row from before provenance
+    assert (
+        report_devices(old, "cpu:cpu x1") == "not recorded (iteration 0); cpu:cpu x1 (iteration 1)"
+    )
