@@ -1,0 +1,146 @@
+<mujoco model="hand_iter01">
+  <compiler angle="radian" />
+
+  <option gravity="0 0 0" />
+
+  <size nkey="1" />
+
+  <asset>
+    <mesh name="palm_mesh" vertex="0.0441353 0.00877906 0 0.0374161 0.0250007 0 0.0250007 0.0374161 0 0.00877906 0.0441353 0 -0.00877906 0.0441353 0 -0.0250007 0.0374161 0 -0.0374161 0.0250007 0 -0.0441353 0.00877906 0 -0.0441353 -0.00877906 0 -0.0374161 -0.0250007 0 -0.0250007 -0.0374161 0 -0.00877906 -0.0441353 0 0.00877906 -0.0441353 0 0.0250007 -0.0374161 0 0.0374161 -0.0250007 0 0.0441353 -0.00877906 0 0.0441353 0.00877906 -0.02 0.0374161 0.0250007 -0.02 0.0250007 0.0374161 -0.02 0.00877906 0.0441353 -0.02 -0.00877906 0.0441353 -0.02 -0.0250007 0.0374161 -0.02 -0.0374161 0.0250007 -0.02 -0.0441353 0.00877906 -0.02 -0.0441353 -0.00877906 -0.02 -0.0374161 -0.0250007 -0.02 -0.0250007 -0.0374161 -0.02 -0.00877906 -0.0441353 -0.02 0.00877906 -0.0441353 -0.02 0.0250007 -0.0374161 -0.02 0.0374161 -0.0250007 -0.02 0.0441353 -0.00877906 -0.02" />
+  </asset>
+
+  <worldbody>
+    <body name="palm">
+      <joint name="wrist" type="free" />
+      <geom name="palm" quat="1 0 0 0" type="mesh" conaffinity="0" rgba="0.55 0.55 0.6 1" mass="0.3" mesh="palm_mesh" />
+      <site name="palm/c0" size="0.002" rgba="0.1 0.4 0.9 1" />
+      <site name="palm/c1" size="0.002" pos="0.0125 0.0216506 0" rgba="0.1 0.4 0.9 1" />
+      <site name="palm/c2" size="0.002" pos="-0.025 0 0" rgba="0.1 0.4 0.9 1" />
+      <site name="palm/c3" size="0.002" pos="0.0125 -0.0216506 0" rgba="0.1 0.4 0.9 1" />
+      <body name="left/abduction" pos="0 0 -0.01">
+        <joint name="left/abduction" range="-3.1415927410125732 0.0" armature="0.0001" damping="0.05" limited="true" />
+        <geom size="0.002" contype="0" conaffinity="0" group="3" rgba="0 0 0 0" mass="0.001" />
+        <body name="left/base_rotation" pos="0.045 0 0">
+          <joint name="left/base_rotation" range="-0.7853981852531433 0.7853981852531433" armature="0.0001" damping="0.05" limited="true" />
+          <geom size="0.002" contype="0" conaffinity="0" group="3" rgba="0 0 0 0" mass="0.001" />
+          <body name="left/proximal_flexion">
+            <joint name="left/proximal_flexion" range="0.0 2.268928050994873" armature="0.0001" damping="0.05" axis="0 -1 0" limited="true" />
+            <geom size="0.002" contype="0" conaffinity="0" group="3" rgba="0 0 0 0" mass="0.001" />
+            <body name="left/proximal_twist">
+              <joint name="left/proximal_twist" range="-0.7853981852531433 0.7853981852531433" armature="0.0001" damping="0.05" axis="1 0 0" limited="true" />
+              <geom name="left/proximal" size="0.01 0.025" pos="0.025 0 0" quat="0.707107 0 -0.707107 0" type="capsule" conaffinity="0" rgba="0.85 0.65 0.45 1" mass="0.03" />
+              <site name="left/proximal/c0" size="0.002" pos="0.0125 0 0.01" rgba="0.1 0.4 0.9 1" />
+              <site name="left/proximal/c1" size="0.002" pos="0.0275 0 0.01" rgba="0.1 0.4 0.9 1" />
+              <site name="left/proximal/c2" size="0.002" pos="0.0425 0 0.01" rgba="0.1 0.4 0.9 1" />
+              <body name="left/distal_flexion" pos="0.05 0 0">
+                <joint name="left/distal_flexion" range="0.30633533000946045 0.8299341201782227" armature="0.0001" damping="0.05" axis="0 -1 0" limited="true" />
+                <geom size="0.002" contype="0" conaffinity="0" group="3" rgba="0 0 0 0" mass="0.001" />
+                <body name="left/distal_twist">
+                  <joint name="left/distal_twist" range="-0.7853981852531433 0.7853981852531433" armature="0.0001" damping="0.05" axis="1 0 0" limited="true" />
+                  <geom name="left/distal" size="0.01 0.02" pos="0.02 0 0" quat="0.707107 0 -0.707107 0" type="capsule" conaffinity="0" rgba="0.85 0.65 0.45 1" mass="0.03" />
+                  <site name="left/distal/c0" size="0.002" pos="0.01 0 0.01" rgba="0.1 0.4 0.9 1" />
+                  <site name="left/distal/c1" size="0.002" pos="0.022 0 0.01" rgba="0.1 0.4 0.9 1" />
+                  <site name="left/distal/c2" size="0.002" pos="0.034 0 0.01" rgba="0.1 0.4 0.9 1" />
+                </body>
+              </body>
+            </body>
+          </body>
+        </body>
+      </body>
+      <body name="middle/abduction" pos="0 0 -0.01">
+        <joint name="middle/abduction" range="-1e-06 1e-06" armature="0.0001" damping="0.05" limited="true" />
+        <geom size="0.002" contype="0" conaffinity="0" group="3" rgba="0 0 0 0" mass="0.001" />
+        <body name="middle/base_rotation" pos="0.045 0 0">
+          <joint name="middle/base_rotation" range="-0.7853981852531433 0.7853981852531433" armature="0.0001" damping="0.05" limited="true" />
+          <geom size="0.002" contype="0" conaffinity="0" group="3" rgba="0 0 0 0" mass="0.001" />
+          <body name="middle/proximal_flexion">
+            <joint name="middle/proximal_flexion" range="0.0 2.268928050994873" armature="0.0001" damping="0.05" axis="0 -1 0" limited="true" />
+            <geom size="0.002" contype="0" conaffinity="0" group="3" rgba="0 0 0 0" mass="0.001" />
+            <body name="middle/proximal_twist">
+              <joint name="middle/proximal_twist" range="-0.7853981852531433 0.7853981852531433" armature="0.0001" damping="0.05" axis="1 0 0" limited="true" />
+              <geom name="middle/proximal" size="0.01 0.025" pos="0.025 0 0" quat="0.707107 0 -0.707107 0" type="capsule" conaffinity="0" rgba="0.85 0.65 0.45 1" mass="0.03" />
+              <site name="middle/proximal/c0" size="0.002" pos="0.0125 0 0.01" rgba="0.1 0.4 0.9 1" />
+              <site name="middle/proximal/c1" size="0.002" pos="0.0275 0 0.01" rgba="0.1 0.4 0.9 1" />
+              <site name="middle/proximal/c2" size="0.002" pos="0.0425 0 0.01" rgba="0.1 0.4 0.9 1" />
+              <body name="middle/distal_flexion" pos="0.05 0 0">
+                <joint name="middle/distal_flexion" range="0.0 2.4434609413146973" armature="0.0001" damping="0.05" axis="0 -1 0" limited="true" />
+                <geom size="0.002" contype="0" conaffinity="0" group="3" rgba="0 0 0 0" mass="0.001" />
+                <body name="middle/distal_twist">
+                  <joint name="middle/distal_twist" range="-0.01806379830634594 -0.01806179830634594" armature="0.0001" damping="0.05" axis="1 0 0" limited="true" />
+                  <geom name="middle/distal" size="0.01 0.02" pos="0.02 0 0" quat="0.707107 0 -0.707107 0" type="capsule" conaffinity="0" rgba="0.85 0.65 0.45 1" mass="0.03" />
+                  <site name="middle/distal/c0" size="0.002" pos="0.01 0 0.01" rgba="0.1 0.4 0.9 1" />
+                  <site name="middle/distal/c1" size="0.002" pos="0.022 0 0.01" rgba="0.1 0.4 0.9 1" />
+                  <site name="middle/distal/c2" size="0.002" pos="0.034 0 0.01" rgba="0.1 0.4 0.9 1" />
+                </body>
+              </body>
+            </body>
+          </body>
+        </body>
+      </body>
+      <body name="right/abduction" pos="0 0 -0.01">
+        <joint name="right/abduction" range="0.0 3.1415927410125732" armature="0.0001" damping="0.05" limited="true" />
+        <geom size="0.002" contype="0" conaffinity="0" group="3" rgba="0 0 0 0" mass="0.001" />
+        <body name="right/base_rotation" pos="0.045 0 0">
+          <joint name="right/base_rotation" range="-0.7853981852531433 0.7853981852531433" armature="0.0001" damping="0.05" limited="true" />
+          <geom size="0.002" contype="0" conaffinity="0" group="3" rgba="0 0 0 0" mass="0.001" />
+          <body name="right/proximal_flexion">
+            <joint name="right/proximal_flexion" range="0.0 2.268928050994873" armature="0.0001" damping="0.05" axis="0 -1 0" limited="true" />
+            <geom size="0.002" contype="0" conaffinity="0" group="3" rgba="0 0 0 0" mass="0.001" />
+            <body name="right/proximal_twist">
+              <joint name="right/proximal_twist" range="-0.7853981852531433 0.7853981852531433" armature="0.0001" damping="0.05" axis="1 0 0" limited="true" />
+              <geom name="right/proximal" size="0.01 0.025" pos="0.025 0 0" quat="0.707107 0 -0.707107 0" type="capsule" conaffinity="0" rgba="0.85 0.65 0.45 1" mass="0.03" />
+              <site name="right/proximal/c0" size="0.002" pos="0.0125 0 0.01" rgba="0.1 0.4 0.9 1" />
+              <site name="right/proximal/c1" size="0.002" pos="0.0275 0 0.01" rgba="0.1 0.4 0.9 1" />
+              <site name="right/proximal/c2" size="0.002" pos="0.0425 0 0.01" rgba="0.1 0.4 0.9 1" />
+              <body name="right/distal_flexion" pos="0.05 0 0">
+                <joint name="right/distal_flexion" range="0.0 2.4434609413146973" armature="0.0001" damping="0.05" axis="0 -1 0" limited="true" />
+                <geom size="0.002" contype="0" conaffinity="0" group="3" rgba="0 0 0 0" mass="0.001" />
+                <body name="right/distal_twist">
+                  <joint name="right/distal_twist" range="-0.012584047151565551 -0.012582047151565552" armature="0.0001" damping="0.05" axis="1 0 0" limited="true" />
+                  <geom name="right/distal" size="0.01 0.02" pos="0.02 0 0" quat="0.707107 0 -0.707107 0" type="capsule" conaffinity="0" rgba="0.85 0.65 0.45 1" mass="0.03" />
+                  <site name="right/distal/c0" size="0.002" pos="0.01 0 0.01" rgba="0.1 0.4 0.9 1" />
+                  <site name="right/distal/c1" size="0.002" pos="0.022 0 0.01" rgba="0.1 0.4 0.9 1" />
+                  <site name="right/distal/c2" size="0.002" pos="0.034 0 0.01" rgba="0.1 0.4 0.9 1" />
+                </body>
+              </body>
+            </body>
+          </body>
+        </body>
+      </body>
+      <body name="opposing/abduction" pos="0 0 -0.01">
+        <joint name="opposing/abduction" range="2.356194496154785 3.9269907474517822" armature="0.0001" damping="0.05" limited="true" />
+        <geom size="0.002" contype="0" conaffinity="0" group="3" rgba="0 0 0 0" mass="0.001" />
+        <body name="opposing/base_rotation" pos="0.045 0 0">
+          <joint name="opposing/base_rotation" range="-0.7853981852531433 0.7853981852531433" armature="0.0001" damping="0.05" limited="true" />
+          <geom size="0.002" contype="0" conaffinity="0" group="3" rgba="0 0 0 0" mass="0.001" />
+          <body name="opposing/proximal_flexion">
+            <joint name="opposing/proximal_flexion" range="0.0 2.268928050994873" armature="0.0001" damping="0.05" axis="0 -1 0" limited="true" />
+            <geom size="0.002" contype="0" conaffinity="0" group="3" rgba="0 0 0 0" mass="0.001" />
+            <body name="opposing/proximal_twist">
+              <joint name="opposing/proximal_twist" range="-0.7853981852531433 0.7853981852531433" armature="0.0001" damping="0.05" axis="1 0 0" limited="true" />
+              <geom name="opposing/proximal" size="0.01 0.025" pos="0.025 0 0" quat="0.707107 0 -0.707107 0" type="capsule" conaffinity="0" rgba="0.85 0.65 0.45 1" mass="0.03" />
+              <site name="opposing/proximal/c0" size="0.002" pos="0.0125 0 0.01" rgba="0.1 0.4 0.9 1" />
+              <site name="opposing/proximal/c1" size="0.002" pos="0.0275 0 0.01" rgba="0.1 0.4 0.9 1" />
+              <site name="opposing/proximal/c2" size="0.002" pos="0.0425 0 0.01" rgba="0.1 0.4 0.9 1" />
+              <body name="opposing/distal_flexion" pos="0.05 0 0">
+                <joint name="opposing/distal_flexion" range="0.0 2.4434609413146973" armature="0.0001" damping="0.05" axis="0 -1 0" limited="true" />
+                <geom size="0.002" contype="0" conaffinity="0" group="3" rgba="0 0 0 0" mass="0.001" />
+                <body name="opposing/distal_twist">
+                  <joint name="opposing/distal_twist" range="-0.026717126129031182 -0.02671512612903118" armature="0.0001" damping="0.05" axis="1 0 0" limited="true" />
+                  <geom name="opposing/distal" size="0.01 0.02" pos="0.02 0 0" quat="0.707107 0 -0.707107 0" type="capsule" conaffinity="0" rgba="0.85 0.65 0.45 1" mass="0.03" />
+                  <site name="opposing/distal/c0" size="0.002" pos="0.01 0 0.01" rgba="0.1 0.4 0.9 1" />
+                  <site name="opposing/distal/c1" size="0.002" pos="0.022 0 0.01" rgba="0.1 0.4 0.9 1" />
+                  <site name="opposing/distal/c2" size="0.002" pos="0.034 0 0.01" rgba="0.1 0.4 0.9 1" />
+                </body>
+              </body>
+            </body>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+
+  <keyframe>
+    <key name="init" qpos="0 0 0 1 0 0 0 -0.7853981852531433 0.0 0.5235987901687622 0.0 0.5681347250938416 0.0 0.0 0.0 0.5235987901687622 0.0 0.5235987901687622 -0.01806279830634594 0.7853981852531433 0.0 0.5235987901687622 0.0 0.5235987901687622 -0.012583047151565552 3.1415927410125732 0.0 0.5235987901687622 0.0 0.5235987901687622 -0.02671612612903118" />
+  </keyframe>
+</mujoco>
