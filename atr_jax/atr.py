@@ -327,8 +327,9 @@ def run(
 
 
 def _device_label() -> str:
-    d = jax.devices()[0]
-    return f"{d.platform}:{d.device_kind} x{jax.device_count()}"
+    from atr_jax.bench import device_name
+
+    return f"{device_name()} x{jax.device_count()}"
 
 
 def report_devices(rows: list[dict], current: str) -> str:

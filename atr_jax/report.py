@@ -20,8 +20,9 @@ angles in radians)::
 
 Row ``i`` describes design ``i`` and its evaluation; ``demoted`` is empty for the Original.
 Optional (written by :func:`atr_jax.atr.run`, shown in ``report.md`` where present): a row's
-``"seconds"`` (the whole iteration), ``"device"`` (where it ran) and ``"objects": {name: {"timings": {"plan", "grasp",
-"rank"}, ...}}``; the report's ``"setup_seconds"`` (scenes, grids, compilation).
+``"seconds"`` (the whole iteration), ``"device"`` (where it ran) and
+``"objects": {name: {"timings": {"plan", "grasp", "rank"}, ...}}``; the report's
+``"setup_seconds"`` (scenes, grids, compilation).
 Table III marks the demoted cells (the paper prints them bold).
 
 Outputs of :func:`write_all` (each written atomically: temp file in the same folder, then
