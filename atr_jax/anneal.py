@@ -316,6 +316,10 @@ class AnnealState(NamedTuple):
       n_legal, n_accept: iterations that found a legal neighbour / accepted it.
       step: iterations run (legal or not).
       steps_to_threshold: first ``step`` (1-based) after which best_energy < threshold; -1 if never.
+      n_draws: neighbours drawn over the iterations: per iteration, tries up to and including
+        the first legal one (``n_tries`` if none). The same in every ``tries`` mode; it is the
+        chain's energy evaluations in ``"lazy"`` and ``"async"`` and its loop turns in
+        ``"async"`` (the initial state's evaluations are not counted).
     """
 
     x: jax.Array
@@ -327,6 +331,7 @@ class AnnealState(NamedTuple):
     n_accept: jax.Array
     step: jax.Array
     steps_to_threshold: jax.Array
+    n_draws: jax.Array
 
 
 def init(
@@ -362,6 +367,7 @@ def init(
         n_accept=zero,
         step=zero,
         steps_to_threshold=zero - 1,
+        n_draws=zero,
     )
 
 
@@ -373,7 +379,7 @@ def _evaluate(energy_fn, x):
 
 
 def _legal_neighbour(key, x, energy_fn, space, log_ty, n_tries: int, tries: str):
-    """First legal of up to ``n_tries`` neighbours: ``(found, x_new, e_new)``.
+    """First legal of up to ``n_tries`` neighbours: ``(found, x_new, e_new, draws)``.
 
     Try ``j`` always uses ``fold_in(key, j)``, so both modes give identical results.
     ``"lazy"`` evaluates neighbours one at a time in a bounded while_loop (under vmap it runs
@@ -385,7 +391,8 @@ def _legal_neighbour(key, x, energy_fn, space, log_ty, n_tries: int, tries: str)
         )
         es, ok = jax.vmap(functools.partial(_evaluate, energy_fn))(xs)
         first = jnp.argmax(ok)
-        return ok[first], xs[first], jnp.where(ok[first], es[first], 0.0)
+        draws = jnp.where(ok[first], first + 1, n_tries).astype(jnp.int32)
+        return ok[first], xs[first], jnp.where(ok[first], es[first], 0.0), draws
     if tries != "lazy":
         raise ValueError(f"tries must be one of {TRIES_MODES}, got {tries!r}")
 
@@ -400,8 +407,8 @@ def _legal_neighbour(key, x, energy_fn, space, log_ty, n_tries: int, tries: str)
         return j + 1, ok, x_try, jnp.where(ok, e_try, 0.0)
 
     carry0 = (jnp.zeros((), jnp.int32), jnp.zeros((), bool), x, jnp.zeros((), jnp.float32))
-    _, found, x_new, e_new = jax.lax.while_loop(cond, body, carry0)
-    return found, x_new, e_new
+    draws, found, x_new, e_new = jax.lax.while_loop(cond, body, carry0)
+    return found, x_new, e_new, draws
 
 
 def step(
@@ -422,14 +429,17 @@ def step(
     """
     key_nbr, key_accept = jax.random.split(key)
     log_ty, log_th = log_temperatures(params, state.k)
-    found, x_new, e_new = _legal_neighbour(
+    found, x_new, e_new, draws = _legal_neighbour(
         key_nbr, state.x, energy_fn, space, log_ty, n_tries, tries
     )
-    return _finish_iteration(state, found, x_new, e_new, key_accept, log_th, params, threshold)
+    return _finish_iteration(
+        state, found, x_new, e_new, key_accept, log_th, params, threshold, draws
+    )
 
 
-def _finish_iteration(state, found, x_new, e_new, key_accept, log_th, params, threshold):
-    """Metropolis on the iteration's legal neighbour (if ``found``) and the bookkeeping."""
+def _finish_iteration(state, found, x_new, e_new, key_accept, log_th, params, threshold, draws):
+    """Metropolis on the iteration's legal neighbour (if ``found``) and the bookkeeping;
+    ``draws``: the neighbours the iteration drew."""
     log_u = jnp.log(jax.random.uniform(key_accept, (), dtype=jnp.float32))
     log_p = params.err_adj * (state.energy - e_new) * jnp.exp(-log_th)  # +inf on the first
     accept = found & ((e_new < state.energy) | (log_u < log_p))
@@ -447,6 +457,7 @@ def _finish_iteration(state, found, x_new, e_new, key_accept, log_th, params, th
         n_accept=state.n_accept + accept.astype(jnp.int32),
         step=n,
         steps_to_threshold=jnp.where(reached, n, state.steps_to_threshold),
+        n_draws=state.n_draws + draws,
     )
 
 
@@ -487,7 +498,15 @@ def run_async(
         e_try, ok = _evaluate(energy_fn, x_try)
         done = ok | (j + 1 >= n_tries)
         nxt = _finish_iteration(
-            state, ok, x_try, jnp.where(ok, e_try, 0.0), key_accept, log_th, params, threshold
+            state,
+            ok,
+            x_try,
+            jnp.where(ok, e_try, 0.0),
+            key_accept,
+            log_th,
+            params,
+            threshold,
+            j + 1,
         )
         state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), nxt, state)
         if n_blocks:
@@ -560,7 +579,9 @@ class PlanResult(NamedTuple):
     final_energy (C,), accept_rate (C,) = accepted / legal iterations, legal_rate (C,) =
     legal / all iterations, steps_to_threshold (C,) int32 (1-based iteration after which
     best_energy < threshold, -1 if never), k_final (C,) int32 GraspIt counter at the end,
-    trace (C, n_steps // record_every) best energy every record_every iterations.
+    trace (C, n_steps // record_every) best energy every record_every iterations, n_draws (C,)
+    int32 neighbours drawn (:class:`AnnealState`; with ``tries="async"`` the planning loop of
+    a chunk runs as many turns as the largest ``n_draws`` in it).
     """
 
     best_x: jax.Array
@@ -572,6 +593,7 @@ class PlanResult(NamedTuple):
     steps_to_threshold: jax.Array
     k_final: jax.Array
     trace: jax.Array
+    n_draws: jax.Array
 
 
 _ARRAY = object()  # placeholder for an array leaf in the static half of energy_fn
@@ -618,6 +640,7 @@ def _plan_chunk_body(keys, fn_dynamic, space, params, threshold, *, fn_static, *
         steps_to_threshold=state.steps_to_threshold,
         k_final=state.k,
         trace=trace,
+        n_draws=state.n_draws,
     )
 
 

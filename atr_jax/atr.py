@@ -77,6 +77,7 @@ def iteration_row(
     energies = np.concatenate([r.energies for r in results])
     steps = np.concatenate([r.steps_to_threshold for r in results])
     reached = steps[steps > 0]
+    draws = np.concatenate([r.n_draws for r in results]) / max(config.n_iterations, 1)
     rng = np.asarray(design.motion_range, np.float64)
     per_object = {
         name: {
@@ -100,6 +101,9 @@ def iteration_row(
         "quality_fraction": float(np.mean(energies < config.energy_threshold)),
         "planning_seconds": float(sum(r.timings["plan"] for r in results)),
         "median_steps_to_threshold": float(np.median(reached)) if len(reached) else None,
+        # neighbours drawn per iteration (>= 1): the mean over the chains and the largest, i.e.
+        # the planning loop's turns per iteration where one program runs all the chains
+        "draws_per_iteration": {"mean": float(draws.mean()), "max": float(draws.max())},
         "n_planned": int(len(energies)),
         "n_force_closure": int(sum(int(r.force_closure.sum()) for r in results)),
         "demoted": [int(i) for i in demoted],

@@ -88,7 +88,9 @@ class ObjectResult(NamedTuple):
     kept_q (top_k, 24) joint values of the kept grasps, kept_mask (top_k,) valid rows,
     kept_index (top_k,) indices into the N planned grasps (-1: empty slot);
     preshape_x (N, 30) planned states; grasp_q (N, 24) closed joint values;
-    grasp_wrist (N, 3, 4) closed wrist poses [rot | pos]; timings: seconds per stage.
+    grasp_wrist (N, 3, 4) closed wrist poses [rot | pos]; n_contacts (N,) int;
+    n_draws (N,) int neighbours each chain drew (:class:`atr_jax.anneal.PlanResult`);
+    timings: seconds per stage.
     """
 
     energies: np.ndarray
@@ -103,6 +105,7 @@ class ObjectResult(NamedTuple):
     grasp_q: np.ndarray
     grasp_wrist: np.ndarray
     n_contacts: np.ndarray
+    n_draws: np.ndarray
     timings: dict
 
 
@@ -328,6 +331,7 @@ def _finish(
         grasp_q=q_grasp,
         grasp_wrist=wrist,
         n_contacts=np.asarray(grasps.contact_valid).sum(axis=1),
+        n_draws=np.asarray(plan.n_draws),
         timings={"plan": plan_seconds, "grasp": t2 - t1, "rank": t3 - t2},
     )
 

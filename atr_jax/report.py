@@ -20,8 +20,10 @@ angles in radians)::
 
 Row ``i`` describes design ``i`` and its evaluation; ``demoted`` is empty for the Original.
 Optional (written by :func:`atr_jax.atr.run`, shown in ``report.md`` where present): a row's
-``"seconds"`` (the whole iteration), ``"device"`` (where it ran) and
-``"objects": {name: {"timings": {"plan", "grasp", "rank"}, ...}}``; the report's
+``"seconds"`` (the whole iteration), ``"device"`` (where it ran),
+``"draws_per_iteration": {"mean": float, "max": float}`` (annealing neighbours drawn per
+iteration, mean and largest over the chains: the largest is the planning loop's turns per
+iteration) and ``"objects": {name: {"timings": {"plan", "grasp", "rank"}, ...}}``; the report's
 ``"setup_seconds"`` (scenes, grids, compilation).
 Table III marks the demoted cells (the paper prints them bold).
 
@@ -167,7 +169,9 @@ def _check_real(x, where: str, lo=None, hi=None, finite: bool = True) -> float:
     if finite and not math.isfinite(v):
         raise ValueError(f"{where}: expected a finite number, got {v!r}")
     if (lo is not None and v < lo) or (hi is not None and v > hi):
-        raise ValueError(f"{where}: expected a number in [{lo}, {hi}], got {v!r}")
+        span = f"in [{lo}, {hi}]" if lo is not None and hi is not None else ""
+        span = span or (f">= {lo}" if lo is not None else f"<= {hi}")
+        raise ValueError(f"{where}: expected a number {span}, got {v!r}")
     return v
 
 
@@ -213,6 +217,18 @@ def _check_iteration(it, i: int) -> None:
         raise ValueError(f"{w}.demoted: the Original design has no demotions, got {demoted}")
     if it.get("device") is not None and not isinstance(it["device"], str):
         raise ValueError(f"{w}.device: expected a str, got {it['device']!r}")
+    draws = it.get("draws_per_iteration")
+    if draws is not None:
+        if not isinstance(draws, Mapping):
+            raise ValueError(f"{w}.draws_per_iteration: expected a dict, got {draws!r}")
+        for key in ("mean", "max"):
+            if key not in draws:
+                raise ValueError(f"{w}.draws_per_iteration.{key}: missing")
+            _check_real(draws[key], f"{w}.draws_per_iteration.{key}", lo=1.0)
+        if float(draws["mean"]) > float(draws["max"]):
+            raise ValueError(
+                f"{w}.draws_per_iteration: mean {draws['mean']!r} > max {draws['max']!r}"
+            )
 
 
 def validate_report(report) -> None:
@@ -499,12 +515,15 @@ def stage_seconds(iteration: dict) -> dict:
 
 def stage_seconds_markdown(report) -> str:
     """The wall time per stage and iteration as a markdown table (one row per design)."""
-    # a device column only where a row recorded it (a resumed run may have changed machines)
+    # a device column only where a row recorded it (a resumed run may have changed machines),
+    # a draws column where a row recorded the planner's neighbours per iteration
     dev = any(it.get("device") for it in report["iterations"])
+    drw = any(it.get("draws_per_iteration") for it in report["iterations"])
     lines = [
         "| iteration | planning | autograsp + epsilon | ranking | whole iteration |"
+        + (" draws / iteration (mean, max) |" if drw else "")
         + (" device |" if dev else ""),
-        "|---|---:|---:|---:|---:|" + ("---|" if dev else ""),
+        "|---|---:|---:|---:|---:|" + ("---:|" if drw else "") + ("---|" if dev else ""),
     ]
     cols = (*STAGES, "total")
     sums = dict.fromkeys(cols, 0.0)
@@ -513,11 +532,21 @@ def stage_seconds_markdown(report) -> str:
         for k in cols:
             sums[k] = None if sums[k] is None or st[k] is None else sums[k] + st[k]
         where = f" {it.get('device') or 'not recorded'} |" if dev else ""
+        d = it.get("draws_per_iteration")
+        draws = (
+            (f" {float(d['mean']):.2f}, {float(d['max']):.2f} |" if d else " not recorded |")
+            if drw
+            else ""
+        )
         lines.append(
-            f"| {r.label} | " + " | ".join(_fmt(st[k], ".2f") for k in cols) + " |" + where
+            f"| {r.label} | " + " | ".join(_fmt(st[k], ".2f") for k in cols) + " |" + draws + where
         )
     lines.append(
-        "| all | " + " | ".join(_fmt(sums[k], ".2f") for k in cols) + " |" + (" |" if dev else "")
+        "| all | "
+        + " | ".join(_fmt(sums[k], ".2f") for k in cols)
+        + " |"
+        + (" |" if drw else "")
+        + (" |" if dev else "")
     )
     return "\n".join(lines) + "\n"
 

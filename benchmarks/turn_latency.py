@@ -1,13 +1,16 @@
-"""Seconds per annealing loop turn of the paper preset's planning program.
+"""Seconds per annealing loop turn of the paper preset's planning program, and turns per iteration.
 
-    python benchmarks/turn_latency.py [--chains 100 1000] [--steps 1000 3000] [--objects N]
-        [--out FILE.json] [--hlo FILE.txt]
+    python benchmarks/turn_latency.py [--chains 100 1000] [--steps 1000 3000 ...] [--objects N]
+        [--no-warm-up] [--out FILE.json] [--hlo FILE.txt]
 
 The paper preset plans every object's chains in one program (``batch_objects``): one loop turn
-evaluates objects x chains states. With 95,000 sequential turns per design, the turn's latency
-bounds a design's planning time from below. Each (chains, steps) point is timed warm (the second
-call); the turn time is the slope between the two step counts, which removes compilation, the
-initial states and the transfers. ``--hlo`` writes the compiled program's HLO text (count the
+evaluates objects x chains states, and an iteration takes one turn per neighbour drawn until a
+legal one (``tries="async"``), so the loop runs as many turns as the program's chain with the
+most draws (``max n_draws``). With 95,000 iterations per design, turns x the turn's latency is a
+design's planning time. Each (chains, steps) point is timed warm (the second call; with
+``--no-warm-up`` the first, compilation included: for long plans where it is small); between
+consecutive step counts the slopes give seconds per iteration, loop turns per iteration and
+seconds per turn, which removes compilation, the initial states and the transfers. ``--hlo`` writes the compiled program's HLO text (count the
 kernels of the loop body: fusions, dots, copies, nested loops). Try XLA flags (e.g.
 ``XLA_FLAGS=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUSTOM_CALL,WHILE,CONDITIONAL``)
 by setting them in the environment.
@@ -26,11 +29,19 @@ from pathlib import Path
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--chains", type=int, nargs="+", default=[100, 1000], help="chains per object")
-    p.add_argument("--steps", type=int, nargs=2, default=[1000, 3000], help="two step counts")
+    p.add_argument(
+        "--steps", type=int, nargs="+", default=[1000, 3000], help="two or more step counts"
+    )
     p.add_argument("--objects", type=int, default=8, help="the first N of the paper's objects")
     p.add_argument("--out", default=None, help="JSON file for the rows")
     p.add_argument("--hlo", default=None, help="write the compiled HLO of the first point here")
+    p.add_argument(
+        "--no-warm-up", action="store_true", help="time the first call (compilation included)"
+    )
     args = p.parse_args(argv)
+    steps_list = sorted(set(args.steps))
+    if len(steps_list) < 2 or steps_list[0] < 1:
+        p.error(f"--steps needs two or more distinct positive counts, got {args.steps}")
     try:
         import atr_jax  # noqa: F401
     except ImportError:  # run from a checkout without installing
@@ -55,8 +66,8 @@ def main(argv=None) -> int:
     keys = jnp.stack([jax.random.key(i) for i in range(n_obj)])
     rows = []
     for chains in args.chains:
-        secs = []
-        for steps in args.steps:
+        secs, turns, draws, legal = [], [], [], []
+        for steps in steps_list:
 
             def go(seed, steps=steps, chains=chains):
                 r = anneal.plan(
@@ -70,20 +81,33 @@ def main(argv=None) -> int:
                 )
                 return jax.block_until_ready(r)
 
-            go(0)
+            if not args.no_warm_up:
+                go(0)
             t0 = time.perf_counter()
             res = go(1)
             secs.append(time.perf_counter() - t0)
-        turn = (secs[1] - secs[0]) / (args.steps[1] - args.steps[0])
+            n_draws = np.asarray(res.n_draws)  # (objects, chains)
+            turns.append(int(n_draws.max()))  # the loop's turns: its chain with the most draws
+            draws.append(float(n_draws.mean()))
+            legal.append(float(np.mean(np.asarray(res.legal_rate))))
+        ds = np.diff(steps_list).astype(float)
+        per_iter = np.diff(secs) / ds
         row = {
             "objects": n_obj,
             "chains_per_object": chains,
             "states_per_turn": n_obj * chains,
-            "steps": list(args.steps),
+            "steps": steps_list,
             "seconds": secs,
-            "seconds_per_turn": turn,
-            "paper_design_planning_s_est": turn * anneal.graspit_steps(125_000),
-            "legal_rate": float(np.mean(np.asarray(res.legal_rate))),
+            "loop_turns": turns,
+            "mean_draws": draws,
+            "legal_rate": legal,
+            # slopes between consecutive step counts: the cost of the iterations in between
+            "seconds_per_iteration": per_iter.tolist(),
+            "turns_per_iteration": (np.diff(turns) / ds).tolist(),
+            "mean_draws_per_iteration": (np.diff(draws) / ds).tolist(),
+            "seconds_per_turn": (np.diff(secs) / np.maximum(np.diff(turns), 1)).tolist(),
+            "paper_design_planning_s_est": float(per_iter[0]) * anneal.graspit_steps(125_000),
+            "warm": not args.no_warm_up,
             "device": bench.device_name(),
             "xla_flags": os.environ.get("XLA_FLAGS", ""),
         }
@@ -99,7 +123,7 @@ def main(argv=None) -> int:
             anneal.AnnealParams(),
             jnp.float32(15.0),
             fn_static=static,
-            n_steps=args.steps[0],
+            n_steps=steps_list[0],
             n_tries=11,
             init_mode="random_legal",
             record_every=0,

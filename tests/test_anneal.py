@@ -241,6 +241,39 @@ def test_first_legal_neighbour_always_accepted():
     np.testing.assert_array_equal(res.k_final, 30200)
 
 
+def test_n_draws_counts_tries_up_to_the_first_legal():
+    assert (np.asarray(_run(jax.random.key(5), NEVER_LEGAL).n_draws) == 11 * 200).all()
+    assert (np.asarray(_run(jax.random.key(6), HUGE).n_draws) == 200).all()
+    # reference: redraw every iteration's 11 neighbours from the visited states and keys
+    key = jax.random.key(13)
+    keys = jax.random.split(key, 4)
+    res = _run(key, FORBIDDEN, n_chains=4, n_steps=400)
+    xs, _, ks = _trajectory(keys, SPACE, A.AnnealParams())
+    p = A.AnnealParams()
+    x_prev = jnp.concatenate([jnp.broadcast_to(SPACE.default, (4, 1, N)), xs[:, :-1]], axis=1)
+    k_prev = jnp.concatenate([jnp.full((4, 1), p.k0, ks.dtype), ks[:, :-1]], axis=1)
+
+    @jax.jit
+    def legal(key, x, k, t):
+        key_nbr = jax.random.split(jax.random.fold_in(jax.random.split(key)[1], t))[0]
+        log_ty = A.log_temperatures(p, k)[0]
+        xt = jax.vmap(lambda j: A.neighbour(jax.random.fold_in(key_nbr, j), x, SPACE, log_ty))(
+            jnp.arange(11)
+        )
+        e, ok = jax.vmap(forbidden)(xt)
+        return ok & jnp.isfinite(e)
+
+    t = jnp.arange(400)
+    ok = np.asarray(
+        jax.vmap(jax.vmap(legal, in_axes=(None, 0, 0, 0)))(keys, x_prev, k_prev, jnp.stack([t] * 4))
+    )
+    draws = np.where(ok.any(-1), ok.argmax(-1) + 1, 11).sum(-1)
+    assert (draws > 400).all()  # some illegal draws: the count is not trivially n_steps
+    np.testing.assert_array_equal(np.asarray(res.n_draws), draws)
+    failed = 400 - np.rint(np.asarray(res.legal_rate) * 400).astype(int)
+    assert (np.asarray(res.n_draws) >= 400 + 10 * failed).all()
+
+
 # ----------------------------------------------------------------------------- determinism
 
 

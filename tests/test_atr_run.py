@@ -49,6 +49,10 @@ def test_smoke_writes_every_file(smoke_run):
     assert rep["iterations"][0]["n_force_closure"] > 0  # real grasps with epsilon > 0
     energies_ok = [it["mean_energy"] for it in rep["iterations"]]
     assert all(np.isfinite(energies_ok))
+    for it in rep["iterations"]:  # neighbours per iteration: >= 1, <= n_tries (11)
+        d = it["draws_per_iteration"]
+        assert 1.0 <= d["mean"] <= d["max"] <= 11.0
+    assert "draws / iteration" in (smoke_run / "report.md").read_text()
 
 
 def test_resume_after_kill_gives_same_report(smoke_run, tmp_path, strip_timings):

@@ -413,6 +413,26 @@ def test_stage_table_names_each_rows_device(report, tmp_path):
         rp.validate_report(r)
 
 
+def test_stage_table_shows_draws_per_iteration_where_recorded(report):
+    r = _with_stage_times(report)
+    assert "draws" not in rp.stage_seconds_markdown(r).splitlines()[0]  # none recorded
+    r["iterations"][1]["draws_per_iteration"] = {"mean": 1.25, "max": 2.5}
+    rp.validate_report(r)
+    md = rp.stage_seconds_markdown(r).splitlines()
+    assert md[0].endswith("| whole iteration | draws / iteration (mean, max) |")
+    assert md[3].endswith("| 1.25, 2.50 |") and md[2].endswith("| not recorded |")
+    assert all(line.count("|") == md[0].count("|") for line in md)
+    for bad, match in (
+        ({"mean": 1.5}, r"draws_per_iteration.max: missing"),
+        ({"mean": 0.5, "max": 2.0}, r"draws_per_iteration.mean: expected a number >= 1.0, got 0.5"),
+        ({"mean": 3.0, "max": 2.0}, r"draws_per_iteration: mean 3.0 > max 2.0"),
+        (7, r"draws_per_iteration: expected a dict"),
+    ):
+        r["iterations"][1]["draws_per_iteration"] = bad
+        with pytest.raises(ValueError, match=r"report.iterations\[1\]." + match):
+            rp.validate_report(r)
+
+
 def test_report_devices_names_each_stretch_of_a_resumed_run():
     from atr_jax.atr import report_devices
 
