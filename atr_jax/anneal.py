@@ -472,15 +472,23 @@ def run_async(
     n_tries: int = 11,
     init_mode: str = "default",
     record_every: int = 0,
+    tries_per_turn: int = 1,
 ) -> tuple[AnnealState, jax.Array]:
-    """:func:`run` with one energy evaluation per loop turn (``tries="async"``).
+    """:func:`run` with ``tries_per_turn`` energy evaluations per loop turn (``tries="async"``).
 
-    Each turn draws ONE neighbour; a legal one (or the ``n_tries``-th illegal one) completes
-    the chain's current iteration. Chains therefore progress independently: under ``vmap`` a
-    turn costs one batched evaluation, instead of as many as the chunk's unluckiest chain needs
-    (``"lazy"``: ~6 rounds per iteration for 256 chains). Keys are those of ``"lazy"``, so the
-    results are identical. The loop ends when every chain has run ``n_steps`` iterations.
+    Each turn draws the chain's next ``tries_per_turn`` neighbours (tries ``j .. j+m-1`` of
+    its current iteration, never past ``n_tries``); the first legal one, or the ``n_tries``-th
+    illegal one, completes the iteration. Chains therefore progress independently: under
+    ``vmap`` a turn costs one batched evaluation, instead of as many as the chunk's unluckiest
+    chain needs (``"lazy"``: ~6 rounds per iteration for 256 chains). The loop ends when every
+    chain has run ``n_steps`` iterations, i.e. it runs as many turns as the chain that needs
+    the most. Try ``j`` uses the key of ``"lazy"``'s try ``j``, so the results are identical
+    for every ``tries_per_turn``; a larger one evaluates more states per turn (those past the
+    first legal one are wasted) in fewer turns.
     """
+    m = int(tries_per_turn)
+    if not 1 <= m <= n_tries:
+        raise ValueError(f"tries_per_turn must be in 1..n_tries ({n_tries}), got {m}")
     key_init, key_steps = jax.random.split(key)
     state = init(key_init, space, params, init_mode, energy_fn)
     threshold = jnp.asarray(threshold, jnp.float32)
@@ -494,9 +502,21 @@ def run_async(
         state, j, trace = carry
         key_nbr, key_accept = jax.random.split(jax.random.fold_in(key_steps, state.step))
         log_ty, log_th = log_temperatures(params, state.k)
-        x_try = neighbour(jax.random.fold_in(key_nbr, j), state.x, space, log_ty)
-        e_try, ok = _evaluate(energy_fn, x_try)
-        done = ok | (j + 1 >= n_tries)
+        if m == 1:
+            x_try = neighbour(jax.random.fold_in(key_nbr, j), state.x, space, log_ty)
+            e_try, ok = _evaluate(energy_fn, x_try)
+            draws = j + 1
+        else:
+            js = j + jnp.arange(m, dtype=jnp.int32)
+            xs = jax.vmap(
+                lambda i: neighbour(jax.random.fold_in(key_nbr, i), state.x, space, log_ty)
+            )(js)
+            es, oks = jax.vmap(functools.partial(_evaluate, energy_fn))(xs)
+            oks = oks & (js < n_tries)  # the last turn of an iteration may overshoot n_tries
+            first = jnp.argmax(oks)
+            x_try, e_try, ok = xs[first], es[first], oks[first]
+            draws = jnp.where(ok, j + first + 1, jnp.minimum(j + m, n_tries))
+        done = ok | (j + m >= n_tries)
         nxt = _finish_iteration(
             state,
             ok,
@@ -506,7 +526,7 @@ def run_async(
             log_th,
             params,
             threshold,
-            j + 1,
+            draws,
         )
         state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), nxt, state)
         if n_blocks:
@@ -515,7 +535,7 @@ def run_async(
             trace = jnp.where(
                 rec, trace.at[jnp.clip(at, 0, n_blocks - 1)].set(state.best_energy), trace
             )
-        return state, jnp.where(done, 0, j + 1), trace
+        return state, jnp.where(done, 0, j + m), trace
 
     state, _, trace = jax.lax.while_loop(cond, body, (state, jnp.zeros((), jnp.int32), trace0))
     return state, trace
@@ -614,7 +634,15 @@ def _combine(dynamic, static):
     return jax.tree_util.tree_unflatten(treedef, [next(it) if s is _ARRAY else s for s in leaves])
 
 
-_STATIC = ("fn_static", "n_steps", "n_tries", "init_mode", "record_every", "tries")
+_STATIC = (
+    "fn_static",
+    "n_steps",
+    "n_tries",
+    "init_mode",
+    "record_every",
+    "tries",
+    "tries_per_turn",
+)
 
 
 def _plan_chunk_body(keys, fn_dynamic, space, params, threshold, *, fn_static, **static):
@@ -624,7 +652,8 @@ def _plan_chunk_body(keys, fn_dynamic, space, params, threshold, *, fn_static, *
         if static["tries"] == "async":
             kw = {k: v for k, v in static.items() if k != "tries"}
             return run_async(key, energy_fn, space, params, threshold, **kw)
-        return run(key, energy_fn, space, params, threshold, **static)
+        kw = {k: v for k, v in static.items() if k != "tries_per_turn"}
+        return run(key, energy_fn, space, params, threshold, **kw)
 
     # the one place where the chain axis is added.
     state, trace = jax.vmap(chain, in_axes=(0, None, None, None))(keys, space, params, threshold)
@@ -683,6 +712,7 @@ def _prepare(
     axis: str = "chains",
     objects: bool = False,
     memory_budget: int | None = None,
+    tries_per_turn: int = 1,
 ) -> _Prepared:
     """Validation, keys, placement and the chunk choice of :func:`plan` (same arguments)."""
     if init not in INIT_MODES:
@@ -693,6 +723,11 @@ def _prepare(
         raise ValueError(
             f"plan: need n_chains >= 1, n_steps >= 0, n_tries >= 1 (got "
             f"{n_chains}, {n_steps}, {n_tries})"
+        )
+    if not 1 <= tries_per_turn <= n_tries or (tries != "async" and tries_per_turn != 1):
+        raise ValueError(
+            f"plan: tries_per_turn must be in 1..n_tries ({n_tries}) and 1 unless "
+            f"tries='async', got {tries_per_turn!r} (tries={tries!r})"
         )
     params = AnnealParams() if params is None else params
     if objects:
@@ -721,6 +756,7 @@ def _prepare(
         init_mode=init,
         record_every=int(record_every),
         tries=tries,
+        tries_per_turn=int(tries_per_turn),
     )
     ax = 1 if objects else 0  # the chain axis
     fn = _plan_chunk_objects if objects else _plan_chunk
@@ -781,6 +817,7 @@ def plan(
     axis: str = "chains",
     objects: bool = False,
     memory_budget: int | None = None,
+    tries_per_turn: int = 1,
 ) -> PlanResult:
     """Run ``n_chains`` independent GraspIt annealing chains of ``n_steps`` iterations each.
 
@@ -815,6 +852,10 @@ def plan(
         (object ``o``'s chains use ``split(key[o], n_chains)``, as a per-object call would) and
         every array leaf of ``energy_fn`` has a leading axis ``O`` (stacked same-shaped scenes).
         On a GPU this divides the number of sequential loop turns by ``O``.
+      tries_per_turn: with ``tries="async"``, neighbours each chain evaluates per loop turn
+        (1..``n_tries``; the same results for every value). Where a turn's cost hardly grows
+        with the states it evaluates (a GPU with few chains), more tries per turn mean fewer
+        turns: see ``benchmarks/turn_latency.py``.
 
     Returns:
       :class:`PlanResult` with leading axis ``n_chains``.

@@ -6,7 +6,8 @@
 The paper preset plans every object's chains in one program (``batch_objects``): one loop turn
 evaluates objects x chains states, and an iteration takes one turn per neighbour drawn until a
 legal one (``tries="async"``), so the loop runs as many turns as the program's chain with the
-most draws (``max n_draws``). With 95,000 iterations per design, turns x the turn's latency is a
+most draws (``max n_draws``; with ``--tries-per-turn m`` each turn evaluates m neighbours
+per chain, and turns are not counted). With 95,000 iterations per design, turns x the turn's latency is a
 design's planning time. Each (chains, steps) point is timed warm (the second call; with
 ``--no-warm-up`` the first, compilation included: for long plans where it is small); between
 consecutive step counts the slopes give seconds per iteration, loop turns per iteration and
@@ -38,6 +39,13 @@ def main(argv=None) -> int:
     p.add_argument(
         "--no-warm-up", action="store_true", help="time the first call (compilation included)"
     )
+    p.add_argument(
+        "--tries-per-turn",
+        type=int,
+        nargs="+",
+        default=[1],
+        help="neighbours each chain evaluates per loop turn (plan's tries_per_turn), one row each",
+    )
     args = p.parse_args(argv)
     steps_list = sorted(set(args.steps))
     if len(steps_list) < 2 or steps_list[0] < 1:
@@ -65,11 +73,11 @@ def main(argv=None) -> int:
     space = anneal.search_space(design)
     keys = jnp.stack([jax.random.key(i) for i in range(n_obj)])
     rows = []
-    for chains in args.chains:
+    for chains, per_turn in ((c, m) for c in args.chains for m in args.tries_per_turn):
         secs, turns, draws, legal = [], [], [], []
         for steps in steps_list:
 
-            def go(seed, steps=steps, chains=chains):
+            def go(seed, steps=steps, chains=chains, per_turn=per_turn):
                 r = anneal.plan(
                     jax.vmap(lambda k: jax.random.fold_in(k, seed))(keys),
                     fn,
@@ -78,6 +86,7 @@ def main(argv=None) -> int:
                     steps,
                     init="random_legal",
                     objects=True,
+                    tries_per_turn=per_turn,
                 )
                 return jax.block_until_ready(r)
 
@@ -87,7 +96,8 @@ def main(argv=None) -> int:
             res = go(1)
             secs.append(time.perf_counter() - t0)
             n_draws = np.asarray(res.n_draws)  # (objects, chains)
-            turns.append(int(n_draws.max()))  # the loop's turns: its chain with the most draws
+            # one try per turn: the loop's turns are its chain's with the most draws
+            turns.append(int(n_draws.max()) if per_turn == 1 else None)
             draws.append(float(n_draws.mean()))
             legal.append(float(np.mean(np.asarray(res.legal_rate))))
         ds = np.diff(steps_list).astype(float)
@@ -95,7 +105,8 @@ def main(argv=None) -> int:
         row = {
             "objects": n_obj,
             "chains_per_object": chains,
-            "states_per_turn": n_obj * chains,
+            "tries_per_turn": per_turn,
+            "states_per_turn": n_obj * chains * per_turn,
             "steps": steps_list,
             "seconds": secs,
             "loop_turns": turns,
@@ -103,9 +114,11 @@ def main(argv=None) -> int:
             "legal_rate": legal,
             # slopes between consecutive step counts: the cost of the iterations in between
             "seconds_per_iteration": per_iter.tolist(),
-            "turns_per_iteration": (np.diff(turns) / ds).tolist(),
+            "turns_per_iteration": None if per_turn > 1 else (np.diff(turns) / ds).tolist(),
             "mean_draws_per_iteration": (np.diff(draws) / ds).tolist(),
-            "seconds_per_turn": (np.diff(secs) / np.maximum(np.diff(turns), 1)).tolist(),
+            "seconds_per_turn": None
+            if per_turn > 1
+            else (np.diff(secs) / np.maximum(np.diff(turns), 1)).tolist(),
             "paper_design_planning_s_est": float(per_iter[0]) * anneal.graspit_steps(125_000),
             "warm": not args.no_warm_up,
             "device": bench.device_name(),

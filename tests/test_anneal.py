@@ -323,6 +323,21 @@ def test_lazy_equals_batched_tries():
     _assert_same(a, b, exact=False)
 
 
+def test_tries_per_turn_gives_identical_results():
+    key = jax.random.key(14)
+    a = _run(key, FORBIDDEN, n_steps=300)
+    assert (np.asarray(a.n_draws) > 300).all()  # illegal draws: several tries per iteration
+    for m in (3, 11):  # 3 does not divide n_tries: the last turn of an iteration overshoots
+        _assert_same(a, _run(key, FORBIDDEN, n_steps=300, tries_per_turn=m))
+    for bad in (
+        {"tries_per_turn": 0},
+        {"tries_per_turn": 12},
+        {"tries_per_turn": 2, "tries": "lazy"},
+    ):
+        with pytest.raises(ValueError, match="tries_per_turn"):
+            _run(key, FORBIDDEN, **bad)
+
+
 def test_params_sweep_by_vmap():
     params = jax.tree_util.tree_map(lambda v: jnp.stack([v, v]), A.AnnealParams())
     params = params.replace(err_adj=jnp.asarray([1e-6, 1e-3], jnp.float32))
