@@ -853,7 +853,8 @@ def plan(
         every array leaf of ``energy_fn`` has a leading axis ``O`` (stacked same-shaped scenes).
         On a GPU this divides the number of sequential loop turns by ``O``.
       tries_per_turn: with ``tries="async"``, neighbours each chain evaluates per loop turn
-        (1..``n_tries``; the same results for every value). Where a turn's cost hardly grows
+        (1..``n_tries``; the same draws and results for every value, up to float32 rounding
+        of the batched energy). Where a turn's cost hardly grows
         with the states it evaluates (a GPU with few chains), more tries per turn mean fewer
         turns: see ``benchmarks/turn_latency.py``.
 
@@ -882,6 +883,21 @@ def plan(
     return res
 
 
+def auto_tries_per_turn(mesh: Any = None, n_tries: int = 11) -> int:
+    """The ``tries_per_turn`` that plans fastest on the devices of ``mesh`` (default: JAX's
+    default devices): 1 on a CPU, where a loop turn costs in proportion to the states it
+    evaluates, so extra tries past the first legal one are wasted work; ``n_tries`` elsewhere.
+
+    On one H100 the paper's program (8 objects x 100 chains, 95,000 iterations) is latency-
+    bound: a turn of 800 states costs 0.27 ms, one of 8,800 about 0.5 ms, while the loop with
+    one try per turn runs 6.8 turns per iteration (its slowest chain's draws). Measured design
+    planning: 179 s (1 try per turn), 78 s (4), 68 s (6), 71 s (8), 57 s (11);
+    ``benchmarks/RESULTS.md``.
+    """
+    dev = jax.devices()[0] if mesh is None else np.ravel(mesh.devices)[0]
+    return 1 if dev.platform == "cpu" else int(n_tries)
+
+
 def plan_chunk_size(*args, **kwargs) -> int:
     """The chunk :func:`plan` would use with the same arguments, without running anything
     (``chunk_size="auto"`` compiles the program to measure it; the compilation is cached).
@@ -895,6 +911,7 @@ __all__ = [
     "AnnealParams",
     "AnnealState",
     "PlanResult",
+    "auto_tries_per_turn",
     "SearchSpace",
     "axis_angle_matrix",
     "graspit_steps",

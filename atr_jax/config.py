@@ -45,6 +45,10 @@ class RunConfig:
       friction: overrides every object's friction (0 = keep the objects' own, 1.0).
       batch_objects: plan every object's chains in one program (vmapped object axis): on a
         GPU this divides the sequential loop turns by the object count; same results.
+      tries_per_turn: annealing neighbours each chain evaluates per loop turn, 1..11 (GraspIt's
+        tries per iteration); the same results for every value (up to float32 rounding). 0 = automatic: 1 on a CPU (where
+        a turn costs in proportion to the states it evaluates), 11 on a GPU (where the paper's
+        800 chains leave it latency-bound: one H100 plans a design in 57 s instead of 179 s).
       seed: PRNG seed.
     """
 
@@ -65,6 +69,7 @@ class RunConfig:
     solution: str = "grasp"
     friction: float = 0.0
     batch_objects: bool = False
+    tries_per_turn: int = 0
     seed: int = 0
 
     @property
@@ -108,6 +113,7 @@ class RunConfig:
             ("init", self.init in ("random_legal", "random", "default")),
             ("solution", self.solution in ("grasp", "preshape")),
             ("friction", self.friction >= 0),
+            ("tries_per_turn", 0 <= self.tries_per_turn <= 11),
             ("seed", self.seed >= 0),
         ]
         for name, ok in checks:

@@ -67,6 +67,8 @@ class EvalConfig:
         "random" or "default" (GraspIt's).
       solution: which joint values a kept grasp contributes to the utility index: "grasp"
         (after autograsp, default) or "preshape" (the planned state).
+      tries_per_turn: neighbours each chain evaluates per planning loop turn (same results for
+        every value); None = :func:`atr_jax.anneal.auto_tries_per_turn` of the device.
     """
 
     n_chains: int = 64
@@ -77,6 +79,7 @@ class EvalConfig:
     threshold: float = 15.0
     init: str = "random_legal"
     solution: str = "grasp"
+    tries_per_turn: int | None = None
 
 
 class ObjectResult(NamedTuple):
@@ -247,6 +250,7 @@ def _plan_kwargs(config: EvalConfig, lower, upper, anneal_params, mesh) -> dict:
         init=config.init,
         mesh=mesh,
         memory_budget=config.memory_budget,
+        tries_per_turn=config.tries_per_turn or anneal.auto_tries_per_turn(mesh),
     )
 
 

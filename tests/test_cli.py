@@ -27,6 +27,7 @@ def _run(args, tmp_path):
         ("objects = ['teapot']\n", "config.objects"),
         ("min_fraction = 1.5\n", "config.min_fraction"),
         ("preset = 'huge'\n", "config.preset"),
+        ("tries_per_turn = 12\n", "config.tries_per_turn"),
     ],
 )
 def test_bad_config_exit_2_nothing_written(tmp_path, toml, field):

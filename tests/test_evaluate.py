@@ -1,6 +1,8 @@
 """evaluate.py: rank() on hand-made arrays, evaluate_object on a tiny run, grasp_and_score
 batched vs one at a time."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -122,6 +124,17 @@ def test_objects_in_one_program_equal_per_object_and_memory_check(compiled):
             b.planner_energies, single.planner_energies, rtol=1e-4, atol=1e-5
         )
         np.testing.assert_array_equal(b.steps_to_threshold, single.steps_to_threshold)
+    # tries per loop turn change the speed, not the result (CPU default: 1)
+    assert evaluate.anneal.auto_tries_per_turn() == 1
+    eleven = evaluate.evaluate_objects(
+        keys, scenes, d.lower, d.upper, dataclasses.replace(cfg, tries_per_turn=11)
+    )
+    for a, b in zip(batched, eleven, strict=True):
+        # the same draws and decisions; the batched energy may round in the last float32 bit
+        for name in ("steps_to_threshold", "n_draws", "kept_index"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        for name in ("planner_energies", "preshape_x"):
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-5, atol=1e-6)
     auto = evaluate.EvalConfig(n_chains=4, n_steps=60, top_k=2, chunk_size="auto")
     for batch_objects in (True, False):
         resolved = evaluate.check_memory(
