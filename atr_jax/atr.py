@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from atr_jax import atr_step, evaluate, objects
+from atr_jax import config as config_lib
 from atr_jax import hand as hand_lib
 from atr_jax import scene as scene_lib
 from atr_jax.atr_step import (  # noqa: F401  (re-exported API)
@@ -212,8 +213,13 @@ def run(
     }
     if resume:
         saved = _from_process_0(lambda: json.loads((out_dir / CHECKPOINT).read_text()))
-        if saved["config"] != config.to_dict():
-            raise ValueError("resume: the checkpoint was written with a different config")
+        diff = config_lib.result_differences(saved["config"], config)
+        if diff:
+            raise ValueError(
+                "resume: the checkpoint was written with a different config ("
+                + "; ".join(diff)
+                + ")"
+            )
         state = saved["state"]
         log(f"resuming after iteration {len(state['rows']) - 1}")
     state["setup_seconds"] = [*state.get("setup_seconds", []), setup_seconds]

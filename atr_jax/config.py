@@ -139,6 +139,25 @@ class RunConfig:
         return dataclasses.replace(self, **changes)
 
 
+# Settings that change speed and memory, not results: a resumed run may change them (e.g. on
+# another machine). Chunking and tries per turn give the same chains (tests: test_anneal.py).
+SPEED_ONLY = ("chunk_size", "memory_budget_gb", "tries_per_turn")
+
+
+def result_differences(saved: dict, config: RunConfig) -> list[str]:
+    """The fields where a saved config (a checkpoint's dict) and ``config`` would give different
+    results, as ``"name: saved -> now"``. Fields missing from ``saved`` (written before they
+    existed) take their defaults, which keep the older behaviour; :data:`SPEED_ONLY` is ignored."""
+    defaults = RunConfig().to_dict()
+    now = config.to_dict()
+    old = {**defaults, **saved}
+    return [
+        f"{k}: {old.get(k)!r} -> {now.get(k)!r}"
+        for k in sorted(set(old) | set(now))
+        if k not in SPEED_ONLY and old.get(k) != now.get(k)
+    ]
+
+
 PRESETS: dict[str, RunConfig] = {
     # About a minute on a 2-core CPU: two objects, one demotion step. Its threshold is raised
     # (the budget is ~100x below the paper's) so that the loop demotes once.

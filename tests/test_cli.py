@@ -55,6 +55,20 @@ def test_non_empty_out_dir_without_resume(tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["something.txt"]
 
 
+def test_resume_ignores_speed_only_settings_and_names_differences():
+    from atr_jax.config import PRESETS, result_differences
+
+    cfg = PRESETS["paper"]
+    saved = cfg.to_dict()
+    del saved["tries_per_turn"]  # a checkpoint written before the field existed
+    assert result_differences(saved, cfg) == []
+    assert result_differences(saved, cfg.replace(tries_per_turn=11, chunk_size=64)) == []
+    assert result_differences(saved, cfg.replace(n_chains=7, seed=3)) == [
+        "n_chains: 100 -> 7",
+        "seed: 0 -> 3",
+    ]
+
+
 def test_resume_without_checkpoint(tmp_path):
     assert cli.main(["run", "--preset", "smoke", "--out", str(tmp_path / "none"), "--resume"]) == 2
 
