@@ -318,8 +318,8 @@ class AnnealState(NamedTuple):
       steps_to_threshold: first ``step`` (1-based) after which best_energy < threshold; -1 if never.
       n_draws: neighbours drawn over the iterations: per iteration, tries up to and including
         the first legal one (``n_tries`` if none). The same in every ``tries`` mode; it is the
-        chain's energy evaluations in ``"lazy"`` and ``"async"`` and its loop turns in
-        ``"async"`` (the initial state's evaluations are not counted).
+        chain's energy evaluations in ``"lazy"`` and in ``"async"`` with one try per turn, and
+        then also its loop turns (the initial state's evaluations are not counted).
     """
 
     x: jax.Array
@@ -482,9 +482,10 @@ def run_async(
     ``vmap`` a turn costs one batched evaluation, instead of as many as the chunk's unluckiest
     chain needs (``"lazy"``: ~6 rounds per iteration for 256 chains). The loop ends when every
     chain has run ``n_steps`` iterations, i.e. it runs as many turns as the chain that needs
-    the most. Try ``j`` uses the key of ``"lazy"``'s try ``j``, so the results are identical
-    for every ``tries_per_turn``; a larger one evaluates more states per turn (those past the
-    first legal one are wasted) in fewer turns.
+    the most. Try ``j`` uses the key of ``"lazy"``'s try ``j``, so every ``tries_per_turn``
+    draws the same neighbours and gives the same results (up to float32 rounding where the
+    energy is evaluated in a batch); a larger one evaluates more states per turn (those past
+    the first legal one are wasted) in fewer turns.
     """
     m = int(tries_per_turn)
     if not 1 <= m <= n_tries:
@@ -600,8 +601,8 @@ class PlanResult(NamedTuple):
     legal / all iterations, steps_to_threshold (C,) int32 (1-based iteration after which
     best_energy < threshold, -1 if never), k_final (C,) int32 GraspIt counter at the end,
     trace (C, n_steps // record_every) best energy every record_every iterations, n_draws (C,)
-    int32 neighbours drawn (:class:`AnnealState`; with ``tries="async"`` the planning loop of
-    a chunk runs as many turns as the largest ``n_draws`` in it).
+    int32 neighbours drawn (:class:`AnnealState`; with ``tries="async"`` and one try per turn
+    the planning loop of a chunk runs as many turns as the largest ``n_draws`` in it).
     """
 
     best_x: jax.Array

@@ -102,8 +102,8 @@ def iteration_row(
         "quality_fraction": float(np.mean(energies < config.energy_threshold)),
         "planning_seconds": float(sum(r.timings["plan"] for r in results)),
         "median_steps_to_threshold": float(np.median(reached)) if len(reached) else None,
-        # neighbours drawn per iteration (>= 1): the mean over the chains and the largest, i.e.
-        # the planning loop's turns per iteration where one program runs all the chains
+        # neighbours drawn per iteration (>= 1): the mean over the chains and the largest; with
+        # one try per turn the largest is the loop's turns per iteration (one program, chunk)
         "draws_per_iteration": {"mean": float(draws.mean()), "max": float(draws.max())},
         "n_planned": int(len(energies)),
         "n_force_closure": int(sum(int(r.force_closure.sum()) for r in results)),

@@ -46,9 +46,10 @@ class RunConfig:
       batch_objects: plan every object's chains in one program (vmapped object axis): on a
         GPU this divides the sequential loop turns by the object count; same results.
       tries_per_turn: annealing neighbours each chain evaluates per loop turn, 1..11 (GraspIt's
-        tries per iteration); the same results for every value (up to float32 rounding). 0 = automatic: 1 on a CPU (where
-        a turn costs in proportion to the states it evaluates), 11 on a GPU (where the paper's
-        800 chains leave it latency-bound: one H100 plans a design in 57 s instead of 179 s).
+        tries per iteration); the same results for every value (up to float32 rounding).
+        0 = automatic: 1 on a CPU (where a turn costs in proportion to the states it
+        evaluates), 11 on a GPU (where the paper's 800 chains leave it latency-bound: one H100
+        plans a design in 57 s instead of 179 s).
       seed: PRNG seed.
     """
 

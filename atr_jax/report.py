@@ -22,8 +22,8 @@ Row ``i`` describes design ``i`` and its evaluation; ``demoted`` is empty for th
 Optional (written by :func:`atr_jax.atr.run`, shown in ``report.md`` where present): a row's
 ``"seconds"`` (the whole iteration), ``"device"`` (where it ran),
 ``"draws_per_iteration": {"mean": float, "max": float}`` (annealing neighbours drawn per
-iteration, mean and largest over the chains: the largest is the planning loop's turns per
-iteration) and ``"objects": {name: {"timings": {"plan", "grasp", "rank"}, ...}}``; the report's
+iteration, mean and largest over the chains: with one try per loop turn the largest is the
+planning loop's turns per iteration) and ``"objects": {name: {"timings": {"plan", "grasp", "rank"}, ...}}``; the report's
 ``"setup_seconds"`` (scenes, grids, compilation).
 Table III marks the demoted cells (the paper prints them bold).
 
