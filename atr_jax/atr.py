@@ -194,7 +194,7 @@ def run(
         threshold=config.energy_threshold,
         init=config.init,
         solution=config.solution,
-        tries_per_turn=config.tries_per_turn or None,
+        tries_per_turn=config.tries_per_turn,
     )
     # Memory pre-check (compiles the programs; cached for the run): before anything is written.
     eval_cfg = evaluate.check_memory(

@@ -68,7 +68,7 @@ class EvalConfig:
       solution: which joint values a kept grasp contributes to the utility index: "grasp"
         (after autograsp, default) or "preshape" (the planned state).
       tries_per_turn: neighbours each chain evaluates per planning loop turn (same results for
-        every value); None = :func:`atr_jax.anneal.auto_tries_per_turn` of the device.
+        every value); None or 0 = :func:`atr_jax.anneal.auto_tries_per_turn` of the device.
     """
 
     n_chains: int = 64

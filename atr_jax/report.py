@@ -23,7 +23,8 @@ Optional (written by :func:`atr_jax.atr.run`, shown in ``report.md`` where prese
 ``"seconds"`` (the whole iteration), ``"device"`` (where it ran),
 ``"draws_per_iteration": {"mean": float, "max": float}`` (annealing neighbours drawn per
 iteration, mean and largest over the chains: with one try per loop turn the largest is the
-planning loop's turns per iteration) and ``"objects": {name: {"timings": {"plan", "grasp", "rank"}, ...}}``; the report's
+planning loop's turns per iteration) and
+``"objects": {name: {"timings": {"plan", "grasp", "rank"}, ...}}``; the report's
 ``"setup_seconds"`` (scenes, grids, compilation).
 Table III marks the demoted cells (the paper prints them bold).
 
@@ -169,8 +170,10 @@ def _check_real(x, where: str, lo=None, hi=None, finite: bool = True) -> float:
     if finite and not math.isfinite(v):
         raise ValueError(f"{where}: expected a finite number, got {v!r}")
     if (lo is not None and v < lo) or (hi is not None and v > hi):
-        span = f"in [{lo}, {hi}]" if lo is not None and hi is not None else ""
-        span = span or (f">= {lo}" if lo is not None else f"<= {hi}")
+        if lo is not None and hi is not None:
+            span = f"in [{lo}, {hi}]"
+        else:
+            span = f">= {lo}" if lo is not None else f"<= {hi}"
         raise ValueError(f"{where}: expected a number {span}, got {v!r}")
     return v
 
@@ -533,11 +536,9 @@ def stage_seconds_markdown(report) -> str:
             sums[k] = None if sums[k] is None or st[k] is None else sums[k] + st[k]
         where = f" {it.get('device') or 'not recorded'} |" if dev else ""
         d = it.get("draws_per_iteration")
-        draws = (
-            (f" {float(d['mean']):.2f}, {float(d['max']):.2f} |" if d else " not recorded |")
-            if drw
-            else ""
-        )
+        draws = ""
+        if drw:
+            draws = f" {float(d['mean']):.2f}, {float(d['max']):.2f} |" if d else " not recorded |"
         lines.append(
             f"| {r.label} | " + " | ".join(_fmt(st[k], ".2f") for k in cols) + " |" + draws + where
         )

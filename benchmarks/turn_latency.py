@@ -1,4 +1,4 @@
-"""Seconds per annealing loop turn of the paper preset's planning program, and turns per iteration.
+"""Seconds per annealing loop turn and turns per iteration of the paper's planning program.
 
     python benchmarks/turn_latency.py [--chains 100 1000] [--steps 1000 3000 ...] [--objects N]
         [--no-warm-up] [--out FILE.json] [--hlo FILE.txt]
@@ -7,12 +7,13 @@ The paper preset plans every object's chains in one program (``batch_objects``):
 evaluates objects x chains states, and an iteration takes one turn per neighbour drawn until a
 legal one (``tries="async"``), so the loop runs as many turns as the program's chain with the
 most draws (``max n_draws``; with ``--tries-per-turn m`` each turn evaluates m neighbours
-per chain, and turns are not counted). With 95,000 iterations per design, turns x the turn's latency is a
-design's planning time. Each (chains, steps) point is timed warm (the second call; with
-``--no-warm-up`` the first, compilation included: for long plans where it is small); between
-consecutive step counts the slopes give seconds per iteration, loop turns per iteration and
-seconds per turn, which removes compilation, the initial states and the transfers. ``--hlo`` writes the compiled program's HLO text (count the
-kernels of the loop body: fusions, dots, copies, nested loops). Try XLA flags (e.g.
+per chain, and turns are not counted). With 95,000 iterations per design, turns x the turn's
+latency is a design's planning time. Each (chains, steps) point is timed warm (the second call;
+with ``--no-warm-up`` the first, compilation included: for long plans where it is small);
+between consecutive step counts the slopes give seconds per iteration, loop turns per iteration
+and seconds per turn, which removes compilation, the initial states and the transfers.
+``--hlo`` writes the compiled program's HLO text (count the kernels of the loop body: fusions,
+dots, copies, nested loops). Try XLA flags (e.g.
 ``XLA_FLAGS=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUSTOM_CALL,WHILE,CONDITIONAL``)
 by setting them in the environment.
 """
@@ -141,6 +142,7 @@ def main(argv=None) -> int:
             init_mode="random_legal",
             record_every=0,
             tries="async",
+            tries_per_turn=args.tries_per_turn[0],
         ).compile()
         Path(args.hlo).write_text(compiled.as_text())
     if args.out:
