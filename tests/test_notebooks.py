@@ -41,9 +41,11 @@ def compile_cache(tmp_path_factory):
 
 @pytest.mark.parametrize("name", NOTEBOOKS)
 def test_notebook_runs(name, tmp_path, compile_cache, monkeypatch):
-    nbformat = pytest.importorskip("nbformat")
-    nbclient = pytest.importorskip("nbclient")
-    pytest.importorskip("ipykernel")
+    # declared in the dev extra: a missing one is a failure, not a skip
+    import ipykernel  # noqa: F401  (the kernel nbclient starts)
+    import nbclient
+    import nbformat
+
     # The kernel is a subprocess: it inherits these (conftest already sets JAX_PLATFORMS=cpu
     # and MUJOCO_GL=disable unless the environment chose otherwise).
     monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(compile_cache))
