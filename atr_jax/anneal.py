@@ -9,7 +9,11 @@ thousands of independent chains at once:
   ``K0`` and advances only on iterations that found a legal neighbour;
 * Ingber neighbour on every free variable at once, out-of-limit values redrawn (circular
   variables wrap), up to ``n_tries`` (11) neighbours per iteration until one is legal;
-* Metropolis acceptance on ``ERR_ADJ``-scaled energies, in log space.
+* Metropolis acceptance on ``ERR_ADJ``-scaled energies, in log space;
+* GraspIt's budget: a chain runs until its counter has advanced ``n_steps`` times, i.e. until
+  ``n_steps`` *legal* iterations (a failed iteration, all tries illegal, does not count), or
+  until it has drawn ``max_draws`` neighbours (default ``n_tries * n_steps``, the most that
+  ``n_steps`` iterations can draw), so a chain stuck in illegal space still ends.
 
 The energy is generic: ``energy_fn(x) -> (energy (), legal () bool)`` for ONE state ``x (n,)``.
 A non-finite energy counts as illegal, so it is never accepted and never becomes best.
@@ -315,7 +319,8 @@ class AnnealState(NamedTuple):
       best_x, best_energy: lowest-energy accepted state (+inf if none).
       n_legal, n_accept: iterations that found a legal neighbour / accepted it.
       step: iterations run (legal or not).
-      steps_to_threshold: first ``step`` (1-based) after which best_energy < threshold; -1 if never.
+      steps_to_threshold: the legal iteration (``n_legal``, 1-based) after which best_energy
+        first fell below ``threshold``; -1 while it has not.
       n_draws: neighbours drawn over the iterations: per iteration, tries up to and including
         the first legal one (``n_tries`` if none). The same in every ``tries`` mode; it is the
         chain's energy evaluations in ``"lazy"`` and in ``"async"`` with one try per turn, and
@@ -446,6 +451,7 @@ def _finish_iteration(state, found, x_new, e_new, key_accept, log_th, params, th
     better = accept & (e_new < state.best_energy)
     best_energy = jnp.where(better, e_new, state.best_energy)
     n = state.step + 1
+    n_legal = state.n_legal + found.astype(jnp.int32)
     reached = (state.steps_to_threshold < 0) & (best_energy < threshold)
     return AnnealState(
         x=jnp.where(accept, x_new, state.x),
@@ -453,12 +459,37 @@ def _finish_iteration(state, found, x_new, e_new, key_accept, log_th, params, th
         k=state.k + found.astype(jnp.int32),
         best_x=jnp.where(better, x_new, state.best_x),
         best_energy=best_energy,
-        n_legal=state.n_legal + found.astype(jnp.int32),
+        n_legal=n_legal,
         n_accept=state.n_accept + accept.astype(jnp.int32),
         step=n,
-        steps_to_threshold=jnp.where(reached, n, state.steps_to_threshold),
+        steps_to_threshold=jnp.where(reached, n_legal, state.steps_to_threshold),
         n_draws=state.n_draws + draws,
     )
+
+
+def default_max_draws(n_steps: int, n_tries: int = 11) -> int:
+    """The default cap on a chain's neighbour draws: ``n_tries * n_steps``, what ``n_steps``
+    iterations that all fail would draw. A chain with GraspIt's usual share of failed iterations
+    (about a fifth near the object) reaches its ``n_steps`` legal iterations long before."""
+    return int(n_tries) * int(n_steps)
+
+
+def finished(state: AnnealState, n_steps: int, max_draws: int) -> jax.Array:
+    """``()`` bool: the chain has used its budget (``n_steps`` legal iterations, GraspIt's
+    counter advanced ``n_steps`` times) or its draw cap. Checked between iterations: an
+    iteration that has started always completes, so ``n_draws`` may end up to ``n_tries - 1``
+    past ``max_draws``."""
+    return (state.n_legal >= n_steps) | (state.n_draws >= max_draws)
+
+
+def _record(trace, state, found, record_every: int):
+    """Write the best energy into ``trace`` after every ``record_every``-th legal iteration."""
+    n_blocks = trace.shape[0]
+    if not n_blocks:
+        return trace
+    at = state.n_legal // record_every - 1
+    rec = found & (state.n_legal % record_every == 0) & (at < n_blocks)
+    return jnp.where(rec, trace.at[jnp.clip(at, 0, n_blocks - 1)].set(state.best_energy), trace)
 
 
 def run_async(
@@ -473,6 +504,7 @@ def run_async(
     init_mode: str = "default",
     record_every: int = 0,
     tries_per_turn: int = 1,
+    max_draws: int | None = None,
 ) -> tuple[AnnealState, jax.Array]:
     """:func:`run` with ``tries_per_turn`` energy evaluations per loop turn (``tries="async"``).
 
@@ -485,9 +517,10 @@ def run_async(
     the most. Try ``j`` uses the key of ``"lazy"``'s try ``j``, so every ``tries_per_turn``
     draws the same neighbours and gives the same results (up to float32 rounding where the
     energy is evaluated in a batch); a larger one evaluates more states per turn (those past
-    the first legal one are wasted) in fewer turns.
+    the first legal one are wasted) in fewer turns. The budget is :func:`run`'s.
     """
     m = int(tries_per_turn)
+    max_draws = default_max_draws(n_steps, n_tries) if max_draws is None else int(max_draws)
     if not 1 <= m <= n_tries:
         raise ValueError(f"tries_per_turn must be in 1..n_tries ({n_tries}), got {m}")
     key_init, key_steps = jax.random.split(key)
@@ -497,7 +530,7 @@ def run_async(
     trace0 = jnp.full((n_blocks,), jnp.inf, jnp.float32)
 
     def cond(carry):
-        return carry[0].step < n_steps
+        return ~finished(carry[0], n_steps, max_draws)
 
     def body(carry):
         state, j, trace = carry
@@ -530,12 +563,7 @@ def run_async(
             draws,
         )
         state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), nxt, state)
-        if n_blocks:
-            at = state.step // record_every - 1
-            rec = done & (state.step % record_every == 0) & (at < n_blocks)
-            trace = jnp.where(
-                rec, trace.at[jnp.clip(at, 0, n_blocks - 1)].set(state.best_energy), trace
-            )
+        trace = _record(trace, state, done & ok, record_every)
         return state, jnp.where(done, 0, j + m), trace
 
     state, _, trace = jax.lax.while_loop(cond, body, (state, jnp.zeros((), jnp.int32), trace0))
@@ -554,40 +582,40 @@ def run(
     init_mode: str = "default",
     record_every: int = 0,
     tries: str = "lazy",
+    max_draws: int | None = None,
 ) -> tuple[AnnealState, jax.Array]:
-    """Run ONE chain for ``n_steps`` iterations (a fixed-length ``lax.scan``).
+    """Run ONE chain on GraspIt's budget: ``n_steps`` legal iterations (GraspIt's counter
+    advances only on those), or ``max_draws`` neighbours drawn if that comes first
+    (:func:`finished`; default :func:`default_max_draws`). A ``lax.while_loop``: the number of
+    iterations depends on how many fail.
 
-    The scan's ``xs`` are the iteration indices ``t``; iteration ``t`` uses the key
-    ``fold_in(key_steps, t)`` (pre-splitting ``n_steps`` keys per chain would cost
-    ``8 n_steps`` bytes per chain). The temperatures are a function of the per-chain counter
-    ``k`` (:func:`log_temperatures`), not of ``t``, because ``k`` stalls on failed iterations.
+    Iteration ``t`` (0-based, failed ones included) uses the key ``fold_in(key_steps, t)``
+    (pre-splitting keys per chain would cost 8 bytes per iteration per chain). The
+    temperatures are a function of the counter ``k`` (:func:`log_temperatures`), not of ``t``,
+    because ``k`` stalls on failed iterations.
 
     Returns:
       ``(final state, trace)``; ``trace (n_steps // record_every,)`` holds the best energy after
-      every ``record_every`` iterations (shape ``(0,)`` when ``record_every == 0``).
+      every ``record_every`` legal iterations (``(0,)`` when ``record_every == 0``; +inf where
+      the chain hit its draw cap first).
     """
+    max_draws = default_max_draws(n_steps, n_tries) if max_draws is None else int(max_draws)
     key_init, key_steps = jax.random.split(key)
     state = init(key_init, space, params, init_mode, energy_fn)
     threshold = jnp.asarray(threshold, jnp.float32)
+    n_blocks = n_steps // record_every if record_every > 0 else 0
+    trace0 = jnp.full((n_blocks,), jnp.inf, jnp.float32)
 
-    def one(state, t):
-        k = jax.random.fold_in(key_steps, t)
-        return step(k, state, energy_fn, space, params, threshold, n_tries, tries), None
+    def cond(carry):
+        return ~finished(carry[0], n_steps, max_draws)
 
-    if record_every <= 0:
-        state, _ = jax.lax.scan(one, state, jnp.arange(n_steps, dtype=jnp.int32))
-        return state, jnp.zeros((0,), jnp.float32)
-    n_blocks = n_steps // record_every
+    def body(carry):
+        state, trace = carry
+        k = jax.random.fold_in(key_steps, state.step)
+        nxt = step(k, state, energy_fn, space, params, threshold, n_tries, tries)
+        return nxt, _record(trace, nxt, nxt.n_legal > state.n_legal, record_every)
 
-    def block(state, b):
-        ts = b * record_every + jnp.arange(record_every, dtype=jnp.int32)
-        state, _ = jax.lax.scan(one, state, ts)
-        return state, state.best_energy
-
-    state, trace = jax.lax.scan(block, state, jnp.arange(n_blocks, dtype=jnp.int32))
-    tail = jnp.arange(n_blocks * record_every, n_steps, dtype=jnp.int32)
-    state, _ = jax.lax.scan(one, state, tail)
-    return state, trace
+    return jax.lax.while_loop(cond, body, (state, trace0))
 
 
 # ----------------------------------------------------------------------------- many chains
@@ -598,11 +626,14 @@ class PlanResult(NamedTuple):
 
     best_x (C, n), best_energy (C,) (+inf if no legal state was found), final_x (C, n),
     final_energy (C,), accept_rate (C,) = accepted / legal iterations, legal_rate (C,) =
-    legal / all iterations, steps_to_threshold (C,) int32 (1-based iteration after which
-    best_energy < threshold, -1 if never), k_final (C,) int32 GraspIt counter at the end,
-    trace (C, n_steps // record_every) best energy every record_every iterations, n_draws (C,)
-    int32 neighbours drawn (:class:`AnnealState`; with ``tries="async"`` and one try per turn
-    the planning loop of a chunk runs as many turns as the largest ``n_draws`` in it).
+    legal / all iterations, steps_to_threshold (C,) int32 (the legal iteration, 1-based, after
+    which best_energy first fell below threshold; ``n_steps``, the budget, where it never
+    did), reached_threshold (C,) bool, k_final (C,) int32 GraspIt counter at the end (K0 +
+    n_legal), trace (C, n_steps // record_every) best energy every record_every legal
+    iterations, n_draws (C,) int32 neighbours drawn (:class:`AnnealState`; with
+    ``tries="async"`` and one try per turn the planning loop of a chunk runs as many turns as
+    the largest ``n_draws`` in it), n_legal (C,) int32 legal iterations (``n_steps`` unless the
+    draw cap ended the chain), n_iterations (C,) int32 iterations run, failed ones included.
     """
 
     best_x: jax.Array
@@ -612,9 +643,12 @@ class PlanResult(NamedTuple):
     accept_rate: jax.Array
     legal_rate: jax.Array
     steps_to_threshold: jax.Array
+    reached_threshold: jax.Array
     k_final: jax.Array
     trace: jax.Array
     n_draws: jax.Array
+    n_legal: jax.Array
+    n_iterations: jax.Array
 
 
 _ARRAY = object()  # placeholder for an array leaf in the static half of energy_fn
@@ -643,6 +677,7 @@ _STATIC = (
     "record_every",
     "tries",
     "tries_per_turn",
+    "max_draws",
 )
 
 
@@ -658,7 +693,7 @@ def _plan_chunk_body(keys, fn_dynamic, space, params, threshold, *, fn_static, *
 
     # the one place where the chain axis is added.
     state, trace = jax.vmap(chain, in_axes=(0, None, None, None))(keys, space, params, threshold)
-    n_steps = static["n_steps"]
+    reached = state.steps_to_threshold >= 0
     return PlanResult(
         best_x=state.best_x,
         best_energy=state.best_energy,
@@ -666,11 +701,15 @@ def _plan_chunk_body(keys, fn_dynamic, space, params, threshold, *, fn_static, *
         final_energy=state.energy,
         accept_rate=state.n_accept.astype(jnp.float32)
         / jnp.maximum(state.n_legal, 1).astype(jnp.float32),
-        legal_rate=state.n_legal.astype(jnp.float32) / max(n_steps, 1),
-        steps_to_threshold=state.steps_to_threshold,
+        legal_rate=state.n_legal.astype(jnp.float32)
+        / jnp.maximum(state.step, 1).astype(jnp.float32),
+        steps_to_threshold=jnp.where(reached, state.steps_to_threshold, static["n_steps"]),
+        reached_threshold=reached,
         k_final=state.k,
         trace=trace,
         n_draws=state.n_draws,
+        n_legal=state.n_legal,
+        n_iterations=state.step,
     )
 
 
@@ -714,6 +753,7 @@ def _prepare(
     objects: bool = False,
     memory_budget: int | None = None,
     tries_per_turn: int = 1,
+    max_draws: int | None = None,
 ) -> _Prepared:
     """Validation, keys, placement and the chunk choice of :func:`plan` (same arguments)."""
     if init not in INIT_MODES:
@@ -725,6 +765,8 @@ def _prepare(
             f"plan: need n_chains >= 1, n_steps >= 0, n_tries >= 1 (got "
             f"{n_chains}, {n_steps}, {n_tries})"
         )
+    if max_draws is not None and not (isinstance(max_draws, int) and max_draws >= 0):
+        raise ValueError(f"plan: max_draws must be None or an int >= 0, got {max_draws!r}")
     if not 1 <= tries_per_turn <= n_tries or (tries != "async" and tries_per_turn != 1):
         raise ValueError(
             f"plan: tries_per_turn must be in 1..n_tries ({n_tries}) and 1 unless "
@@ -758,6 +800,7 @@ def _prepare(
         record_every=int(record_every),
         tries=tries,
         tries_per_turn=int(tries_per_turn),
+        max_draws=default_max_draws(n_steps, n_tries) if max_draws is None else int(max_draws),
     )
     ax = 1 if objects else 0  # the chain axis
     fn = _plan_chunk_objects if objects else _plan_chunk
@@ -819,6 +862,7 @@ def plan(
     objects: bool = False,
     memory_budget: int | None = None,
     tries_per_turn: int = 1,
+    max_draws: int | None = None,
 ) -> PlanResult:
     """Run ``n_chains`` independent GraspIt annealing chains of ``n_steps`` iterations each.
 
@@ -829,7 +873,11 @@ def plan(
         Pass the same object across calls to reuse compilations; a ``jax.tree_util.Partial``
         has its array leaves traced (a new scene of the same shapes does not recompile).
       space: :class:`SearchSpace`; params: :class:`AnnealParams` (GraspIt's by default).
-      n_steps: real iterations (scan length); see :func:`graspit_steps` for GraspIt's reading.
+      n_steps: GraspIt's budget: legal iterations per chain (failed ones do not count, as
+        GraspIt's counter does not advance on them); see :func:`graspit_steps` for the
+        reading of GraspIt's "max steps".
+      max_draws: cap on each chain's neighbour draws (None: :func:`default_max_draws`,
+        ``n_tries * n_steps``); a chain stuck in illegal space ends there.
       chunk_size: chains per jitted call (None: all at once); the last chunk is padded, so one
         compilation serves every chunk. Memory is bounded by the chunk. ``"auto"``: the
         largest chunk whose compiled program (XLA's memory analysis, per device) fits
@@ -913,6 +961,8 @@ __all__ = [
     "AnnealState",
     "PlanResult",
     "auto_tries_per_turn",
+    "default_max_draws",
+    "finished",
     "SearchSpace",
     "axis_angle_matrix",
     "graspit_steps",

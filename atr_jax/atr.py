@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from atr_jax import atr_step, evaluate, objects
+from atr_jax import atr_step, evaluate, objects, provenance
 from atr_jax import config as config_lib
 from atr_jax import hand as hand_lib
 from atr_jax import scene as scene_lib
@@ -66,6 +66,9 @@ def _finite_mean(x: np.ndarray) -> float:
     return float(x.mean()) if len(x) else float("nan")
 
 
+_CHAIN_FIELDS = ("steps_to_threshold", "reached_threshold", "n_draws", "n_legal", "n_iterations")
+
+
 def iteration_row(
     index: int,
     design: hand_lib.HandDesign,
@@ -76,9 +79,10 @@ def iteration_row(
 ) -> dict:
     """The report row of one evaluated design (schema in :mod:`atr_jax.report`)."""
     energies = np.concatenate([r.energies for r in results])
-    steps = np.concatenate([r.steps_to_threshold for r in results])
-    reached = steps[steps > 0]
-    draws = np.concatenate([r.n_draws for r in results]) / max(config.n_iterations, 1)
+    cat = {f: np.concatenate([getattr(r, f) for r in results]) for f in _CHAIN_FIELDS}
+    budget = max(config.n_iterations, 1)
+    reached = cat["steps_to_threshold"][cat["reached_threshold"]]
+    draws = cat["n_draws"] / np.maximum(cat["n_iterations"], 1)
     rng = np.asarray(design.motion_range, np.float64)
     per_object = {
         name: {
@@ -101,7 +105,24 @@ def iteration_row(
         "mean_energy": _finite_mean(energies),
         "quality_fraction": float(np.mean(energies < config.energy_threshold)),
         "planning_seconds": float(sum(r.timings["plan"] for r in results)),
+        # the paper's planning time: legal iterations until a chain's best energy first fell
+        # below the threshold (the budget where it never did), in seconds at the object's
+        # measured seconds per iteration of the budget, summed over the objects
+        "mean_steps_to_threshold": float(cat["steps_to_threshold"].mean()),
+        "planning_seconds_to_threshold": float(
+            sum(r.steps_to_threshold.mean() * r.timings["plan"] / budget for r in results)
+        ),
+        "reached_threshold_fraction": float(cat["reached_threshold"].mean()),
         "median_steps_to_threshold": float(np.median(reached)) if len(reached) else None,
+        # GraspIt's budget per chain: legal iterations (the counter), iterations run (failed
+        # ones too), neighbours drawn, and the chains that the draw cap ended early
+        "budget": {
+            "legal_iterations": int(config.n_iterations),
+            "mean_legal_iterations": float(cat["n_legal"].mean()),
+            "mean_iterations": float(cat["n_iterations"].mean()),
+            "mean_draws": float(cat["n_draws"].mean()),
+            "n_capped": int((cat["n_legal"] < config.n_iterations).sum()),
+        },
         # neighbours drawn per iteration (>= 1): the mean over the chains and the largest; with
         # one try per turn the largest is the loop's turns per iteration (one program, chunk)
         "draws_per_iteration": {"mean": float(draws.mean()), "max": float(draws.max())},
@@ -223,10 +244,15 @@ def run(
         state = saved["state"]
         log(f"resuming after iteration {len(state['rows']) - 1}")
     state["setup_seconds"] = [*state.get("setup_seconds", []), setup_seconds]
+    # provenance of every call that ran (a resumed run may change machines or code)
+    state["provenance"] = [*state.get("provenance", []), provenance.provenance()]
     if primary:
         out_dir.mkdir(parents=True, exist_ok=True)
     if primary and not resume:
-        _atomic_json(out_dir / "config.json", config.to_dict())
+        _atomic_json(
+            out_dir / "config.json",
+            {"config": config.to_dict(), "provenance": state["provenance"][-1]},
+        )
     key = jax.random.key(config.seed)
     bar = tqdm(
         total=config.max_iterations + 1,
@@ -338,9 +364,7 @@ def run(
 
 
 def _device_label() -> str:
-    from atr_jax.bench import device_name
-
-    return f"{device_name()} x{jax.device_count()}"
+    return provenance.device_label()
 
 
 def report_devices(rows: list[dict], current: str) -> str:
@@ -375,6 +399,9 @@ def build_report(config: RunConfig, state: dict) -> dict:
         + ("" if state["min_complexity"] is not None else "; the original design already failed"),
         "device": report_devices(state["rows"], _device_label()),
         "jax_version": jax.__version__,
+        # the code and machine of the call that wrote this report, and of every call
+        "provenance": (state.get("provenance") or [provenance.provenance()])[-1],
+        "provenance_calls": state.get("provenance", []),
         "seconds_total": float(state["seconds"]),
         # set-up of every call that ran (scenes, distance grids, compiling the programs)
         "setup_seconds": float(sum(state.get("setup_seconds", []))),

@@ -28,7 +28,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from atr_jax import fileio
+from atr_jax import fileio, provenance
 
 GRASPIT_REFERENCE = {
     "anneal iterations/s (one chain)": 1_000,
@@ -36,11 +36,6 @@ GRASPIT_REFERENCE = {
     "epsilon grasps/s (qhull)": "45-82",
     "125,000-iteration plan": "122 s",
 }
-
-
-def device_name() -> str:
-    d = jax.devices()[0]
-    return f"{d.platform}:{d.device_kind}"
 
 
 def _time(compiled, args, min_seconds: float = 1.0, max_reps: int = 1000) -> float:
@@ -88,7 +83,7 @@ def bench_energy(batches=(256, 4096, 65536), object_name="two_liter_bottle", min
                 "evals_per_s": b / dt,
                 "seconds": dt,
                 "compile_s": compile_s,
-                "device": device_name(),
+                "device": provenance.device_name(),
                 "object": object_name,
             }
         )
@@ -122,7 +117,7 @@ def bench_anneal(batches=(64, 1024), steps=1000, object_name="two_liter_bottle")
                 "legal_rate": float(np.mean(np.asarray(res.legal_rate))),
                 "seconds": dt,
                 "compile_s": max(first - dt, 0.0),
-                "device": device_name(),
+                "device": provenance.device_name(),
                 "median_best_energy": float(np.median(np.asarray(res.best_energy))),
             }
         )
@@ -154,7 +149,7 @@ def bench_autograsp(batches=(64, 512), object_name="two_liter_bottle", steps=300
                 "grasps_per_s": b / dt,
                 "seconds": dt,
                 "compile_s": compile_s,
-                "device": device_name(),
+                "device": provenance.device_name(),
             }
         )
     return rows
@@ -353,7 +348,7 @@ def _error_row(name: str, exc: BaseException, **fields) -> dict:
         "name": name,
         **fields,
         "error": f"{type(exc).__name__}: {msg[0][:300] if msg else ''}".strip(),
-        "device": device_name(),
+        "device": provenance.device_name(),
     }
 
 
@@ -449,7 +444,7 @@ class _Anneal:
             "legal_rate": float(np.mean(np.asarray(res.legal_rate))),
             "reps": reps,
             "init": "default",
-            "device": device_name(),
+            "device": provenance.device_name(),
         }
 
 
@@ -508,10 +503,6 @@ def _device_worker(spec_json: str, out_path: str) -> None:
     Path(out_path).write_text(json.dumps(rows))
 
 
-def _package_root() -> Path:
-    return Path(__file__).resolve().parents[1]
-
-
 def bench_device_scaling_subprocess(
     n_devices: int,
     chains: int,
@@ -545,7 +536,8 @@ def bench_device_scaling_subprocess(
     env["JAX_NUM_CPU_DEVICES"] = str(n_devices)
     env["JAX_PLATFORMS"] = "cpu"
     env["PYTHONPATH"] = os.pathsep.join(
-        [str(_package_root())] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
+        [str(provenance.package_root())]
+        + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
     )
     code = "import sys; from atr_jax import bench; bench._device_worker(sys.argv[1], sys.argv[2])"
     with tempfile.TemporaryDirectory() as tmp:
@@ -627,44 +619,12 @@ def bench_atr_iteration(config_fields: dict, mesh=None) -> list[dict]:
         "n_force_closure": it.get("n_force_closure"),
         # GraspIt plans one chain at a time at ~1,000 iterations/s
         "graspit_planning_s_est": n_obj * cfg.n_chains * n_steps / _GRASPIT["anneal_one_chain"],
-        "device": device_name(),
+        "device": provenance.device_name(),
     }
     return [row]
 
 
 # ----------------------------------------------------------------------------- machine info
-
-
-def _git(*args) -> str | None:
-    try:
-        p = subprocess.run(
-            ["git", *args], cwd=_package_root(), capture_output=True, text=True, timeout=10
-        )
-        return p.stdout.strip() if p.returncode == 0 else None
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def _versions() -> dict:
-    from importlib import metadata
-
-    out = {"python": platform.python_version()}
-    for pkg in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "scipy"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            out[pkg] = None
-    return out
 
 
 def machine_info() -> dict:
@@ -677,17 +637,16 @@ def machine_info() -> dict:
         "device_count": jax.device_count(),
         "local_device_count": jax.local_device_count(),
         "process_count": jax.process_count(),
-        "cpu_model": _cpu_model(),
+        "cpu_model": provenance.cpu_model(),
         "cpu_count": os.cpu_count(),
         "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
         "hostname": platform.node(),
         # a copy without .git (e.g. on a remote device machine) may name it in the environment
-        "git_commit": _git("rev-parse", "--short", "HEAD") or os.environ.get("ATR_JAX_GIT_COMMIT"),
-        "versions": _versions(),
+        "git_commit": provenance.git_commit(),
+        "versions": provenance.versions(),
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
     }
-    status = _git("status", "--porcelain", "--untracked-files=no")
-    info["git_dirty"] = None if status is None else bool(status)
+    info["git_dirty"] = provenance.git_dirty()
     try:
         stats = devs[0].memory_stats() or {}
         if "bytes_limit" in stats:

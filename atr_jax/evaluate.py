@@ -87,18 +87,23 @@ class ObjectResult(NamedTuple):
 
     energies (N,): every planned grasp's contact energy on the exact field (inf if the chain
     found no legal state); planner_energies (N,): the same on the planner's grid;
-    steps_to_threshold (N,) int; epsilon (N,); force_closure (N,) bool;
+    steps_to_threshold (N,) int legal iteration at which the chain's best energy first fell
+    below the threshold (the budget where it never did), reached_threshold (N,) bool;
+    epsilon (N,); force_closure (N,) bool;
     kept_q (top_k, 24) joint values of the kept grasps, kept_mask (top_k,) valid rows,
     kept_index (top_k,) indices into the N planned grasps (-1: empty slot);
     preshape_x (N, 30) planned states; grasp_q (N, 24) closed joint values;
     grasp_wrist (N, 3, 4) closed wrist poses [rot | pos]; n_contacts (N,) int;
-    n_draws (N,) int neighbours each chain drew (:class:`atr_jax.anneal.PlanResult`);
+    n_draws (N,) int neighbours each chain drew, n_legal (N,) int its legal iterations (the
+    budget unless the draw cap ended it), n_iterations (N,) int its iterations, failed ones
+    included (:class:`atr_jax.anneal.PlanResult`);
     timings: seconds per stage.
     """
 
     energies: np.ndarray
     planner_energies: np.ndarray
     steps_to_threshold: np.ndarray
+    reached_threshold: np.ndarray
     epsilon: np.ndarray
     force_closure: np.ndarray
     kept_q: np.ndarray
@@ -109,6 +114,8 @@ class ObjectResult(NamedTuple):
     grasp_wrist: np.ndarray
     n_contacts: np.ndarray
     n_draws: np.ndarray
+    n_legal: np.ndarray
+    n_iterations: np.ndarray
     timings: dict
 
 
@@ -326,6 +333,7 @@ def _finish(
         energies=energies,
         planner_energies=planner_energies,
         steps_to_threshold=np.asarray(plan.steps_to_threshold),
+        reached_threshold=np.asarray(plan.reached_threshold),
         epsilon=eps,
         force_closure=eps > 0,
         kept_q=kept_q,
@@ -336,6 +344,8 @@ def _finish(
         grasp_wrist=wrist,
         n_contacts=np.asarray(grasps.contact_valid).sum(axis=1),
         n_draws=np.asarray(plan.n_draws),
+        n_legal=np.asarray(plan.n_legal),
+        n_iterations=np.asarray(plan.n_iterations),
         timings={"plan": plan_seconds, "grasp": t2 - t1, "rank": t3 - t2},
     )
 

@@ -24,8 +24,16 @@ Optional (written by :func:`atr_jax.atr.run`, shown in ``report.md`` where prese
 ``"draws_per_iteration": {"mean": float, "max": float}`` (annealing neighbours drawn per
 iteration, mean and largest over the chains: with one try per loop turn the largest is the
 planning loop's turns per iteration) and
-``"objects": {name: {"timings": {"plan", "grasp", "rank"}, ...}}``; the report's
-``"setup_seconds"`` (scenes, grids, compilation).
+``"objects": {name: {"timings": {"plan", "grasp", "rank"}, ...}}``; the paper's planning
+time, ``"mean_steps_to_threshold"`` (legal iterations until a chain's best energy first fell
+below the threshold, the budget where it never did, mean over all chains),
+``"planning_seconds_to_threshold"`` (that count per object times the object's measured seconds
+per iteration of the budget, summed over the objects) and ``"reached_threshold_fraction"``;
+``"budget": {"legal_iterations", "mean_legal_iterations", "mean_iterations", "mean_draws",
+"n_capped"}`` (GraspIt's budget per chain: legal iterations, iterations run including failed
+ones, neighbours drawn, chains ended by the draw cap); the report's ``"setup_seconds"``
+(scenes, grids, compilation) and ``"provenance"`` (:func:`atr_jax.provenance.provenance` of
+the call that wrote it; ``"provenance_calls"``: of every call of a resumed run).
 Table III marks the demoted cells (the paper prints them bold).
 
 Outputs of :func:`write_all` (each written atomically: temp file in the same folder, then
@@ -57,6 +65,7 @@ from typing import NamedTuple
 import numpy as np
 
 from atr_jax import hand
+from atr_jax import provenance as provenance_lib
 from atr_jax.fileio import atomic_write as _atomic_write
 
 FINGER_LABELS = ("LEFT", "MIDDLE", "RIGHT", "OPPOSING")
@@ -133,6 +142,15 @@ _ITER_KEYS = (
     "n_planned",
     "n_force_closure",
     "demoted",
+)
+
+
+_BUDGET_KEYS = (
+    "legal_iterations",
+    "mean_legal_iterations",
+    "mean_iterations",
+    "mean_draws",
+    "n_capped",
 )
 
 
@@ -220,6 +238,25 @@ def _check_iteration(it, i: int) -> None:
         raise ValueError(f"{w}.demoted: the Original design has no demotions, got {demoted}")
     if it.get("device") is not None and not isinstance(it["device"], str):
         raise ValueError(f"{w}.device: expected a str, got {it['device']!r}")
+    for key, hi in (
+        ("mean_steps_to_threshold", None),
+        ("planning_seconds_to_threshold", None),
+        ("reached_threshold_fraction", 1.0),
+    ):
+        if it.get(key) is not None:
+            _check_real(it[key], f"{w}.{key}", lo=0.0, hi=hi)
+    budget = it.get("budget")
+    if budget is not None:
+        if not isinstance(budget, Mapping):
+            raise ValueError(f"{w}.budget: expected a dict, got {budget!r}")
+        for key in _BUDGET_KEYS:
+            if key not in budget:
+                raise ValueError(f"{w}.budget.{key}: missing")
+            _check_real(budget[key], f"{w}.budget.{key}", lo=0.0)
+        if float(budget["mean_legal_iterations"]) > float(budget["mean_iterations"]):
+            raise ValueError(f"{w}.budget: mean_legal_iterations > mean_iterations ({budget})")
+        if float(budget["mean_legal_iterations"]) > float(budget["legal_iterations"]):
+            raise ValueError(f"{w}.budget: mean_legal_iterations > legal_iterations ({budget})")
     draws = it.get("draws_per_iteration")
     if draws is not None:
         if not isinstance(draws, Mapping):
@@ -421,6 +458,8 @@ def summary(report) -> dict:
     o, r = its[0], its[m]
     f = lambda it, key: float(it[key])  # noqa: E731
     q0, q1 = f(o, "quality_fraction"), f(r, "quality_fraction")
+    to_thr = all(it.get("planning_seconds_to_threshold") is not None for it in (o, r))
+    plan_key = "planning_seconds_to_threshold" if to_thr else "planning_seconds"
     return {
         "iterations_run": len(its) - 1,
         "min_complexity_iteration": m,
@@ -439,9 +478,15 @@ def summary(report) -> dict:
         "quality_fraction_min_complexity": q1,
         "quality_change_pp": 100.0 * (q1 - q0),
         "quality_change_rel": _rel(q1, q0),
-        "planning_seconds_original": f(o, "planning_seconds"),
-        "planning_seconds_min_complexity": f(r, "planning_seconds"),
-        "planning_time_change_rel": _rel(f(r, "planning_seconds"), f(o, "planning_seconds")),
+        # the paper's planning time (to a satisfactory preshape) where both rows have it,
+        # else the wall time of the fixed budget (older reports); both are reported
+        "planning_time_measure": "to threshold" if to_thr else "wall time",
+        "planning_seconds_original": f(o, plan_key),
+        "planning_seconds_min_complexity": f(r, plan_key),
+        "planning_time_change_rel": _rel(f(r, plan_key), f(o, plan_key)),
+        "planning_wall_seconds_original": f(o, "planning_seconds"),
+        "planning_wall_seconds_min_complexity": f(r, "planning_seconds"),
+        "planning_wall_time_change_rel": _rel(f(r, "planning_seconds"), f(o, "planning_seconds")),
         "elimination_iterations": elimination_iterations(report),
     }
 
@@ -480,9 +525,16 @@ def comparison_markdown(report) -> str:
             f"{s['quality_change_pp']:+.1f} pp ({_pct(s['quality_change_rel'])} relative)",
         ),
         (
-            "planning time change",
+            "planning time change (time to a satisfactory preshape)"
+            if s["planning_time_measure"] == "to threshold"
+            else "planning time change (wall time: not recorded to threshold)",
             _pct(p["planning_time_change_rel"]),
             _pct(s["planning_time_change_rel"]),
+        ),
+        (
+            "planning wall time change (the fixed budget)",
+            "not reported",
+            _pct(s["planning_wall_time_change_rel"]),
         ),
         (
             "DOF eliminated at iterations",
@@ -558,15 +610,28 @@ def write_report_md(report, out_dir) -> Path:
     rows = table3_rows(report)
     metrics = [
         "| iteration | active DOFs | aggregate range (rad) | mean energy | quality % "
-        "| planning (s) | median steps | planned | force closure |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| planning to threshold (s) | mean steps to threshold | reached % "
+        "| planning wall time (s) | median steps (reached) | legal / all iterations "
+        "| draws per chain | planned | force closure |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r, it in zip(rows, report["iterations"], strict=True):
+        b = it.get("budget")
+        legal = (
+            f"{float(b['mean_legal_iterations']):.0f} / {float(b['mean_iterations']):.0f}"
+            if b
+            else "-"
+        )
+        reached = it.get("reached_threshold_fraction")
         metrics.append(
             f"| {r.label} | {it['active_dofs']} | {float(it['aggregate_range_rad']):.2f} "
             f"| {float(it['mean_energy']):.3f} | {100 * float(it['quality_fraction']):.1f} "
+            f"| {_fmt(it.get('planning_seconds_to_threshold'), '.2f')} "
+            f"| {_fmt(it.get('mean_steps_to_threshold'), '.0f')} "
+            f"| {_fmt(None if reached is None else 100 * float(reached), '.1f')} "
             f"| {float(it['planning_seconds']):.1f} "
-            f"| {_fmt(it['median_steps_to_threshold'], '.0f')} | {it['n_planned']} "
+            f"| {_fmt(it['median_steps_to_threshold'], '.0f')} | {legal} "
+            f"| {_fmt(None if not b else float(b['mean_draws']), '.0f')} | {it['n_planned']} "
             f"| {it['n_force_closure']} |"
         )
     config = json.dumps(report["config"], indent=2, default=_json_default)
@@ -576,13 +641,15 @@ def write_report_md(report, out_dir) -> Path:
         else f"\n- set-up: {float(report['setup_seconds']):.1f} s (scenes, distance grids, "
         "compiling the programs; before the first iteration of each call)"
     )
+    prov = report.get("provenance")
+    prov_md = provenance_lib.markdown(prov) if prov else "- provenance: not recorded\n"
     text = f"""# ATR run report
 
 - device: {report["device"]}
 - jax: {report["jax_version"]}
 - total time: {float(report["seconds_total"]):.1f} s (the iterations){setup}
 - stopped because: {report["stopped_because"]}
-
+{prov_md}
 ## Paper (Hammond et al., Sec. V) vs this run
 
 Changes compare the Original design with the minimum-complexity design.
@@ -595,6 +662,12 @@ Changes compare the Original design with the minimum-complexity design.
 
 {paper_table3_markdown()}
 ## Per-iteration metrics
+
+Planning time as the paper measures it: the legal iterations until a chain's best energy
+first fell below the threshold (the budget where it never did), at the object's measured
+seconds per iteration, summed over the objects. The wall time is that of the whole budget.
+GraspIt's budget counts legal iterations only; "legal / all iterations" and "draws per chain"
+are means over the chains.
 
 {chr(10).join(metrics)}
 
@@ -675,7 +748,23 @@ def plot_fig8(report, path) -> Path:
     fig = _new_figure((7, 4))
     ax = fig.add_subplot()
     x = _iteration_axis(ax, report)
-    ax.plot(x, _column(report, "planning_seconds"), "o-", color="tab:blue", label="planning time")
+    to_thr = [it.get("planning_seconds_to_threshold") for it in report["iterations"]]
+    if all(v is not None for v in to_thr):
+        ax.plot(
+            x, np.asarray(to_thr, float), "o-", color="tab:blue", label="planning time to threshold"
+        )
+        ax.plot(
+            x,
+            _column(report, "planning_seconds"),
+            "o--",
+            color="tab:blue",
+            alpha=0.45,
+            label="planning wall time (budget)",
+        )
+    else:  # an older report: the wall time of the budget only
+        ax.plot(
+            x, _column(report, "planning_seconds"), "o-", color="tab:blue", label="planning time"
+        )
     ax.set_ylabel("grasp planning time (s)", color="tab:blue")
     ax.set_ylim(bottom=0)
     ax2 = ax.twinx()

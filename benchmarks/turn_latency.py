@@ -59,7 +59,7 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from atr_jax import anneal, bench, evaluate, hand, objects
+    from atr_jax import anneal, evaluate, hand, objects, provenance
     from atr_jax import scene as scene_lib
 
     design = hand.paper_hand()
@@ -122,7 +122,7 @@ def main(argv=None) -> int:
             else (np.diff(secs) / np.maximum(np.diff(turns), 1)).tolist(),
             "paper_design_planning_s_est": float(per_iter[0]) * anneal.graspit_steps(125_000),
             "warm": not args.no_warm_up,
-            "device": bench.device_name(),
+            "device": provenance.device_name(),
             "xla_flags": os.environ.get("XLA_FLAGS", ""),
         }
         print(json.dumps(row), flush=True)

@@ -13,7 +13,15 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 
 
 # wall times, and the machine a row ran on (provenance, not a result)
-TIMING_KEYS = {"planning_seconds", "seconds", "timings", "device"}
+TIMING_KEYS = {
+    "planning_seconds",
+    "planning_seconds_to_threshold",
+    "seconds",
+    "timings",
+    "device",
+    "provenance",
+    "provenance_calls",
+}
 
 
 def _strip_timings(obj):

@@ -274,6 +274,66 @@ def test_n_draws_counts_tries_up_to_the_first_legal():
     assert (np.asarray(res.n_draws) >= 400 + 10 * failed).all()
 
 
+def _band(x):
+    """Legal only in a thin slab |Tx| < 0.01 mm: ~12 % of iterations fail (all 11 tries
+    illegal)."""
+    return quadratic(x)[0], jnp.abs(x[0]) < 1e-5
+
+
+BAND = jax.tree_util.Partial(_band)
+
+
+def test_budget_counts_legal_iterations_as_graspit():
+    """GraspIt's counter advances only on iterations that found a legal neighbour, and the
+    budget is that counter: every chain runs exactly n_steps legal iterations, however many
+    fail on the way (GRASPIT.md Sec. 2)."""
+    res = _run(jax.random.key(21), BAND, n_chains=8, n_steps=150, tries_per_turn=1)
+    n_legal, n_it = np.asarray(res.n_legal), np.asarray(res.n_iterations)
+    np.testing.assert_array_equal(n_legal, 150)
+    np.testing.assert_array_equal(res.k_final, 30000 + 150)
+    failed = n_it - n_legal
+    assert (failed > 0).all()  # the slab makes iterations fail: the budget is not the loop count
+    np.testing.assert_allclose(res.legal_rate, 150 / n_it, rtol=1e-6)
+    # every failed iteration drew all 11 tries, every legal one 1..11
+    draws = np.asarray(res.n_draws)
+    assert (draws >= 11 * failed + 150).all() and (draws <= 11 * n_it).all()
+    # the same draws and decisions whatever the tries mode, loop turn width or chunking
+    for kw in (
+        {"tries_per_turn": 11},
+        {"tries_per_turn": 4},
+        {"tries": "lazy"},
+        {"tries": "batched"},
+        {"chunk_size": 3},
+    ):
+        other = _run(jax.random.key(21), BAND, n_chains=8, n_steps=150, **kw)
+        for name in ("n_legal", "n_iterations", "n_draws", "k_final", "reached_threshold"):
+            np.testing.assert_array_equal(getattr(other, name), getattr(res, name), err_msg=name)
+        # float32 rounding of batched vs single neighbour draws drifts the states by ulps
+        np.testing.assert_allclose(other.best_x, res.best_x, rtol=1e-3, atol=1e-5)
+        np.testing.assert_allclose(other.best_energy, res.best_energy, rtol=1e-3)
+
+
+def test_draw_cap_ends_a_stuck_chain():
+    res = _run(jax.random.key(5), NEVER_LEGAL, n_steps=200, max_draws=55)
+    np.testing.assert_array_equal(res.n_draws, 55)  # 5 failed iterations of 11 draws
+    np.testing.assert_array_equal(res.n_iterations, 5)
+    np.testing.assert_array_equal(res.n_legal, 0)
+    np.testing.assert_array_equal(res.k_final, 30000)
+    assert not np.asarray(res.reached_threshold).any()
+    np.testing.assert_array_equal(res.steps_to_threshold, 200)  # the budget where never reached
+    # the default cap: what n_steps iterations that all fail would draw
+    assert A.default_max_draws(200, 11) == 2200
+    res = _run(jax.random.key(5), NEVER_LEGAL, n_steps=200)
+    np.testing.assert_array_equal(res.n_draws, 2200)
+    # a cap that falls inside an iteration: the iteration completes (cap checked in between)
+    res = _run(jax.random.key(21), BAND, n_steps=150, max_draws=100, tries_per_turn=1)
+    draws = np.asarray(res.n_draws)
+    assert (draws >= 100).all() and (draws <= 110).all()
+    assert (np.asarray(res.n_legal) < 150).all()
+    with pytest.raises(ValueError, match="max_draws"):
+        _run(jax.random.key(5), NEVER_LEGAL, max_draws=-1)
+
+
 # ----------------------------------------------------------------------------- determinism
 
 
@@ -373,13 +433,17 @@ def test_annealing_optimises_quadratic_and_trace_consistent():
     assert (trace[:, 0] <= e0).all()
     assert float(np.median(res.best_energy)) < 0.1 * e0
     sst = np.asarray(res.steps_to_threshold)
-    assert (sst > 0).any()
-    steps = 100 * np.arange(1, 21)
+    reached = np.asarray(res.reached_threshold)
+    assert reached.any()
+    np.testing.assert_array_equal(reached, np.asarray(res.best_energy) < thr)
+    steps = 100 * np.arange(1, 21)  # the trace's legal-iteration marks
     below = trace < thr
     for i in range(8):
-        if sst[i] < 0:
+        if not reached[i]:
+            assert sst[i] == 2000  # the budget where the threshold was never reached
             assert not below[i].any() and res.best_energy[i] >= thr
         else:
+            assert 1 <= sst[i] <= 2000
             np.testing.assert_array_equal(below[i], steps >= sst[i])
 
 

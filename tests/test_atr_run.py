@@ -53,6 +53,25 @@ def test_smoke_writes_every_file(smoke_run):
         d = it["draws_per_iteration"]
         assert 1.0 <= d["mean"] <= d["max"] <= 11.0
     assert "draws / iteration" in (smoke_run / "report.md").read_text()
+    budget = rep["config"]["n_steps"]  # the smoke preset reads n_steps as iterations
+    assert rep["config"]["step_reading"] == "iterations"
+    for it in rep["iterations"]:  # GraspIt's budget: legal iterations; the paper's planning time
+        b = it["budget"]
+        assert b["legal_iterations"] == budget
+        assert b["mean_legal_iterations"] == budget and b["n_capped"] == 0
+        assert b["mean_iterations"] >= budget and b["mean_draws"] >= b["mean_iterations"]
+        assert 1 <= it["mean_steps_to_threshold"] <= budget
+        assert 0 <= it["planning_seconds_to_threshold"] <= it["planning_seconds"]
+        assert 0 <= it["reached_threshold_fraction"] <= 1
+    # provenance in config.json, report.json and report.md
+    cfg = json.loads((smoke_run / "config.json").read_text())
+    for prov in (cfg["provenance"], rep["provenance"]):
+        assert prov["git_commit"] or prov["git_commit"] is None
+        assert prov["versions"]["jax"] and prov["versions"]["mujoco"] and prov["cpu_model"]
+    assert cfg["config"] == rep["config"]
+    md = (smoke_run / "report.md").read_text()
+    assert f"jax {rep['provenance']['versions']['jax']}" in md
+    assert rep["provenance"]["cpu_model"] in md
 
 
 def test_resume_after_kill_gives_same_report(smoke_run, tmp_path, strip_timings):

@@ -447,3 +447,73 @@ def test_report_devices_names_each_stretch_of_a_resumed_run():
     assert (
         report_devices(old, "cpu:cpu x1") == "not recorded (iteration 0); cpu:cpu x1 (iteration 1)"
     )
+
+
+# ------------------------------------------------------------------------------ planning time
+def _with_planning_to_threshold(r, seconds):
+    r = copy.deepcopy(r)
+    for it, s in zip(r["iterations"], seconds, strict=True):
+        it["planning_seconds_to_threshold"] = s
+        it["mean_steps_to_threshold"] = 1000.0 * s
+        it["reached_threshold_fraction"] = 0.5
+        it["budget"] = {
+            "legal_iterations": 2000,
+            "mean_legal_iterations": 2000.0,
+            "mean_iterations": 2400.0,
+            "mean_draws": 6000.0,
+            "n_capped": 0,
+        }
+    return r
+
+
+def test_planning_time_is_time_to_threshold_with_wall_time_beside(report, tmp_path):
+    r = _with_planning_to_threshold(report, [10.0, 9.0, 8.0, 7.0, 6.0, 5.0, 1.8, 1.0])
+    rp.validate_report(r)
+    s = rp.summary(r)
+    assert s["planning_time_measure"] == "to threshold"
+    assert s["planning_time_change_rel"] == pytest.approx(-0.82)  # 10 -> 1.8 at iteration 6
+    assert s["planning_wall_time_change_rel"] == pytest.approx((40.0 - 100.0) / 100.0)
+    table = rp.comparison_markdown(r)
+    assert "planning time change (time to a satisfactory preshape) | -82.0 % | -82.0 % |" in table
+    assert "planning wall time change (the fixed budget) | not reported | -60.0 % |" in table
+    md = rp.write_report_md(r, tmp_path).read_text()
+    assert "| planning to threshold (s) |" in md and "| 1.80 | 1800 | 50.0 | 40.0 |" in md
+    assert "2000 / 2400" in md  # legal / all iterations
+    # an older report (no time to threshold): the wall time, labelled as such
+    s_old = rp.summary(report)
+    assert s_old["planning_time_measure"] == "wall time"
+    assert "wall time: not recorded to threshold" in rp.comparison_markdown(report)
+
+
+BROKEN_BUDGET = [
+    (("budget",), "x", "budget: expected a dict"),
+    (("budget", "mean_draws"), KeyError, "budget.mean_draws: missing"),
+    (("budget", "mean_iterations"), 1.0, "budget: mean_legal_iterations > mean_iterations"),
+    (("budget", "legal_iterations"), 10, "budget: mean_legal_iterations > legal_iterations"),
+    (("budget", "n_capped"), -1, "budget.n_capped"),
+    (("planning_seconds_to_threshold",), -1.0, "planning_seconds_to_threshold"),
+    (("reached_threshold_fraction",), 1.5, "reached_threshold_fraction"),
+    (("mean_steps_to_threshold",), float("nan"), "mean_steps_to_threshold"),
+]
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "field"), BROKEN_BUDGET, ids=[b[2] for b in BROKEN_BUDGET]
+)
+def test_validate_rejects_bad_planning_fields(report, path, value, field):
+    bad = _with_planning_to_threshold(report, [1.0] * 8)
+    _set(("iterations", 3, *path), value)(bad)
+    with pytest.raises(ValueError, match="^" + re.escape(f"report.iterations[3].{field}")):
+        rp.validate_report(bad)
+
+
+def test_report_md_names_the_provenance(report, tmp_path):
+    from atr_jax import provenance
+
+    r = copy.deepcopy(report)
+    r["provenance"] = provenance.provenance()
+    md = rp.write_report_md(r, tmp_path).read_text()
+    v = r["provenance"]["versions"]
+    assert f"jax {v['jax']}" in md and f"mujoco {v['mujoco']}" in md and f"numpy {v['numpy']}" in md
+    assert r["provenance"]["cpu_model"] in md
+    assert "provenance: not recorded" in rp.write_report_md(report, tmp_path).read_text()
