@@ -45,10 +45,17 @@ def test_evaluate_object(result):
         "energies": (n,), "planner_energies": (n,), "steps_to_threshold": (n,), "epsilon": (n,),
         "force_closure": (n,), "kept_q": (k, 24), "kept_mask": (k,), "kept_index": (k,),
         "preshape_x": (n, 30), "grasp_q": (n, 24), "grasp_wrist": (n, 3, 4), "n_contacts": (n,),
+        "reached_threshold": (n,), "n_draws": (n,), "n_legal": (n,), "n_iterations": (n,),
     }  # fmt: skip
     for field, shape in shapes.items():
         assert np.shape(getattr(r, field)) == shape, field
     assert set(r.timings) == {"plan", "grasp", "rank"}
+    # GraspIt's budget: every chain ran CONFIG.n_steps legal iterations (none hit the draw cap)
+    np.testing.assert_array_equal(r.n_legal, CONFIG.n_steps)
+    assert (r.n_iterations >= r.n_legal).all() and (r.n_draws >= r.n_iterations).all()
+    reached = r.reached_threshold
+    assert ((r.steps_to_threshold >= 1) & (r.steps_to_threshold <= CONFIG.n_steps)).all()
+    np.testing.assert_array_equal(r.steps_to_threshold[~reached], CONFIG.n_steps)
     found = np.isfinite(r.planner_energies)
     assert found.sum() >= n // 2  # 300 iterations from random legal starts find legal states
     assert np.all(np.isfinite(r.energies[found])) and np.all(np.isinf(r.energies[~found]))
