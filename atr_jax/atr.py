@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from atr_jax import atr_step, evaluate, objects
+from atr_jax import atr_step, checkpoint, evaluate, fileio, objects
 from atr_jax import config as config_lib
 from atr_jax import hand as hand_lib
 from atr_jax import scene as scene_lib
@@ -39,6 +39,10 @@ from atr_jax.fileio import atomic_json as _atomic_json
 from atr_jax.fileio import json_default as _json_default
 
 CHECKPOINT = "checkpoint.json"
+
+# Where the running :func:`run` is (read by the CLI's Ctrl-C handler, which runs on another
+# thread): its output folder, its stage and how many iterations its checkpoint holds.
+STATUS: dict = {"out": None, "stage": "starting", "done": 0}
 
 
 def _design_to_dict(d: hand_lib.HandDesign) -> dict:
@@ -112,15 +116,61 @@ def iteration_row(
     }
 
 
+def _only_config_json(out_dir: Path, names: list[str]) -> bool:
+    """True when ``out_dir`` holds just a run's ``config.json``: a run stopped before its first
+    checkpoint (killed in iteration 0), which left no results."""
+    if names != ["config.json"]:
+        return False
+    try:
+        d = json.loads((out_dir / "config.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(d, dict) and set(d) <= set(RunConfig().to_dict())
+
+
 def check_out_dir(out_dir: Path, resume: bool) -> None:
-    """Refuse a non-empty output directory unless resuming (nothing is written on error)."""
+    """Refuse an output directory that another run holds (its lock), or a non-empty one
+    unless resuming (nothing is written on error). A folder holding only a run's
+    ``config.json`` (killed before its first checkpoint), the lock file or temp files of cut
+    writes holds no results: a fresh run and ``resume`` both start the run there."""
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"out: {str(out_dir)!r} exists and is not a directory")
+    if not out_dir.is_dir():
+        if resume:
+            raise ValueError(f"resume: no {CHECKPOINT} in {str(out_dir)!r} (no such folder)")
+        return
+    holder = fileio.lock_holder(out_dir)
+    if holder is not None:
+        raise ValueError(
+            f"out: {str(out_dir)!r} is in use by another atr-jax run ({holder}); wait for it "
+            "to end or choose another --out"
+        )
+    names = sorted(p.name for p in out_dir.iterdir() if not fileio.is_scratch(p.name))
+    if not names or _only_config_json(out_dir, names):
+        return
     if resume:
-        if not (out_dir / CHECKPOINT).is_file():
+        if CHECKPOINT not in names:
             raise ValueError(f"resume: no {CHECKPOINT} in {str(out_dir)!r}")
-    elif out_dir.exists() and any(out_dir.iterdir()):
+    else:
         raise ValueError(f"out: {str(out_dir)!r} is not empty (use --resume to continue a run)")
+
+
+def claim_out_dir(out_dir: Path, resume: bool) -> fileio.DirLock:
+    """:func:`check_out_dir`, then lock ``out_dir`` for this process (creating it) and check
+    again under the lock. ``release()`` the returned lock when the run ends; a folder the run
+    wrote nothing into is removed again. Raises ``ValueError`` (another run holds it, it
+    cannot be written, ...)."""
+    check_out_dir(out_dir, resume)
+    try:
+        lock = fileio.lock_dir(out_dir)
+    except OSError as e:
+        raise ValueError(f"out: cannot write to {str(out_dir)!r} ({e.strerror or e})") from None
+    try:
+        check_out_dir(out_dir, resume)
+    except BaseException:
+        lock.release()
+        raise
+    return lock
 
 
 def _from_process_0(fn):
@@ -170,14 +220,53 @@ def run(
     Returns the report dict (schema: :func:`atr_jax.report.validate_report`). In a
     multi-process run (``mesh`` over several processes) every process computes and returns
     the report; only process 0 touches ``out_dir``.
-    """
-    from tqdm.auto import tqdm
 
+    Process 0 owns ``out_dir`` while it runs (:func:`claim_out_dir`: a second run into it
+    fails naming this one's pid). A resumed checkpoint is verified first
+    (:func:`atr_jax.checkpoint.load`); ``resume=True`` on a folder with no checkpoint yet (a
+    run killed in iteration 0) starts the run.
+    """
     config = config.validate()
     out_dir = Path(out_dir)
+    locks: list[fileio.DirLock] = []
+    _from_process_0(lambda: locks.append(claim_out_dir(out_dir, resume)))
+    STATUS.update(out=str(out_dir), stage="checking the output folder", done=0)
+    try:
+        return _run(
+            config,
+            out_dir,
+            resume=resume,
+            progress=progress,
+            write_outputs=write_outputs,
+            mesh=mesh,
+            log=log,
+            time_limit=time_limit,
+        )
+    finally:
+        for lock in locks:
+            lock.release()
+
+
+def _run(config, out_dir, *, resume, progress, write_outputs, mesh, log, time_limit) -> dict:
+    from tqdm.auto import tqdm
+
     primary = jax.process_index() == 0  # the only process that reads or writes out_dir
-    _from_process_0(lambda: check_out_dir(out_dir, resume))
     t_start = time.perf_counter()
+    saved = None
+    if resume and _from_process_0(lambda: (out_dir / CHECKPOINT).is_file()):
+        # verified before the set-up: a bad checkpoint stops the run at once
+        saved = _from_process_0(lambda: checkpoint.load(out_dir / CHECKPOINT))
+        diff = config_lib.result_differences(saved["config"], config)
+        if diff:
+            raise ValueError(
+                "resume: the checkpoint was written with a different config ("
+                + "; ".join(diff)
+                + ")"
+            )
+        STATUS["done"] = len(saved["state"]["rows"])
+    elif resume:
+        log(f"no {CHECKPOINT} in {out_dir} yet: starting the run")
+    STATUS["stage"] = "set-up (objects, distance grids, compiling the programs)"
     params = DemotionParams().replace(
         energy_threshold=jnp.float32(config.energy_threshold),
         min_fraction=jnp.float32(config.min_fraction),
@@ -211,23 +300,15 @@ def run(
         "stopped_because": None,
         "seconds": 0.0,
     }
-    if resume:
-        saved = _from_process_0(lambda: json.loads((out_dir / CHECKPOINT).read_text()))
-        diff = config_lib.result_differences(saved["config"], config)
-        if diff:
-            raise ValueError(
-                "resume: the checkpoint was written with a different config ("
-                + "; ".join(diff)
-                + ")"
-            )
+    if saved is not None:
         state = saved["state"]
         log(f"resuming after iteration {len(state['rows']) - 1}")
     state["setup_seconds"] = [*state.get("setup_seconds", []), setup_seconds]
     if primary:
         out_dir.mkdir(parents=True, exist_ok=True)
-    if primary and not resume:
+    if primary and saved is None:
         _atomic_json(out_dir / "config.json", config.to_dict())
-    key = jax.random.key(config.seed)
+    key = config_lib.prng_key(config.seed)
     bar = tqdm(
         total=config.max_iterations + 1,
         desc="ATR iterations",
@@ -245,6 +326,7 @@ def run(
                 paused = True
                 break
         design = _design_from_dict(state["design"])
+        STATUS["stage"] = f"iteration {i}"
         t_iter = time.perf_counter()
         keys = [
             jax.random.fold_in(jax.random.fold_in(key, i), objects.NAMES.index(n))
@@ -314,7 +396,8 @@ def run(
         state["seconds"] += row["seconds"]
         state = _from_process_0(lambda state=state: state)  # the same state on every process
         if primary:
-            _atomic_json(out_dir / CHECKPOINT, {"config": config.to_dict(), "state": state})
+            checkpoint.save(out_dir / CHECKPOINT, config, state)
+        STATUS["done"] = len(state["rows"])
         done_here += 1
         bar.update(1)
         bar.set_postfix(
@@ -333,6 +416,7 @@ def run(
         )
         return report
     if write_outputs and primary:
+        STATUS["stage"] = "writing the final outputs"
         write_outputs_for(report, state, out_dir)
     return report
 

@@ -1,16 +1,23 @@
 """The ``atr-jax`` command line: ``run``, ``show``, ``bench``, ``analyse``, ``assets``.
 
 Bad input (unknown config key, wrong type, unknown object, a non-empty output directory
-without ``--resume``, ...) prints one line ``atr-jax: error: ...`` naming the field and exits
-with code 2, writing nothing. JAX is imported only after device flags are set.
+without ``--resume``, an output folder another run holds or that cannot be written, a bad
+checkpoint, ...) prints one line ``atr-jax: error: ...`` naming the field and exits with code
+2, writing nothing. Ctrl-C stops ``run`` at once with one line (where it stopped, how to
+resume) and exit code 130; the checkpoint, written atomically, stays whole. JAX is imported
+only after device flags are set.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import shlex
+import signal
 import sys
+import threading
 from pathlib import Path
 
 
@@ -28,6 +35,7 @@ def _set_device_flags(args) -> None:
 
 
 EXIT_PAUSED = 3  # `atr-jax run --time-limit`: paused at an iteration boundary, resumable
+EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT), as shells report it
 
 
 def _cmd_run(args) -> int:
@@ -51,7 +59,12 @@ def _cmd_run(args) -> int:
     if changes:
         cfg = config_lib.from_dict(changes, cfg)
     cfg = cfg.validate()
+    if args.time_limit is not None and not (math.isfinite(args.time_limit) and args.time_limit > 0):
+        raise UsageError(
+            f"--time-limit: must be a finite number > 0 seconds, got {args.time_limit}"
+        )
     out = Path(args.out) if args.out else Path("runs") / f"{cfg.preset}-seed{cfg.seed}"
+    args.out_resolved = out  # for the Ctrl-C line
     from atr_jax import atr, parallel
 
     dist = {
@@ -63,24 +76,29 @@ def _cmd_run(args) -> int:
         if value is not None and not args.distributed:
             raise UsageError(f"{flag}: needs --distributed")
     mesh = None
+    lock = None
     if args.distributed:
         # every process joins first; atr.run then checks --out on process 0 only (the others'
         # disks may not hold it) and stops every process on an error, writing nothing.
         parallel.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
     else:
-        atr.check_out_dir(out, args.resume)  # before any JAX work: nothing written on error
-    if args.shard or args.distributed:  # --distributed: the mesh spans every process
-        mesh = parallel.chain_mesh()
-    if args.time_limit is not None and args.time_limit <= 0:
-        raise UsageError(f"--time-limit: must be > 0 seconds, got {args.time_limit}")
-    report = atr.run(
-        cfg,
-        out,
-        resume=args.resume,
-        progress=not args.quiet,
-        mesh=mesh,
-        time_limit=args.time_limit,
-    )
+        # before any JAX work: own the folder (a second run into it fails now), check that it
+        # can be written; nothing is left behind on error
+        lock = atr.claim_out_dir(out, args.resume)
+    try:
+        if args.shard or args.distributed:  # --distributed: the mesh spans every process
+            mesh = parallel.chain_mesh()
+        report = atr.run(
+            cfg,
+            out,
+            resume=args.resume,
+            progress=not args.quiet,
+            mesh=mesh,
+            time_limit=args.time_limit,
+        )
+    finally:
+        if lock is not None:
+            lock.release()
     import jax
 
     if report.get("paused"):
@@ -147,12 +165,13 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_analyse(args) -> int:
-    from atr_jax import atr
+    from atr_jax import atr, checkpoint
 
     d = Path(args.dir)
     if not (d / "checkpoint.json").is_file():
         raise UsageError(f"analyse: no checkpoint.json in {str(d)!r} (not a finished atr-jax run)")
-    saved = json.loads((d / "checkpoint.json").read_text())
+    # verified like a resumed one; checkpoints from before the content hash are read too
+    saved = checkpoint.load(d / "checkpoint.json", require_hash=False)
     if (d / "report.json").is_file():
         report = json.loads((d / "report.json").read_text())
     else:  # a killed or still-running run: report what its checkpoint holds
@@ -260,16 +279,85 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _interrupted_line(args, argv: list[str]) -> str:
+    """The one line Ctrl-C prints: where ``run`` stopped and the command that continues it."""
+    atr = sys.modules.get("atr_jax.atr")  # no import here: this runs on the watcher thread
+    status = dict(atr.STATUS) if atr is not None else {"stage": "starting", "done": 0}
+    out = getattr(args, "out_resolved", None)
+    if status.get("out") is None:
+        status["stage"] = "start-up (before the run)"
+    done = int(status.get("done") or 0)
+    kept = (
+        f"{out}/checkpoint.json holds iterations 0-{done - 1}"
+        if done
+        else "no iteration was complete"
+    )
+    if out is None:
+        return f"atr-jax: interrupted during {status['stage']}; nothing was written"
+    cont = list(argv)
+    if "--resume" not in cont:
+        cont.append("--resume")
+    if args.out is None:
+        cont += ["--out", str(out)]
+    return f"atr-jax: interrupted during {status['stage']}; {kept}; continue with: " + shlex.join(
+        ["atr-jax", *cont]
+    )
+
+
+def _catch_ctrl_c(args, argv: list[str]):
+    """Ctrl-C for ``run``: SIGINT is blocked in this (main) thread and so in every thread made
+    after (JAX's and XLA's), and one watcher thread waits for it; on Ctrl-C it prints
+    :func:`_interrupted_line` and ends the process with ``os._exit(130)`` at once. No
+    KeyboardInterrupt is ever raised inside JAX tracing or XLA's compiler (which crashed),
+    and every file is written atomically, so the checkpoint stays whole. Returns the function
+    that undoes it (None where it cannot be set up: not the main thread)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    stop = threading.Event()
+
+    def watch():
+        while not stop.is_set():
+            if signal.sigtimedwait({signal.SIGINT}, 0.2) is not None:
+                try:
+                    line = _interrupted_line(args, argv)
+                except Exception:  # never fail to exit
+                    line = "atr-jax: interrupted"
+                os.write(2, ("\n" + line + "\n").encode())
+                os._exit(EXIT_INTERRUPTED)
+
+    t = threading.Thread(target=watch, name="atr-jax-ctrl-c", daemon=True)
+    t.start()
+
+    def undo():
+        stop.set()
+        t.join()
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+    return undo
+
+
 def main(argv=None) -> int:
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
     _set_device_flags(args)
+    undo = _catch_ctrl_c(args, argv) if args.fn is _cmd_run else None
     try:
         return args.fn(args)
-    except (UsageError, ValueError) as e:
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+    except (UsageError, ValueError, OSError) as e:
+        if isinstance(e, OSError) and e.filename is not None:
+            msg = f"{e.filename}: {e.strerror or e}"  # e.g. a file that cannot be written
+        else:
+            msg = str(e).splitlines()[0] if str(e) else type(e).__name__
         print(f"atr-jax: error: {msg}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C where the watcher could not be set up
+        print(_interrupted_line(args, argv), file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        if undo is not None:
+            undo()
 
 
 if __name__ == "__main__":

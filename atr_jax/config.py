@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import tomllib
 from pathlib import Path
 from typing import get_type_hints
@@ -16,6 +17,21 @@ from atr_jax.objects import NAMES as OBJECT_NAMES
 
 PRESET_NAMES = ("smoke", "cpu", "paper")
 STEP_READINGS = ("graspit", "iterations")
+# Seeds are 64-bit: each one below 2**64 has its own PRNG stream (see prng_key).
+SEED_LIMIT = 1 << 64
+# The most chains one planning program holds (n_chains, times the object count with
+# batch_objects). The memory pre-check compiles the planner and the grasp program for every
+# chain at once, and XLA aborts the process (int32 overflow of an array's size) once an array
+# passes 2**31 elements; the largest per-chain arrays hold ~29,000 (planner, 11 tries per
+# turn) and ~18,500 (grasp program) elements, so 2**15 chains keep every array below 2**30.
+MAX_CHAINS = 1 << 15
+
+
+def _finite(v) -> bool:
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # an int too large for a float
+        return False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -25,7 +41,8 @@ class RunConfig:
     Attributes:
       preset: the preset this config started from (informational).
       objects: object names (default: the paper's eight).
-      n_chains: annealing chains = planned grasps per object (paper: 100).
+      n_chains: annealing chains = planned grasps per object (paper: 100); at most
+        :data:`MAX_CHAINS` per planning program (with ``batch_objects``: times the objects).
       n_steps: GraspIt's step budget per chain (read by ``step_reading``).
       step_reading: "graspit" (the counter starts at K0 = 30000, so 125,000 steps = 95,000
         iterations) or "iterations" (n_steps real iterations).
@@ -50,7 +67,7 @@ class RunConfig:
         0 = automatic: 1 on a CPU (where a turn costs in proportion to the states it
         evaluates), 11 on a GPU (where the paper's 800 chains leave it latency-bound: one H100
         plans a design in 57 s instead of 179 s).
-      seed: PRNG seed.
+      seed: PRNG seed, 0 <= seed < 2**64 (every value its own stream: :func:`prng_key`).
     """
 
     preset: str = "cpu"
@@ -98,6 +115,12 @@ class RunConfig:
                 raise ValueError(f"config.{f.name}: expected true or false, got {v!r}")
             if t is str and not isinstance(v, str):
                 raise ValueError(f"config.{f.name}: expected a string, got {v!r}")
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if hints[f.name] is float and not _finite(v):
+                raise ValueError(f"config.{f.name}: must be a finite number, got {v!r}")
+        if self.seed >= SEED_LIMIT:
+            raise ValueError(f"config.seed: must be below 2**64, got {self.seed}")
         checks = [
             ("preset", self.preset in PRESET_NAMES + ("custom",)),
             ("n_chains", self.n_chains >= 1),
@@ -129,6 +152,17 @@ class RunConfig:
                 )
         if len(set(self.objects)) != len(self.objects):
             raise ValueError(f"config.objects: duplicate names in {self.objects!r}")
+        per_program = self.n_chains * (len(self.objects) if self.batch_objects else 1)
+        if per_program > MAX_CHAINS:
+            raise ValueError(
+                f"config.n_chains: at most {MAX_CHAINS} chains per planning program "
+                + (
+                    f"(n_chains x {len(self.objects)} objects with batch_objects) "
+                    if self.batch_objects
+                    else ""
+                )
+                + f"(XLA's int32 array sizes), got {self.n_chains}"
+            )
         return self
 
     def to_dict(self) -> dict:
@@ -227,10 +261,14 @@ def load(path: str | Path, base: RunConfig | None = None) -> RunConfig:
     if not path.is_file():
         raise ValueError(f"config: no such file {str(path)!r}")
     try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"config: cannot read {str(path)!r}: {e}") from None
+    try:
         if path.suffix == ".json":
-            d = json.loads(path.read_text())
+            d = json.loads(text)
         else:
-            d = tomllib.loads(path.read_text())
+            d = tomllib.loads(text)
     except (tomllib.TOMLDecodeError, json.JSONDecodeError) as e:
         raise ValueError(f"config: cannot parse {str(path)!r}: {e}") from None
     return from_dict(d, base)
@@ -253,3 +291,20 @@ def to_toml(config: RunConfig) -> str:
 
 def save(config: RunConfig, path: str | Path) -> None:
     Path(path).write_text(to_toml(config))
+
+
+def prng_key(seed: int):
+    """The run's typed PRNG key of ``seed`` (0 <= seed < 2**64).
+
+    Below 2**32 it is ``jax.random.key(seed)`` (the key of every earlier version); from 2**32
+    on, the high 32-bit word is folded into the key of the low word, so no two seeds share a
+    stream (``jax.random.key`` alone keeps only the low 32 bits without 64-bit mode)."""
+    import jax
+    import numpy as np
+
+    if not 0 <= seed < SEED_LIMIT:
+        raise ValueError(f"config.seed: must be in [0, 2**64), got {seed}")
+    key = jax.random.key(seed & 0xFFFFFFFF)
+    if seed >> 32:
+        key = jax.random.fold_in(key, np.uint32(seed >> 32))
+    return key

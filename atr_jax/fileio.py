@@ -1,10 +1,13 @@
-"""Atomic file writes: every output of atr-jax appears whole or not at all."""
+"""Atomic file writes (every output of atr-jax appears whole or not at all) and the lock by which
+a run owns its output folder."""
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import json
 import os
+import socket
 import tempfile
 from pathlib import Path
 
@@ -42,3 +45,110 @@ def json_default(o):
 def atomic_json(path, data, indent: int = 1) -> Path:
     """:func:`atomic_write` of ``json.dumps(data)`` (numpy values allowed)."""
     return atomic_write(path, json.dumps(data, indent=indent, default=json_default))
+
+
+LOCK_NAME = ".atr-jax.lock"
+
+
+def is_scratch(name: str) -> bool:
+    """True for the files a run leaves beside its outputs that hold no results: the folder's
+    lock file and the temp files of an :func:`atomic_write` cut short by a kill."""
+    return name == LOCK_NAME or (name.startswith(".") and name.endswith(".tmp"))
+
+
+class DirLock:
+    """An exclusive OS lock (``fcntl.flock``) on ``<folder>/.atr-jax.lock`` that a run holds
+    while it owns ``folder``. The OS drops it when the process ends (also by ``kill -9`` or a
+    crash), so a dead run never leaves the folder stuck. Re-entrant within a process (the CLI
+    takes it before set-up, :func:`atr_jax.atr.run` again). Use :func:`lock_dir`."""
+
+    _held: dict[str, DirLock] = {}
+
+    def __init__(self, folder: Path, fd: int, created_dir: bool, created_file: bool):
+        self.folder, self.fd = folder, fd
+        self.created_dir, self.created_file = created_dir, created_file
+        self.count = 1
+
+    def release(self) -> None:
+        """Drop one hold; the last one unlocks. A lock file (and folder) this lock created is
+        removed when nothing else was written into the folder, so a run that stops before
+        its first output leaves nothing behind."""
+        self.count -= 1
+        if self.count > 0:
+            return
+        DirLock._held.pop(str(self.folder.resolve()), None)
+        try:
+            others = [p for p in self.folder.iterdir() if p.name != LOCK_NAME]
+            if self.created_file and not others:
+                os.unlink(self.folder / LOCK_NAME)  # still locked: no one else can hold it
+                if self.created_dir:
+                    self.folder.rmdir()
+        except OSError:
+            pass  # best effort: the folder may have gone
+        finally:
+            fcntl.flock(self.fd, fcntl.LOCK_UN)
+            os.close(self.fd)
+
+
+def lock_holder(folder) -> str | None:
+    """Who holds ``folder``'s lock (``"pid N on HOST"``), or None when no process does."""
+    path = Path(folder) / LOCK_NAME
+    if str(Path(folder).resolve()) in DirLock._held:
+        return None
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return _read_holder(fd)
+    else:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return None
+    finally:
+        os.close(fd)
+
+
+def _read_holder(fd: int) -> str:
+    os.lseek(fd, 0, os.SEEK_SET)
+    text = os.read(fd, 200).decode("utf-8", "replace").strip()
+    return text or "pid unknown"
+
+
+def lock_dir(folder) -> DirLock:
+    """Take ``folder``'s :class:`DirLock` (creating the folder and the lock file if needed).
+
+    Raises ``ValueError`` naming the folder and the holder (``pid N on HOST``) when another
+    process holds it, and ``OSError`` when the folder cannot be written (e.g. read-only).
+    """
+    folder = Path(folder)
+    held = DirLock._held.get(str(folder.resolve()))
+    if held is not None:
+        held.count += 1
+        return held
+    created_dir = not folder.exists()
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / LOCK_NAME
+    created_file = not path.exists()
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError:
+        if created_dir:
+            with contextlib.suppress(OSError):
+                folder.rmdir()
+        raise
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = _read_holder(fd)
+        os.close(fd)
+        raise ValueError(
+            f"out: {str(folder)!r} is in use by another atr-jax run ({holder}); wait for it to "
+            "end or choose another --out"
+        ) from None
+    os.ftruncate(fd, 0)
+    os.write(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode())
+    lock = DirLock(folder, fd, created_dir, created_file)
+    DirLock._held[str(folder.resolve())] = lock
+    return lock

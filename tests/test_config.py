@@ -1,0 +1,151 @@
+"""RunConfig.validate: every check rejects a value just out of range (naming the field) and
+accepts the boundary value; seeds of every accepted size get their own PRNG stream."""
+
+import dataclasses
+import math
+
+import jax
+import numpy as np
+import pytest
+
+from atr_jax import config
+from atr_jax.config import RunConfig
+
+BASE = config.PRESETS["smoke"]  # n_chains 12, top_k 4, two objects
+
+# (changes just out of range, the field the error must name). One row per check in
+# RunConfig.validate, so removing any single check fails a row.
+BAD = [
+    # type checks: int, float, bool and str fields
+    ({"n_chains": 12.0}, "n_chains"),
+    ({"n_demote": True}, "n_demote"),
+    ({"energy_threshold": "15"}, "energy_threshold"),
+    ({"friction": False}, "friction"),
+    ({"batch_objects": 1}, "batch_objects"),
+    ({"init": 3}, "init"),
+    # float fields must be finite
+    ({"memory_budget_gb": math.inf}, "memory_budget_gb"),
+    ({"energy_threshold": math.inf}, "energy_threshold"),
+    ({"energy_threshold": 10**400}, "energy_threshold"),  # an int too large for a float
+    ({"friction": math.inf}, "friction"),
+    ({"friction": math.nan}, "friction"),
+    # value checks
+    ({"preset": "huge"}, "preset"),
+    ({"n_chains": 0}, "n_chains"),
+    ({"n_chains": config.MAX_CHAINS + 1, "top_k": 1}, "n_chains"),
+    ({"n_chains": config.MAX_CHAINS // 2 + 1, "batch_objects": True}, "n_chains"),  # 2 objects
+    ({"n_steps": 0}, "n_steps"),
+    ({"step_reading": "graspit", "n_steps": 30_000}, "n_steps"),  # 0 real iterations
+    ({"step_reading": "steps"}, "step_reading"),
+    ({"top_k": 0}, "top_k"),
+    ({"top_k": 13}, "top_k"),  # > n_chains = 12
+    ({"chunk_size": -1}, "chunk_size"),
+    ({"memory_budget_gb": -1e-9}, "memory_budget_gb"),
+    ({"energy_threshold": 0.0}, "energy_threshold"),
+    ({"min_fraction": -1e-9}, "min_fraction"),
+    ({"min_fraction": 1.0 + 1e-9}, "min_fraction"),
+    ({"n_demote": 0}, "n_demote"),
+    ({"n_demote": 25}, "n_demote"),
+    ({"utility_variant": "mean"}, "utility_variant"),
+    ({"max_iterations": -1}, "max_iterations"),
+    ({"max_iterations": 25}, "max_iterations"),
+    ({"init": "zeros"}, "init"),
+    ({"solution": "final"}, "solution"),
+    ({"friction": -1e-9}, "friction"),
+    ({"tries_per_turn": -1}, "tries_per_turn"),
+    ({"tries_per_turn": 12}, "tries_per_turn"),
+    ({"seed": -1}, "seed"),
+    ({"seed": 2**64}, "seed"),
+    ({"objects": ()}, "objects"),
+    ({"objects": ["two_liter_bottle"]}, "objects"),  # a list, not a tuple
+    ({"objects": ("teapot",)}, "objects"),
+    ({"objects": ("aerosol_can", "aerosol_can")}, "objects"),
+]
+
+# The boundary values, just inside: accepted.
+GOOD = [
+    {"n_chains": 12, "top_k": 12},
+    {"n_chains": config.MAX_CHAINS, "top_k": 1},
+    {"n_chains": config.MAX_CHAINS // 2, "batch_objects": True},
+    {"n_steps": 1},
+    {"step_reading": "graspit", "n_steps": 30_001},
+    {"top_k": 1},
+    {"chunk_size": 0},
+    {"memory_budget_gb": 0.0},
+    {"energy_threshold": 1e-9},
+    {"min_fraction": 0.0},
+    {"min_fraction": 1.0},
+    {"n_demote": 1},
+    {"n_demote": 24},
+    {"max_iterations": 0},
+    {"max_iterations": 24},
+    {"friction": 0.0},
+    {"tries_per_turn": 0},
+    {"tries_per_turn": 11},
+    {"seed": 0},
+    {"seed": 2**64 - 1},
+    {"preset": "custom"},
+    {"utility_variant": "spread", "init": "default", "solution": "preshape"},
+]
+
+
+@pytest.mark.parametrize("changes, field", BAD, ids=[f"{f}={c}"[:60] for c, f in BAD])
+def test_value_just_out_of_range_rejected_naming_the_field(changes, field):
+    cfg = dataclasses.replace(BASE, **changes)
+    with pytest.raises(ValueError) as e:
+        cfg.validate()
+    msg = str(e.value)
+    assert msg.startswith(f"config.{field}:"), msg
+    assert "\n" not in msg
+
+
+@pytest.mark.parametrize("changes", GOOD, ids=[str(c)[:60] for c in GOOD])
+def test_boundary_values_accepted(changes):
+    cfg = dataclasses.replace(BASE, **changes)
+    assert cfg.validate() is cfg
+
+
+def test_every_field_has_a_rejected_value():
+    fields = {f.name for f in dataclasses.fields(RunConfig)}
+    assert fields == {f for _, f in BAD}
+
+
+def test_from_dict_and_toml_reject_non_finite(tmp_path):
+    p = tmp_path / "c.toml"
+    p.write_text("energy_threshold = inf\n")
+    with pytest.raises(ValueError, match=r"^config\.energy_threshold: .*inf"):
+        config.load(p)
+    j = tmp_path / "c.json"
+    j.write_text('{"friction": NaN}')
+    with pytest.raises(ValueError, match=r"^config\.friction: .*nan"):
+        config.load(j)
+
+
+def test_unreadable_config_names_the_file(tmp_path):
+    p = tmp_path / "c.toml"
+    p.write_bytes(b"seed = 1\n\xff\xfe\n")  # not UTF-8
+    with pytest.raises(ValueError, match="config: cannot read") as e:
+        config.load(p)
+    assert str(p) in str(e.value)
+
+
+def _data(key):
+    return np.asarray(jax.random.key_data(key)).tolist()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 12345, 2**31, 2**32 - 1])
+def test_seeds_below_2_32_keep_their_keys(seed):
+    # the keys (and so the results) of every run made before 64-bit seeds
+    assert _data(config.prng_key(seed)) == _data(jax.random.key(seed))
+
+
+def test_large_seeds_have_their_own_streams():
+    seeds = [0, 1, 2**32 - 1, 2**32, 2**32 + 1, 2**33, 2**63, 2**64 - 1]
+    keys = [tuple(_data(config.prng_key(s))) for s in seeds]
+    assert len(set(keys)) == len(seeds)
+    # the draws differ too (2**32 aliased seed 0 before)
+    a = jax.random.uniform(config.prng_key(0), (8,))
+    b = jax.random.uniform(config.prng_key(2**32), (8,))
+    assert not np.allclose(a, b)
+    with pytest.raises(ValueError, match="config.seed"):
+        config.prng_key(2**64)
