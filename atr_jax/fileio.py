@@ -70,19 +70,18 @@ class DirLock:
         self.count = 1
 
     def release(self) -> None:
-        """Drop one hold; the last one unlocks. A lock file (and folder) this lock created is
-        removed when nothing else was written into the folder, so a run that stops before
-        its first output leaves nothing behind."""
+        """Drop one hold; the last one unlocks. The lock file is removed if this lock made it,
+        and the folder too if this lock made it and nothing was written into it, so a run
+        that stops before its first output leaves nothing behind."""
         self.count -= 1
         if self.count > 0:
             return
         DirLock._held.pop(str(self.folder.resolve()), None)
         try:
-            others = [p for p in self.folder.iterdir() if p.name != LOCK_NAME]
-            if self.created_file and not others:
-                os.unlink(self.folder / LOCK_NAME)  # still locked: no one else can hold it
-                if self.created_dir:
-                    self.folder.rmdir()
+            if self.created_file:
+                os.unlink(self.folder / LOCK_NAME)  # still locked: see lock_dir's inode check
+            if self.created_dir and not any(self.folder.iterdir()):
+                self.folder.rmdir()
         except OSError:
             pass  # best effort: the folder may have gone
         finally:
@@ -130,23 +129,38 @@ def lock_dir(folder) -> DirLock:
     created_dir = not folder.exists()
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / LOCK_NAME
-    created_file = not path.exists()
-    try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    except OSError:
-        if created_dir:
-            with contextlib.suppress(OSError):
-                folder.rmdir()
-        raise
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        holder = _read_holder(fd)
+    while True:
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
+            created_file = True
+        except FileExistsError:
+            try:
+                fd = os.open(path, os.O_RDWR)
+            except FileNotFoundError:  # removed by its holder just now: try again
+                continue
+            created_file = False
+        except OSError:
+            if created_dir:
+                with contextlib.suppress(OSError):
+                    folder.rmdir()
+            raise
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = _read_holder(fd)
+            os.close(fd)
+            raise ValueError(
+                f"out: {str(folder)!r} is in use by another atr-jax run ({holder}); wait for "
+                "it to end or choose another --out"
+            ) from None
+        try:  # a holder that ended removes the file: a lock on that removed file is no lock
+            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        fcntl.flock(fd, fcntl.LOCK_UN)
         os.close(fd)
-        raise ValueError(
-            f"out: {str(folder)!r} is in use by another atr-jax run ({holder}); wait for it to "
-            "end or choose another --out"
-        ) from None
     os.ftruncate(fd, 0)
     os.write(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode())
     lock = DirLock(folder, fd, created_dir, created_file)
