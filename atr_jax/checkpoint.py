@@ -88,8 +88,12 @@ def load(path, require_hash: bool = True) -> dict:
         ) from None
     try:
         verify(doc, require_hash=require_hash)
-    except CheckpointError as e:
+    except ValueError as e:  # CheckpointError, or e.g. HandDesign's own checks
         raise CheckpointError(f"checkpoint {str(path)!r}: {e}") from None
+    except (TypeError, KeyError, AttributeError, IndexError) as e:  # a field of the wrong shape
+        raise CheckpointError(
+            f"checkpoint {str(path)!r}: malformed content ({type(e).__name__}: {e})"
+        ) from None
     return {"config": doc["config"], "state": doc["state"]}
 
 

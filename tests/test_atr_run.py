@@ -116,3 +116,35 @@ def test_time_limit_pauses_at_iteration_boundary_then_resumes(smoke_run, tmp_pat
     b = json.loads((out / "report.json").read_text())
     assert strip_timings(a["iterations"]) == strip_timings(b["iterations"])
     assert a["stopped_because"] == b["stopped_because"]
+
+
+@pytest.mark.slow
+def test_ctrl_c_during_an_iteration_keeps_the_checkpoint(smoke_run, tmp_path, strip_timings):
+    from atr_jax import checkpoint
+
+    out = tmp_path / "interrupted"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "atr_jax.cli", "run", "--preset", "smoke", "--out", str(out)]
+        + ["--quiet"],
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    ckpt = out / "checkpoint.json"
+    t0 = time.time()
+    while not (ckpt.is_file() and len(json.loads(ckpt.read_text())["state"]["rows"]) == 1):
+        assert proc.poll() is None and time.time() - t0 < 600, "the run ended before iteration 1"
+        time.sleep(0.2)
+    time.sleep(1.0)  # inside iteration 1
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert proc.returncode == 130, err
+    assert len(lines) == 1 and lines[0].startswith("atr-jax: interrupted during iteration 1"), err
+    assert "checkpoint.json holds iterations 0-0" in lines[0] and "--resume" in lines[0]
+    assert len(checkpoint.load(ckpt)["state"]["rows"]) == 1  # whole and verified
+    assert cli.main(["run", "--preset", "smoke", "--out", str(out), "--resume", "--quiet"]) == 0
+    a = json.loads((smoke_run / "report.json").read_text())
+    b = json.loads((out / "report.json").read_text())
+    assert strip_timings(a["iterations"]) == strip_timings(b["iterations"])

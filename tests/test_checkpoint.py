@@ -152,3 +152,37 @@ def test_cli_resume_refuses_edited_design(tmp_path, capsys, paper_doc):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1, err
     assert str(out / "checkpoint.json") in err[0] and "rows[3].lower" in err[0], err
+
+
+@pytest.mark.parametrize(
+    "path",
+    [
+        ("rows", 0),
+        ("rows", 1, "objects"),
+        ("rows", 1, "objects", "coffee_cup"),
+        ("rows", 2, "lower"),
+        ("rows", 2, "demoted"),
+        ("rows", 3, "index"),
+        ("solutions", "1"),
+        ("solutions", "1", 0),
+        ("energies",),
+        ("energies", "2"),
+        ("design",),
+        ("design", "upper"),
+        ("grasps",),
+        ("seconds",),
+    ],
+    ids=lambda p: ".".join(map(str, p)),
+)
+@pytest.mark.parametrize("value", [None, "x", {}], ids=["null", "str", "object"])
+def test_wrong_types_anywhere_are_one_error(tmp_path, paper_doc, path, value):
+    doc = copy.deepcopy(paper_doc)
+    node = doc["state"]
+    for k in path[:-1]:
+        node = node[k]
+    if path == ("grasps",) and value == {}:
+        pytest.skip("valid: no grasp to picture")
+    node[path[-1]] = value
+    p = _write(tmp_path / "checkpoint.json", doc)
+    with pytest.raises(checkpoint.CheckpointError, match=r"^checkpoint '"):
+        checkpoint.load(p)

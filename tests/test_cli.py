@@ -138,3 +138,199 @@ def test_run_that_cannot_fit_says_so_before_starting(tmp_path, capsys):
         cli.main(["run", "--preset", "smoke", "--memory-budget-gb", "-1", "--out", str(out)]) == 2
     )
     assert not out.exists()
+
+
+# --- issue 16: reliability --------------------------------------------------------------------
+
+TINY = (  # the smallest run: one object, 2 chains, 20 iterations (set-up dominates)
+    'preset = "smoke"\nobjects = ["two_liter_bottle"]\nn_chains = 2\nn_steps = 20\ntop_k = 1\n'
+    "max_iterations = 1\n"
+)
+
+
+def _start(args, cwd):
+    import os
+
+    return subprocess.Popen(
+        [sys.executable, "-m", "atr_jax.cli", *args],
+        cwd=cwd,
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def _wait_for(path, proc, timeout=120.0):
+    import time
+
+    t0 = time.time()
+    while not path.exists():
+        assert proc.poll() is None, proc.communicate()
+        assert time.time() - t0 < timeout, f"{path} did not appear"
+        time.sleep(0.05)
+
+
+def test_second_run_into_a_held_folder_exits_2_naming_the_holder(tmp_path, capsys):
+    from atr_jax import atr, fileio
+
+    out = tmp_path / "D"
+    first = _start(
+        ["run", "--preset", "smoke", "--seed", "0", "--out", str(out), "--quiet"], tmp_path
+    )
+    try:
+        _wait_for(out / fileio.LOCK_NAME, first)
+        rc = cli.main(["run", "--preset", "smoke", "--seed", "1", "--out", str(out), "--quiet"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1, err
+        assert str(out) in err[0] and f"pid {first.pid}" in err[0], err
+        assert cli.main(["run", "--preset", "smoke", "--out", str(out), "--resume"]) == 2
+        assert first.poll() is None  # the first run goes on
+    finally:
+        first.kill()  # SIGKILL: the lock dies with the process
+        first.communicate()
+    # a killed run does not leave the folder stuck: both forms may take it over
+    atr.check_out_dir(out, resume=False)
+    atr.check_out_dir(out, resume=True)
+    fileio.lock_dir(out).release()
+
+
+def test_lock_is_exclusive_between_processes_and_reentrant_within_one(tmp_path):
+    from atr_jax import fileio
+
+    out = tmp_path / "D"
+    a = fileio.lock_dir(out)
+    b = fileio.lock_dir(out)  # the CLI and atr.run both take it
+    assert b is a and fileio.lock_holder(out) is None  # this process is not "another run"
+    code = "from atr_jax import fileio; import sys; fileio.lock_dir(sys.argv[1])"
+    r = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True, text=True)
+    assert r.returncode != 0 and f"pid {__import__('os').getpid()}" in r.stderr
+    b.release()
+    a.release()
+    assert not out.exists()  # it made the folder and wrote nothing else: removed again
+    r = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+
+
+def test_unwritable_out_is_one_line_before_set_up(tmp_path, capsys):
+    f = tmp_path / "a_file"
+    f.write_text("x")
+    out = f / "sub"  # cannot be made: its parent is a file
+    assert cli.main(["run", "--preset", "smoke", "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert (
+        len(err) == 1
+        and err[0].startswith("atr-jax: error: out: cannot write")
+        and str(out) in err[0]
+    )
+
+
+def test_unreadable_config_is_one_line(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_bytes(b"seed = 1\n\xff\n")
+    r = _run(["run", "--config", str(cfg), "--out", "o"], tmp_path)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip().splitlines() == [r.stderr.strip()] and str(cfg) in r.stderr
+
+
+@pytest.mark.parametrize(
+    "argv, toml, field",
+    [
+        (["--memory-budget-gb", "inf"], "", "config.memory_budget_gb"),
+        (["--time-limit", "nan"], "", "--time-limit"),
+        (["--time-limit", "inf"], "", "--time-limit"),
+        (["--seed", str(2**64)], "", "config.seed"),
+        ([], "friction = inf\n", "config.friction"),
+        ([], "friction = nan\n", "config.friction"),
+        ([], "friction = -0.5\n", "config.friction"),
+        ([], "energy_threshold = inf\n", "config.energy_threshold"),
+        ([], "n_chains = 1000000000\n", "config.n_chains"),
+        ([], "n_demote = 0\n", "config.n_demote"),
+        ([], "n_demote = 99\n", "config.n_demote"),
+    ],
+)
+def test_bad_numbers_exit_2_naming_the_field(tmp_path, capsys, argv, toml, field):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(toml)
+    out = tmp_path / "out"
+    rc = cli.main(["run", "--config", str(cfg), *argv, "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and err[0].startswith(f"atr-jax: error: {field}"), err
+    assert not out.exists()
+
+
+def test_run_killed_in_iteration_0_is_not_a_non_empty_folder(tmp_path):
+    from atr_jax import atr, fileio
+
+    out = tmp_path / "D"
+    out.mkdir()
+    # what a run killed in iteration 0 leaves: its config, a stale lock, a cut atomic write
+    (out / "config.json").write_text(json.dumps(config.PRESETS["smoke"].to_dict()))
+    (out / fileio.LOCK_NAME).write_text("pid 1 on nowhere\n")
+    (out / ".checkpoint.json.abc123.tmp").write_text("{")
+    atr.check_out_dir(out, resume=False)  # a fresh run starts
+    atr.check_out_dir(out, resume=True)  # and so does --resume (there is nothing to resume)
+    (out / "report.md").write_text("x")  # results without a checkpoint: refused
+    with pytest.raises(ValueError, match="not empty"):
+        atr.check_out_dir(out, resume=False)
+    with pytest.raises(ValueError, match="resume: no checkpoint.json"):
+        atr.check_out_dir(out, resume=True)
+    (out / "report.md").unlink()
+    (out / "config.json").write_text("my own notes")  # not a run's config: kept, refused
+    with pytest.raises(ValueError, match="not empty"):
+        atr.check_out_dir(out, resume=False)
+
+
+def _interrupt_in(proc, timeout=60.0):
+    import signal
+
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=timeout)
+    return proc.returncode, [line for line in err.splitlines() if line.strip()]
+
+
+def test_ctrl_c_during_set_up_is_one_line_and_exit_130(tmp_path):
+    import time
+
+    from atr_jax import atr, fileio
+
+    (tmp_path / "tiny.toml").write_text(TINY)
+    out = tmp_path / "D"
+    proc = _start(["run", "--config", "tiny.toml", "--out", str(out), "--quiet"], tmp_path)
+    _wait_for(out / fileio.LOCK_NAME, proc)
+    time.sleep(3.0)  # in atr.run's set-up: loading the object, tracing, compiling
+    rc, err = _interrupt_in(proc)
+    assert rc == cli.EXIT_INTERRUPTED, (rc, err)
+    assert len(err) == 1 and err[0].startswith("atr-jax: interrupted during "), err
+    assert "continue with: atr-jax run --config tiny.toml --out" in err[0] and "--resume" in err[0]
+    assert not (out / "checkpoint.json").exists()
+    atr.check_out_dir(out, resume=True)  # the printed command may continue it
+
+
+@pytest.mark.slow
+def test_large_seeds_run_their_own_streams(tmp_path):
+    (tmp_path / "tiny.toml").write_text(TINY)
+    energies = {}
+    for seed in (0, 2**32, 2**63):
+        out = tmp_path / f"s{seed}"
+        args = ["run", "--config", "tiny.toml", "--seed", str(seed), "--out", str(out), "--quiet"]
+        r = _run(args, tmp_path)
+        assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr[-2000:]
+        ckpt = json.loads((out / "checkpoint.json").read_text())
+        assert ckpt["config"]["seed"] == seed
+        energies[seed] = ckpt["state"]["energies"]["0"]
+    assert energies[0] != energies[2**32] and energies[0] != energies[2**63]
+
+
+@pytest.mark.slow
+def test_folder_of_a_run_killed_in_iteration_0_starts_the_run(tmp_path):
+    (tmp_path / "tiny.toml").write_text(TINY)
+    cfg = config.load(tmp_path / "tiny.toml")
+    for resume in (False, True):
+        out = tmp_path / f"D{int(resume)}"
+        out.mkdir()
+        (out / "config.json").write_text(json.dumps(cfg.to_dict()))
+        args = ["run", "--config", "tiny.toml", "--out", str(out), "--quiet"]
+        r = _run([*args, "--resume"] if resume else args, tmp_path)
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert (out / "report.json").is_file() and (out / "checkpoint.json").is_file()
