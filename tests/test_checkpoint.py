@@ -180,9 +180,10 @@ def test_wrong_types_anywhere_are_one_error(tmp_path, paper_doc, path, value):
     node = doc["state"]
     for k in path[:-1]:
         node = node[k]
-    if path == ("grasps",) and value == {}:
-        pytest.skip("valid: no grasp to picture")
     node[path[-1]] = value
     p = _write(tmp_path / "checkpoint.json", doc)
+    if path == ("grasps",) and value == {}:  # valid: no grasp to picture
+        assert checkpoint.load(p)["state"]["grasps"] == {}
+        return
     with pytest.raises(checkpoint.CheckpointError, match=r"^checkpoint '"):
         checkpoint.load(p)
