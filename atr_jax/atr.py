@@ -265,9 +265,16 @@ def run(
                 )
             ]
         row = iteration_row(i, design, results, config, state["pending_demoted"], params)
+        use = [r.kept_mask for r in results]  # kept grasps that enter the utility index
+        if config.hold_check:  # physics check of the kept grasps (atr_jax.hold)
+            from atr_jax import hold
+
+            row["hold"], holds = hold.check_design(design, objs, results, config)
+            if config.hold_prune:
+                use = [m & h for m, h in zip(use, holds, strict=True)]
         row["seconds"] = time.perf_counter() - t_iter
         row["device"] = _device_label()  # provenance: a resumed run may change machines
-        kept = np.concatenate([r.kept_q[r.kept_mask] for r in results])
+        kept = np.concatenate([r.kept_q[m] for r, m in zip(results, use, strict=True)])
         state["rows"].append(row)
         state["solutions"][str(i)] = kept.tolist()
         state.setdefault("energies", {})[str(i)] = np.concatenate(

@@ -160,6 +160,51 @@ def bench_autograsp(batches=(64, 512), object_name="two_liter_bottle", steps=300
     return rows
 
 
+def bench_hold(batches=(16,), object_name="two_liter_bottle", steps=None):
+    """MJX hold check (:mod:`atr_jax.hold`) of autograsped preshapes, grasps per second (each
+    grasp = settle + 6 gravity directions; ``steps`` overrides the shake steps)."""
+    from atr_jax import anneal, autograsp, evaluate, hand, hold, objects
+
+    sc, design = _scene(object_name), hand.paper_hand()
+    obj = objects.load(object_name)
+    params = hold.HoldParams() if steps is None else hold.HoldParams(shake_steps=int(steps))
+    fn = evaluate.energy_fn(sc, design.lower, design.upper)
+    plan = anneal.plan(
+        jax.random.key(0), fn, anneal.search_space(design), max(batches), 50, init="random_legal"
+    )
+    g, _ = evaluate.grasp_and_score(
+        sc, plan.best_x, design.lower, design.upper, autograsp.AutograspParams()
+    )
+    wrist = np.concatenate(
+        [np.asarray(g.wrist_rot), np.asarray(g.wrist_pos)[:, :, None]], axis=2
+    )
+    hm = hold.hold_model(design, obj, params=params)
+    sim = hold.simulator(hm, params)
+    rows = []
+    for b in batches:
+        qpos, ctrl = hold.initial_state(hm, np.asarray(g.q)[:b], wrist[:b])
+        t0 = time.perf_counter()
+        jax.block_until_ready(sim(qpos, ctrl))
+        first = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        res = jax.block_until_ready(sim(qpos, ctrl))
+        dt = time.perf_counter() - t0
+        rows.append(
+            {
+                "name": "hold",
+                "batch": b,
+                "object": object_name,
+                "grasps_per_s": b / dt,
+                "sim_steps_per_s": b * 6 * (params.settle_steps + params.shake_steps) / dt,
+                "seconds": dt,
+                "compile_s": max(first - dt, 0.0),
+                "hold_fraction": float(np.mean(np.asarray(res.holds))),
+                "device": device_name(),
+            }
+        )
+    return rows
+
+
 def bench_quality_rows(batches=(1024, 4096)):
     from atr_jax import quality
 
@@ -179,6 +224,8 @@ def run(
         rows += _emit(bench_autograsp(object_name=object_name, **kw), json_lines)
     if what in ("quality", "all"):
         rows += _emit(bench_quality_rows(**kw), json_lines)
+    if what == "hold":  # not in "all": MJX compiles for minutes on a CPU
+        rows += _emit(bench_hold(object_name=object_name, steps=steps, **kw), json_lines)
     return rows
 
 

@@ -240,7 +240,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--backend", default="auto", choices=("auto", "mujoco", "matplotlib"))
     s.set_defaults(fn=_cmd_show)
     b = sub.add_parser("bench", help="kernel benchmarks (table, or --json lines)")
-    b.add_argument("what", choices=("energy", "anneal", "quality", "autograsp", "all", "suite"))
+    b.add_argument(
+        "what", choices=("energy", "anneal", "quality", "autograsp", "hold", "all", "suite")
+    )
     b.add_argument("--batch", type=int, nargs="+", default=None, help="batch sizes")
     b.add_argument("--steps", type=int, default=None, help="annealing steps (bench anneal)")
     b.add_argument("--object", default="two_liter_bottle")

@@ -51,6 +51,17 @@ class RunConfig:
         evaluates), 11 on a GPU (where the paper's 800 chains leave it latency-bound: one H100
         plans a design in 57 s instead of 179 s).
       seed: PRNG seed.
+      hold_check: simulate every kept grasp (plus as many planned grasps without force
+        closure, for the epsilon-vs-hold table) in MJX under gravity in six palm-frame
+        directions (:mod:`atr_jax.hold`); the report gets each design's hold fractions.
+        Off in the cpu preset (it cost more than 20 % of an iteration on the 2-core CPU);
+        on in the smoke and paper presets.
+      hold_settle_steps, hold_shake_steps: settling steps, then steps per gravity direction
+        (2 ms each).
+      hold_max_displacement, hold_max_rotation_deg: a grasp holds while the object moves less
+        than this (m) and turns less than this (deg) from its settled pose, in all six.
+      hold_prune: drop kept grasps that do not hold before the utility index (the paper's
+        Sec. VI-B question; off = the paper's protocol). Needs ``hold_check``.
     """
 
     preset: str = "cpu"
@@ -72,6 +83,12 @@ class RunConfig:
     batch_objects: bool = False
     tries_per_turn: int = 0
     seed: int = 0
+    hold_check: bool = False
+    hold_settle_steps: int = 50
+    hold_shake_steps: int = 100
+    hold_max_displacement: float = 0.02
+    hold_max_rotation_deg: float = 30.0
+    hold_prune: bool = False
 
     @property
     def n_iterations(self) -> int:
@@ -116,6 +133,11 @@ class RunConfig:
             ("friction", self.friction >= 0),
             ("tries_per_turn", 0 <= self.tries_per_turn <= 11),
             ("seed", self.seed >= 0),
+            ("hold_settle_steps", 0 <= self.hold_settle_steps <= 100_000),
+            ("hold_shake_steps", 1 <= self.hold_shake_steps <= 100_000),
+            ("hold_max_displacement", 0 < self.hold_max_displacement <= 1),
+            ("hold_max_rotation_deg", 0 < self.hold_max_rotation_deg <= 180),
+            ("hold_prune", self.hold_check or not self.hold_prune),
         ]
         for name, ok in checks:
             if not ok:
@@ -170,6 +192,7 @@ PRESETS: dict[str, RunConfig] = {
         top_k=4,
         max_iterations=1,
         energy_threshold=55.0,
+        hold_check=True,
     ),
     # The default: all eight objects, sized for a 2-core laptop CPU (< 10 min). It plans ~30x
     # fewer iterations than the paper, so its contact energies are ~2x higher; its threshold is
@@ -193,6 +216,7 @@ PRESETS: dict[str, RunConfig] = {
         max_iterations=10,
         energy_threshold=15.0,
         batch_objects=True,
+        hold_check=True,
     ),
 }
 

@@ -25,7 +25,11 @@ Optional (written by :func:`atr_jax.atr.run`, shown in ``report.md`` where prese
 iteration, mean and largest over the chains: with one try per loop turn the largest is the
 planning loop's turns per iteration) and
 ``"objects": {name: {"timings": {"plan", "grasp", "rank"}, ...}}``; the report's
-``"setup_seconds"`` (scenes, grids, compilation).
+``"setup_seconds"`` (scenes, grids, compilation); with ``hold_check`` a row's ``"hold"``
+(:func:`atr_jax.hold.check_design`): ``{"hold_fraction": float | None, "n_kept", "n_hold",
+"objects": {name: {"n_kept", "n_hold", "hold_fraction", "n_checked"}}, "epsilon_vs_hold":
+{"fc_holds", "fc_fails", "no_fc_holds", "no_fc_fails"}, "seconds"}`` (shown in report.md and
+as a third line in Fig. 9).
 Table III marks the demoted cells (the paper prints them bold).
 
 Outputs of :func:`write_all` (each written atomically: temp file in the same folder, then
@@ -220,6 +224,9 @@ def _check_iteration(it, i: int) -> None:
         raise ValueError(f"{w}.demoted: the Original design has no demotions, got {demoted}")
     if it.get("device") is not None and not isinstance(it["device"], str):
         raise ValueError(f"{w}.device: expected a str, got {it['device']!r}")
+    hold = it.get("hold")
+    if hold is not None:
+        _check_hold(hold, f"{w}.hold")
     draws = it.get("draws_per_iteration")
     if draws is not None:
         if not isinstance(draws, Mapping):
@@ -232,6 +239,76 @@ def _check_iteration(it, i: int) -> None:
             raise ValueError(
                 f"{w}.draws_per_iteration: mean {draws['mean']!r} > max {draws['max']!r}"
             )
+
+
+def _check_hold(hold, w: str) -> None:
+    """An iteration's optional ``"hold"`` entry (see the module docstring)."""
+    if not isinstance(hold, Mapping):
+        raise ValueError(f"{w}: expected a dict, got {hold!r}")
+    for key in ("hold_fraction", "n_kept", "n_hold", "objects", "epsilon_vs_hold"):
+        if key not in hold:
+            raise ValueError(f"{w}.{key}: missing")
+    n_kept = _check_int(hold["n_kept"], f"{w}.n_kept", 0)
+    _check_int(hold["n_hold"], f"{w}.n_hold", 0, n_kept)
+    if hold["hold_fraction"] is not None:
+        _check_real(hold["hold_fraction"], f"{w}.hold_fraction", 0.0, 1.0)
+    for key in ("fc_holds", "fc_fails", "no_fc_holds", "no_fc_fails"):
+        if key not in hold["epsilon_vs_hold"]:
+            raise ValueError(f"{w}.epsilon_vs_hold.{key}: missing")
+        _check_int(hold["epsilon_vs_hold"][key], f"{w}.epsilon_vs_hold.{key}", 0)
+
+
+def hold_markdown(report) -> str:
+    """The hold-check section of report.md ("" when no row has a ``"hold"`` entry): hold
+    fractions of the kept grasps per design (overall and per object) and the agreement of
+    ``epsilon > 0`` with holding over every simulated grasp."""
+    rows = [(r, it) for r, it in zip(table3_rows(report), report["iterations"], strict=True)]
+    rows = [(r, it) for r, it in rows if it.get("hold") is not None]
+    if not rows:
+        return ""
+    names = list(report.get("config", {}).get("objects", [])) or sorted(
+        {n for _, it in rows for n in it["hold"]["objects"]}
+    )
+    lines = [
+        "| iteration | kept | hold % | " + " | ".join(names) + " | check (s) |",
+        "|---|---|---|" + "---|" * len(names) + "---|",
+    ]
+    table = {"fc_holds": 0, "fc_fails": 0, "no_fc_holds": 0, "no_fc_fails": 0}
+    for r, it in rows:
+        h = it["hold"]
+        cells = []
+        for n in names:
+            o = h["objects"].get(n)
+            cells.append("-" if o is None else f"{o['n_hold']}/{o['n_kept']}")
+        frac = h["hold_fraction"]
+        lines.append(
+            f"| {r.label} | {h['n_kept']} | {_fmt(None if frac is None else 100 * frac, '.1f')} "
+            f"| {' | '.join(cells)} | {_fmt(h.get('seconds'), '.1f')} |"
+        )
+        for k in table:
+            table[k] += int(h["epsilon_vs_hold"][k])
+    n = sum(table.values())
+    agree = table["fc_holds"] + table["no_fc_fails"]
+    cfg = report.get("config", {})
+    return f"""## Physics check: does the grasp hold? (MJX)
+
+Each kept grasp simulated with the design's hand (position actuators squeezing) and the
+object as a free body, gravity along +-x, +-y, +-z of the palm frame; it holds when the object
+moves < {100 * float(cfg.get("hold_max_displacement", 0.02)):g} cm and turns
+< {float(cfg.get("hold_max_rotation_deg", 30.0)):g} deg in all six (atr_jax/hold.py).
+
+{chr(10).join(lines)}
+
+Epsilon > 0 vs holding, every simulated grasp of every design (kept grasps plus as many
+planned grasps without force closure): agreement {_fmt(100 * agree / n if n else None, '.1f')} %
+of {n}.
+
+| | holds | does not hold |
+|---|---|---|
+| epsilon > 0 | {table["fc_holds"]} | {table["fc_fails"]} |
+| epsilon <= 0 | {table["no_fc_holds"]} | {table["no_fc_fails"]} |
+
+"""
 
 
 def validate_report(report) -> None:
@@ -598,7 +675,7 @@ Changes compare the Original design with the minimum-complexity design.
 
 {chr(10).join(metrics)}
 
-## Wall time per stage (s)
+{hold_markdown(report)}## Wall time per stage (s)
 
 Summed over the objects; the whole iteration also holds what is not a stage (the demotion
 step, the checkpoint). The planning and autograsp programs compile in the set-up above (the
@@ -709,6 +786,13 @@ def plot_fig9(report, path) -> Path:
     ax2.axhline(
         100 * min_fraction, color="tab:green", ls=":", lw=1, label=f"{100 * min_fraction:g} %"
     )
+    holds = [it.get("hold") for it in report["iterations"]]
+    if any(h is not None and h.get("hold_fraction") is not None for h in holds):
+        share = [
+            100 * h["hold_fraction"] if h and h.get("hold_fraction") is not None else np.nan
+            for h in holds
+        ]
+        ax2.plot(x, share, "^--", color="tab:orange", label="kept grasps that hold %")
     ax2.set_ylabel(f"solutions with energy < {threshold:g} (%)", color="tab:green")
     ax2.set_ylim(0, 105)
     _legend(fig, ax, ax2)

@@ -1,0 +1,535 @@
+"""Physics check of grasps in MJX: does the closed hand hold the object under gravity?
+
+For each grasp (a closed posture ``q (24,)`` and the palm's pose in the object frame, as
+:mod:`atr_jax.autograsp` returns them) :func:`check` simulates, in MJX:
+
+* the **hand** of the design being evaluated, built by the same MjSpec path as the hand MJCF
+  the ATR loop writes (:func:`atr_jax.hand.build_hand_spec`), with the palm welded to the world
+  (the world frame *is* the palm frame) and the design's ranges as joint limits; a locked DOF
+  keeps its ``+-LOCK_EPS`` range, as in ``hand_iterNN.xml``, so it is fixed at its value (the
+  joint structure, hence the compiled program, is then the same for every design: only the
+  ranges, traced model leaves, change). Every DOF has a position actuator (gain ``kp``)
+  holding the grasp posture; the free flexion DOFs' targets are ``squeeze`` radians further
+  closed, as GraspIt's autograsp would keep pushing;
+* the **object** as a free body with its mass, centre of mass, inertia (uniform density over
+  its envelope, scaled to its mass) and friction, its convex pieces as collision geometry
+  (obstacles off).
+
+Protocol (times in simulated seconds, ``HoldParams``): ``settle_steps`` without gravity, so
+the fingers press in; then, from that settled state, gravity (``9.81 m/s^2`` as a force
+``mass * g`` at the object's centre of mass) along each of the six palm-frame directions
+``+x, -x, +y, -y, +z, -z`` for ``shake_steps`` each. The six directions are six independent
+simulations from the same settled state (a batch axis, not six sequential phases: on a GPU
+they run in parallel, and a failure is attributed to one direction). The grasp **holds** when,
+in all six, the object's largest displacement from its settled pose stays under
+``max_displacement`` (2 cm) and its largest rotation under ``max_rotation_deg`` (30 deg), and
+the state stays finite.
+
+One grasp is one example: :func:`simulate` is ``vmap`` over grasps (x 6 directions) of a
+``lax.scan`` over steps, jitted once per model (one design, one object); :func:`check` runs it
+in fixed-size chunks (the last padded), as the planner does.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from atr_jax import hand as hand_lib
+
+DIRECTIONS = np.array(
+    [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], np.float64
+)
+DIRECTION_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")
+GRAVITY = 9.81
+
+
+@dataclasses.dataclass(frozen=True)
+class HoldParams:
+    """Settings of the physics check (validated by :meth:`validate`).
+
+    Attributes:
+      timestep: simulation step (s). 2 ms: contact time constant 0.02 s = 10 steps.
+      settle_steps: steps without gravity while the actuators squeeze (0.1 s at 2 ms).
+      shake_steps: steps under gravity per direction (0.2 s: a free object falls 20 cm).
+      max_displacement: largest object displacement from the settled pose that still holds (m).
+      max_rotation_deg: largest object rotation from the settled pose that still holds (deg).
+      squeeze: extra closing of the flexion DOFs' actuator targets (rad).
+      kp: position-actuator gain (N m / rad); joint damping ``damping`` (N m s / rad).
+      iterations, ls_iterations: constraint solver (Newton) and line-search iterations.
+      condim: contact dimensionality (3: sliding friction; 4 adds torsional friction).
+    """
+
+    timestep: float = 0.002
+    settle_steps: int = 50
+    shake_steps: int = 100
+    max_displacement: float = 0.02
+    max_rotation_deg: float = 30.0
+    squeeze: float = 0.15
+    kp: float = 2.0
+    damping: float = 0.1
+    iterations: int = 4
+    ls_iterations: int = 4
+    condim: int = 3
+
+    def validate(self) -> HoldParams:
+        checks = {
+            "timestep": 0 < self.timestep <= 0.01,
+            "settle_steps": isinstance(self.settle_steps, int) and self.settle_steps >= 0,
+            "shake_steps": isinstance(self.shake_steps, int) and self.shake_steps >= 1,
+            "max_displacement": self.max_displacement > 0,
+            "max_rotation_deg": 0 < self.max_rotation_deg <= 180,
+            "squeeze": self.squeeze >= 0,
+            "kp": self.kp > 0,
+            "damping": self.damping >= 0,
+            "iterations": isinstance(self.iterations, int) and self.iterations >= 1,
+            "ls_iterations": isinstance(self.ls_iterations, int) and self.ls_iterations >= 1,
+            "condim": self.condim in (1, 3, 4, 6),
+        }
+        for name, ok in checks.items():
+            value = getattr(self, name)
+            if not ok or not math.isfinite(float(value)):
+                raise ValueError(f"HoldParams.{name}: invalid value {value!r}")
+        return self
+
+
+class HoldModel(NamedTuple):
+    """A compiled hold-check model of one design and one object.
+
+    ``model``: the MuJoCo model (float64, the reference); ``spec``: its MjSpec; ``dof``: the
+    ``(24,)`` DOF indices, in actuator order; ``hand_qadr``: their qpos addresses; ``obj_qadr``: the object's free-joint qpos address;
+    ``obj_body``: its body id; ``mass``: its mass (kg); ``target_offset``: ``(24,)`` added to
+    the grasp posture to get the actuator targets; ``lower``, ``upper``: ``(24,)`` the design's
+    limits (a grasp posture is clipped to them).
+    """
+
+    model: mujoco.MjModel
+    spec: mujoco.MjSpec
+    dof: np.ndarray
+    hand_qadr: np.ndarray
+    obj_qadr: int
+    obj_body: int
+    mass: float
+    target_offset: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+
+def hold_spec(design, obj, geometry=None, params: HoldParams = HoldParams()) -> mujoco.MjSpec:
+    """The MjSpec of the hold check (see the module docstring)."""
+    params = params.validate()
+    design = design.validate()
+    spec = hand_lib.build_hand_spec(design, geometry, free_wrist=False, name=f"hold_{obj.name}")
+    spec.option.timestep = params.timestep
+    spec.option.iterations = params.iterations
+    spec.option.ls_iterations = params.ls_iterations
+    spec.option.solver = mujoco.mjtSolver.mjSOL_NEWTON
+    spec.option.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
+    spec.option.gravity = [0.0, 0.0, 0.0]  # gravity is an applied force on the object only
+    for name in hand_lib.DOF_NAMES:
+        # locked DOFs keep their +-LOCK_EPS range (as in hand_iterNN.xml) and an actuator
+        # holding their value; the joint structure (and the compiled program) is the same for
+        # every design, only the ranges (traced model leaves) change
+        spec.joint(name).damping = [params.damping, 0.0, 0.0]
+        act = spec.add_actuator(name=f"act/{name}", target=name)
+        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+        act.set_to_position(kp=params.kp)
+    for geom in spec.geoms:
+        if geom.contype:  # hand geoms
+            geom.condim = params.condim
+            geom.friction = [obj.friction, 0.005, 0.0001]
+    body = spec.worldbody.add_body(name="object")
+    body.add_freejoint(name="object")
+    body.explicitinertial = True
+    body.mass = float(obj.mass)
+    body.ipos = np.asarray(obj.com, np.float64)
+    body.fullinertia = _inertia(obj)
+    for k, piece in enumerate(obj.pieces):
+        name = f"object_piece{k}"
+        spec.add_mesh(name=name, uservert=np.asarray(piece.vertices, np.float64).ravel().tolist())
+        body.add_geom(
+            name=name,
+            type=mujoco.mjtGeom.mjGEOM_MESH,
+            meshname=name,
+            rgba=[0.3, 0.6, 0.35, 1.0],
+            contype=hand_lib.WORLD_CONTYPE,
+            conaffinity=hand_lib.WORLD_CONAFFINITY,
+            condim=params.condim,
+            friction=[obj.friction, 0.005, 0.0001],
+            mass=0.0,
+        )
+    return spec
+
+
+def _inertia(obj) -> list[float]:
+    """Full inertia ``[ixx, iyy, izz, ixy, ixz, iyz]`` about the centre of mass: the envelope's
+    uniform-density inertia scaled to the object's mass."""
+    mesh = obj.mesh
+    inertia = np.asarray(mesh.moment_inertia, np.float64)  # about the mesh's centre of mass
+    vol_mass = float(mesh.mass) if mesh.mass > 0 else 1.0
+    inertia = inertia * (obj.mass / vol_mass)
+    floor = 1e-7  # keep it positive definite for flat pieces
+    inertia = inertia + floor * np.eye(3)
+    return [
+        inertia[0, 0], inertia[1, 1], inertia[2, 2], inertia[0, 1], inertia[0, 2], inertia[1, 2]
+    ]  # fmt: skip
+
+
+def hold_model(design, obj, geometry=None, params: HoldParams = HoldParams()) -> HoldModel:
+    """Compile :func:`hold_spec` and index it (see :class:`HoldModel`)."""
+    params = params.validate()
+    spec = hold_spec(design, obj, geometry, params)
+    model = spec.compile()
+    dof, qadr, offset = [], [], []
+    flexion = set(hand_lib.FLEXION)
+    locked = np.asarray(design.locked)
+    for k, name in enumerate(hand_lib.DOF_NAMES):
+        j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        dof.append(k)
+        qadr.append(int(model.jnt_qposadr[j]))
+        offset.append(params.squeeze if k in flexion and not locked[k] else 0.0)
+    jo = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "object")
+    return HoldModel(
+        model=model,
+        spec=spec,
+        dof=np.asarray(dof, np.int64),
+        hand_qadr=np.asarray(qadr, np.int64),
+        obj_qadr=int(model.jnt_qposadr[jo]),
+        obj_body=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object"),
+        mass=float(obj.mass),
+        target_offset=np.asarray(offset, np.float64),
+        lower=np.asarray(design.lower, np.float64),
+        upper=np.asarray(design.upper, np.float64),
+    )
+
+
+def initial_state(hm: HoldModel, q, wrist) -> tuple[np.ndarray, np.ndarray]:
+    """``(qpos (nq,), ctrl (nu,))`` of grasps, float64 numpy; batched over leading axes.
+
+    ``q (..., 24)``: closed joint values; ``wrist (..., 3, 4)``: the palm's pose in the object
+    frame ``[rot | pos]``. The object is placed at the inverse pose in the palm (world) frame.
+    """
+    q = np.asarray(q, np.float64)
+    wrist = np.asarray(wrist, np.float64)
+    if q.shape[-1:] != (24,):
+        raise ValueError(f"q: expected shape (..., 24), got {q.shape}")
+    if wrist.shape[-2:] != (3, 4) or wrist.shape[:-2] != q.shape[:-1]:
+        raise ValueError(f"wrist: expected shape {q.shape[:-1] + (3, 4)}, got {wrist.shape}")
+    q = np.clip(q, hm.lower, hm.upper)  # (float32 rounding of a locked DOF's value)
+    rot, pos = wrist[..., :3], wrist[..., 3]
+    rot_o = np.swapaxes(rot, -1, -2)  # object in the palm frame
+    pos_o = -np.einsum("...ij,...j->...i", rot_o, pos)
+    quat = np.zeros(rot_o.shape[:-2] + (4,))
+    for idx in np.ndindex(rot_o.shape[:-2]):
+        mujoco.mju_mat2Quat(quat[idx], np.ascontiguousarray(rot_o[idx]).ravel())
+    batch = q.shape[:-1]
+    qpos = np.zeros(batch + (hm.model.nq,))
+    qpos[..., hm.hand_qadr] = q[..., hm.dof]
+    qpos[..., hm.obj_qadr : hm.obj_qadr + 3] = pos_o
+    qpos[..., hm.obj_qadr + 3 : hm.obj_qadr + 7] = quat
+    ctrl = q[..., hm.dof] + hm.target_offset
+    return qpos, ctrl
+
+
+class HoldResult(NamedTuple):
+    """Per grasp: ``holds ()`` bool; ``displacement (6,)`` m and ``rotation (6,)`` rad, the
+    largest per gravity direction (from the settled pose); ``settle_displacement ()`` m, how
+    far the squeeze moved the object from its planned pose; ``finite ()`` bool."""
+
+    holds: jax.Array
+    displacement: jax.Array
+    rotation: jax.Array
+    settle_displacement: jax.Array
+    finite: jax.Array
+
+
+def _quat_angle(q0, q1):
+    dot = jnp.abs(jnp.sum(q0 * q1, axis=-1))
+    return 2.0 * jnp.arccos(jnp.clip(dot, 0.0, 1.0))
+
+
+def _simulate_one(m, qpos, ctrl, forces, limits, settle_steps, shake_steps, obj_qadr, obj_body):
+    """One grasp: ``(6,)`` directions vmapped over one scan of settle + shake steps."""
+    from mujoco import mjx
+
+    a = obj_qadr
+    max_disp, max_rot = limits[0], limits[1]
+    d0 = mjx.forward(m, mjx.make_data(m).replace(qpos=qpos, ctrl=ctrl))
+    unit = lambda r: r / jnp.linalg.norm(r)  # noqa: E731
+
+    def direction(force):
+        xfrc = jnp.zeros_like(d0.xfrc_applied)
+
+        def step(carry, t):
+            d, p0, r0, disp, rot = carry
+            on = t >= settle_steps
+            d = d.replace(xfrc_applied=xfrc.at[obj_body, :3].set(jnp.where(on, force, 0.0)))
+            d = mjx.step(m, d)
+            p, r = d.qpos[a : a + 3], unit(d.qpos[a + 3 : a + 7])
+            settled = t == settle_steps - 1
+            p0 = jnp.where(settled, p, p0)
+            r0 = jnp.where(settled, r, r0)
+            disp = jnp.where(on, jnp.maximum(disp, jnp.linalg.norm(p - p0)), disp)
+            rot = jnp.where(on, jnp.maximum(rot, _quat_angle(r, r0)), rot)
+            return (d, p0, r0, disp, rot), None
+
+        zero = jnp.zeros((), qpos.dtype)
+        init = (d0, qpos[a : a + 3], unit(qpos[a + 3 : a + 7]), zero, zero)
+        (d, p0, _, disp, rot), _ = jax.lax.scan(
+            step, init, jnp.arange(settle_steps + shake_steps)
+        )
+        finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.isfinite(disp) & jnp.isfinite(rot)
+        return disp, rot, finite, jnp.linalg.norm(p0 - qpos[a : a + 3])
+
+    disp, rot, finite, settle = jax.vmap(direction)(forces)
+    finite = finite.all()
+    holds = finite & jnp.all(disp < max_disp) & jnp.all(rot < max_rot)
+    return HoldResult(holds, disp, rot, settle[0], finite)
+
+
+@functools.partial(
+    jax.jit, static_argnames=("settle_steps", "shake_steps", "obj_qadr", "obj_body")
+)
+def simulate(m, qpos, ctrl, forces, limits, *, settle_steps, shake_steps, obj_qadr, obj_body):
+    """Batched hold simulation: ``m`` an MJX model (traced: designs of one object share the
+    program), ``qpos (B, nq)``, ``ctrl (B, nu)``, ``forces (6, 3)`` the gravity forces (N),
+    ``limits (2,)`` = (max displacement m, max rotation rad) -> :class:`HoldResult` (B,).
+    A settled direction's displacement is measured from the pose at the end of settling."""
+    fn = functools.partial(
+        _simulate_one,
+        settle_steps=settle_steps,
+        shake_steps=shake_steps,
+        obj_qadr=obj_qadr,
+        obj_body=obj_body,
+    )
+    return jax.vmap(fn, in_axes=(None, 0, 0, None, None))(m, qpos, ctrl, forces, limits)
+
+
+def simulator(hm: HoldModel, params: HoldParams = HoldParams()):
+    """``(qpos (B, nq), ctrl (B, nu)) -> HoldResult`` for one compiled :class:`HoldModel`
+    (float32 on the device; the program is shared by every model of the same structure)."""
+    from mujoco import mjx
+
+    params = params.validate()
+    m = mjx.put_model(hm.model)
+    forces = jnp.asarray(hm.mass * GRAVITY * DIRECTIONS, jnp.float32)
+    limits = jnp.asarray([params.max_displacement, math.radians(params.max_rotation_deg)])
+    limits = limits.astype(jnp.float32)
+
+    def run(qpos, ctrl):
+        return simulate(
+            m,
+            jnp.asarray(qpos, jnp.float32),
+            jnp.asarray(ctrl, jnp.float32),
+            forces,
+            limits,
+            settle_steps=params.settle_steps,
+            shake_steps=params.shake_steps,
+            obj_qadr=hm.obj_qadr,
+            obj_body=hm.obj_body,
+        )
+
+    return run
+
+
+def check(
+    design,
+    obj,
+    q,
+    wrist,
+    *,
+    params: HoldParams = HoldParams(),
+    geometry=None,
+    chunk_size: int = 64,
+) -> dict:
+    """Hold check of grasps ``q (N, 24)``, ``wrist (N, 3, 4)`` on ``design`` and ``obj``.
+
+    Returns numpy arrays ``{"holds": (N,) bool, "displacement": (N, 6), "rotation": (N, 6),
+    "settle_displacement": (N,), "finite": (N,)}``. ``N = 0`` returns empty arrays without
+    compiling. Runs in chunks of ``chunk_size`` grasps (the last padded), one compilation.
+    """
+    params = params.validate()
+    if not isinstance(chunk_size, int) or chunk_size < 1:
+        raise ValueError(f"chunk_size: expected a positive integer, got {chunk_size!r}")
+    q = np.asarray(q, np.float64).reshape(-1, 24)
+    wrist = np.asarray(wrist, np.float64).reshape(-1, 3, 4)
+    n = q.shape[0]
+    if wrist.shape[0] != n:
+        raise ValueError(f"wrist: expected {n} poses, got {wrist.shape[0]}")
+    if n == 0:
+        return {
+            "holds": np.zeros(0, bool),
+            "displacement": np.zeros((0, 6)),
+            "rotation": np.zeros((0, 6)),
+            "settle_displacement": np.zeros(0),
+            "finite": np.zeros(0, bool),
+        }
+    hm = hold_model(design, obj, geometry, params)
+    sim = simulator(hm, params)
+    qpos, ctrl = initial_state(hm, q, wrist)
+    c = min(chunk_size, n)
+    outs = []
+    for s in range(0, n, c):
+        qp, ct = qpos[s : s + c], ctrl[s : s + c]
+        if qp.shape[0] < c:
+            pad = c - qp.shape[0]
+            qp = np.concatenate([qp, np.repeat(qp[-1:], pad, 0)])
+            ct = np.concatenate([ct, np.repeat(ct[-1:], pad, 0)])
+        r = sim(qp, ct)
+        outs.append(jax.tree.map(np.asarray, r))
+    r = jax.tree.map(lambda *x: np.concatenate(x)[:n], *outs)
+    return {
+        "holds": r.holds.astype(bool),
+        "displacement": r.displacement.astype(np.float64),
+        "rotation": r.rotation.astype(np.float64),
+        "settle_displacement": r.settle_displacement.astype(np.float64),
+        "finite": r.finite.astype(bool),
+    }
+
+
+def reference(hm: HoldModel, qpos, ctrl, params: HoldParams = HoldParams(), direction: int = 0):
+    """MuJoCo C (float64 ``mj_step``) run of ONE grasp and ONE gravity direction, the
+    reference of the MJX path: returns ``(object positions (T, 3), quaternions (T, 4),
+    max displacement, max rotation)`` over the ``settle_steps + shake_steps`` steps."""
+    params = params.validate()
+    model, data = hm.model, mujoco.MjData(hm.model)
+    data.qpos[:] = np.asarray(qpos, np.float64)
+    data.ctrl[:] = np.asarray(ctrl, np.float64)
+    mujoco.mj_forward(model, data)
+    a = hm.obj_qadr
+    force = hm.mass * GRAVITY * DIRECTIONS[direction]
+    pos, quat = [], []
+    p0 = r0 = None
+    disp = rot = 0.0
+    for t in range(params.settle_steps + params.shake_steps):
+        on = t >= params.settle_steps
+        data.xfrc_applied[hm.obj_body, :3] = force if on else 0.0
+        mujoco.mj_step(model, data)
+        p = data.qpos[a : a + 3].copy()
+        r = data.qpos[a + 3 : a + 7] / np.linalg.norm(data.qpos[a + 3 : a + 7])
+        if t == params.settle_steps - 1 or (params.settle_steps == 0 and t == 0 and p0 is None):
+            p0, r0 = p, r
+        if params.settle_steps == 0 and p0 is None:
+            p0, r0 = np.asarray(qpos[a : a + 3]), np.asarray(qpos[a + 3 : a + 7])
+        if on:
+            disp = max(disp, float(np.linalg.norm(p - p0)))
+            rot = max(rot, 2 * math.acos(min(1.0, abs(float(np.dot(r, r0))))))
+        pos.append(p)
+        quat.append(r)
+    return np.asarray(pos), np.asarray(quat), disp, rot
+
+
+def params_from_config(config) -> HoldParams:
+    """:class:`HoldParams` from a :class:`atr_jax.config.RunConfig`'s ``hold_*`` fields."""
+    return HoldParams(
+        settle_steps=config.hold_settle_steps,
+        shake_steps=config.hold_shake_steps,
+        max_displacement=config.hold_max_displacement,
+        max_rotation_deg=config.hold_max_rotation_deg,
+    ).validate()
+
+
+def check_design(design, objs, results, config) -> tuple[dict, list[np.ndarray]]:
+    """Hold check of one design's evaluation (:func:`atr_jax.atr.run`).
+
+    Per object it simulates the kept grasps and, for the epsilon-vs-hold table, up to as many
+    planned grasps without force closure (lowest energy first), padded to ``2 * top_k`` rows
+    so that every design shares one program per object. Returns ``(summary, kept_holds)``:
+    ``summary`` is the report row's ``"hold"`` entry (schema in :mod:`atr_jax.report`) and
+    ``kept_holds[o]`` is a ``(top_k,)`` bool mask aligned with ``results[o].kept_mask``.
+    """
+    import time
+
+    params = params_from_config(config)
+    t0 = time.perf_counter()
+    per_object, kept_holds = {}, []
+    table = {"fc_holds": 0, "fc_fails": 0, "no_fc_holds": 0, "no_fc_fails": 0}
+    n_kept = n_kept_hold = 0
+    for obj, r in zip(objs, results, strict=True):
+        kept = r.kept_index[r.kept_index >= 0]
+        others = np.nonzero(~r.force_closure & np.isfinite(r.energies))[0]
+        others = others[np.argsort(r.energies[others], kind="stable")][: config.top_k]
+        idx = np.concatenate([kept, others]).astype(np.int64)
+        res = check(
+            design,
+            obj,
+            r.grasp_q[idx],
+            r.grasp_wrist[idx],
+            params=params,
+            chunk_size=2 * config.top_k,
+        )
+        holds = res["holds"]
+        fc = r.force_closure[idx]
+        mask = np.zeros(r.kept_index.shape, bool)
+        mask[np.nonzero(r.kept_index >= 0)[0]] = holds[: len(kept)]
+        kept_holds.append(mask)
+        table["fc_holds"] += int((fc & holds).sum())
+        table["fc_fails"] += int((fc & ~holds).sum())
+        table["no_fc_holds"] += int((~fc & holds).sum())
+        table["no_fc_fails"] += int((~fc & ~holds).sum())
+        n_kept += len(kept)
+        n_kept_hold += int(holds[: len(kept)].sum())
+        per_object[obj.name] = {
+            "n_kept": int(len(kept)),
+            "n_hold": int(holds[: len(kept)].sum()),
+            "hold_fraction": float(holds[: len(kept)].mean()) if len(kept) else None,
+            "n_checked": int(len(idx)),
+        }
+    summary = {
+        "hold_fraction": n_kept_hold / n_kept if n_kept else None,
+        "n_kept": n_kept,
+        "n_hold": n_kept_hold,
+        "objects": per_object,
+        "epsilon_vs_hold": table,
+        "seconds": time.perf_counter() - t0,
+    }
+    return summary, kept_holds
+
+
+@functools.partial(jax.jit, static_argnames=("n_steps", "obj_qadr", "obj_body", "settle_steps"))
+def _trajectory(m, qpos, ctrl, force, *, n_steps, settle_steps, obj_qadr, obj_body):
+    from mujoco import mjx
+
+    a = obj_qadr
+
+    def one(qpos, ctrl):
+        d0 = mjx.forward(m, mjx.make_data(m).replace(qpos=qpos, ctrl=ctrl))
+        xfrc = jnp.zeros_like(d0.xfrc_applied)
+
+        def step(d, t):
+            f = jnp.where(t >= settle_steps, force, 0.0)
+            d = mjx.step(m, d.replace(xfrc_applied=xfrc.at[obj_body, :3].set(f)))
+            r = d.qpos[a + 3 : a + 7]
+            return d, (d.qpos[a : a + 3], r / jnp.linalg.norm(r))
+
+        return jax.lax.scan(step, d0, jnp.arange(n_steps))[1]
+
+    return jax.vmap(one)(qpos, ctrl)
+
+
+def trajectory(hm: HoldModel, qpos, ctrl, params: HoldParams = HoldParams(), direction=0):
+    """MJX object trajectory of grasps ``qpos (B, nq)``, ``ctrl (B, nu)`` under gravity
+    direction ``direction`` after settling, as :func:`reference` computes it: numpy
+    ``(positions (B, T, 3), quaternions (B, T, 4))``, ``T = settle_steps + shake_steps``."""
+    from mujoco import mjx
+
+    params = params.validate()
+    force = jnp.asarray(hm.mass * GRAVITY * DIRECTIONS[direction], jnp.float32)
+    pos, quat = _trajectory(
+        mjx.put_model(hm.model),
+        jnp.asarray(qpos, jnp.float32),
+        jnp.asarray(ctrl, jnp.float32),
+        force,
+        n_steps=params.settle_steps + params.shake_steps,
+        settle_steps=params.settle_steps,
+        obj_qadr=hm.obj_qadr,
+        obj_body=hm.obj_body,
+    )
+    return np.asarray(pos, np.float64), np.asarray(quat, np.float64)
