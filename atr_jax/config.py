@@ -54,14 +54,17 @@ class RunConfig:
       hold_check: simulate every kept grasp (plus as many planned grasps without force
         closure, for the epsilon-vs-hold table) in MJX under gravity in six palm-frame
         directions (:mod:`atr_jax.hold`); the report gets each design's hold fractions.
-        Off in the cpu preset (it cost more than 20 % of an iteration on the 2-core CPU);
-        on in the smoke and paper presets.
+        On by default: with ``hold_backend = "auto"`` (MuJoCo C on a CPU) it costs ~15 %
+        of a cpu-preset iteration on the 2-core CPU (benchmarks/RESULTS.md).
       hold_settle_steps, hold_shake_steps: settling steps, then steps per gravity direction
         (2 ms each).
       hold_max_displacement, hold_max_rotation_deg: a grasp holds while the object moves less
         than this (m) and turns less than this (deg) from its settled pose, in all six.
       hold_prune: drop kept grasps that do not hold before the utility index (the paper's
         Sec. VI-B question; off = the paper's protocol). Needs ``hold_check``.
+      hold_backend: "mjx", "c" (MuJoCo C, the reference: the same model and protocol) or
+        "auto" (C when JAX's device is a CPU, where MJX compiles for minutes and steps ~10x
+        slower per simulation; MJX on a GPU). Same verdicts up to float32 and MJX's collision.
     """
 
     preset: str = "cpu"
@@ -83,12 +86,13 @@ class RunConfig:
     batch_objects: bool = False
     tries_per_turn: int = 0
     seed: int = 0
-    hold_check: bool = False
+    hold_check: bool = True
     hold_settle_steps: int = 50
     hold_shake_steps: int = 100
     hold_max_displacement: float = 0.02
     hold_max_rotation_deg: float = 30.0
     hold_prune: bool = False
+    hold_backend: str = "auto"
 
     @property
     def n_iterations(self) -> int:
@@ -138,6 +142,7 @@ class RunConfig:
             ("hold_max_displacement", 0 < self.hold_max_displacement <= 1),
             ("hold_max_rotation_deg", 0 < self.hold_max_rotation_deg <= 180),
             ("hold_prune", self.hold_check or not self.hold_prune),
+            ("hold_backend", self.hold_backend in ("auto", "mjx", "c")),
         ]
         for name, ok in checks:
             if not ok:
@@ -192,7 +197,6 @@ PRESETS: dict[str, RunConfig] = {
         top_k=4,
         max_iterations=1,
         energy_threshold=55.0,
-        hold_check=True,
     ),
     # The default: all eight objects, sized for a 2-core laptop CPU (< 10 min). It plans ~30x
     # fewer iterations than the paper, so its contact energies are ~2x higher; its threshold is
@@ -216,7 +220,6 @@ PRESETS: dict[str, RunConfig] = {
         max_iterations=10,
         energy_threshold=15.0,
         batch_objects=True,
-        hold_check=True,
     ),
 }
 

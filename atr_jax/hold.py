@@ -49,6 +49,7 @@ DIRECTIONS = np.array(
 )
 DIRECTION_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")
 GRAVITY = 9.81
+BACKENDS = ("mjx", "c")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -348,14 +349,20 @@ def check(
     params: HoldParams = HoldParams(),
     geometry=None,
     chunk_size: int = 64,
+    backend: str = "mjx",
 ) -> dict:
     """Hold check of grasps ``q (N, 24)``, ``wrist (N, 3, 4)`` on ``design`` and ``obj``.
 
     Returns numpy arrays ``{"holds": (N,) bool, "displacement": (N, 6), "rotation": (N, 6),
     "settle_displacement": (N,), "finite": (N,)}``. ``N = 0`` returns empty arrays without
-    compiling. Runs in chunks of ``chunk_size`` grasps (the last padded), one compilation.
+    compiling. ``backend="mjx"``: :func:`simulate` in chunks of ``chunk_size`` grasps (the last
+    padded), one compilation per object structure; ``backend="c"``: the same protocol on
+    MuJoCo C (float64 ``mj_step``, :func:`reference`), grasp by grasp - on a CPU host ~10x
+    faster per simulation than MJX and nothing to compile (see benchmarks/RESULTS.md).
     """
     params = params.validate()
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
     if not isinstance(chunk_size, int) or chunk_size < 1:
         raise ValueError(f"chunk_size: expected a positive integer, got {chunk_size!r}")
     q = np.asarray(q, np.float64).reshape(-1, 24)
@@ -372,8 +379,10 @@ def check(
             "finite": np.zeros(0, bool),
         }
     hm = hold_model(design, obj, geometry, params)
-    sim = simulator(hm, params)
     qpos, ctrl = initial_state(hm, q, wrist)
+    if backend == "c":
+        return _check_c(hm, qpos, ctrl, params)
+    sim = simulator(hm, params)
     c = min(chunk_size, n)
     outs = []
     for s in range(0, n, c):
@@ -448,6 +457,7 @@ def check_design(design, objs, results, config) -> tuple[dict, list[np.ndarray]]
     import time
 
     params = params_from_config(config)
+    backend = resolve_backend(config.hold_backend)
     t0 = time.perf_counter()
     per_object, kept_holds = {}, []
     table = {"fc_holds": 0, "fc_fails": 0, "no_fc_holds": 0, "no_fc_fails": 0}
@@ -464,6 +474,7 @@ def check_design(design, objs, results, config) -> tuple[dict, list[np.ndarray]]
             r.grasp_wrist[idx],
             params=params,
             chunk_size=2 * config.top_k,
+            backend=backend,
         )
         holds = res["holds"]
         fc = r.force_closure[idx]
@@ -481,6 +492,7 @@ def check_design(design, objs, results, config) -> tuple[dict, list[np.ndarray]]
             "n_hold": int(holds[: len(kept)].sum()),
             "hold_fraction": float(holds[: len(kept)].mean()) if len(kept) else None,
             "n_checked": int(len(idx)),
+            "holds": holds[: len(kept)].tolist(),  # the kept grasps, in rank order
         }
     summary = {
         "hold_fraction": n_kept_hold / n_kept if n_kept else None,
@@ -489,6 +501,7 @@ def check_design(design, objs, results, config) -> tuple[dict, list[np.ndarray]]
         "objects": per_object,
         "epsilon_vs_hold": table,
         "seconds": time.perf_counter() - t0,
+        "backend": backend,
     }
     return summary, kept_holds
 
@@ -533,3 +546,40 @@ def trajectory(hm: HoldModel, qpos, ctrl, params: HoldParams = HoldParams(), dir
         obj_body=hm.obj_body,
     )
     return np.asarray(pos, np.float64), np.asarray(quat, np.float64)
+
+
+def _check_c(hm: HoldModel, qpos, ctrl, params: HoldParams) -> dict:
+    """:func:`check`'s result on MuJoCo C (see :func:`reference`)."""
+    n = qpos.shape[0]
+    disp, rot = np.zeros((n, 6)), np.zeros((n, 6))
+    settle, finite = np.zeros(n), np.ones(n, bool)
+    for g in range(n):
+        for k in range(6):
+            pos, quat, disp[g, k], rot[g, k] = reference(hm, qpos[g], ctrl[g], params, k)
+            finite[g] &= bool(np.isfinite(pos).all() and np.isfinite(quat).all())
+            s = params.settle_steps - 1
+            a = hm.obj_qadr
+            settle[g] = np.linalg.norm(pos[s] - qpos[g, a : a + 3]) if s >= 0 else 0.0
+    finite &= np.isfinite(disp).all(1) & np.isfinite(rot).all(1)
+    holds = (
+        finite
+        & (disp < params.max_displacement).all(1)
+        & (rot < math.radians(params.max_rotation_deg)).all(1)
+    )
+    return {
+        "holds": holds,
+        "displacement": disp,
+        "rotation": rot,
+        "settle_displacement": settle,
+        "finite": finite,
+    }
+
+
+def resolve_backend(backend: str) -> str:
+    """``"auto"``: MuJoCo C when JAX's default device is a CPU (MJX there compiles for minutes
+    and steps ~10x slower per simulation than C), MJX on an accelerator; else ``backend``."""
+    if backend == "auto":
+        return "c" if jax.default_backend() == "cpu" else "mjx"
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: expected 'auto' or one of {BACKENDS}, got {backend!r}")
+    return backend

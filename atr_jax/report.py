@@ -27,7 +27,8 @@ planning loop's turns per iteration) and
 ``"objects": {name: {"timings": {"plan", "grasp", "rank"}, ...}}``; the report's
 ``"setup_seconds"`` (scenes, grids, compilation); with ``hold_check`` a row's ``"hold"``
 (:func:`atr_jax.hold.check_design`): ``{"hold_fraction": float | None, "n_kept", "n_hold",
-"objects": {name: {"n_kept", "n_hold", "hold_fraction", "n_checked"}}, "epsilon_vs_hold":
+"objects": {name: {"n_kept", "n_hold", "hold_fraction", "n_checked", "holds": [bool per kept
+grasp]}}, "epsilon_vs_hold":
 {"fc_holds", "fc_fails", "no_fc_holds", "no_fc_fails"}, "seconds"}`` (shown in report.md and
 as a third line in Fig. 9).
 Table III marks the demoted cells (the paper prints them bold).
@@ -290,12 +291,14 @@ def hold_markdown(report) -> str:
     n = sum(table.values())
     agree = table["fc_holds"] + table["no_fc_fails"]
     cfg = report.get("config", {})
-    return f"""## Physics check: does the grasp hold? (MJX)
+    backends = sorted({str(it["hold"].get("backend", "mjx")) for _, it in rows})
+    return f"""## Physics check: does the grasp hold?
 
 Each kept grasp simulated with the design's hand (position actuators squeezing) and the
 object as a free body, gravity along +-x, +-y, +-z of the palm frame; it holds when the object
 moves < {100 * float(cfg.get("hold_max_displacement", 0.02)):g} cm and turns
-< {float(cfg.get("hold_max_rotation_deg", 30.0)):g} deg in all six (atr_jax/hold.py).
+< {float(cfg.get("hold_max_rotation_deg", 30.0)):g} deg in all six (atr_jax/hold.py;
+simulator: {", ".join("MuJoCo C" if b == "c" else "MJX" for b in backends)}).
 
 {chr(10).join(lines)}
 

@@ -53,6 +53,15 @@ def test_smoke_writes_every_file(smoke_run):
         d = it["draws_per_iteration"]
         assert 1.0 <= d["mean"] <= d["max"] <= 11.0
     assert "draws / iteration" in (smoke_run / "report.md").read_text()
+    for it in rep["iterations"]:  # the physics check of every design (atr_jax/hold.py)
+        h = it["hold"]
+        assert h["n_kept"] == sum(o["n_kept"] for o in it["objects"].values()) > 0
+        assert 0.0 <= h["hold_fraction"] <= 1.0
+        assert set(h["objects"]) == set(rep["config"]["objects"])
+        assert sum(h["epsilon_vs_hold"].values()) == sum(
+            o["n_checked"] for o in h["objects"].values()
+        )
+    assert "## Physics check: does the grasp hold?" in (smoke_run / "report.md").read_text()
 
 
 def test_resume_after_kill_gives_same_report(smoke_run, tmp_path, strip_timings):

@@ -447,3 +447,48 @@ def test_report_devices_names_each_stretch_of_a_resumed_run():
     assert (
         report_devices(old, "cpu:cpu x1") == "not recorded (iteration 0); cpu:cpu x1 (iteration 1)"
     )
+
+
+def _with_hold(report):
+    """The synthetic report with a hold-check entry on every row (atr_jax.hold.check_design)."""
+    r = copy.deepcopy(report)
+    r["config"]["objects"] = ["can", "cup"]
+    for i, it in enumerate(r["iterations"]):
+        it["hold"] = {
+            "hold_fraction": (10 - i) / 20,
+            "n_kept": 20,
+            "n_hold": 10 - i,
+            "objects": {
+                "can": {"n_kept": 10, "n_hold": 10 - i, "hold_fraction": (10 - i) / 10,
+                        "n_checked": 20, "holds": [k < 10 - i for k in range(10)]},
+                "cup": {"n_kept": 10, "n_hold": 0, "hold_fraction": 0.0, "n_checked": 15,
+                        "holds": [False] * 10},
+            },
+            "epsilon_vs_hold": {"fc_holds": 10 - i, "fc_fails": 10 + i, "no_fc_holds": 1,
+                                "no_fc_fails": 14},
+            "seconds": 3.0,
+        }  # fmt: skip
+    return r
+
+
+def test_hold_section_and_fig9(report, tmp_path):
+    r = _with_hold(report)
+    rp.validate_report(r)
+    md = rp.write_report_md(r, tmp_path).read_text()
+    assert "## Physics check: does the grasp hold?" in md and "simulator: MJX" in md
+    assert "| Original | 20 | 50.0 | 10/10 | 0/10 | 3.0 |" in md
+    n = len(r["iterations"])
+    fc_holds = sum(10 - i for i in range(n))
+    assert f"| epsilon > 0 | {fc_holds} | {sum(10 + i for i in range(n))} |" in md
+    assert f"| epsilon <= 0 | {n} | {14 * n} |" in md
+    rp.plot_fig9(r, tmp_path / "fig9.png")
+    assert (tmp_path / "fig9.png").stat().st_size > 1000
+    assert "Physics check" not in rp.write_report_md(report, tmp_path).read_text()
+    bad = copy.deepcopy(r)
+    bad["iterations"][2]["hold"]["n_hold"] = 21
+    with pytest.raises(ValueError, match=r"report.iterations\[2\].hold.n_hold"):
+        rp.validate_report(bad)
+    bad = copy.deepcopy(r)
+    del bad["iterations"][0]["hold"]["epsilon_vs_hold"]["fc_fails"]
+    with pytest.raises(ValueError, match=r"report.iterations\[0\].hold.epsilon_vs_hold.fc_fails"):
+        rp.validate_report(bad)
