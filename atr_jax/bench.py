@@ -175,9 +175,7 @@ def bench_hold(batches=(16,), object_name="two_liter_bottle", steps=None):
     g, _ = evaluate.grasp_and_score(
         sc, plan.best_x, design.lower, design.upper, autograsp.AutograspParams()
     )
-    wrist = np.concatenate(
-        [np.asarray(g.wrist_rot), np.asarray(g.wrist_pos)[:, :, None]], axis=2
-    )
+    wrist = np.concatenate([np.asarray(g.wrist_rot), np.asarray(g.wrist_pos)[:, :, None]], axis=2)
     hm = hold.hold_model(design, obj, params=params)
     sim = hold.simulator(hm, params)
     rows = []

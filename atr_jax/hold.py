@@ -283,9 +283,7 @@ def _simulate_one(m, qpos, ctrl, forces, limits, settle_steps, shake_steps, obj_
 
         zero = jnp.zeros((), qpos.dtype)
         init = (d0, qpos[a : a + 3], unit(qpos[a + 3 : a + 7]), zero, zero)
-        (d, p0, _, disp, rot), _ = jax.lax.scan(
-            step, init, jnp.arange(settle_steps + shake_steps)
-        )
+        (d, p0, _, disp, rot), _ = jax.lax.scan(step, init, jnp.arange(settle_steps + shake_steps))
         finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.isfinite(disp) & jnp.isfinite(rot)
         return disp, rot, finite, jnp.linalg.norm(p0 - qpos[a : a + 3])
 
@@ -295,9 +293,7 @@ def _simulate_one(m, qpos, ctrl, forces, limits, settle_steps, shake_steps, obj_
     return HoldResult(holds, disp, rot, settle[0], finite)
 
 
-@functools.partial(
-    jax.jit, static_argnames=("settle_steps", "shake_steps", "obj_qadr", "obj_body")
-)
+@functools.partial(jax.jit, static_argnames=("settle_steps", "shake_steps", "obj_qadr", "obj_body"))
 def simulate(m, qpos, ctrl, forces, limits, *, settle_steps, shake_steps, obj_qadr, obj_body):
     """Batched hold simulation: ``m`` an MJX model (traced: designs of one object share the
     program), ``qpos (B, nq)``, ``ctrl (B, nu)``, ``forces (6, 3)`` the gravity forces (N),

@@ -303,7 +303,7 @@ simulator: {", ".join("MuJoCo C" if b == "c" else "MJX" for b in backends)}).
 {chr(10).join(lines)}
 
 Epsilon > 0 vs holding, every simulated grasp of every design (kept grasps plus as many
-planned grasps without force closure): agreement {_fmt(100 * agree / n if n else None, '.1f')} %
+planned grasps without force closure): agreement {_fmt(100 * agree / n if n else None, ".1f")} %
 of {n}.
 
 | | holds | does not hold |

@@ -113,7 +113,9 @@ def test_object_is_placed_at_the_inverse_of_the_palm_pose():
     b = hm.obj_body
     # object frame -> palm frame composed with palm -> object frame is the identity
     np.testing.assert_allclose(data.xmat[b].reshape(3, 3) @ wrist[:, :3], np.eye(3), atol=1e-9)
-    np.testing.assert_allclose(data.xmat[b].reshape(3, 3) @ wrist[:, 3] + data.xpos[b], 0, atol=1e-9)
+    np.testing.assert_allclose(
+        data.xmat[b].reshape(3, 3) @ wrist[:, 3] + data.xpos[b], 0, atol=1e-9
+    )
 
 
 @pytest.mark.parametrize("name", objects.NAMES)
