@@ -160,9 +160,10 @@ def bench_autograsp(batches=(64, 512), object_name="two_liter_bottle", steps=300
     return rows
 
 
-def bench_hold(batches=(16,), object_name="two_liter_bottle", steps=None):
+def bench_hold(batches=(16,), object_name="two_liter_bottle", steps=None, c_backend=True):
     """MJX hold check (:mod:`atr_jax.hold`) of autograsped preshapes, grasps per second (each
-    grasp = settle + 6 gravity directions; ``steps`` overrides the shake steps)."""
+    grasp = settle + 6 gravity directions; ``steps`` overrides the shake steps), then (with
+    ``c_backend``) the MuJoCo C backend on the same grasps, with the verdicts' agreement."""
     from atr_jax import anneal, autograsp, evaluate, hand, hold, objects
 
     sc, design = _scene(object_name), hand.paper_hand()
@@ -190,6 +191,7 @@ def bench_hold(batches=(16,), object_name="two_liter_bottle", steps=None):
         rows.append(
             {
                 "name": "hold",
+                "backend": "mjx",
                 "batch": b,
                 "object": object_name,
                 "grasps_per_s": b / dt,
@@ -200,6 +202,27 @@ def bench_hold(batches=(16,), object_name="two_liter_bottle", steps=None):
                 "device": device_name(),
             }
         )
+        if c_backend:  # the MuJoCo C reference on the host, same grasps and protocol
+            t0 = time.perf_counter()
+            ref = hold.check(
+                design, obj, np.asarray(g.q)[:b], wrist[:b], params=params, backend="c"
+            )
+            dt = time.perf_counter() - t0
+            rows.append(
+                {
+                    "name": "hold",
+                    "backend": "c",
+                    "batch": b,
+                    "object": object_name,
+                    "grasps_per_s": b / dt,
+                    "sim_steps_per_s": b * 6 * (params.settle_steps + params.shake_steps) / dt,
+                    "seconds": dt,
+                    "compile_s": 0.0,
+                    "hold_fraction": float(np.mean(ref["holds"])),
+                    "agreement_with_mjx": float(np.mean(ref["holds"] == np.asarray(res.holds))),
+                    "device": "cpu (MuJoCo C, one thread)",
+                }
+            )
     return rows
 
 

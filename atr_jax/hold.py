@@ -306,7 +306,8 @@ def simulate(m, qpos, ctrl, forces, limits, *, settle_steps, shake_steps, obj_qa
         obj_qadr=obj_qadr,
         obj_body=obj_body,
     )
-    return jax.vmap(fn, in_axes=(None, 0, 0, None, None))(m, qpos, ctrl, forces, limits)
+    with jax.numpy_rank_promotion("allow"):  # MJX's own code relies on rank promotion
+        return jax.vmap(fn, in_axes=(None, 0, 0, None, None))(m, qpos, ctrl, forces, limits)
 
 
 def simulator(hm: HoldModel, params: HoldParams = HoldParams()):
@@ -520,7 +521,8 @@ def _trajectory(m, qpos, ctrl, force, *, n_steps, settle_steps, obj_qadr, obj_bo
 
         return jax.lax.scan(step, d0, jnp.arange(n_steps))[1]
 
-    return jax.vmap(one)(qpos, ctrl)
+    with jax.numpy_rank_promotion("allow"):  # MJX's own code relies on rank promotion
+        return jax.vmap(one)(qpos, ctrl)
 
 
 def trajectory(hm: HoldModel, qpos, ctrl, params: HoldParams = HoldParams(), direction=0):
