@@ -26,8 +26,20 @@ in all six, the object's largest displacement from its settled pose stays under
 the state stays finite.
 
 One grasp is one example: :func:`simulate` is ``vmap`` over grasps (x 6 directions) of a
-``lax.scan`` over steps, jitted once per model (one design, one object); :func:`check` runs it
-in fixed-size chunks (the last padded), as the planner does.
+``lax.scan`` over steps, jitted once per object structure (the MJX model is a traced argument,
+so every design of a run reuses the program); :func:`check` runs it in fixed-size chunks (the
+last padded), as the planner does.
+
+Backends (:func:`check`'s ``backend``, ``RunConfig.hold_backend``): ``"mjx"`` (the batched
+device path) and ``"c"``, the same model and protocol on float64 MuJoCo C (:func:`reference`),
+the source of truth that the MJX path is tested against (tests/test_hold.py). ``"auto"``
+picks C when JAX's device is a CPU: there MJX traces and compiles for ~1.5 min per object,
+steps ~40x slower per core than C, and 4 of 6 unpinned CPU processes stalled (threads in
+futex wait) - see benchmarks/RESULTS.md.
+
+Solver settings (:class:`HoldParams`): Newton, 4 iterations, 4 line-search iterations,
+pyramidal friction cones, ``condim`` 3, 2 ms steps, no gravity on the hand (the palm is
+welded; the actuators hold the fingers).
 """
 
 from __future__ import annotations
