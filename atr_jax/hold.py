@@ -328,7 +328,7 @@ def simulator(hm: HoldModel, params: HoldParams = HoldParams()):
     from mujoco import mjx
 
     params = params.validate()
-    m = mjx.put_model(hm.model)
+    m = mjx.put_model(hm.model, impl="jax")
     forces = jnp.asarray(hm.mass * GRAVITY * DIRECTIONS, jnp.float32)
     limits = jnp.asarray([params.max_displacement, math.radians(params.max_rotation_deg)])
     limits = limits.astype(jnp.float32)
@@ -546,7 +546,7 @@ def trajectory(hm: HoldModel, qpos, ctrl, params: HoldParams = HoldParams(), dir
     params = params.validate()
     force = jnp.asarray(hm.mass * GRAVITY * DIRECTIONS[direction], jnp.float32)
     pos, quat = _trajectory(
-        mjx.put_model(hm.model),
+        mjx.put_model(hm.model, impl="jax"),
         jnp.asarray(qpos, jnp.float32),
         jnp.asarray(ctrl, jnp.float32),
         force,

@@ -218,3 +218,39 @@ def test_mjx_every_builtin_object_is_finite(name):
     res = hold.check(hand.paper_hand(), obj, q, wrist, params=params)
     assert res["finite"].all(), res
     assert np.isfinite(res["displacement"]).all()
+
+
+class _Result(NamedTuple):
+    """The fields of :class:`atr_jax.evaluate.ObjectResult` that check_design reads."""
+
+    kept_index: np.ndarray
+    force_closure: np.ndarray
+    energies: np.ndarray
+    grasp_q: np.ndarray
+    grasp_wrist: np.ndarray
+
+
+def test_check_design_counts_kept_grasps_and_the_epsilon_table():
+    """Kept: clamp (holds), far (fails); not kept, no force closure: clamp (holds) and one
+    with no legal state (inf energy: not simulated). MuJoCo C backend (quick)."""
+    q, w = _cases()
+    r = _Result(
+        kept_index=np.array([0, 2, -1]),
+        force_closure=np.array([True, False, True, False]),
+        energies=np.array([1.0, 2.0, 3.0, np.inf]),
+        grasp_q=np.stack([q[0], q[0], q[2], q[0]]),
+        grasp_wrist=np.stack([w[0], w[0], w[2], w[0]]),
+    )
+    cfg = config_lib.RunConfig(top_k=3, hold_backend="c")
+    summary, holds = hold.check_design(hand.paper_hand(), [_box()], [r], cfg)
+    assert holds[0].tolist() == [True, False, False]
+    assert summary["hold_fraction"] == 0.5 and summary["n_kept"] == 2
+    assert summary["objects"]["box"]["holds"] == [True, False]
+    assert summary["objects"]["box"]["n_checked"] == 3
+    assert summary["epsilon_vs_hold"] == {
+        "fc_holds": 1,
+        "fc_fails": 1,
+        "no_fc_holds": 1,
+        "no_fc_fails": 0,
+    }
+    assert summary["backend"] == "c"
