@@ -476,16 +476,20 @@ def check_design(design, objs, results, config) -> tuple[dict, list[np.ndarray]]
         others = np.nonzero(~r.force_closure & np.isfinite(r.energies))[0]
         others = others[np.argsort(r.energies[others], kind="stable")][: config.top_k]
         idx = np.concatenate([kept, others]).astype(np.int64)
+        run = idx
+        if backend == "mjx" and 0 < len(idx) < 2 * config.top_k:
+            # one shape for every design and object: pad with copies of the last grasp
+            run = np.concatenate([idx, np.repeat(idx[-1:], 2 * config.top_k - len(idx))])
         res = check(
             design,
             obj,
-            r.grasp_q[idx],
-            r.grasp_wrist[idx],
+            r.grasp_q[run],
+            r.grasp_wrist[run],
             params=params,
             chunk_size=2 * config.top_k,
             backend=backend,
         )
-        holds = res["holds"]
+        holds = res["holds"][: len(idx)]
         fc = r.force_closure[idx]
         mask = np.zeros(r.kept_index.shape, bool)
         mask[np.nonzero(r.kept_index >= 0)[0]] = holds[: len(kept)]

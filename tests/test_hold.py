@@ -230,9 +230,9 @@ class _Result(NamedTuple):
     grasp_wrist: np.ndarray
 
 
-def test_check_design_counts_kept_grasps_and_the_epsilon_table():
+def _design_case():
     """Kept: clamp (holds), far (fails); not kept, no force closure: clamp (holds) and one
-    with no legal state (inf energy: not simulated). MuJoCo C backend (quick)."""
+    with no legal state (inf energy: not simulated)."""
     q, w = _cases()
     r = _Result(
         kept_index=np.array([0, 2, -1]),
@@ -241,8 +241,12 @@ def test_check_design_counts_kept_grasps_and_the_epsilon_table():
         grasp_q=np.stack([q[0], q[0], q[2], q[0]]),
         grasp_wrist=np.stack([w[0], w[0], w[2], w[0]]),
     )
+    return r
+
+
+def test_check_design_counts_kept_grasps_and_the_epsilon_table():
     cfg = config_lib.RunConfig(top_k=3, hold_backend="c")
-    summary, holds = hold.check_design(hand.paper_hand(), [_box()], [r], cfg)
+    summary, holds = hold.check_design(hand.paper_hand(), [_box()], [_design_case()], cfg)
     assert holds[0].tolist() == [True, False, False]
     assert summary["hold_fraction"] == 0.5 and summary["n_kept"] == 2
     assert summary["objects"]["box"]["holds"] == [True, False]
@@ -254,3 +258,18 @@ def test_check_design_counts_kept_grasps_and_the_epsilon_table():
         "no_fc_fails": 0,
     }
     assert summary["backend"] == "c"
+
+
+@pytest.mark.slow
+def test_check_design_mjx_gives_the_c_verdicts():
+    """The MJX backend (padded to 2 * top_k grasps) reaches MuJoCo C's verdicts."""
+    r = _design_case()
+    c = hold.check_design(
+        hand.paper_hand(), [_box()], [r], config_lib.RunConfig(top_k=3, hold_backend="c")
+    )
+    m = hold.check_design(
+        hand.paper_hand(), [_box()], [r], config_lib.RunConfig(top_k=3, hold_backend="mjx")
+    )
+    assert m[0]["backend"] == "mjx"
+    assert m[0]["objects"] == c[0]["objects"]
+    assert m[0]["epsilon_vs_hold"] == c[0]["epsilon_vs_hold"]
