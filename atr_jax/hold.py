@@ -71,7 +71,8 @@ class HoldParams:
     Attributes:
       timestep: simulation step (s). 2 ms: contact time constant 0.02 s = 10 steps.
       settle_steps: steps without gravity while the actuators squeeze (0.1 s at 2 ms).
-      shake_steps: steps under gravity per direction (0.2 s: a free object falls 20 cm).
+      shake_steps: steps under gravity per direction (0.2 s: a free object falls 20 cm, past
+        the 2 cm threshold after 64 ms; an object sliding slower than ~10 cm/s passes).
       max_displacement: largest object displacement from the settled pose that still holds (m).
       max_rotation_deg: largest object rotation from the settled pose that still holds (deg).
       squeeze: extra closing of the flexion DOFs' actuator targets (rad).
@@ -93,6 +94,10 @@ class HoldParams:
     condim: int = 3
 
     def validate(self) -> HoldParams:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise ValueError(f"HoldParams.{f.name}: expected a number, got {v!r}")
         checks = {
             "timestep": 0 < self.timestep <= 0.01,
             "settle_steps": isinstance(self.settle_steps, int) and self.settle_steps >= 0,
@@ -117,8 +122,8 @@ class HoldModel(NamedTuple):
     """A compiled hold-check model of one design and one object.
 
     ``model``: the MuJoCo model (float64, the reference); ``spec``: its MjSpec; ``dof``: the
-    ``(24,)`` DOF indices, in actuator order; ``hand_qadr``: their qpos addresses; ``obj_qadr``: the object's free-joint qpos address;
-    ``obj_body``: its body id; ``mass``: its mass (kg); ``target_offset``: ``(24,)`` added to
+    ``(24,)`` DOF indices, in actuator order; ``hand_qadr``: their qpos addresses;
+    ``obj_qadr``: the object's free-joint qpos address; ``obj_body``: its body id; ``mass``: its mass (kg); ``target_offset``: ``(24,)`` added to
     the grasp posture to get the actuator targets; ``lower``, ``upper``: ``(24,)`` the design's
     limits (a grasp posture is clipped to them).
     """
