@@ -151,6 +151,10 @@ def hold_spec(design, obj, geometry=None, params: HoldParams = HoldParams()) -> 
     spec.option.solver = mujoco.mjtSolver.mjSOL_NEWTON
     spec.option.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
     spec.option.gravity = [0.0, 0.0, 0.0]  # gravity is an applied force on the object only
+    for key in list(spec.keys):
+        # the "init" keyframe holds design.init: a static MJX field, so it would make every
+        # design compile its own program (the grasp posture sets the state instead)
+        spec.delete(key)
     for name in hand_lib.DOF_NAMES:
         # locked DOFs keep their +-LOCK_EPS range (as in hand_iterNN.xml) and an actuator
         # holding their value; the joint structure (and the compiled program) is the same for

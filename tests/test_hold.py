@@ -100,6 +100,21 @@ def test_hold_model_is_the_design_with_its_locked_joints_fixed():
     assert abs(data.qpos[hm.hand_qadr[2]] - 0.3) < 1e-3
 
 
+def test_every_design_shares_one_mjx_program():
+    """The MJX models of two designs differ only in traced leaves (ranges, not static fields
+    such as a keyframe), so :func:`hold.simulate` compiles once per object."""
+    import jax
+    from mujoco import mjx
+
+    d = hand.paper_hand()
+    lower, upper = np.asarray(d.lower).copy(), np.asarray(d.upper).copy()
+    lower[2], upper[2] = 0.3, 0.3
+    d2 = hand.design_from_arrays(lower, upper, np.clip(np.asarray(d.init), lower, upper))
+    m1, m2 = (mjx.put_model(hold.hold_model(x, _box()).model, impl="jax") for x in (d, d2))
+    assert jax.tree_util.tree_structure(m1) == jax.tree_util.tree_structure(m2)
+    assert not np.array_equal(np.asarray(m1.jnt_range), np.asarray(m2.jnt_range))
+
+
 def test_object_is_placed_at_the_inverse_of_the_palm_pose():
     hm = hold.hold_model(hand.paper_hand(), _box())
     rot = np.zeros(9)
