@@ -772,7 +772,8 @@ def plot_fig8(report, path) -> Path:
 def plot_fig9(report, path) -> Path:
     """Fig. 9: mean contact energy (left) and quality-solution share in % (right) per
     iteration, with the stopping thresholds (``config["energy_threshold"]``, default 15, and
-    ``config["min_fraction"]``, default 0.6) as horizontal dotted lines."""
+    ``config["min_fraction"]``, default 0.6) as horizontal dotted lines; with a hold check,
+    the share of kept grasps that hold (%, right axis) as a dashed line."""
     cfg = report.get("config", {})
     threshold = float(cfg.get("energy_threshold", PAPER["energy_threshold"]))
     min_fraction = float(cfg.get("min_fraction", PAPER["min_fraction"]))
@@ -795,7 +796,7 @@ def plot_fig9(report, path) -> Path:
             100 * h["hold_fraction"] if h and h.get("hold_fraction") is not None else np.nan
             for h in holds
         ]
-        ax2.plot(x, share, "^--", color="tab:orange", label="kept grasps that hold %")
+        ax2.plot(x, share, "^--", color="tab:orange", label="kept that hold %")
     ax2.set_ylabel(f"solutions with energy < {threshold:g} (%)", color="tab:green")
     ax2.set_ylim(0, 105)
     _legend(fig, ax, ax2)
