@@ -375,8 +375,8 @@ def check(
     "settle_displacement": (N,), "finite": (N,)}``. ``N = 0`` returns empty arrays without
     compiling. ``backend="mjx"``: :func:`simulate` in chunks of ``chunk_size`` grasps (the last
     padded), one compilation per object structure; ``backend="c"``: the same protocol on
-    MuJoCo C (float64 ``mj_step``, :func:`reference`), grasp by grasp - on a CPU host ~10x
-    faster per simulation than MJX and nothing to compile (see benchmarks/RESULTS.md).
+    MuJoCo C (float64, ``mujoco.rollout`` over the host's cores; steps as :func:`reference`)
+    - on a CPU host ~40x faster per core than MJX and nothing to compile (benchmarks/RESULTS.md).
     """
     params = params.validate()
     if backend not in BACKENDS:
@@ -571,23 +571,63 @@ def trajectory(hm: HoldModel, qpos, ctrl, params: HoldParams = HoldParams(), dir
     return np.asarray(pos, np.float64), np.asarray(quat, np.float64)
 
 
-def _check_c(hm: HoldModel, qpos, ctrl, params: HoldParams) -> dict:
-    """:func:`check`'s result on MuJoCo C (see :func:`reference`)."""
-    n = qpos.shape[0]
-    disp, rot = np.zeros((n, 6)), np.zeros((n, 6))
-    settle, finite = np.zeros(n), np.ones(n, bool)
+def _check_c(hm: HoldModel, qpos, ctrl, params: HoldParams, n_threads: int | None = None) -> dict:
+    """:func:`check`'s result on MuJoCo C: every grasp x direction as one open-loop
+    ``mujoco.rollout`` (threads: the usable cores), the same steps as :func:`reference`."""
+    import os
+
+    from mujoco import rollout
+
+    model, n = hm.model, qpos.shape[0]
+    n_steps = params.settle_steps + params.shake_steps
+    full = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    data = mujoco.MjData(model)
+    init = np.zeros((n, mujoco.mj_stateSize(model, full)))
     for g in range(n):
-        for k in range(6):
-            pos, quat, disp[g, k], rot[g, k] = reference(hm, qpos[g], ctrl[g], params, k)
-            finite[g] &= bool(np.isfinite(pos).all() and np.isfinite(quat).all())
-            s = params.settle_steps - 1
-            a = hm.obj_qadr
-            settle[g] = np.linalg.norm(pos[s] - qpos[g, a : a + 3]) if s >= 0 else 0.0
+        mujoco.mj_resetData(model, data)
+        data.qpos[:] = qpos[g]
+        mujoco.mj_getState(model, data, init[g], full)
+    spec = mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_XFRC_APPLIED
+    nu, b = model.nu, hm.obj_body
+    control = np.zeros((n, 6, n_steps, nu + 6 * model.nbody))
+    control[..., :nu] = np.asarray(ctrl, np.float64)[:, None, None, :]
+    force = hm.mass * GRAVITY * DIRECTIONS  # (6, 3)
+    control[:, :, params.settle_steps :, nu + 6 * b : nu + 6 * b + 3] = force[None, :, None, :]
+    threads = n_threads or len(os.sched_getaffinity(0))
+    datas = [mujoco.MjData(model) for _ in range(max(1, min(threads, 6 * n)))]
+    state, _ = rollout.rollout(
+        model,
+        datas,
+        np.repeat(init, 6, axis=0),
+        control.reshape(6 * n, n_steps, -1),
+        control_spec=spec,
+    )
+    a = 1 + hm.obj_qadr  # the state starts with the time
+    pos = state[:, :, a : a + 3].reshape(n, 6, n_steps, 3)
+    quat = state[:, :, a + 3 : a + 7].reshape(n, 6, n_steps, 4)
+    quat = quat / np.linalg.norm(quat, axis=-1, keepdims=True)
+    if params.settle_steps > 0:
+        p0, r0 = pos[:, :, params.settle_steps - 1], quat[:, :, params.settle_steps - 1]
+    else:
+        p0 = np.broadcast_to(qpos[:, None, hm.obj_qadr : hm.obj_qadr + 3], (n, 6, 3))
+        r0 = qpos[:, None, hm.obj_qadr + 3 : hm.obj_qadr + 7]
+        r0 = np.broadcast_to(r0 / np.linalg.norm(r0, axis=-1, keepdims=True), (n, 6, 4))
+    on = slice(params.settle_steps, n_steps)
+    with np.errstate(invalid="ignore"):
+        disp = np.linalg.norm(pos[:, :, on] - p0[:, :, None], axis=-1).max(-1)
+        dot = np.abs(np.sum(quat[:, :, on] * r0[:, :, None], axis=-1))
+        rot = (2 * np.arccos(np.clip(dot, 0.0, 1.0))).max(-1)
+    finite = np.isfinite(state).all(axis=(1, 2)).reshape(n, 6).all(1)
     finite &= np.isfinite(disp).all(1) & np.isfinite(rot).all(1)
     holds = (
         finite
         & (disp < params.max_displacement).all(1)
         & (rot < math.radians(params.max_rotation_deg)).all(1)
+    )
+    settle = (
+        np.linalg.norm(p0[:, 0] - qpos[:, hm.obj_qadr : hm.obj_qadr + 3], axis=-1)
+        if params.settle_steps > 0
+        else np.zeros(n)
     )
     return {
         "holds": holds,

@@ -288,3 +288,19 @@ def test_check_design_mjx_gives_the_c_verdicts():
     assert m[0]["backend"] == "mjx"
     assert m[0]["objects"] == c[0]["objects"]
     assert m[0]["epsilon_vs_hold"] == c[0]["epsilon_vs_hold"]
+
+
+def test_c_backend_equals_the_reference_loop():
+    """check(backend="c") (one mujoco.rollout, threaded) = :func:`hold.reference` per grasp
+    and direction (the same float64 steps)."""
+    params = hold.HoldParams(settle_steps=20, shake_steps=40)
+    q, w = _cases()
+    res = hold.check(hand.paper_hand(), _box(), q, w, params=params, backend="c")
+    hm = hold.hold_model(hand.paper_hand(), _box(), params=params)
+    qpos, ctrl = hold.initial_state(hm, q, w)
+    for g in range(len(q)):
+        for k in range(6):
+            _, _, disp, rot = hold.reference(hm, qpos[g], ctrl[g], params, k)
+            assert abs(res["displacement"][g, k] - disp) < 1e-9
+            assert abs(res["rotation"][g, k] - rot) < 1e-7
+    assert res["holds"].tolist() == [True, True, False]
