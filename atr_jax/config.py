@@ -54,7 +54,7 @@ class RunConfig:
       hold_check: simulate every kept grasp (plus as many planned grasps without force
         closure, for the epsilon-vs-hold table) in MJX under gravity in six palm-frame
         directions (:mod:`atr_jax.hold`); the report gets each design's hold fractions.
-        On by default: with ``hold_backend = "auto"`` (MuJoCo C on a CPU) it costs ~15 %
+        On by default: with ``hold_backend = "auto"`` (MuJoCo C on a CPU) it costs ~10 %
         of a cpu-preset iteration on the 2-core CPU (benchmarks/RESULTS.md).
       hold_settle_steps, hold_shake_steps: settling steps, then steps per gravity direction
         (2 ms each).
