@@ -19,8 +19,12 @@ Protocol (times in simulated seconds, ``HoldParams``): ``settle_steps`` without 
 the fingers press in; then, from that settled state, gravity (``9.81 m/s^2`` as a force
 ``mass * g`` at the object's centre of mass) along each of the six palm-frame directions
 ``+x, -x, +y, -y, +z, -z`` for ``shake_steps`` each. The six directions are six independent
-simulations from the same settled state (a batch axis, not six sequential phases: on a GPU
-they run in parallel, and a failure is attributed to one direction). The grasp **holds** when,
+simulations (a batch axis, not six sequential phases: on a GPU they run in parallel, a failure
+is attributed to one direction, and a direction is not judged on an object already loosened
+by the previous ones). Each repeats the identical settling phase, so that one ``lax.scan``
+with ONE ``mjx.step`` serves both phases: sharing the settled state would trace and compile
+MJX's step twice (measured: ~2x the compile time) to save 50 of 150 steps per direction. The
+grasp **holds** when,
 in all six, the object's largest displacement from its settled pose stays under
 ``max_displacement`` (2 cm) and its largest rotation under ``max_rotation_deg`` (30 deg), and
 the state stays finite.
