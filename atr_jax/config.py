@@ -68,6 +68,20 @@ class RunConfig:
         evaluates), 11 on a GPU (where the paper's 800 chains leave it latency-bound: one H100
         plans a design in 57 s instead of 179 s).
       seed: PRNG seed, 0 <= seed < 2**64 (every value its own stream: :func:`prng_key`).
+      hold_check: simulate every kept grasp (plus as many planned grasps without force
+        closure, for the epsilon-vs-hold table) in MJX under gravity in six palm-frame
+        directions (:mod:`atr_jax.hold`); the report gets each design's hold fractions.
+        On by default: with ``hold_backend = "auto"`` (MuJoCo C on a CPU) it costs ~10 %
+        of a cpu-preset iteration on the 2-core CPU (benchmarks/RESULTS.md).
+      hold_settle_steps, hold_shake_steps: settling steps, then steps per gravity direction
+        (2 ms each).
+      hold_max_displacement, hold_max_rotation_deg: a grasp holds while the object moves less
+        than this (m) and turns less than this (deg) from its settled pose, in all six.
+      hold_prune: drop kept grasps that do not hold before the utility index (the paper's
+        Sec. VI-B question; off = the paper's protocol). Needs ``hold_check``.
+      hold_backend: "mjx", "c" (MuJoCo C, the reference: the same model and protocol) or
+        "auto" (C when JAX's device is a CPU, where MJX compiles for minutes and steps ~10x
+        slower per simulation; MJX on a GPU). Same verdicts up to float32 and MJX's collision.
     """
 
     preset: str = "cpu"
@@ -89,6 +103,13 @@ class RunConfig:
     batch_objects: bool = False
     tries_per_turn: int = 0
     seed: int = 0
+    hold_check: bool = True
+    hold_settle_steps: int = 50
+    hold_shake_steps: int = 100
+    hold_max_displacement: float = 0.02
+    hold_max_rotation_deg: float = 30.0
+    hold_prune: bool = False
+    hold_backend: str = "auto"
 
     @property
     def n_iterations(self) -> int:
@@ -139,6 +160,12 @@ class RunConfig:
             ("friction", self.friction >= 0),
             ("tries_per_turn", 0 <= self.tries_per_turn <= 11),
             ("seed", self.seed >= 0),
+            ("hold_settle_steps", 0 <= self.hold_settle_steps <= 100_000),
+            ("hold_shake_steps", 1 <= self.hold_shake_steps <= 100_000),
+            ("hold_max_displacement", 0 < self.hold_max_displacement <= 1),
+            ("hold_max_rotation_deg", 0 < self.hold_max_rotation_deg <= 180),
+            ("hold_prune", self.hold_check or not self.hold_prune),
+            ("hold_backend", self.hold_backend in ("auto", "mjx", "c")),
         ]
         for name, ok in checks:
             if not ok:

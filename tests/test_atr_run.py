@@ -72,6 +72,15 @@ def test_smoke_writes_every_file(smoke_run):
     md = (smoke_run / "report.md").read_text()
     assert f"jax {rep['provenance']['versions']['jax']}" in md
     assert rep["provenance"]["cpu_model"] in md
+    for it in rep["iterations"]:  # the physics check of every design (atr_jax/hold.py)
+        h = it["hold"]
+        assert h["n_kept"] == sum(o["n_kept"] for o in it["objects"].values()) > 0
+        assert 0.0 <= h["hold_fraction"] <= 1.0
+        assert set(h["objects"]) == set(rep["config"]["objects"])
+        assert sum(h["epsilon_vs_hold"].values()) == sum(
+            o["n_checked"] for o in h["objects"].values()
+        )
+    assert "## Physics check: does the grasp hold?" in (smoke_run / "report.md").read_text()
 
 
 def test_resume_after_kill_gives_same_report(smoke_run, tmp_path, strip_timings):
