@@ -45,7 +45,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["grasp_wrenches", "epsilon", "random_wrench_sets", "qhull_epsilon", "bench_quality"]
+__all__ = [
+    "grasp_wrenches",
+    "epsilon",
+    "epsilon_compilations",
+    "bucket_k",
+    "bucket_batch",
+    "random_wrench_sets",
+    "qhull_epsilon",
+    "bench_quality",
+]
 
 # Relative perturbation of the polar right-hand side b = 1 during the search only (qhull's QJ
 # idea): it breaks ties at degenerate vertices, e.g. the 8 coplanar edge wrenches of one
@@ -147,7 +156,7 @@ def grasp_wrenches(
 
 
 def _gj_solve(a: jax.Array, rhs: jax.Array) -> jax.Array:
-    """Gauss-Jordan elimination with partial pivoting, unrolled over the static size.
+    """Gauss-Jordan elimination with partial pivoting, in a loop over the static size.
 
     Args:
       a: ``(n, n)``.
@@ -159,7 +168,10 @@ def _gj_solve(a: jax.Array, rhs: jax.Array) -> jax.Array:
     n = a.shape[0]
     aug = jnp.concatenate([a, rhs], axis=1)
     rows = jnp.arange(n)
-    for k in range(n):
+
+    # A rolled loop (not unrolled over k): each unrolled step costs its own compiled kernels,
+    # and every compiled program maps memory regions (a per-process limit, see epsilon()).
+    def eliminate(k, aug):
         col = jnp.where(rows >= k, jnp.abs(aug[:, k]), -1.0)
         p = jnp.argmax(col)
         row_k, row_p = aug[k], aug[p]
@@ -169,7 +181,9 @@ def _gj_solve(a: jax.Array, rhs: jax.Array) -> jax.Array:
         pivot_row = aug[k] / aug[k, k]
         factor = jnp.where(rows == k, 0.0, aug[:, k]).astype(a.dtype)
         aug = aug - factor[:, None] * pivot_row[None, :]
-        aug = jnp.where((rows == k)[:, None], pivot_row[None, :], aug)
+        return jnp.where((rows == k)[:, None], pivot_row[None, :], aug)
+
+    aug = jax.lax.fori_loop(0, n, eliminate, aug)
     return aug[:, n:]
 
 
@@ -220,39 +234,41 @@ def _search_one_start(w, b, u, n_hops):
     aux = jnp.asarray(_unit_directions(1, seed=1)[-1], dtype)
 
     def project(v, qs):
-        for q in qs:
-            v = v - _mm(q, v) * q
+        # Modified Gram-Schmidt against the rows of qs (6, 6); unused rows are zero (no-ops).
+        for i in range(6):
+            v = v - _mm(qs[i], v) * qs[i]
         return v
 
-    # Face walk, unrolled over the static step k: the ray from the origin along u, then 5
-    # projected-gradient steps, each adding one active constraint (orthonormalised into qs)
-    # until the point is a vertex. |y| grows at every step.
-    y = jnp.zeros(6, dtype)
-    qs, picked = [], []
-    unbounded = jnp.array(False)
-    rec = jnp.zeros(6, dtype)
-    for k in range(6):
-        if k == 0:
-            d = u
-        else:
-            # Project twice ("twice is enough"): d must be orthogonal to the active rows to
-            # float32 precision relative to |d| (not |y|), or dependent rows seem to block.
-            py = project(project(y, qs), qs)
-            pa = project(project(aux, qs), qs)
-            small = jnp.linalg.norm(py) <= 1e-3 * jnp.linalg.norm(y)
-            d = jnp.where(small, pa, py)
-            d = d / jnp.linalg.norm(d)
-        in_basis = jnp.zeros(kk, bool)
-        for j_prev in picked:
-            in_basis = in_basis | (jnp.arange(kk) == j_prev)
+    # Face walk, a rolled loop over step k (one compiled body, not six): the ray from the
+    # origin along u, then 5 projected-gradient steps, each adding one active constraint
+    # (orthonormalised into the rows of qs) until the point is a vertex. |y| grows at every step.
+    def walk(k, st):
+        y, qs, picked, unbounded, rec = st
+        # Project twice ("twice is enough"): d must be orthogonal to the active rows to
+        # float32 precision relative to |d| (not |y|), or dependent rows seem to block.
+        py = project(project(y, qs), qs)
+        pa = project(project(aux, qs), qs)
+        small = jnp.linalg.norm(py) <= 1e-3 * jnp.linalg.norm(y)
+        d = jnp.where(small, pa, py)
+        d = jnp.where(k == 0, u, d / jnp.linalg.norm(d))
+        in_basis = jnp.any(jnp.arange(kk)[:, None] == picked[None, :], axis=1)
         t, j, bounded = _ratio_test(w, b, y, d, in_basis)
         y = jnp.where(bounded, y + t * d, y)
         v = project(project(w[j], qs), qs)
-        qs.append(v / jnp.linalg.norm(v))
-        picked.append(j)
+        qs = jnp.where((rows6 == k)[:, None], (v / jnp.linalg.norm(v))[None, :], qs)
+        picked = jnp.where(rows6 == k, j.astype(jnp.int32), picked)
         rec = jnp.where(bounded | unbounded, rec, d)
-        unbounded = unbounded | ~bounded
-    basis = jnp.stack(picked).astype(jnp.int32)
+        return y, qs, picked, unbounded | ~bounded, rec
+
+    st0 = (
+        jnp.zeros(6, dtype),
+        jnp.zeros((6, 6), dtype),
+        jnp.full(6, -1, jnp.int32),
+        jnp.array(False),
+        jnp.zeros(6, dtype),
+    )
+    _, _, picked, unbounded, rec = jax.lax.fori_loop(0, 6, walk, st0)
+    basis = picked
     binv = jnp.linalg.inv(w[basis])
     y = _mm(binv, b[basis])
 
@@ -441,7 +457,77 @@ def _epsilon_one(w, mask, n_group, n_starts, n_hops, n_wolfe):
     return eps * scale
 
 
-@functools.partial(jax.jit, static_argnames=("n_group", "n_starts", "n_hops", "n_wolfe", "chunk"))
+_STATIC = ("n_group", "n_starts", "n_hops", "n_wolfe", "chunk")
+# Eager calls pad the wrench count to the next bucket (powers of two and 1.5 x powers of two,
+# at most 33 % padding) and the batch to the next power of two (a larger batch runs in chunks
+# of _MAX_BATCH), so a sweep over shapes compiles a few programs, not one per shape. At most
+# _MAX_LIVE_PROGRAMS compiled variants are kept alive: each maps ~500 memory regions (CPU,
+# jaxlib 0.10) and Linux allows 65,530 per process.
+_MIN_K = 8
+_MAX_BATCH = 8192
+_MAX_LIVE_PROGRAMS = 8
+_live_keys: set = set()
+_n_compiles = 0  # distinct (shape bucket, dtype, static options) compiled so far
+
+
+def bucket_k(k: int) -> int:
+    """The padded wrench count for ``k`` wrenches: the smallest of 8, 12, 16, 24, 32, 48, ...
+    (``2^i`` and ``3 * 2^(i-1)``) that is ``>= k``."""
+    b = _MIN_K
+    while b < k:
+        b = b * 3 // 2 if (b & (b - 1)) == 0 else b // 3 * 4
+    return b
+
+
+def bucket_batch(n: int) -> int:
+    """The padded batch for ``n`` sets: the next power of two, at most ``_MAX_BATCH``."""
+    return min(1 << max(n - 1, 0).bit_length(), _MAX_BATCH)
+
+
+def _epsilon_flat(w, m, n_group, n_starts, n_hops, n_wolfe, chunk):
+    one = functools.partial(
+        _epsilon_one, n_group=n_group, n_starts=n_starts, n_hops=n_hops, n_wolfe=n_wolfe
+    )
+    if chunk is None:
+        return jax.vmap(one)(w, m)
+    return jax.lax.map(lambda a: one(*a), (w, m), batch_size=chunk)
+
+
+_epsilon_jit = jax.jit(_epsilon_flat, static_argnames=_STATIC)
+
+
+def epsilon_compilations() -> dict:
+    """Compilation bookkeeping of eager :func:`epsilon` calls: ``compiled`` (distinct variants
+    compiled in this process), ``live`` (kept alive now, at most ``max_live``)."""
+    return dict(compiled=_n_compiles, live=_epsilon_jit._cache_size(), max_live=_MAX_LIVE_PROGRAMS)
+
+
+def _run_bucketed(w, m, static):
+    """Eager path: pad ``w (N, K, 6)``, ``m (N, K)`` to the buckets, bound the live programs."""
+    global _n_compiles
+    n, k = w.shape[0], w.shape[1]
+    kb, nb = bucket_k(k), bucket_batch(n)
+    if kb > k:
+        w = jnp.concatenate([w, jnp.zeros((n, kb - k, 6), w.dtype)], axis=1)
+        m = jnp.concatenate([m, jnp.zeros((n, kb - k), bool)], axis=1)
+    key = (nb, kb, jnp.dtype(w.dtype).name, tuple(sorted(static.items())))
+    if key not in _live_keys:
+        if len(_live_keys) >= _MAX_LIVE_PROGRAMS:
+            _epsilon_jit.clear_cache()  # frees the programs' code and memory maps
+            _live_keys.clear()
+        _live_keys.add(key)
+        _n_compiles += 1
+    outs = []
+    for s in range(0, max(n, 1), nb):
+        ws, ms = w[s : s + nb], m[s : s + nb]
+        c = ws.shape[0]
+        if c < nb:
+            ws = jnp.concatenate([ws, jnp.zeros((nb - c, kb, 6), w.dtype)])
+            ms = jnp.concatenate([ms, jnp.zeros((nb - c, kb), bool)])
+        outs.append(_epsilon_jit(ws, ms, **static)[:c])
+    return outs[0] if len(outs) == 1 else jnp.concatenate(outs)
+
+
 def epsilon(
     wrenches: jax.Array,
     mask: jax.Array,
@@ -459,6 +545,12 @@ def epsilon(
     origin is outside. Degenerate hulls (rank < 6, fewer than 7 valid wrenches) give
     ``eps <= 0``; no valid wrench gives 0. Treat ``eps <= 0`` as no force closure (GraspIt
     returns -1 there).
+
+    Inside ``jax.jit`` / ``vmap`` this traces into the caller's program at the given shapes.
+    Called eagerly it is jitted with the wrench count padded to a bucket (8, 12, 16, 24, 32, 48,
+    64, 96, ...: :func:`bucket_k`) and the flattened batch to a power of two (chunks of 8,192
+    beyond), using the mask, so a long-lived process compiles a bounded number of programs, and
+    keeps at most 8 of them alive (see :func:`epsilon_compilations`).
 
     Args:
       wrenches: ``(..., K, 6)`` wrenches (e.g. from :func:`grasp_wrenches`).
@@ -480,17 +572,21 @@ def epsilon(
       >>> round(float(epsilon(w, jnp.ones(12, bool))), 5)  # 1 / sqrt(6)
       0.40825
     """
+    wrenches = jnp.asarray(wrenches)
+    mask = jnp.asarray(mask)
+    if wrenches.ndim < 2 or wrenches.shape[-1] != 6:
+        raise ValueError(f"wrenches: expected shape (..., K, 6), got {wrenches.shape}")
+    if mask.shape != wrenches.shape[:-1]:
+        raise ValueError(f"mask: expected shape {wrenches.shape[:-1]}, got {mask.shape}")
     lead = wrenches.shape[:-2]
     k = wrenches.shape[-2]
     w = wrenches.reshape((-1, k, 6))
     m = mask.reshape((-1, k)).astype(bool)
-    one = functools.partial(
-        _epsilon_one, n_group=n_group, n_starts=n_starts, n_hops=n_hops, n_wolfe=n_wolfe
-    )
-    if chunk is None:
-        out = jax.vmap(one)(w, m)
+    static = dict(n_group=n_group, n_starts=n_starts, n_hops=n_hops, n_wolfe=n_wolfe, chunk=chunk)
+    if isinstance(w, jax.core.Tracer) or isinstance(m, jax.core.Tracer):
+        out = _epsilon_flat(w, m, **static)  # the caller's jit owns the compilation
     else:
-        out = jax.lax.map(lambda a: one(*a), (w, m), batch_size=chunk)
+        out = _run_bucketed(w, m, static)
     return out.reshape(lead)
 
 
