@@ -49,6 +49,43 @@ DISTAL_TWIST = tuple(6 * f + 5 for f in range(4))
 FLEXION = tuple(sorted(PROXIMAL_FLEXION + DISTAL_FLEXION))
 
 
+_ARRAY_FIELDS = ("lower", "upper", "init", "bound_lower", "bound_upper")
+_LIMIT_TOL = 1e-6  # rad: float32 rounding of re-centred limits
+
+
+def _concrete(value) -> bool:
+    """A concrete numeric array (not a tracer, abstract value or placeholder)."""
+    if isinstance(value, jax.core.Tracer):
+        return False
+    return isinstance(value, (np.ndarray, jax.Array, np.generic, list, tuple, float, int))
+
+
+def _dof_name(names, index) -> str:
+    i = int(index[-1])
+    return f"{names[i]}" if len(names) == N_DOF else str(i)
+
+
+def _check_finite(field: str, a: np.ndarray, names) -> None:
+    bad = ~np.isfinite(a)
+    if bad.any():
+        idx = np.unravel_index(int(np.argmax(bad)), a.shape)
+        where = ", ".join(str(int(i)) for i in idx)
+        raise ValueError(
+            f"HandDesign.{field}[{where}] ({_dof_name(names, idx)}): not finite ({a[idx]})"
+        )
+
+
+def _check_ordered(lo_f: str, hi_f: str, lo: np.ndarray, hi: np.ndarray, names) -> None:
+    bad = lo > hi + _LIMIT_TOL
+    if bad.any():
+        idx = np.unravel_index(int(np.argmax(bad)), bad.shape)
+        where = ", ".join(str(int(i)) for i in idx)
+        raise ValueError(
+            f"HandDesign.{lo_f}[{where}] ({_dof_name(names, idx)}): {lo[idx]} > {hi_f} "
+            f"{hi[idx]} (inverted limits)"
+        )
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class HandDesign:
@@ -68,6 +105,30 @@ class HandDesign:
     bound_lower: jax.Array
     bound_upper: jax.Array
     names: tuple[str, ...] = dataclasses.field(default=DOF_NAMES, metadata=dict(static=True))
+
+    def __post_init__(self):
+        """Reject a wrong shape, a non-finite value or inverted limits at construction.
+
+        Only concrete arrays are checked: inside ``jit``/``vmap`` (tracers) and in pytree
+        plumbing (placeholder leaves) the constructor runs on other objects, which pass. A
+        leading batch axis (stacked designs, ``(..., 24)``) is allowed; :meth:`validate` also
+        checks ``init`` against the limits and requires ``(24,)``.
+        """
+        values = [getattr(self, f) for f in _ARRAY_FIELDS]
+        if not all(_concrete(v) for v in values):
+            return
+        arrays = {}
+        for field, value in zip(_ARRAY_FIELDS, values, strict=True):
+            a = np.asarray(value)
+            if not np.issubdtype(a.dtype, np.number):
+                return  # not a design of numbers (e.g. a pytree of specs or flags)
+            if a.ndim < 1 or a.shape[-1] != N_DOF:
+                raise ValueError(f"HandDesign.{field}: expected shape (24,), got {a.shape}")
+            arrays[field] = a.astype(np.float64)
+        for field, a in arrays.items():
+            _check_finite(field, a, self.names)
+        for lo_f, hi_f in (("lower", "upper"), ("bound_lower", "bound_upper")):
+            _check_ordered(lo_f, hi_f, arrays[lo_f], arrays[hi_f], self.names)
 
     @property
     def locked(self) -> jax.Array:

@@ -509,10 +509,21 @@ def load(name: str, friction: float | None = None) -> GraspObject:
         raise ValueError(f"name: unknown object {name!r}; expected one of {NAMES}")
     obj = _load_cached(name)
     if friction is not None:
-        if not friction >= 0:
-            raise ValueError(f"friction: must be >= 0, got {friction}")
+        _check_friction(friction)
         obj = dataclasses.replace(obj, friction=float(friction))
     return obj
+
+
+def _check_friction(friction) -> None:
+    if not (isinstance(friction, (int, float, np.number)) and math.isfinite(friction)):
+        raise ValueError(f"friction: must be a finite number >= 0, got {friction!r}")
+    if not friction >= 0:
+        raise ValueError(f"friction: must be >= 0, got {friction}")
+
+
+# User meshes are checked against these limits (load_mesh).
+MAX_EXTENT = 2.0  # m: a larger object is not hand-sized; most likely the file is in mm or cm
+MAX_FACES = 200_000  # the SDF grid and the convex pieces cost ~ faces (see load_mesh)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -572,6 +583,7 @@ def load_mesh(
     padding: float = 0.01,
     max_pieces: int = 16,
     fill_tol: float = 0.05,
+    max_faces: int | None = MAX_FACES,
 ) -> GraspObject:
     """A :class:`GraspObject` from a user mesh: :class:`~atr_jax.sdf.GridField` SDF (cached) and a
     convex decomposition by recursive bisection (no coacd needed).
@@ -584,7 +596,22 @@ def load_mesh(
       scale: multiply vertices (e.g. 1e-3 for a mesh in mm).
       resolution, padding: grid of :func:`~atr_jax.sdf.grid_from_mesh`.
       max_pieces, fill_tol: bisection stops when hull volume <= (1 + fill_tol) x part volume.
+      max_faces: refuse a larger mesh (default :data:`MAX_FACES` = 200,000; None: no limit).
+        The SDF grid costs ``resolution^3 x faces`` point-triangle tests (a progress bar shows
+        on a terminal when it takes long).
+
+    Raises:
+      ValueError: naming the argument, for a non-finite or non-positive ``scale``/``mass``, a
+        non-finite or negative ``friction``, NaN/inf vertices, no faces, more than
+        ``max_faces`` faces, a mesh not watertight, or one larger than :data:`MAX_EXTENT`
+        (2 m) across after scaling - a hand-sized object in metres; the message suggests
+        ``scale=1e-3`` where the numbers read as millimetres.
     """
+    if not (isinstance(scale, (int, float, np.number)) and math.isfinite(scale) and scale > 0):
+        raise ValueError(f"scale: must be a finite number > 0, got {scale!r}")
+    if not (isinstance(mass, (int, float, np.number)) and math.isfinite(mass) and mass > 0):
+        raise ValueError(f"mass: must be a finite number > 0, got {mass!r}")
+    _check_friction(friction)
     if isinstance(path_or_mesh, trimesh.Trimesh):
         mesh = path_or_mesh.copy()
         name = name or "mesh"
@@ -592,12 +619,40 @@ def load_mesh(
         path = pathlib.Path(path_or_mesh)
         mesh = trimesh.load(path, force="mesh")
         name = name or path.stem
+    if len(mesh.faces) == 0:
+        raise ValueError(f"path_or_mesh: mesh {name!r} has no faces")
+    if max_faces is not None and len(mesh.faces) > max_faces:
+        raise ValueError(
+            f"path_or_mesh: mesh {name!r} has {len(mesh.faces):,} faces, more than "
+            f"max_faces={max_faces:,}; simplify it first (e.g. trimesh's "
+            "simplify_quadric_decimation) or pass a larger max_faces"
+        )
+    finite = np.isfinite(np.asarray(mesh.vertices, np.float64)).all(axis=1)
+    if not finite.all():
+        i = int(np.argmin(finite))
+        raise ValueError(
+            f"path_or_mesh: mesh {name!r} has {int((~finite).sum())} vertices with NaN or "
+            f"infinite coordinates (first: vertex {i} = {np.asarray(mesh.vertices)[i].tolist()})"
+        )
     if scale != 1.0:
         mesh.apply_scale(scale)
+    extent = float(np.max(mesh.extents))
+    if not extent > 0:
+        raise ValueError(f"path_or_mesh: mesh {name!r} has zero size")
+    if extent > MAX_EXTENT:
+        hint = next(
+            (f"scale={f * scale:g} ({unit}: {extent * f * 1e3:.1f} mm)"
+             for f, unit in ((1e-3, "millimetres"), (1e-2, "centimetres"))
+             if extent * f <= MAX_EXTENT),
+            "a smaller scale",
+        )  # fmt: skip
+        raise ValueError(
+            f"path_or_mesh: mesh {name!r} is {extent:.4g} m across (largest side), more than "
+            f"the {MAX_EXTENT:g} m of a hand-sized object; the mesh is in metres x scale - if "
+            f"its file is in millimetres, pass {hint}"
+        )
     if not mesh.is_watertight:
         raise ValueError(f"path_or_mesh: mesh {name!r} is not watertight")
-    if not mass > 0:
-        raise ValueError(f"mass: must be > 0, got {mass}")
     field = sdf.grid_from_mesh(mesh, resolution=resolution, padding=padding)
     pieces = _split_pieces(mesh, max_pieces, fill_tol)
     obj = _finish(name, mesh, mass, friction, list(obstacles), field, pieces)

@@ -65,6 +65,9 @@ _CORRAL = 7
 _WOLFE_GAP = 1e-6
 # Ratio tests treat w . d <= _BLOCK_TOL * |d| as non-blocking (float32 rounding of w . d).
 _BLOCK_TOL = 1e-6
+# The best starts' searches continue to a local optimum (at most _POLISH_HOPS more hops).
+_N_POLISH = 4
+_POLISH_HOPS = 32
 
 
 def _mm(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -224,7 +227,8 @@ def _search_one_start(w, b, u, n_hops):
       n_hops: static number of edge hops.
 
     Returns:
-      ``(basis, unbounded, recession)``: ``(6,)`` int rows of the final vertex, bool, and a
+      The hop state ``(n_hops_done, moved, y, binv, basis, in_basis, slack, unbounded, rec)``:
+      ``basis`` ``(6,)`` int rows of the final vertex, ``unbounded`` bool, and ``rec`` a
       ``(6,)`` direction ``d`` with ``W d <= 0`` (approximately) when unbounded.
     """
     dtype = w.dtype
@@ -279,47 +283,59 @@ def _search_one_start(w, b, u, n_hops):
     # which stops as soon as the facet contains its own foot point (GraspIt's stop rule).
     slack0 = jnp.maximum(b - _mm(w, y), 0.0)
 
-    def hop(_, st):
-        y, binv, basis, in_basis, slack, unbounded, rec = st
-        dm = -binv
-        s = _mm(w, dm)  # (K, 6): w_j . d_i
-        dn = jnp.linalg.norm(dm, axis=0)
-        blocks = (s > _BLOCK_TOL * dn[None, :]) & ~in_basis[:, None]
-        t_all = jnp.where(blocks, slack[:, None] / jnp.where(blocks, s, 1.0), jnp.inf)
-        t = jnp.min(t_all, axis=0)  # (6,)
-        edge_unb = ~jnp.any(blocks, axis=0)
-        g = _mm(y, dm)
-        t_fin = jnp.where(edge_unb, 0.0, t)
-        gain = 2.0 * t_fin * g + t_fin * t_fin * dn * dn
-        i = jnp.argmax(gain)
-        j = jnp.argmax(t_all[:, i] == t[i])
-        # A relative threshold keeps float32 round-off from pivoting between ties.
-        move = (gain[i] > 1e-6 * _mm(y, y)) & ~unbounded
-        # Sherman-Morrison for replacing basis row i by w_j: B' = B + e_i (w_j - B_i)^T.
-        col = binv[:, i]
-        v = w[j] - w[basis[i]]
-        vb = _mm(v, binv)
-        binv_new = binv - col[:, None] * vb[None, :] / (1.0 + vb[i])
-        basis_new = jnp.where(rows6 == i, j, basis)
-        krange = jnp.arange(kk)
-        in_basis_new = (in_basis & (krange != basis[i])) | (krange == j)
-        y_new = _mm(binv_new, b[basis_new])
-        slack_new = jnp.maximum(slack - t[i] * s[:, i], 0.0)
-        y = jnp.where(move, y_new, y)
-        binv = jnp.where(move, binv_new, binv)
-        basis = jnp.where(move, basis_new, basis)
-        in_basis = jnp.where(move, in_basis_new, in_basis)
-        slack = jnp.where(move, slack_new, slack)
-        # A singular basis (non-finite inverse) says nothing about boundedness.
-        any_unb = jnp.any(edge_unb) & jnp.all(jnp.isfinite(binv))
-        rec = jnp.where(unbounded | ~any_unb, rec, dm[:, jnp.argmax(edge_unb)])
-        return y, binv, basis, in_basis, slack, unbounded | any_unb, rec
-
     in_basis0 = jnp.any(jnp.arange(kk)[:, None] == basis[None, :], axis=1)
-    _, _, basis, _, _, unbounded, rec = jax.lax.fori_loop(
-        0, n_hops, hop, (y, binv, basis, in_basis0, slack0, unbounded, rec)
-    )
-    return basis, unbounded, rec
+    # Hop until no edge improves (a local optimum of the vertex graph: every neighbouring
+    # vertex checked) or n_hops hops. Under vmap the loop runs until all starts stop; a stopped
+    # start's hop is a no-op, so the result does not depend on the batch.
+    st = (jnp.int32(0), jnp.array(True), y, binv, basis, in_basis0, slack0, unbounded, rec)
+    return _hops(w, b, st, n_hops)
+
+
+def _hops(w, b, st, n_hops):
+    """Up to ``n_hops`` more edge hops from hop state ``st``, stopping at a local optimum."""
+    st = (jnp.int32(0), jnp.array(True)) + tuple(st[2:])
+    return jax.lax.while_loop(lambda st: (st[0] < n_hops) & st[1], lambda st: _hop(w, b, st), st)
+
+
+def _hop(w, b, st):
+    """One edge hop of :func:`_search_one_start` (a no-op at a local optimum)."""
+    i_hop, _, y, binv, basis, in_basis, slack, unbounded, rec = st
+    kk = w.shape[0]
+    rows6 = jnp.arange(6)
+    dm = -binv
+    s = _mm(w, dm)  # (K, 6): w_j . d_i
+    dn = jnp.linalg.norm(dm, axis=0)
+    blocks = (s > _BLOCK_TOL * dn[None, :]) & ~in_basis[:, None]
+    t_all = jnp.where(blocks, slack[:, None] / jnp.where(blocks, s, 1.0), jnp.inf)
+    t = jnp.min(t_all, axis=0)  # (6,)
+    edge_unb = ~jnp.any(blocks, axis=0)
+    g = _mm(y, dm)
+    t_fin = jnp.where(edge_unb, 0.0, t)
+    gain = 2.0 * t_fin * g + t_fin * t_fin * dn * dn
+    i = jnp.argmax(gain)
+    j = jnp.argmax(t_all[:, i] == t[i])
+    # A relative threshold keeps float32 round-off from pivoting between ties.
+    move = (gain[i] > 1e-6 * _mm(y, y)) & ~unbounded
+    # Sherman-Morrison for replacing basis row i by w_j: B' = B + e_i (w_j - B_i)^T.
+    col = binv[:, i]
+    v = w[j] - w[basis[i]]
+    vb = _mm(v, binv)
+    binv_new = binv - col[:, None] * vb[None, :] / (1.0 + vb[i])
+    basis_new = jnp.where(rows6 == i, j, basis)
+    krange = jnp.arange(kk)
+    in_basis_new = (in_basis & (krange != basis[i])) | (krange == j)
+    y_new = _mm(binv_new, b[basis_new])
+    slack_new = jnp.maximum(slack - t[i] * s[:, i], 0.0)
+    y = jnp.where(move, y_new, y)
+    binv = jnp.where(move, binv_new, binv)
+    basis = jnp.where(move, basis_new, basis)
+    in_basis = jnp.where(move, in_basis_new, in_basis)
+    slack = jnp.where(move, slack_new, slack)
+    # A singular basis (non-finite inverse) says nothing about boundedness.
+    any_unb = jnp.any(edge_unb) & jnp.all(jnp.isfinite(binv))
+    rec = jnp.where(unbounded | ~any_unb, rec, dm[:, jnp.argmax(edge_unb)])
+    return i_hop + 1, move, y, binv, basis, in_basis, slack, unbounded | any_unb, rec
+
 
 
 # ----------------------------------------------------------------------------------------------
@@ -432,11 +448,23 @@ def _epsilon_one(w, mask, n_group, n_starts, n_hops, n_wolfe):
     start = 12 + jnp.arange(n_starts) * h_groups.shape[1] + jnp.argmin(h_groups, axis=1)
     frac = jnp.arange(1, kk + 1, dtype=jnp.float32) * 0.6180339887
     b = (1.0 + _PERTURB * (frac - jnp.floor(frac))).astype(dtype)
-    basis, unbounded, rec = jax.vmap(lambda u: _search_one_start(ws, b, u, n_hops))(dirs[start])
-    # Exact finish: the facet through the 6 supporting wrenches, b = 1 (unperturbed).
-    y = jax.vmap(lambda bs: _gj_solve(ws[bs], jnp.ones((6, 1), dtype))[:, 0])(basis)
-    h_fac = support(y) / jnp.linalg.norm(y, axis=1)
-    h_fac = jnp.where(jnp.isfinite(h_fac), h_fac, jnp.inf)
+    st = jax.vmap(lambda u: _search_one_start(ws, b, u, n_hops))(dirs[start])
+
+    def facet_values(basis):
+        # Exact finish: the facet through the 6 supporting wrenches, b = 1 (unperturbed).
+        y = jax.vmap(lambda bs: _gj_solve(ws[bs], jnp.ones((6, 1), dtype))[:, 0])(basis)
+        h = support(y) / jnp.linalg.norm(y, axis=1)
+        return jnp.where(jnp.isfinite(h), h, jnp.inf)
+
+    h_fac = facet_values(st[4])
+    # Polish: the _N_POLISH best starts hop on (up to _POLISH_HOPS more) until no edge
+    # improves. A start cut off by n_hops short of its local optimum caused the rare misses
+    # (relative overestimates up to 6.5e-3 in 1 of 450 sets of 12 contacts before).
+    best = jnp.argsort(h_fac)[:_N_POLISH]
+    st2 = jax.vmap(lambda s: _hops(ws, b, s, _POLISH_HOPS))(jax.tree.map(lambda a: a[best], st))
+    h_fac = jnp.concatenate([h_fac, facet_values(st2[4])])
+    unbounded = jnp.concatenate([st[7], st2[7]])
+    rec = jnp.concatenate([st[8], st2[8]])
     rec_u = rec / jnp.maximum(jnp.linalg.norm(rec, axis=1, keepdims=True), 1e-30)
     h_rec = jnp.where(unbounded, support(rec_u), jnp.inf)
     h_rec = jnp.where(jnp.isnan(h_rec), jnp.inf, h_rec)
@@ -534,7 +562,7 @@ def epsilon(
     *,
     n_group: int = 4,
     n_starts: int = 32,
-    n_hops: int = 8,
+    n_hops: int = 12,
     n_wolfe: int = 40,
     chunk: int | None = None,
 ) -> jax.Array:
@@ -558,7 +586,8 @@ def epsilon(
       n_group: static; random directions sampled per start (the start is the one of
         smallest support value), ``n_starts * n_group`` in all plus the 12 signed axes.
       n_starts: static number of vertex-hopping starts.
-      n_hops: static number of edge hops per start.
+      n_hops: static; at most this many edge hops per start (each stops at a local optimum;
+        the 4 best starts then continue up to 32 more).
       n_wolfe: static number of Wolfe iterations (outside case).
       chunk: static; if set, the batch is processed ``chunk`` grasps at a time
         (``lax.map``), which keeps the working set in cache on CPU.

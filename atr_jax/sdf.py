@@ -377,10 +377,23 @@ def mesh_signed_distance(
         chunk = int(np.clip(2**21 // max(len(faces), 1), 16, 65536))
     n = len(points)
     n_chunks = -(-n // chunk)
-    padded = np.zeros((n_chunks * chunk, 3))
+    # Calls of about 2^28 point-triangle pairs (a second or so on a CPU core): a long job
+    # (a large mesh) shows a progress bar on a terminal (tqdm), and all calls share one shape.
+    per_call = max(1, 2**28 // (chunk * max(len(faces), 1)))
+    n_calls = -(-n_chunks // per_call)
+    per_call = -(-n_chunks // n_calls)
+    padded = np.zeros((n_calls * per_call * chunk, 3))
     padded[:n] = points - centre
-    chunks = jnp.asarray(padded.reshape(n_chunks, chunk, 3), jnp.float32)
-    return np.asarray(_brute_force(tab, chunks, signed)).reshape(-1)[:n]
+    chunks = padded.reshape(n_calls, per_call, chunk, 3).astype(np.float32)
+    if n_calls == 1:
+        return np.asarray(_brute_force(tab, jnp.asarray(chunks[0]), signed)).reshape(-1)[:n]
+    from tqdm.auto import tqdm
+
+    out = [
+        np.asarray(_brute_force(tab, jnp.asarray(c), signed))
+        for c in tqdm(chunks, desc=f"distance to {len(faces):,} faces", leave=False, disable=None)
+    ]
+    return np.concatenate(out).reshape(-1)[:n]
 
 
 def _inside_by_columns(vertices, faces, axes, jitter) -> np.ndarray:

@@ -437,3 +437,53 @@ def test_should_stop_vmaps_over_thresholds():
     ]
     np.testing.assert_array_equal(np.asarray(got), want)
     np.testing.assert_array_equal(np.asarray(got), [False, True, False])
+
+
+# ---- HandDesign rejects bad values in its constructor, naming the field ----------------------
+
+
+def _paper_fields():
+    d = paper_hand()
+    return {f: np.array(getattr(d, f)) for f in ("lower", "upper", "init", "bound_lower", "bound_upper")}
+
+
+def test_hand_design_rejects_inverted_limits():
+    f = _paper_fields()
+    f["lower"][2] = f["upper"][2] + 1e-3  # just above the upper limit
+    with pytest.raises(ValueError, match=r"HandDesign\.lower\[2\] \(left/proximal_flexion\).*inverted"):
+        HandDesign(**f)
+    f = _paper_fields()
+    f["bound_lower"][7] = f["bound_upper"][7] + 1e-3
+    with pytest.raises(ValueError, match=r"HandDesign\.bound_lower\[7\].*inverted"):
+        HandDesign(**f)
+    d = paper_hand()
+    with pytest.raises(ValueError, match=r"HandDesign\.lower\[2\]"):
+        d.replace(lower=d.lower.at[2].set(3.0))
+
+
+@pytest.mark.parametrize("field", ["lower", "upper", "init", "bound_lower", "bound_upper"])
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_hand_design_rejects_non_finite(field, value):
+    f = _paper_fields()
+    f[field][5] = value
+    with pytest.raises(ValueError, match=rf"HandDesign\.{field}\[5\] \(left/distal_twist\): not finite"):
+        HandDesign(**f)
+
+
+@pytest.mark.parametrize("shape", [(23,), (25,), (), (24, 2)])
+def test_hand_design_rejects_wrong_shape(shape):
+    f = _paper_fields()
+    f["upper"] = np.ones(shape, np.float32)
+    with pytest.raises(ValueError, match=r"HandDesign\.upper: expected shape \(24,\)"):
+        HandDesign(**f)
+
+
+def test_hand_design_checks_pass_through_jit_vmap_and_stacking():
+    d = paper_hand()
+    jax.jit(lambda d: d)(d)
+    stacked = jax.tree.map(lambda *a: jnp.stack(a), d, d)  # (2, 24) leaves: a batch of designs
+    out = jax.vmap(lambda d: d.replace(upper=d.upper + 0.1))(stacked)
+    assert out.upper.shape == (2, 24)
+    bad = stacked.lower.at[1, 4].set(9.0)
+    with pytest.raises(ValueError, match=r"HandDesign\.lower\[1, 4\] \(left/distal_flexion\)"):
+        stacked.replace(lower=bad)

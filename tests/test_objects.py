@@ -206,3 +206,60 @@ def test_load_user_mesh_nonconvex(tmp_path, monkeypatch):
     assert 2 <= len(o.pieces) <= 16
     hull_vol = sum(p.volume for p in o.pieces)
     assert hull_vol == pytest.approx(mesh.volume, rel=0.1)
+
+
+# ---- Bad values: each rejected before any work, with the argument named ---------------------
+
+
+def _block():
+    return trimesh.creation.box((0.08, 0.04, 0.06))
+
+
+@pytest.mark.parametrize("scale", [0.0, -1e-3, float("nan"), float("inf")])
+def test_load_mesh_rejects_bad_scale(scale):
+    with pytest.raises(ValueError, match="scale: must be a finite number > 0"):
+        objects.load_mesh(_block(), scale=scale)
+
+
+@pytest.mark.parametrize("friction", [float("inf"), float("nan"), -0.01])
+def test_load_mesh_and_load_reject_bad_friction(friction):
+    with pytest.raises(ValueError, match="friction"):
+        objects.load_mesh(_block(), friction=friction)
+    with pytest.raises(ValueError, match="friction"):
+        objects.load("wrench", friction=friction)
+
+
+@pytest.mark.parametrize("mass", [0.0, -0.1, float("nan"), float("inf")])
+def test_load_mesh_rejects_bad_mass(mass):
+    with pytest.raises(ValueError, match="mass"):
+        objects.load_mesh(_block(), mass=mass)
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_load_mesh_rejects_non_finite_vertices(value):
+    mesh = _block()
+    v = mesh.vertices.copy()
+    v[3, 1] = value
+    bad = trimesh.Trimesh(v, mesh.faces, process=False)
+    with pytest.raises(ValueError, match=r"path_or_mesh: .*1 vertices with NaN or infinite.*vertex 3"):
+        objects.load_mesh(bad)
+
+
+def test_load_mesh_rejects_a_mesh_in_millimetres():
+    mm_box = trimesh.creation.box((86.0, 40.0, 60.0))  # an 86 mm block written in mm
+    with pytest.raises(ValueError, match=r"86 m across.*scale=0.001 \(millimetres: 86.0 mm\)"):
+        objects.load_mesh(mm_box)
+    # just inside the limit (2 m) is accepted as far as the size check goes
+    assert objects.MAX_EXTENT == 2.0
+    with pytest.raises(ValueError, match="2.001 m across"):
+        objects.load_mesh(trimesh.creation.box((2.001, 0.1, 0.1)))
+
+
+def test_load_mesh_refuses_past_max_faces():
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=0.05)  # 320 faces
+    assert objects.MAX_FACES == 200_000
+    with pytest.raises(ValueError, match=r"320 faces, more than max_faces=319"):
+        objects.load_mesh(sphere, max_faces=319)
+    empty = trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), int))
+    with pytest.raises(ValueError, match="no faces"):
+        objects.load_mesh(empty)
