@@ -561,7 +561,7 @@ def epsilon(
     mask: jax.Array,
     *,
     n_group: int = 4,
-    n_starts: int = 32,
+    n_starts: int = 64,
     n_hops: int = 12,
     n_wolfe: int = 40,
     chunk: int | None = None,

@@ -393,3 +393,39 @@ def test_annealing_graspit_schedule_long(fn, frac):
     print(fn.__name__, e0, trace[:, 0], trace[:, -1])
     assert float(np.median(trace[:, -1])) < frac * e0
     assert (trace[:, -1] < 0.8 * trace[:, 0]).all()  # still improving after the first 1,000
+
+
+# ----------------------------------------------------------------------------- Metropolis
+@jax.jit
+def _accepted(keys, e_cur, e_new, k):
+    """Accept (bool per key) of one A.step from energy ``e_cur`` at counter ``k`` when every
+    neighbour is legal with energy ``e_new``."""
+
+    def one(key):
+        state = A.init(jax.random.key(0), SPACE, A.AnnealParams())._replace(
+            energy=jnp.float32(e_cur), k=jnp.int32(k)
+        )
+        new = A.step(key, state, lambda x: (e_new, jnp.bool_(True)), SPACE, A.AnnealParams(), 0.0)
+        return new.n_accept == 1
+
+    return jax.vmap(one)(keys)
+
+
+def test_metropolis_acceptance_probability():
+    """Downhill always accepted; uphill with probability exp(-ERR_ADJ dE / Th(k)), GraspIt's
+    constants as literals (ERR_ADJ 1e-6, T0 1e6, HC 7, HDIMS 8), checked with a 5-sigma
+    binomial bound over 4,000 draws per case."""
+    n = 4000
+    keys = jax.random.split(jax.random.key(42), n)
+    for k in (30_000, 60_000):
+        th = 1e6 * math.exp(-7.0 * k ** (1.0 / 8.0))  # GRASPIT.md: T(k) = T0 e^(-HC k^(1/HDIMS))
+        for e_cur, e_new in ((50.0, 10.0), (50.0, 49.999)):  # downhill: always
+            assert np.asarray(_accepted(keys, e_cur, e_new, k)).all(), (k, e_cur, e_new)
+        for d_e in (0.3, 1.0, 3.0, 10.0):
+            d_e_scaled = d_e * th / 1e-6 / 10.0  # ERR_ADJ dE / Th = d_e / 10: p from 0.97 to 0.37
+            p = math.exp(-1e-6 * d_e_scaled / th)
+            got = int(np.asarray(_accepted(keys, 20.0, 20.0 + d_e_scaled, k)).sum())
+            sigma = math.sqrt(n * p * (1 - p))
+            assert abs(got - n * p) <= 5 * sigma, (k, d_e_scaled, got, n * p)
+    # very far uphill: never
+    assert not np.asarray(_accepted(keys, 0.0, 1e9, 30_000)).any()

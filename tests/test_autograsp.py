@@ -229,6 +229,10 @@ def test_case_outcomes(results):
     assert locked.q[DIST[right]] > free.q[DIST[right]] + 0.1
 
 
+def test_default_distal_ratio_is_the_papers():
+    assert float(autograsp.AutograspParams().distal_ratio) == 0.5
+
+
 def test_distal_first_stops_both(results):
     """Side grasp of the bottle: each distal link touches first and the proximal joint stops
     with it (same closing time: the distal travelled exactly distal_ratio x the proximal)."""
@@ -238,7 +242,8 @@ def test_distal_first_stops_both(results):
     assert np.all(clear[1:8:2] <= CONTACT_TOL)  # distal links touch
     assert np.all(clear[0:8:2] > CONTACT_TOL)  # proximal links do not
     assert np.all(g.q[PROX] < FREE[1][PROX] - 0.1)  # far from the limit: stopped by the rule
-    np.testing.assert_allclose(dd, float(PARAMS.distal_ratio) * dp, rtol=1e-4, atol=1e-6)
+    # the paper's ratio as a literal (GRASPIT.md: distal joints close at 50 % of the proximal)
+    np.testing.assert_allclose(dd, 0.5 * dp, rtol=1e-4, atol=1e-6)
     assert np.all(dp > 0.05)
 
 
@@ -251,7 +256,7 @@ def test_proximal_first_distal_continues(results):
     m = MIDDLE
     assert clear[2 * m] <= CONTACT_TOL and clear[2 * m + 1] <= CONTACT_TOL
     assert g.contact_valid[2 * m] and g.contact_valid[2 * m + 1]  # both on the object
-    assert dp[m] < 0.1 and dd[m] > float(PARAMS.distal_ratio) * dp[m] + 0.3
+    assert dp[m] < 0.1 and dd[m] > 0.5 * dp[m] + 0.3
     assert g.q[DIST[m]] < FREE[1][DIST[m]] - 0.1  # stopped by contact, not by its limit
 
 

@@ -155,3 +155,52 @@ def test_objects_in_one_program_equal_per_object_and_memory_check(compiled):
         rtol=1e-4,
         atol=1e-6,
     )
+
+
+def _pyramid_wrenches_numpy(points, normals, mu, com, rho):
+    """float64 friction-pyramid wrenches, written from GRASPIT.md Sec. 4 with the paper's EIGHT
+    edges as a literal (Duff et al. 2017 tangent basis, as quality.grasp_wrenches documents)."""
+    out = []
+    for p, n in zip(points, normals, strict=True):
+        n = n / np.linalg.norm(n)
+        sign = 1.0 if n[2] >= 0 else -1.0
+        a = -1.0 / (sign + n[2])
+        b = n[0] * n[1] * a
+        t1 = np.array([1.0 + sign * n[0] ** 2 * a, sign * b, -sign * n[0]])
+        t2 = np.array([b, sign + n[1] ** 2 * a, -n[1]])
+        for j in range(8):
+            th = 2 * np.pi * j / 8
+            f = n + mu * (np.cos(th) * t1 + np.sin(th) * t2)
+            out.append(np.concatenate([f, np.cross(p - com, f) / rho]))
+    return np.array(out)
+
+
+def test_epsilon_of_evaluated_grasps_recomputed_independently(compiled, result):
+    """evaluate_object's epsilons against numpy wrenches (8 edges) + scipy qhull in float64,
+    from the closed grasps' contacts (catches a changed cone in the path evaluate uses)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    d = hand.paper_hand()
+    sc = compiled.scene
+    x = jnp.asarray(result.preshape_x, jnp.float32)
+    grasps, _ = evaluate.grasp_and_score(sc, x, d.lower, d.upper, autograsp.AutograspParams())
+    pos, nrm = np.asarray(grasps.contact_pos, np.float64), np.asarray(grasps.contact_normal)
+    valid = np.asarray(grasps.contact_valid)
+    com, rho, mu = np.asarray(sc.com, np.float64), float(sc.max_radius), float(sc.friction)
+    n_inside = 0
+    for i in np.nonzero(np.isfinite(result.planner_energies))[0]:
+        np.testing.assert_allclose(np.asarray(grasps.q[i]), result.grasp_q[i], atol=1e-5)
+        w = _pyramid_wrenches_numpy(pos[i][valid[i]], nrm[i][valid[i]].astype(np.float64), mu,
+                                    com, rho)  # fmt: skip
+        try:
+            ref = float(np.min(-ConvexHull(w).equations[:, -1])) if len(w) >= 7 else -np.inf
+        except QhullError:
+            ref = -np.inf  # flat hull: no force closure
+        eps = result.epsilon[i]
+        if ref > 1e-4:
+            n_inside += 1
+            assert eps == pytest.approx(ref, rel=1e-3), (i, eps, ref)
+        else:
+            assert eps <= max(ref, 0.0) + 1e-5, (i, eps, ref)
+    print(f"{n_inside} force-closure grasps recomputed")
+    assert n_inside >= 1

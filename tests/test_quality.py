@@ -225,3 +225,142 @@ def test_epsilon_matches_qhull_many():
     for seed in range(8):
         _check_against_reference(_gauss_sets(rng, 24, 0.3) + _gauss_sets(rng, 8, 1.5))
         _check_against_reference(_cylinder_sets(32, seed=100 + seed))
+
+
+def test_paper_constants_eight_cone_edges_everywhere():
+    """Eight friction-pyramid edges (GraspIt, GRASPIT.md Sec. 4) in every path that has a
+    default: a changed default would silently change every epsilon."""
+    import inspect
+
+    from atr_jax import evaluate
+
+    for fn in (grasp_wrenches, random_wrench_sets, evaluate.grasp_and_score):
+        assert inspect.signature(fn).parameters["n_edges"].default == 8, fn.__name__
+    w, m = grasp_wrenches(jnp.zeros((2, 3)), jnp.ones((2, 3)), jnp.ones(2, bool), 0.5,
+                          jnp.zeros(3), 1.0)  # fmt: skip
+    assert w.shape == (16, 6) and m.shape == (16,)
+
+
+# ---- Many contact sets of 12 contacts against qhull (float64) --------------------------------
+
+
+def _pyramid_numpy(p, n, mu, com, rho, n_edges=8):
+    """float64 edge wrenches with the Duff et al. tangent basis (as in _wrenches_numpy)."""
+    return _wrenches_numpy(p, n, np.ones(len(p), bool), mu, com, rho, n_edges)[0]
+
+
+def _twelve_contact_sets(rng, n):
+    """Sets of 12 contacts (96 wrenches): sphere-like objects with noisy normals, cylinder
+    sides, and near-degenerate clusters (two tight groups of 6 contacts) in turn."""
+    sets = []
+    for i in range(n):
+        kind = i % 3
+        if kind == 0:
+            p = rng.standard_normal((12, 3))
+            p /= np.linalg.norm(p, axis=1, keepdims=True)
+            p *= rng.uniform(0.5, 1.5, 3)
+            nrm = -p / np.linalg.norm(p, axis=1, keepdims=True) + 0.3 * rng.standard_normal((12, 3))
+        elif kind == 1:
+            ang, z = rng.uniform(0, 2 * np.pi, 12), rng.uniform(-1.5, 1.5, 12)
+            p = np.stack([np.cos(ang), np.sin(ang), z], 1)
+            nrm = -np.stack([np.cos(ang), np.sin(ang), 0 * z], 1)
+        else:
+            c = rng.standard_normal(3)
+            p = np.concatenate([c + 0.05 * rng.standard_normal((6, 3)),
+                                -c + 0.05 * rng.standard_normal((6, 3))])  # fmt: skip
+            nrm = -p / np.linalg.norm(p, axis=1, keepdims=True)
+        mu = rng.uniform(0.2, 1.0, 12)
+        sets.append(_pyramid_numpy(p, nrm, mu, np.zeros(3), np.linalg.norm(p, axis=1).max()))
+    return np.stack(sets)
+
+
+def _twelve_contact_errors(seed, n):
+    w = _twelve_contact_sets(np.random.default_rng(seed), n)
+    ref = np.array([qhull_epsilon(wi) for wi in w])
+    eps = np.asarray(epsilon(jnp.asarray(w, jnp.float32), jnp.ones(w.shape[:2], bool)), np.float64)
+    scale = np.linalg.norm(w, axis=2).max(1)
+    inside = np.isfinite(ref) & (ref > 1e-3 * scale)
+    rel = (eps - ref) / np.abs(ref)
+    print(f"\n{inside.sum()}/{n} inside: rel err max {rel[inside].max():.2e} "
+          f"min {rel[inside].min():.2e}")  # fmt: skip
+    return rel[inside], eps, ref, inside
+
+
+def test_epsilon_twelve_contact_sets_against_qhull():
+    rel, eps, ref, inside = _twelve_contact_errors(seed=7, n=96)
+    assert inside.sum() >= 60
+    # never below the true value by more than float32 rounding (every candidate is an upper
+    # bound); above it within the README's 1e-4
+    assert rel.min() >= -1e-5 and rel.max() <= 1e-4
+
+
+@pytest.mark.slow
+def test_epsilon_twelve_contact_sets_against_qhull_many():
+    """The README's measured bound: 6,000 sets (4 seeds x 1,500)."""
+    worst = []
+    for seed in range(1, 5):
+        rel, *_ = _twelve_contact_errors(seed, 1500)
+        worst.append(rel.max())
+        assert rel.min() >= -1e-5
+    assert max(worst) <= 1e-4, worst
+
+
+# ---- Bounded compilations in a long-lived process ------------------------------------------
+
+def _run_sweep(n_calls, k_range, n_range, max_live, timeout):
+    """``n_calls`` eager epsilon calls with random (batch, K) shapes in a fresh process (a crash
+    fails the test cleanly); returns (distinct shapes, compiles, live programs, max maps)."""
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent(f"""
+        import numpy as np, jax.numpy as jnp
+        from atr_jax import quality
+        quality._MAX_LIVE_PROGRAMS = {max_live}
+        rng = np.random.default_rng(0)
+        shapes, maps, live = set(), 0, 0
+        cross = np.concatenate([np.eye(6), -np.eye(6)])
+        combos = [(n, k) for n in range({n_range[0]}, {n_range[1]} + 1)
+                  for k in range({k_range[0]}, {k_range[1]} + 1)]
+        pick = rng.choice(len(combos), size=min({n_calls}, len(combos)), replace=False)
+        pick = np.resize(pick, {n_calls})  # distinct shapes first, then repeats
+        for n, k in (combos[j] for j in pick):
+            shapes.add((n, k))
+            w = np.zeros((n, k, 6), np.float32)
+            w[:, :12] = cross
+            m = np.zeros((n, k), bool)
+            m[:, :12] = True
+            eps = np.asarray(quality.epsilon(jnp.asarray(w), jnp.asarray(m)))
+            assert eps.shape == (n,) and np.allclose(eps, 1 / 6 ** 0.5, rtol=1e-5), eps
+            maps = max(maps, sum(1 for _ in open("/proc/self/maps")))
+            live = max(live, quality.epsilon_compilations()["live"])
+        print("RESULT", len(shapes), quality.epsilon_compilations()["compiled"], live, maps)
+    """)
+    env = {**__import__("os").environ, "JAX_PLATFORMS": "cpu"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=timeout, env=env)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    line = [x for x in out.stdout.splitlines() if x.startswith("RESULT")][0]
+    return tuple(int(v) for v in line.split()[1:])
+
+
+def test_epsilon_200_varied_shapes_compile_a_bounded_number_of_programs():
+    """200 calls, 128 distinct (batch, K) shapes: K 33..64 pads to 2 buckets (48, 64), the
+    batch 5..8 to 8, so 2 compilations (unpadded: one per shape, ~500 memory maps each)."""
+    shapes, compiled, live, maps = _run_sweep(200, (33, 64), (5, 8), max_live=8, timeout=600)
+    print(f"\n{shapes} shapes, {compiled} compilations, {live} live, max {maps} memory maps")
+    assert shapes == 128
+    assert compiled == 2 and live == 2
+    assert maps < 20_000
+
+
+@pytest.mark.slow
+def test_epsilon_wide_shape_sweep_stays_within_memory_maps():
+    """200 calls over K 7..300 and batch 1..100 (before: a segfault after ~80 shapes)."""
+    shapes, compiled, live, maps = _run_sweep(200, (7, 300), (1, 100), max_live=8, timeout=3000)
+    print(f"\n{shapes} shapes, {compiled} compilations, <= {live} live, max {maps} memory maps")
+    assert shapes == 200
+    assert compiled > 8  # enough buckets that the oldest programs were dropped
+    assert live <= 8
+    assert maps < 30_000

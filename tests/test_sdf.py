@@ -194,23 +194,3 @@ def test_grid_cache_and_outside(sphere_grid):
     d = _sd(grid, far)
     true = np.linalg.norm(far, axis=1) - 0.05
     assert abs(d[0] - true[0]) < 1e-3 and d[1] >= true[1] - 1e-3
-
-
-@pytest.mark.slow
-def test_speed_report():
-    """Print point queries/s under jit + vmap (batch 4096 x 28), compile timed apart."""
-    from atr_jax import objects
-
-    pts = np.random.default_rng(0).normal(size=(4096, 28, 3)) * 0.05 + np.array([0, 0, 0.05])
-    pts = jnp.asarray(pts, jnp.float32)
-    for name in ("two_liter_bottle", "coffee_cup"):
-        field = objects.load(name).field
-        for fn in (sdf.signed_distance, sdf.distance_and_normal):
-            f = jax.jit(jax.vmap(jax.vmap(lambda p, fn=fn, field=field: fn(field, p))))
-            compiled = f.lower(pts).compile()
-            jax.block_until_ready(compiled(pts))
-            t = time.perf_counter()
-            for _ in range(5):
-                jax.block_until_ready(compiled(pts))
-            rate = 5 * pts.shape[0] * pts.shape[1] / (time.perf_counter() - t)
-            print(f"{name:18s} {fn.__name__:20s} {rate:.3g} points/s")
