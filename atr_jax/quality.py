@@ -27,7 +27,13 @@ Method (all loops have fixed lengths, so the kernel vmaps and jits to one progra
   algorithm (1976) on a fixed 7-slot corral. ``h(-x/|x|) < 0`` (or a recession direction of P)
   certifies that the origin is outside; then ``eps = -|x|``.
 * The search is multi-start local search (the inradius of a V-polytope is NP-hard in general
-  dimension), so exactness is empirical: 0 misses in 2,000 validation sets at the defaults.
+  dimension), so exactness is measured, not certified. Every candidate is an upper bound (a
+  support value ``h(u)``), so a miss can only overestimate. Each start hops until no
+  neighbouring vertex is better (a verified local optimum, or ``n_hops``), then the 4 best
+  starts continue up to 32 more hops. Against float64 qhull on 6,000 random sets of 12
+  contacts (96 wrenches; sphere-like, cylinder and clustered near-degenerate grasps) the largest
+  relative error is 9.3e-6 at the defaults (64 starts); with 32 starts (the default before) 8
+  of 5,400 sets were overestimated by 1e-4 .. 1.1e-2.
 * Degenerate hulls (rank < 6, fewer than 7 valid wrenches) make P unbounded; the search then
   finds a recession direction and the result is clamped to ``<= 0``. No valid wrench gives 0.
 

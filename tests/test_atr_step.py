@@ -487,3 +487,14 @@ def test_hand_design_checks_pass_through_jit_vmap_and_stacking():
     bad = stacked.lower.at[1, 4].set(9.0)
     with pytest.raises(ValueError, match=r"HandDesign\.lower\[1, 4\] \(left/distal_flexion\)"):
         stacked.replace(lower=bad)
+
+
+def test_table_ii_and_stopping_defaults_are_the_papers():
+    """Table II as literal degrees (std boundaries 15/30/45, ranges 0/30/60/90) and Sec. IV-D's
+    thresholds, for both ways of building the params."""
+    for p in (DemotionParams(), DemotionParams.from_degrees()):
+        np.testing.assert_allclose(deg(p.std_bounds), [15.0, 30.0, 45.0], atol=1e-5)
+        np.testing.assert_allclose(deg(p.level_ranges), [0.0, 30.0, 60.0, 90.0], atol=1e-5)
+    std = D(np.array([14.99, 15.01, 29.99, 30.01, 44.99, 45.01]))
+    np.testing.assert_array_equal(np.asarray(level_of_std(jnp.asarray(std, jnp.float32))),
+                                  [1, 2, 2, 3, 3, 4])  # fmt: skip
