@@ -29,11 +29,10 @@ Method (all loops have fixed lengths, so the kernel vmaps and jits to one progra
 * The search is multi-start local search (the inradius of a V-polytope is NP-hard in general
   dimension), so exactness is measured, not certified. Every candidate is an upper bound (a
   support value ``h(u)``), so a miss can only overestimate. Each start hops until no
-  neighbouring vertex is better (a verified local optimum, or ``n_hops``), then the 4 best
-  starts continue up to 32 more hops. Against float64 qhull on 6,000 random sets of 12
-  contacts (96 wrenches; sphere-like, cylinder and clustered near-degenerate grasps) the largest
-  relative error is 9.3e-6 at the defaults (64 starts); with 32 starts (the default before) 8
-  of 5,400 sets were overestimated by 1e-4 .. 1.1e-2.
+  neighbouring vertex is better (a verified local optimum) or ``n_hops`` hops. Against float64
+  qhull on 6,000 random sets of 12 contacts (96 wrenches; sphere-like, cylinder and clustered
+  near-degenerate grasps) the largest relative error is 9.3e-6 at the defaults (64 starts);
+  with 32 starts (the default before) 8 of 5,400 sets were overestimated by 1e-4 .. 1.1e-2.
 * Degenerate hulls (rank < 6, fewer than 7 valid wrenches) make P unbounded; the search then
   finds a recession direction and the result is clamped to ``<= 0``. No valid wrench gives 0.
 
@@ -71,9 +70,6 @@ _CORRAL = 7
 _WOLFE_GAP = 1e-6
 # Ratio tests treat w . d <= _BLOCK_TOL * |d| as non-blocking (float32 rounding of w . d).
 _BLOCK_TOL = 1e-6
-# The best starts' searches continue to a local optimum (at most _POLISH_HOPS more hops).
-_N_POLISH = 4
-_POLISH_HOPS = 32
 
 
 def _mm(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -463,14 +459,7 @@ def _epsilon_one(w, mask, n_group, n_starts, n_hops, n_wolfe):
         return jnp.where(jnp.isfinite(h), h, jnp.inf)
 
     h_fac = facet_values(st[4])
-    # Polish: the _N_POLISH best starts hop on (up to _POLISH_HOPS more) until no edge
-    # improves. A start cut off by n_hops short of its local optimum caused the rare misses
-    # (relative overestimates up to 6.5e-3 in 1 of 450 sets of 12 contacts before).
-    best = jnp.argsort(h_fac)[:_N_POLISH]
-    st2 = jax.vmap(lambda s: _hops(ws, b, s, _POLISH_HOPS))(jax.tree.map(lambda a: a[best], st))
-    h_fac = jnp.concatenate([h_fac, facet_values(st2[4])])
-    unbounded = jnp.concatenate([st[7], st2[7]])
-    rec = jnp.concatenate([st[8], st2[8]])
+    unbounded, rec = st[7], st[8]
     rec_u = rec / jnp.maximum(jnp.linalg.norm(rec, axis=1, keepdims=True), 1e-30)
     h_rec = jnp.where(unbounded, support(rec_u), jnp.inf)
     h_rec = jnp.where(jnp.isnan(h_rec), jnp.inf, h_rec)
@@ -495,7 +484,7 @@ _STATIC = ("n_group", "n_starts", "n_hops", "n_wolfe", "chunk")
 # Eager calls pad the wrench count to the next bucket (powers of two and 1.5 x powers of two,
 # at most 33 % padding) and the batch to the next power of two (a larger batch runs in chunks
 # of _MAX_BATCH), so a sweep over shapes compiles a few programs, not one per shape. At most
-# _MAX_LIVE_PROGRAMS compiled variants are kept alive: each maps ~500 memory regions (CPU,
+# _MAX_LIVE_PROGRAMS compiled variants are kept alive: each maps ~540 memory regions (CPU,
 # jaxlib 0.10) and Linux allows 65,530 per process.
 _MIN_K = 8
 _MAX_BATCH = 8192
@@ -592,8 +581,8 @@ def epsilon(
       n_group: static; random directions sampled per start (the start is the one of
         smallest support value), ``n_starts * n_group`` in all plus the 12 signed axes.
       n_starts: static number of vertex-hopping starts.
-      n_hops: static; at most this many edge hops per start (each stops at a local optimum;
-        the 4 best starts then continue up to 32 more).
+      n_hops: static; at most this many edge hops per start (each stops earlier at a local
+        optimum: no neighbouring vertex better).
       n_wolfe: static number of Wolfe iterations (outside case).
       chunk: static; if set, the batch is processed ``chunk`` grasps at a time
         (``lax.map``), which keeps the working set in cache on CPU.

@@ -347,7 +347,7 @@ def _run_sweep(n_calls, k_range, n_range, max_live, timeout):
 
 def test_epsilon_200_varied_shapes_compile_a_bounded_number_of_programs():
     """200 calls, 128 distinct (batch, K) shapes: K 33..64 pads to 2 buckets (48, 64), the
-    batch 5..8 to 8, so 2 compilations (unpadded: one per shape, ~500 memory maps each)."""
+    batch 5..8 to 8, so 2 compilations (unpadded: one per shape, ~540 memory maps each)."""
     shapes, compiled, live, maps = _run_sweep(200, (33, 64), (5, 8), max_live=8, timeout=600)
     print(f"\n{shapes} shapes, {compiled} compilations, {live} live, max {maps} memory maps")
     assert shapes == 128
