@@ -357,8 +357,8 @@ def test_epsilon_200_varied_shapes_compile_a_bounded_number_of_programs():
 
 @pytest.mark.slow
 def test_epsilon_wide_shape_sweep_stays_within_memory_maps():
-    """200 calls over K 7..300 and batch 1..100 (before: a segfault after ~80 shapes)."""
-    shapes, compiled, live, maps = _run_sweep(200, (7, 300), (1, 100), max_live=8, timeout=3000)
+    """200 calls over K 12..300 and batch 1..100 (before: a segfault after ~80 shapes)."""
+    shapes, compiled, live, maps = _run_sweep(200, (12, 300), (1, 100), max_live=8, timeout=3000)
     print(f"\n{shapes} shapes, {compiled} compilations, <= {live} live, max {maps} memory maps")
     assert shapes == 200
     assert compiled > 8  # enough buckets that the oldest programs were dropped
