@@ -444,13 +444,17 @@ def test_should_stop_vmaps_over_thresholds():
 
 def _paper_fields():
     d = paper_hand()
-    return {f: np.array(getattr(d, f)) for f in ("lower", "upper", "init", "bound_lower", "bound_upper")}
+    return {
+        f: np.array(getattr(d, f)) for f in ("lower", "upper", "init", "bound_lower", "bound_upper")
+    }
 
 
 def test_hand_design_rejects_inverted_limits():
     f = _paper_fields()
     f["lower"][2] = f["upper"][2] + 1e-3  # just above the upper limit
-    with pytest.raises(ValueError, match=r"HandDesign\.lower\[2\] \(left/proximal_flexion\).*inverted"):
+    with pytest.raises(
+        ValueError, match=r"HandDesign\.lower\[2\] \(left/proximal_flexion\).*inverted"
+    ):
         HandDesign(**f)
     f = _paper_fields()
     f["bound_lower"][7] = f["bound_upper"][7] + 1e-3
@@ -466,7 +470,9 @@ def test_hand_design_rejects_inverted_limits():
 def test_hand_design_rejects_non_finite(field, value):
     f = _paper_fields()
     f[field][5] = value
-    with pytest.raises(ValueError, match=rf"HandDesign\.{field}\[5\] \(left/distal_twist\): not finite"):
+    with pytest.raises(
+        ValueError, match=rf"HandDesign\.{field}\[5\] \(left/distal_twist\): not finite"
+    ):
         HandDesign(**f)
 
 

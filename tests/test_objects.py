@@ -241,7 +241,9 @@ def test_load_mesh_rejects_non_finite_vertices(value):
     v = mesh.vertices.copy()
     v[3, 1] = value
     bad = trimesh.Trimesh(v, mesh.faces, process=False)
-    with pytest.raises(ValueError, match=r"path_or_mesh: .*1 vertices with NaN or infinite.*vertex 3"):
+    with pytest.raises(
+        ValueError, match=r"path_or_mesh: .*1 vertices with NaN or infinite.*vertex 3"
+    ):
         objects.load_mesh(bad)
 
 

@@ -307,6 +307,7 @@ def test_epsilon_twelve_contact_sets_against_qhull_many():
 
 # ---- Bounded compilations in a long-lived process ------------------------------------------
 
+
 def _run_sweep(n_calls, k_range, n_range, max_live, timeout):
     """``n_calls`` eager epsilon calls with random (batch, K) shapes in a fresh process (a crash
     fails the test cleanly); returns (distinct shapes, compiles, live programs, max maps)."""
