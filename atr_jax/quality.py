@@ -31,7 +31,7 @@ Method (all loops have fixed lengths, so the kernel vmaps and jits to one progra
   support value ``h(u)``), so a miss can only overestimate. Each start hops until no
   neighbouring vertex is better (a verified local optimum) or ``n_hops`` hops. Against float64
   qhull on 6,000 random sets of 12 contacts (96 wrenches; sphere-like, cylinder and clustered
-  near-degenerate grasps) the largest relative error is 9.3e-6 at the defaults (64 starts);
+  near-degenerate grasps) the largest relative error is 1.1e-5 at the defaults (64 starts);
   with 32 starts (the default before) 8 of 5,400 sets were overestimated by 1e-4 .. 1.1e-2.
 * Degenerate hulls (rank < 6, fewer than 7 valid wrenches) make P unbounded; the search then
   finds a recession direction and the result is clamped to ``<= 0``. No valid wrench gives 0.
