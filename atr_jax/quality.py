@@ -27,7 +27,12 @@ Method (all loops have fixed lengths, so the kernel vmaps and jits to one progra
   algorithm (1976) on a fixed 7-slot corral. ``h(-x/|x|) < 0`` (or a recession direction of P)
   certifies that the origin is outside; then ``eps = -|x|``.
 * The search is multi-start local search (the inradius of a V-polytope is NP-hard in general
-  dimension), so exactness is empirical: 0 misses in 2,000 validation sets at the defaults.
+  dimension), so exactness is measured, not certified. Every candidate is an upper bound (a
+  support value ``h(u)``), so a miss can only overestimate. Each start hops until no
+  neighbouring vertex is better (a verified local optimum) or ``n_hops`` hops. Against float64
+  qhull on 6,000 random sets of 12 contacts (96 wrenches; sphere-like, cylinder and clustered
+  near-degenerate grasps) the largest relative error is 1.1e-5 at the defaults (64 starts);
+  with 32 starts (the default before) 8 of 5,400 sets were overestimated by 1e-4 .. 1.1e-2.
 * Degenerate hulls (rank < 6, fewer than 7 valid wrenches) make P unbounded; the search then
   finds a recession direction and the result is clamped to ``<= 0``. No valid wrench gives 0.
 
@@ -45,7 +50,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["grasp_wrenches", "epsilon", "random_wrench_sets", "qhull_epsilon", "bench_quality"]
+__all__ = [
+    "grasp_wrenches",
+    "epsilon",
+    "epsilon_compilations",
+    "bucket_k",
+    "bucket_batch",
+    "random_wrench_sets",
+    "qhull_epsilon",
+    "bench_quality",
+]
 
 # Relative perturbation of the polar right-hand side b = 1 during the search only (qhull's QJ
 # idea): it breaks ties at degenerate vertices, e.g. the 8 coplanar edge wrenches of one
@@ -147,7 +161,7 @@ def grasp_wrenches(
 
 
 def _gj_solve(a: jax.Array, rhs: jax.Array) -> jax.Array:
-    """Gauss-Jordan elimination with partial pivoting, unrolled over the static size.
+    """Gauss-Jordan elimination with partial pivoting, in a loop over the static size.
 
     Args:
       a: ``(n, n)``.
@@ -159,7 +173,10 @@ def _gj_solve(a: jax.Array, rhs: jax.Array) -> jax.Array:
     n = a.shape[0]
     aug = jnp.concatenate([a, rhs], axis=1)
     rows = jnp.arange(n)
-    for k in range(n):
+
+    # A rolled loop (not unrolled over k): each unrolled step costs its own compiled kernels,
+    # and every compiled program maps memory regions (a per-process limit, see epsilon()).
+    def eliminate(k, aug):
         col = jnp.where(rows >= k, jnp.abs(aug[:, k]), -1.0)
         p = jnp.argmax(col)
         row_k, row_p = aug[k], aug[p]
@@ -169,7 +186,9 @@ def _gj_solve(a: jax.Array, rhs: jax.Array) -> jax.Array:
         pivot_row = aug[k] / aug[k, k]
         factor = jnp.where(rows == k, 0.0, aug[:, k]).astype(a.dtype)
         aug = aug - factor[:, None] * pivot_row[None, :]
-        aug = jnp.where((rows == k)[:, None], pivot_row[None, :], aug)
+        return jnp.where((rows == k)[:, None], pivot_row[None, :], aug)
+
+    aug = jax.lax.fori_loop(0, n, eliminate, aug)
     return aug[:, n:]
 
 
@@ -210,7 +229,8 @@ def _search_one_start(w, b, u, n_hops):
       n_hops: static number of edge hops.
 
     Returns:
-      ``(basis, unbounded, recession)``: ``(6,)`` int rows of the final vertex, bool, and a
+      The hop state ``(n_hops_done, moved, y, binv, basis, in_basis, slack, unbounded, rec)``:
+      ``basis`` ``(6,)`` int rows of the final vertex, ``unbounded`` bool, and ``rec`` a
       ``(6,)`` direction ``d`` with ``W d <= 0`` (approximately) when unbounded.
     """
     dtype = w.dtype
@@ -220,39 +240,41 @@ def _search_one_start(w, b, u, n_hops):
     aux = jnp.asarray(_unit_directions(1, seed=1)[-1], dtype)
 
     def project(v, qs):
-        for q in qs:
-            v = v - _mm(q, v) * q
+        # Modified Gram-Schmidt against the rows of qs (6, 6); unused rows are zero (no-ops).
+        for i in range(6):
+            v = v - _mm(qs[i], v) * qs[i]
         return v
 
-    # Face walk, unrolled over the static step k: the ray from the origin along u, then 5
-    # projected-gradient steps, each adding one active constraint (orthonormalised into qs)
-    # until the point is a vertex. |y| grows at every step.
-    y = jnp.zeros(6, dtype)
-    qs, picked = [], []
-    unbounded = jnp.array(False)
-    rec = jnp.zeros(6, dtype)
-    for k in range(6):
-        if k == 0:
-            d = u
-        else:
-            # Project twice ("twice is enough"): d must be orthogonal to the active rows to
-            # float32 precision relative to |d| (not |y|), or dependent rows seem to block.
-            py = project(project(y, qs), qs)
-            pa = project(project(aux, qs), qs)
-            small = jnp.linalg.norm(py) <= 1e-3 * jnp.linalg.norm(y)
-            d = jnp.where(small, pa, py)
-            d = d / jnp.linalg.norm(d)
-        in_basis = jnp.zeros(kk, bool)
-        for j_prev in picked:
-            in_basis = in_basis | (jnp.arange(kk) == j_prev)
+    # Face walk, a rolled loop over step k (one compiled body, not six): the ray from the
+    # origin along u, then 5 projected-gradient steps, each adding one active constraint
+    # (orthonormalised into the rows of qs) until the point is a vertex. |y| grows at every step.
+    def walk(k, st):
+        y, qs, picked, unbounded, rec = st
+        # Project twice ("twice is enough"): d must be orthogonal to the active rows to
+        # float32 precision relative to |d| (not |y|), or dependent rows seem to block.
+        py = project(project(y, qs), qs)
+        pa = project(project(aux, qs), qs)
+        small = jnp.linalg.norm(py) <= 1e-3 * jnp.linalg.norm(y)
+        d = jnp.where(small, pa, py)
+        d = jnp.where(k == 0, u, d / jnp.linalg.norm(d))
+        in_basis = jnp.any(jnp.arange(kk)[:, None] == picked[None, :], axis=1)
         t, j, bounded = _ratio_test(w, b, y, d, in_basis)
         y = jnp.where(bounded, y + t * d, y)
         v = project(project(w[j], qs), qs)
-        qs.append(v / jnp.linalg.norm(v))
-        picked.append(j)
+        qs = jnp.where((rows6 == k)[:, None], (v / jnp.linalg.norm(v))[None, :], qs)
+        picked = jnp.where(rows6 == k, j.astype(jnp.int32), picked)
         rec = jnp.where(bounded | unbounded, rec, d)
-        unbounded = unbounded | ~bounded
-    basis = jnp.stack(picked).astype(jnp.int32)
+        return y, qs, picked, unbounded | ~bounded, rec
+
+    st0 = (
+        jnp.zeros(6, dtype),
+        jnp.zeros((6, 6), dtype),
+        jnp.full(6, -1, jnp.int32),
+        jnp.array(False),
+        jnp.zeros(6, dtype),
+    )
+    _, _, picked, unbounded, rec = jax.lax.fori_loop(0, 6, walk, st0)
+    basis = picked
     binv = jnp.linalg.inv(w[basis])
     y = _mm(binv, b[basis])
 
@@ -263,47 +285,58 @@ def _search_one_start(w, b, u, n_hops):
     # which stops as soon as the facet contains its own foot point (GraspIt's stop rule).
     slack0 = jnp.maximum(b - _mm(w, y), 0.0)
 
-    def hop(_, st):
-        y, binv, basis, in_basis, slack, unbounded, rec = st
-        dm = -binv
-        s = _mm(w, dm)  # (K, 6): w_j . d_i
-        dn = jnp.linalg.norm(dm, axis=0)
-        blocks = (s > _BLOCK_TOL * dn[None, :]) & ~in_basis[:, None]
-        t_all = jnp.where(blocks, slack[:, None] / jnp.where(blocks, s, 1.0), jnp.inf)
-        t = jnp.min(t_all, axis=0)  # (6,)
-        edge_unb = ~jnp.any(blocks, axis=0)
-        g = _mm(y, dm)
-        t_fin = jnp.where(edge_unb, 0.0, t)
-        gain = 2.0 * t_fin * g + t_fin * t_fin * dn * dn
-        i = jnp.argmax(gain)
-        j = jnp.argmax(t_all[:, i] == t[i])
-        # A relative threshold keeps float32 round-off from pivoting between ties.
-        move = (gain[i] > 1e-6 * _mm(y, y)) & ~unbounded
-        # Sherman-Morrison for replacing basis row i by w_j: B' = B + e_i (w_j - B_i)^T.
-        col = binv[:, i]
-        v = w[j] - w[basis[i]]
-        vb = _mm(v, binv)
-        binv_new = binv - col[:, None] * vb[None, :] / (1.0 + vb[i])
-        basis_new = jnp.where(rows6 == i, j, basis)
-        krange = jnp.arange(kk)
-        in_basis_new = (in_basis & (krange != basis[i])) | (krange == j)
-        y_new = _mm(binv_new, b[basis_new])
-        slack_new = jnp.maximum(slack - t[i] * s[:, i], 0.0)
-        y = jnp.where(move, y_new, y)
-        binv = jnp.where(move, binv_new, binv)
-        basis = jnp.where(move, basis_new, basis)
-        in_basis = jnp.where(move, in_basis_new, in_basis)
-        slack = jnp.where(move, slack_new, slack)
-        # A singular basis (non-finite inverse) says nothing about boundedness.
-        any_unb = jnp.any(edge_unb) & jnp.all(jnp.isfinite(binv))
-        rec = jnp.where(unbounded | ~any_unb, rec, dm[:, jnp.argmax(edge_unb)])
-        return y, binv, basis, in_basis, slack, unbounded | any_unb, rec
-
     in_basis0 = jnp.any(jnp.arange(kk)[:, None] == basis[None, :], axis=1)
-    _, _, basis, _, _, unbounded, rec = jax.lax.fori_loop(
-        0, n_hops, hop, (y, binv, basis, in_basis0, slack0, unbounded, rec)
-    )
-    return basis, unbounded, rec
+    # Hop until no edge improves (a local optimum of the vertex graph: every neighbouring
+    # vertex checked) or n_hops hops. Under vmap the loop runs until all starts stop; a stopped
+    # start's hop is a no-op, so the result does not depend on the batch.
+    st = (jnp.int32(0), jnp.array(True), y, binv, basis, in_basis0, slack0, unbounded, rec)
+    return _hops(w, b, st, n_hops)
+
+
+def _hops(w, b, st, n_hops):
+    """Up to ``n_hops`` more edge hops from hop state ``st``, stopping at a local optimum."""
+    st = (jnp.int32(0), jnp.array(True)) + tuple(st[2:])
+    return jax.lax.while_loop(lambda st: (st[0] < n_hops) & st[1], lambda st: _hop(w, b, st), st)
+
+
+def _hop(w, b, st):
+    """One edge hop of :func:`_search_one_start` (a no-op at a local optimum)."""
+    i_hop, _, y, binv, basis, in_basis, slack, unbounded, rec = st
+    kk = w.shape[0]
+    rows6 = jnp.arange(6)
+    dm = -binv
+    s = _mm(w, dm)  # (K, 6): w_j . d_i
+    dn = jnp.linalg.norm(dm, axis=0)
+    blocks = (s > _BLOCK_TOL * dn[None, :]) & ~in_basis[:, None]
+    t_all = jnp.where(blocks, slack[:, None] / jnp.where(blocks, s, 1.0), jnp.inf)
+    t = jnp.min(t_all, axis=0)  # (6,)
+    edge_unb = ~jnp.any(blocks, axis=0)
+    g = _mm(y, dm)
+    t_fin = jnp.where(edge_unb, 0.0, t)
+    gain = 2.0 * t_fin * g + t_fin * t_fin * dn * dn
+    i = jnp.argmax(gain)
+    j = jnp.argmax(t_all[:, i] == t[i])
+    # A relative threshold keeps float32 round-off from pivoting between ties.
+    move = (gain[i] > 1e-6 * _mm(y, y)) & ~unbounded
+    # Sherman-Morrison for replacing basis row i by w_j: B' = B + e_i (w_j - B_i)^T.
+    col = binv[:, i]
+    v = w[j] - w[basis[i]]
+    vb = _mm(v, binv)
+    binv_new = binv - col[:, None] * vb[None, :] / (1.0 + vb[i])
+    basis_new = jnp.where(rows6 == i, j, basis)
+    krange = jnp.arange(kk)
+    in_basis_new = (in_basis & (krange != basis[i])) | (krange == j)
+    y_new = _mm(binv_new, b[basis_new])
+    slack_new = jnp.maximum(slack - t[i] * s[:, i], 0.0)
+    y = jnp.where(move, y_new, y)
+    binv = jnp.where(move, binv_new, binv)
+    basis = jnp.where(move, basis_new, basis)
+    in_basis = jnp.where(move, in_basis_new, in_basis)
+    slack = jnp.where(move, slack_new, slack)
+    # A singular basis (non-finite inverse) says nothing about boundedness.
+    any_unb = jnp.any(edge_unb) & jnp.all(jnp.isfinite(binv))
+    rec = jnp.where(unbounded | ~any_unb, rec, dm[:, jnp.argmax(edge_unb)])
+    return i_hop + 1, move, y, binv, basis, in_basis, slack, unbounded | any_unb, rec
 
 
 # ----------------------------------------------------------------------------------------------
@@ -416,11 +449,16 @@ def _epsilon_one(w, mask, n_group, n_starts, n_hops, n_wolfe):
     start = 12 + jnp.arange(n_starts) * h_groups.shape[1] + jnp.argmin(h_groups, axis=1)
     frac = jnp.arange(1, kk + 1, dtype=jnp.float32) * 0.6180339887
     b = (1.0 + _PERTURB * (frac - jnp.floor(frac))).astype(dtype)
-    basis, unbounded, rec = jax.vmap(lambda u: _search_one_start(ws, b, u, n_hops))(dirs[start])
-    # Exact finish: the facet through the 6 supporting wrenches, b = 1 (unperturbed).
-    y = jax.vmap(lambda bs: _gj_solve(ws[bs], jnp.ones((6, 1), dtype))[:, 0])(basis)
-    h_fac = support(y) / jnp.linalg.norm(y, axis=1)
-    h_fac = jnp.where(jnp.isfinite(h_fac), h_fac, jnp.inf)
+    st = jax.vmap(lambda u: _search_one_start(ws, b, u, n_hops))(dirs[start])
+
+    def facet_values(basis):
+        # Exact finish: the facet through the 6 supporting wrenches, b = 1 (unperturbed).
+        y = jax.vmap(lambda bs: _gj_solve(ws[bs], jnp.ones((6, 1), dtype))[:, 0])(basis)
+        h = support(y) / jnp.linalg.norm(y, axis=1)
+        return jnp.where(jnp.isfinite(h), h, jnp.inf)
+
+    h_fac = facet_values(st[4])
+    unbounded, rec = st[7], st[8]
     rec_u = rec / jnp.maximum(jnp.linalg.norm(rec, axis=1, keepdims=True), 1e-30)
     h_rec = jnp.where(unbounded, support(rec_u), jnp.inf)
     h_rec = jnp.where(jnp.isnan(h_rec), jnp.inf, h_rec)
@@ -441,14 +479,84 @@ def _epsilon_one(w, mask, n_group, n_starts, n_hops, n_wolfe):
     return eps * scale
 
 
-@functools.partial(jax.jit, static_argnames=("n_group", "n_starts", "n_hops", "n_wolfe", "chunk"))
+_STATIC = ("n_group", "n_starts", "n_hops", "n_wolfe", "chunk")
+# Eager calls pad the wrench count to the next bucket (powers of two and 1.5 x powers of two,
+# at most 33 % padding) and the batch to the next power of two (a larger batch runs in chunks
+# of _MAX_BATCH), so a sweep over shapes compiles a few programs, not one per shape. At most
+# _MAX_LIVE_PROGRAMS compiled variants are kept alive: each maps ~540 memory regions (CPU,
+# jaxlib 0.10) and Linux allows 65,530 per process.
+_MIN_K = 8
+_MAX_BATCH = 8192
+_MAX_LIVE_PROGRAMS = 8
+_live_keys: set = set()
+_n_compiles = 0  # distinct (shape bucket, dtype, static options) compiled so far
+
+
+def bucket_k(k: int) -> int:
+    """The padded wrench count for ``k`` wrenches: the smallest of 8, 12, 16, 24, 32, 48, ...
+    (``2^i`` and ``3 * 2^(i-1)``) that is ``>= k``."""
+    b = _MIN_K
+    while b < k:
+        b = b * 3 // 2 if (b & (b - 1)) == 0 else b // 3 * 4
+    return b
+
+
+def bucket_batch(n: int) -> int:
+    """The padded batch for ``n`` sets: the next power of two, at most ``_MAX_BATCH``."""
+    return min(1 << max(n - 1, 0).bit_length(), _MAX_BATCH)
+
+
+def _epsilon_flat(w, m, n_group, n_starts, n_hops, n_wolfe, chunk):
+    one = functools.partial(
+        _epsilon_one, n_group=n_group, n_starts=n_starts, n_hops=n_hops, n_wolfe=n_wolfe
+    )
+    if chunk is None:
+        return jax.vmap(one)(w, m)
+    return jax.lax.map(lambda a: one(*a), (w, m), batch_size=chunk)
+
+
+_epsilon_jit = jax.jit(_epsilon_flat, static_argnames=_STATIC)
+
+
+def epsilon_compilations() -> dict:
+    """Compilation bookkeeping of eager :func:`epsilon` calls: ``compiled`` (distinct variants
+    compiled in this process), ``live`` (kept alive now, at most ``max_live``)."""
+    return dict(compiled=_n_compiles, live=_epsilon_jit._cache_size(), max_live=_MAX_LIVE_PROGRAMS)
+
+
+def _run_bucketed(w, m, static):
+    """Eager path: pad ``w (N, K, 6)``, ``m (N, K)`` to the buckets, bound the live programs."""
+    global _n_compiles
+    n, k = w.shape[0], w.shape[1]
+    kb, nb = bucket_k(k), bucket_batch(n)
+    if kb > k:
+        w = jnp.concatenate([w, jnp.zeros((n, kb - k, 6), w.dtype)], axis=1)
+        m = jnp.concatenate([m, jnp.zeros((n, kb - k), bool)], axis=1)
+    key = (nb, kb, jnp.dtype(w.dtype).name, tuple(sorted(static.items())))
+    if key not in _live_keys:
+        if len(_live_keys) >= _MAX_LIVE_PROGRAMS:
+            _epsilon_jit.clear_cache()  # frees the programs' code and memory maps
+            _live_keys.clear()
+        _live_keys.add(key)
+        _n_compiles += 1
+    outs = []
+    for s in range(0, max(n, 1), nb):
+        ws, ms = w[s : s + nb], m[s : s + nb]
+        c = ws.shape[0]
+        if c < nb:
+            ws = jnp.concatenate([ws, jnp.zeros((nb - c, kb, 6), w.dtype)])
+            ms = jnp.concatenate([ms, jnp.zeros((nb - c, kb), bool)])
+        outs.append(_epsilon_jit(ws, ms, **static)[:c])
+    return outs[0] if len(outs) == 1 else jnp.concatenate(outs)
+
+
 def epsilon(
     wrenches: jax.Array,
     mask: jax.Array,
     *,
     n_group: int = 4,
-    n_starts: int = 32,
-    n_hops: int = 8,
+    n_starts: int = 64,
+    n_hops: int = 12,
     n_wolfe: int = 40,
     chunk: int | None = None,
 ) -> jax.Array:
@@ -460,13 +568,20 @@ def epsilon(
     ``eps <= 0``; no valid wrench gives 0. Treat ``eps <= 0`` as no force closure (GraspIt
     returns -1 there).
 
+    Inside ``jax.jit`` / ``vmap`` this traces into the caller's program at the given shapes.
+    Called eagerly it is jitted with the wrench count padded to a bucket (8, 12, 16, 24, 32, 48,
+    64, 96, ...: :func:`bucket_k`) and the flattened batch to a power of two (chunks of 8,192
+    beyond), using the mask, so a long-lived process compiles a bounded number of programs, and
+    keeps at most 8 of them alive (see :func:`epsilon_compilations`).
+
     Args:
       wrenches: ``(..., K, 6)`` wrenches (e.g. from :func:`grasp_wrenches`).
       mask: ``(..., K)`` bool, valid wrenches; masked rows are ignored whatever they hold.
       n_group: static; random directions sampled per start (the start is the one of
         smallest support value), ``n_starts * n_group`` in all plus the 12 signed axes.
       n_starts: static number of vertex-hopping starts.
-      n_hops: static number of edge hops per start.
+      n_hops: static; at most this many edge hops per start (each stops earlier at a local
+        optimum: no neighbouring vertex better).
       n_wolfe: static number of Wolfe iterations (outside case).
       chunk: static; if set, the batch is processed ``chunk`` grasps at a time
         (``lax.map``), which keeps the working set in cache on CPU.
@@ -480,17 +595,21 @@ def epsilon(
       >>> round(float(epsilon(w, jnp.ones(12, bool))), 5)  # 1 / sqrt(6)
       0.40825
     """
+    wrenches = jnp.asarray(wrenches)
+    mask = jnp.asarray(mask)
+    if wrenches.ndim < 2 or wrenches.shape[-1] != 6:
+        raise ValueError(f"wrenches: expected shape (..., K, 6), got {wrenches.shape}")
+    if mask.shape != wrenches.shape[:-1]:
+        raise ValueError(f"mask: expected shape {wrenches.shape[:-1]}, got {mask.shape}")
     lead = wrenches.shape[:-2]
     k = wrenches.shape[-2]
     w = wrenches.reshape((-1, k, 6))
     m = mask.reshape((-1, k)).astype(bool)
-    one = functools.partial(
-        _epsilon_one, n_group=n_group, n_starts=n_starts, n_hops=n_hops, n_wolfe=n_wolfe
-    )
-    if chunk is None:
-        out = jax.vmap(one)(w, m)
+    static = dict(n_group=n_group, n_starts=n_starts, n_hops=n_hops, n_wolfe=n_wolfe, chunk=chunk)
+    if isinstance(w, jax.core.Tracer) or isinstance(m, jax.core.Tracer):
+        out = _epsilon_flat(w, m, **static)  # the caller's jit owns the compilation
     else:
-        out = jax.lax.map(lambda a: one(*a), (w, m), batch_size=chunk)
+        out = _run_bucketed(w, m, static)
     return out.reshape(lead)
 
 
