@@ -8,9 +8,13 @@ Figs. 2-5) as meshes, so they can be used without atr-jax (MuJoCo viewer, GraspI
     objects/<name>_obstacle<k>.stl    its obstacles (support plane, cavity plug, door)
     MANIFEST.json                     sha256 of each file's canonical form + the atr_jax version
 
-The digests are of a *canonical* form, not of the file bytes, so a stale check does not trip on
-an exporter's header or whitespace: for meshes, the triangle soup (face order, winding) at the
-STL's float32 precision, rounded to 1e-9 m; for the MJCF, its C14N 2.0 canonical XML.
+A mesh is recorded by its *geometry*, not its bytes or its triangles: volume, area, centroid,
+inertia tensor (unit density) and bounds at the STL's float32 precision, compared with a
+tolerance (:data:`GEOMETRY_RTOL`, :data:`GEOMETRY_ATOL`). Other trimesh, manifold3d or numpy
+versions triangulate the same solid differently (other face orders and counts on flat caps), so
+a digest of the triangle soup called a fresh install's assets stale; the geometry catches any
+change of shape (a 0.1 mm shift moves the centroid 100x past the tolerance). The MJCF is
+recorded by the sha256 of its C14N 2.0 canonical XML.
 
 ``python -m atr_jax.assets [--out DIR] [--check]`` regenerates, or checks (exit 1, listing the
 stale files). :func:`check_assets` is the same check as a function.
@@ -39,9 +43,14 @@ MANIFEST = "MANIFEST.json"
 OBJECT_DIR = "objects"
 ROUND_M = 9  # decimals (1e-9 m) of the canonical mesh vertices
 JOINT_RANGE_TOL = 1e-5  # rad: to_xml writes 6 significant digits
+# Geometry of a mesh asset: relative to each quantity's scale (float32 STL vertices carry ~1e-7
+# relative error) and absolute in metres for centroid and bounds (1 um).
+GEOMETRY_RTOL = 1e-5
+GEOMETRY_ATOL = 1e-6
 CANONICAL_NOTE = (
-    "mesh: sha256 of the float64 triangle soup (faces in order, vertices at float32 STL precision "
-    "rounded to 1e-9 m); xml: sha256 of C14N 2.0 canonical XML (whitespace stripped)"
+    "mesh: volume, area, centroid, unit-density inertia and bounds of the float32 STL geometry, "
+    "compared with rtol 1e-5 / atol 1e-6 m; xml: sha256 of C14N 2.0 canonical XML (whitespace "
+    "stripped)"
 )
 
 
@@ -58,6 +67,45 @@ def mesh_digest(mesh: trimesh.Trimesh) -> str:
     h = hashlib.sha256(np.asarray(tri.shape, np.int64).tobytes())
     h.update(np.ascontiguousarray(tri).tobytes())
     return h.hexdigest()
+
+
+def mesh_geometry(mesh: trimesh.Trimesh) -> dict:
+    """Triangulation-independent geometry of a mesh at float32 (binary STL) precision."""
+    m = trimesh.Trimesh(
+        np.asarray(mesh.vertices, np.float32).astype(np.float64), mesh.faces, process=False
+    )
+    return {
+        "volume": float(m.volume),
+        "area": float(m.area),
+        "centroid": np.asarray(m.center_mass, np.float64).tolist(),
+        "inertia": np.asarray(m.moment_inertia, np.float64).tolist(),
+        "bounds": np.asarray(m.bounds, np.float64).tolist(),
+    }
+
+
+def same_geometry(a: dict, b: dict) -> bool:
+    """Two :func:`mesh_geometry` records describe the same solid (within the tolerances)."""
+    try:
+        if not np.isclose(a["volume"], b["volume"], rtol=GEOMETRY_RTOL, atol=0.0):
+            return False
+        if not np.isclose(a["area"], b["area"], rtol=GEOMETRY_RTOL, atol=0.0):
+            return False
+        for key in ("centroid", "bounds"):
+            if not np.allclose(a[key], b[key], rtol=0.0, atol=GEOMETRY_ATOL):
+                return False
+        ia, ib = np.asarray(a["inertia"]), np.asarray(b["inertia"])
+        return bool(np.allclose(ia, ib, rtol=0.0, atol=GEOMETRY_RTOL * np.abs(ib).max()))
+    except (KeyError, TypeError, ValueError):
+        return False
+
+
+def same_entry(a: dict, b: dict) -> bool:
+    """Two manifest entries record the same file content (mesh geometry or XML digest)."""
+    if not (isinstance(a, dict) and isinstance(b, dict)) or a.get("kind") != b.get("kind"):
+        return False
+    if a.get("kind") == "mesh":
+        return same_geometry(a.get("geometry"), b.get("geometry"))
+    return a.get("sha256") == b.get("sha256")
 
 
 def xml_digest(text: str) -> str:
@@ -119,7 +167,8 @@ def _fresh() -> tuple[str, dict[str, trimesh.Trimesh], dict]:
     meshes = object_meshes()
     files = {HAND_XML: {"sha256": xml_digest(xml), "kind": "mjcf"}}
     for rel, mesh in meshes.items():
-        files[rel] = {"sha256": mesh_digest(mesh), "kind": "mesh", "faces": int(len(mesh.faces))}
+        # faces: informational (other library versions triangulate the same solid differently)
+        files[rel] = {"kind": "mesh", "geometry": mesh_geometry(mesh), "faces": len(mesh.faces)}
     manifest = {
         "atr_jax_version": atr_jax.__version__,
         "mujoco_version": mujoco.__version__,
@@ -157,10 +206,14 @@ def check_assets(out_dir="assets") -> list[str]:
             stale.append(rel)
             continue
         try:
-            digest = file_digest(path)
+            if entry["kind"] == "mesh":
+                mesh = trimesh.load(path, file_type="stl", process=False, force="mesh")
+                ok = same_geometry(mesh_geometry(mesh), entry["geometry"])
+            else:
+                ok = file_digest(path) == entry["sha256"]
         except Exception:  # noqa: BLE001 - an unreadable file is a stale file
-            digest = None
-        if digest != entry["sha256"]:
+            ok = False
+        if not ok:
             stale.append(rel)
     if (out / OBJECT_DIR).is_dir():
         for extra in sorted((out / OBJECT_DIR).glob("*.stl")):
@@ -168,8 +221,10 @@ def check_assets(out_dir="assets") -> list[str]:
                 stale.append(f"{OBJECT_DIR}/{extra.name}")
     try:
         recorded = json.loads((out / MANIFEST).read_text())["files"]
-        current = {k: v["sha256"] for k, v in manifest["files"].items()}
-        if {k: v.get("sha256") for k, v in recorded.items()} != current:
+        current = manifest["files"]
+        if set(recorded) != set(current) or not all(
+            same_entry(recorded[k], current[k]) for k in current
+        ):
             stale.append(MANIFEST)
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         stale.append(MANIFEST)
@@ -209,6 +264,9 @@ __all__ = [
     "hand_xml",
     "main",
     "mesh_digest",
+    "mesh_geometry",
+    "same_entry",
+    "same_geometry",
     "object_meshes",
     "write_assets",
     "xml_digest",

@@ -40,9 +40,28 @@ def test_object_stls_load_watertight(name):
 def test_regenerate_matches_committed_manifest(tmp_path):
     manifest = assets.write_assets(tmp_path)
     committed = json.loads((REPO_ASSETS / assets.MANIFEST).read_text())
-    assert manifest["files"] == committed["files"]
-    assert json.loads((tmp_path / assets.MANIFEST).read_text())["files"] == committed["files"]
+    assert set(manifest["files"]) == set(committed["files"])
+    for rel, entry in committed["files"].items():
+        assert assets.same_entry(manifest["files"][rel], entry), rel
+    written = json.loads((tmp_path / assets.MANIFEST).read_text())["files"]
+    assert all(assets.same_entry(written[rel], e) for rel, e in committed["files"].items())
     assert assets.check_assets(tmp_path) == []
+
+
+def test_geometry_ignores_triangulation_and_sees_shape():
+    """Another triangulation of the same solid is the same asset; a 0.1 mm shift is not."""
+    box = trimesh.creation.box(extents=(0.1, 0.05, 0.02))
+    finer = box.subdivide()  # 4x the faces, the same solid
+    assert len(finer.faces) == 4 * len(box.faces)
+    g = assets.mesh_geometry(box)
+    assert assets.same_geometry(assets.mesh_geometry(finer), g)
+    moved = box.copy()
+    moved.apply_translation([1e-4, 0.0, 0.0])
+    assert not assets.same_geometry(assets.mesh_geometry(moved), g)
+    bigger = box.copy()
+    bigger.apply_scale(1.001)
+    assert not assets.same_geometry(assets.mesh_geometry(bigger), g)
+    assert not assets.same_geometry({"volume": 1.0}, g)  # a malformed record is not the same
 
 
 def test_check_reports_stale_missing_and_extra(tmp_path):
