@@ -60,6 +60,19 @@ BAD = [
     ({"objects": ["two_liter_bottle"]}, "objects"),  # a list, not a tuple
     ({"objects": ("teapot",)}, "objects"),
     ({"objects": ("aerosol_can", "aerosol_can")}, "objects"),
+    # the physics check (atr_jax.hold)
+    ({"hold_check": 1}, "hold_check"),
+    ({"hold_settle_steps": -1}, "hold_settle_steps"),
+    ({"hold_settle_steps": 100_001}, "hold_settle_steps"),
+    ({"hold_shake_steps": 0}, "hold_shake_steps"),
+    ({"hold_shake_steps": 100_001}, "hold_shake_steps"),
+    ({"hold_max_displacement": 0.0}, "hold_max_displacement"),
+    ({"hold_max_displacement": 1.0 + 1e-9}, "hold_max_displacement"),
+    ({"hold_max_displacement": math.nan}, "hold_max_displacement"),
+    ({"hold_max_rotation_deg": 0.0}, "hold_max_rotation_deg"),
+    ({"hold_max_rotation_deg": 180.0 + 1e-9}, "hold_max_rotation_deg"),
+    ({"hold_prune": True, "hold_check": False}, "hold_prune"),
+    ({"hold_backend": "gpu"}, "hold_backend"),
 ]
 
 # The boundary values, just inside: accepted.
@@ -86,6 +99,11 @@ GOOD = [
     {"seed": 2**64 - 1},
     {"preset": "custom"},
     {"utility_variant": "spread", "init": "default", "solution": "preshape"},
+    {"hold_settle_steps": 0, "hold_shake_steps": 1},
+    {"hold_settle_steps": 100_000, "hold_shake_steps": 100_000},
+    {"hold_max_displacement": 1.0, "hold_max_rotation_deg": 180.0},
+    {"hold_prune": True, "hold_check": True, "hold_backend": "c"},
+    {"hold_check": False, "hold_backend": "mjx"},
 ]
 
 
