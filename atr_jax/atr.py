@@ -58,18 +58,6 @@ def _design_from_dict(d: dict) -> hand_lib.HandDesign:
     )
 
 
-def _design_from_rows(row: dict) -> hand_lib.HandDesign:
-    base = hand_lib.paper_hand()
-    return hand_lib.design_from_arrays(
-        row["lower"], row["upper"], row["init"], base.bound_lower, base.bound_upper
-    )
-
-
-def _finite_mean(x: np.ndarray) -> float:
-    x = x[np.isfinite(x)]
-    return float(x.mean()) if len(x) else float("nan")
-
-
 _CHAIN_FIELDS = ("steps_to_threshold", "reached_threshold", "n_draws", "n_legal", "n_iterations")
 
 
@@ -90,7 +78,7 @@ def iteration_row(
     rng = np.asarray(design.motion_range, np.float64)
     per_object = {
         name: {
-            "mean_energy": _finite_mean(r.energies),
+            "mean_energy": checkpoint.finite_mean(r.energies),
             "quality_fraction": float(np.mean(r.energies < config.energy_threshold)),
             "n_force_closure": int(r.force_closure.sum()),
             "n_kept": int(r.kept_mask.sum()),
@@ -106,7 +94,7 @@ def iteration_row(
         "init": np.asarray(design.init, np.float64).tolist(),
         "aggregate_range_rad": float(rng.sum()),
         "active_dofs": int((rng > atr_step.RANGE_TOL).sum()),
-        "mean_energy": _finite_mean(energies),
+        "mean_energy": checkpoint.finite_mean(energies),
         "quality_fraction": float(np.mean(energies < config.energy_threshold)),
         "planning_seconds": float(sum(r.timings["plan"] for r in results)),
         # the paper's planning time: legal iterations until a chain's best energy first fell
@@ -510,7 +498,7 @@ def write_outputs_for(report: dict, state: dict, out_dir: Path) -> None:
 
     report_lib.write_all(report, out_dir)
     final = report["minimum_complexity_iteration"]
-    design = _design_from_rows(report["iterations"][final])
+    design = checkpoint.design_at(report["iterations"][final])
     render.render_hand(design, path=out_dir / "fig6_final_hand.png")
     grasps = state["grasps"].get(str(final), {})
     if grasps:

@@ -185,16 +185,15 @@ def verify(doc, require_hash: bool = True) -> None:
     verify_state(doc["state"], cfg, require_energies="version" in doc)
 
 
-def _design_at(row: dict):
+def design_at(row: dict):
+    """The design of a report row (its limits and initial posture; Table I's bounds)."""
     from atr_jax import hand as hand_lib
 
-    base = hand_lib.paper_hand()
-    return hand_lib.design_from_arrays(
-        row["lower"], row["upper"], row["init"], base.bound_lower, base.bound_upper
-    )
+    return hand_lib.design_from_arrays(row["lower"], row["upper"], row["init"])
 
 
-def _finite_mean(x: np.ndarray) -> float:
+def finite_mean(x: np.ndarray) -> float:
+    """Mean of the finite values (a row's mean energy; NaN when none is finite)."""
     x = x[np.isfinite(x)]
     return float(x.mean()) if len(x) else float("nan")
 
@@ -286,7 +285,7 @@ def verify_state(state, cfg: config_lib.RunConfig, require_energies: bool = True
             if i
             else f"{where}.demoted: expected [], got {row['demoted']!r}",
         )
-        design = _design_at(row)
+        design = design_at(row)
         rng = np.asarray(design.motion_range, np.float64)
         _need(
             row["levels"] == np.asarray(atr_step.levels(design, params)).astype(int).tolist(),
@@ -317,7 +316,7 @@ def verify_state(state, cfg: config_lib.RunConfig, require_energies: bool = True
                 f"its energies below {cfg.energy_threshold}",
             )
             _need(
-                _is_num(row["mean_energy"]) and _same_number(row["mean_energy"], _finite_mean(e)),
+                _is_num(row["mean_energy"]) and _same_number(row["mean_energy"], finite_mean(e)),
                 f"{where}.mean_energy: {row['mean_energy']!r} is not the mean of its energies",
             )
             per = row["objects"]
@@ -335,7 +334,7 @@ def verify_state(state, cfg: config_lib.RunConfig, require_energies: bool = True
                         m["quality_fraction"], float(np.mean(eo < cfg.energy_threshold))
                     )
                     and _is_num(m.get("mean_energy"))
-                    and _same_number(m["mean_energy"], _finite_mean(eo)),
+                    and _same_number(m["mean_energy"], finite_mean(eo)),
                     f"{where}.objects.{name}: metrics do not match its energies",
                 )
         sol = _matrix(state["solutions"].get(str(i)), f"state.solutions[{i}]")

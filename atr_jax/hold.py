@@ -59,6 +59,7 @@ import mujoco
 import numpy as np
 
 from atr_jax import hand as hand_lib
+from atr_jax import scene as scene_lib
 
 DIRECTIONS = np.array(
     [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], np.float64
@@ -177,20 +178,7 @@ def hold_spec(design, obj, geometry=None, params: HoldParams = HoldParams()) -> 
     body.mass = float(obj.mass)
     body.ipos = np.asarray(obj.com, np.float64)
     body.fullinertia = _inertia(obj)
-    for k, piece in enumerate(obj.pieces):
-        name = f"object_piece{k}"
-        spec.add_mesh(name=name, uservert=np.asarray(piece.vertices, np.float64).ravel().tolist())
-        body.add_geom(
-            name=name,
-            type=mujoco.mjtGeom.mjGEOM_MESH,
-            meshname=name,
-            rgba=[0.3, 0.6, 0.35, 1.0],
-            contype=hand_lib.WORLD_CONTYPE,
-            conaffinity=hand_lib.WORLD_CONAFFINITY,
-            condim=params.condim,
-            friction=[obj.friction, 0.005, 0.0001],
-            mass=0.0,
-        )
+    scene_lib.add_pieces(spec, body, obj, condim=params.condim, mass=0.0)
     return spec
 
 

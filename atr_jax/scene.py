@@ -86,22 +86,27 @@ class CompiledScene:
     geometry: hand_lib.HandGeometry
 
 
-def add_object(spec: mujoco.MjSpec, obj: GraspObject) -> None:
-    """Add ``obj``'s convex pieces and its obstacles to ``spec`` as static geoms (world frame =
-    object frame)."""
-    body = spec.worldbody.add_body(name="object")
+def add_pieces(spec: mujoco.MjSpec, body, obj: GraspObject, **geom_kw) -> None:
+    """Add ``obj``'s convex pieces to ``body`` as mesh geoms ``object_piece{k}`` that collide
+    with the hand, with the object's friction; ``geom_kw`` adds or overrides geom attributes
+    (e.g. ``condim``, ``mass``)."""
     for k, piece in enumerate(obj.pieces):
         name = f"object_piece{k}"
         spec.add_mesh(name=name, uservert=np.asarray(piece.vertices, np.float64).ravel().tolist())
-        body.add_geom(
-            name=name,
-            type=mujoco.mjtGeom.mjGEOM_MESH,
-            meshname=name,
-            rgba=[0.3, 0.6, 0.35, 1.0],
-            contype=hand_lib.WORLD_CONTYPE,
-            conaffinity=hand_lib.WORLD_CONAFFINITY,
-            friction=[obj.friction, 0.005, 0.0001],
-        )
+        kw = {
+            "rgba": [0.3, 0.6, 0.35, 1.0],
+            "contype": hand_lib.WORLD_CONTYPE,
+            "conaffinity": hand_lib.WORLD_CONAFFINITY,
+            "friction": [obj.friction, 0.005, 0.0001],
+            **geom_kw,
+        }
+        body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, **kw)
+
+
+def add_object(spec: mujoco.MjSpec, obj: GraspObject) -> None:
+    """Add ``obj``'s convex pieces and its obstacles to ``spec`` as static geoms (world frame =
+    object frame)."""
+    add_pieces(spec, spec.worldbody.add_body(name="object"), obj)
     for k, obstacle in enumerate(obj.obstacles):
         name = f"obstacle{k}"
         # MJX collides meshes as convex hulls; obstacles are convex by construction.
