@@ -80,8 +80,9 @@ class RunConfig:
       hold_prune: drop kept grasps that do not hold before the utility index (the paper's
         Sec. VI-B question; off = the paper's protocol). Needs ``hold_check``.
       hold_backend: "mjx", "c" (MuJoCo C, the reference: the same model and protocol) or
-        "auto" (C when JAX's device is a CPU, where MJX compiles for minutes and steps ~10x
-        slower per simulation; MJX on a GPU). Same verdicts up to float32 and MJX's collision.
+        "auto" (C for now: on a CPU MJX compiles for minutes and steps ~10x slower per
+        simulation; on a GPU its cost is not yet measured). Same verdicts up to float32 and
+        MJX's collision.
     """
 
     preset: str = "cpu"

@@ -37,9 +37,11 @@ last padded), as the planner does.
 Backends (:func:`check`'s ``backend``, ``RunConfig.hold_backend``): ``"mjx"`` (the batched
 device path) and ``"c"``, the same model and protocol on float64 MuJoCo C (:func:`reference`),
 the source of truth that the MJX path is tested against (tests/test_hold.py). ``"auto"``
-picks C when JAX's device is a CPU: there MJX traces and compiles for ~1.5 min per object,
+picks C on every device for now: on a CPU MJX traces and compiles for ~1.5 min per object,
 steps ~40x slower per core than C, and 4 of 6 unpinned CPU processes stalled (threads in
-futex wait) - see benchmarks/RESULTS.md.
+futex wait) - see benchmarks/RESULTS.md; on a GPU its cost (eight objects' compilations
+against a ~70 s design) has not been measured yet, while C's threaded rollout of a design's
+~160 grasps takes seconds on the host's cores. ``"mjx"`` runs the batched device path.
 
 Solver settings (:class:`HoldParams`): Newton, 4 iterations, 4 line-search iterations,
 pyramidal friction cones, ``condim`` 3, 2 ms steps, no gravity on the hand (the palm is
@@ -631,10 +633,10 @@ def _check_c(hm: HoldModel, qpos, ctrl, params: HoldParams, n_threads: int | Non
 
 
 def resolve_backend(backend: str) -> str:
-    """``"auto"``: MuJoCo C when JAX's default device is a CPU (MJX there compiles for minutes
-    and steps ~10x slower per simulation than C), MJX on an accelerator; else ``backend``."""
+    """``"auto"``: MuJoCo C (see the module docstring: MJX is slower on a CPU and not yet
+    measured on a GPU); else ``backend``."""
     if backend == "auto":
-        return "c" if jax.default_backend() == "cpu" else "mjx"
+        return "c"
     if backend not in BACKENDS:
         raise ValueError(f"backend: expected 'auto' or one of {BACKENDS}, got {backend!r}")
     return backend
