@@ -474,6 +474,10 @@ def default_max_draws(n_steps: int, n_tries: int = 11) -> int:
     return int(n_tries) * int(n_steps)
 
 
+def _max_draws(max_draws: int | None, n_steps: int, n_tries: int) -> int:
+    return default_max_draws(n_steps, n_tries) if max_draws is None else int(max_draws)
+
+
 def finished(state: AnnealState, n_steps: int, max_draws: int) -> jax.Array:
     """``()`` bool: the chain has used its budget (``n_steps`` legal iterations, GraspIt's
     counter advanced ``n_steps`` times) or its draw cap. Checked between iterations: an
@@ -520,7 +524,7 @@ def run_async(
     the first legal one are wasted) in fewer turns. The budget is :func:`run`'s.
     """
     m = int(tries_per_turn)
-    max_draws = default_max_draws(n_steps, n_tries) if max_draws is None else int(max_draws)
+    max_draws = _max_draws(max_draws, n_steps, n_tries)
     if not 1 <= m <= n_tries:
         raise ValueError(f"tries_per_turn must be in 1..n_tries ({n_tries}), got {m}")
     key_init, key_steps = jax.random.split(key)
@@ -599,7 +603,7 @@ def run(
       every ``record_every`` legal iterations (``(0,)`` when ``record_every == 0``; +inf where
       the chain hit its draw cap first).
     """
-    max_draws = default_max_draws(n_steps, n_tries) if max_draws is None else int(max_draws)
+    max_draws = _max_draws(max_draws, n_steps, n_tries)
     key_init, key_steps = jax.random.split(key)
     state = init(key_init, space, params, init_mode, energy_fn)
     threshold = jnp.asarray(threshold, jnp.float32)
@@ -800,7 +804,7 @@ def _prepare(
         record_every=int(record_every),
         tries=tries,
         tries_per_turn=int(tries_per_turn),
-        max_draws=default_max_draws(n_steps, n_tries) if max_draws is None else int(max_draws),
+        max_draws=_max_draws(max_draws, n_steps, n_tries),
     )
     ax = 1 if objects else 0  # the chain axis
     fn = _plan_chunk_objects if objects else _plan_chunk

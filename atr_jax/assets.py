@@ -6,7 +6,7 @@ Figs. 2-5) as meshes, so they can be used without atr-jax (MuJoCo viewer, GraspI
     hand_paper.xml                    build_hand_spec(paper_hand()).to_xml() (wrist free joint)
     objects/<name>.stl                object surface, metres, binary STL
     objects/<name>_obstacle<k>.stl    its obstacles (support plane, cavity plug, door)
-    MANIFEST.json                     sha256 of each file's canonical form + the atr_jax version
+    MANIFEST.json                     each mesh's geometry, the MJCF's canonical sha256, versions
 
 A mesh is recorded by its *geometry*, not its bytes or its triangles: volume, area, centroid,
 inertia tensor (unit density) and bounds at the STL's float32 precision, compared with a

@@ -371,7 +371,7 @@ def _run(config, out_dir, *, resume, progress, write_outputs, mesh, log, time_li
             if config.hold_prune:
                 use = [m & h for m, h in zip(use, holds, strict=True)]
         row["seconds"] = time.perf_counter() - t_iter
-        row["device"] = _device_label()  # provenance: a resumed run may change machines
+        row["device"] = provenance.device_label()  # provenance: a resumed run may change machines
         kept = np.concatenate([r.kept_q[m] for r, m in zip(results, use, strict=True)])
         state["rows"].append(row)
         state["solutions"][str(i)] = kept.tolist()
@@ -444,10 +444,6 @@ def _run(config, out_dir, *, resume, progress, write_outputs, mesh, log, time_li
     return report
 
 
-def _device_label() -> str:
-    return provenance.device_label()
-
-
 def report_devices(rows: list[dict], current: str) -> str:
     """The report's ``device``: ``current`` when every row ran there (or there are no rows),
     else each consecutive stretch of iterations with its device, e.g. ``"gpu:NVIDIA H100 x1
@@ -478,7 +474,7 @@ def build_report(config: RunConfig, state: dict) -> dict:
         "minimum_complexity_iteration": int(state["min_complexity"] or 0),
         "stopped_because": stopped
         + ("" if state["min_complexity"] is not None else "; the original design already failed"),
-        "device": report_devices(state["rows"], _device_label()),
+        "device": report_devices(state["rows"], provenance.device_label()),
         "jax_version": jax.__version__,
         # the code and machine of the call that wrote this report, and of every call
         "provenance": (state.get("provenance") or [provenance.provenance()])[-1],

@@ -69,8 +69,9 @@ class RunConfig:
         plans a design in 57 s instead of 179 s).
       seed: PRNG seed, 0 <= seed < 2**64 (every value its own stream: :func:`prng_key`).
       hold_check: simulate every kept grasp (plus as many planned grasps without force
-        closure, for the epsilon-vs-hold table) in MJX under gravity in six palm-frame
-        directions (:mod:`atr_jax.hold`); the report gets each design's hold fractions.
+        closure, for the epsilon-vs-hold table) under gravity in six palm-frame directions
+        (:mod:`atr_jax.hold`, on ``hold_backend``); the report gets each design's hold
+        fractions.
         On by default: with ``hold_backend = "auto"`` (MuJoCo C on a CPU) it costs ~10 %
         of a cpu-preset iteration on the 2-core CPU (benchmarks/RESULTS.md).
       hold_settle_steps, hold_shake_steps: settling steps, then steps per gravity direction
@@ -80,8 +81,8 @@ class RunConfig:
       hold_prune: drop kept grasps that do not hold before the utility index (the paper's
         Sec. VI-B question; off = the paper's protocol). Needs ``hold_check``.
       hold_backend: "mjx", "c" (MuJoCo C, the reference: the same model and protocol) or
-        "auto" (C for now: on a CPU MJX compiles for minutes and steps ~10x slower per
-        simulation; on a GPU its cost is not yet measured). Same verdicts up to float32 and
+        "auto" (C for now: on a CPU MJX compiles for minutes and steps ~40x slower per core;
+        on a GPU its cost is not yet measured). Same verdicts up to float32 and
         MJX's collision.
     """
 

@@ -128,8 +128,8 @@ class HoldParams:
 class HoldModel(NamedTuple):
     """A compiled hold-check model of one design and one object.
 
-    ``model``: the MuJoCo model (float64, the reference); ``spec``: its MjSpec; ``dof``: the
-    ``(24,)`` DOF indices, in actuator order; ``hand_qadr``: their qpos addresses;
+    ``model``: the MuJoCo model (float64, the reference); ``spec``: its MjSpec; ``hand_qadr``:
+    the ``(24,)`` qpos addresses of the DOFs (in DOF and actuator order);
     ``obj_qadr``: the object's free-joint qpos address; ``obj_body``: its body id; ``mass``: its mass (kg); ``target_offset``: ``(24,)`` added to
     the grasp posture to get the actuator targets; ``lower``, ``upper``: ``(24,)`` the design's
     limits (a grasp posture is clipped to them).
@@ -137,7 +137,6 @@ class HoldModel(NamedTuple):
 
     model: mujoco.MjModel
     spec: mujoco.MjSpec
-    dof: np.ndarray
     hand_qadr: np.ndarray
     obj_qadr: int
     obj_body: int
@@ -203,19 +202,17 @@ def hold_model(design, obj, geometry=None, params: HoldParams = HoldParams()) ->
     params = params.validate()
     spec = hold_spec(design, obj, geometry, params)
     model = spec.compile()
-    dof, qadr, offset = [], [], []
+    qadr, offset = [], []
     flexion = set(hand_lib.FLEXION)
     locked = np.asarray(design.locked)
     for k, name in enumerate(hand_lib.DOF_NAMES):
         j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
-        dof.append(k)
         qadr.append(int(model.jnt_qposadr[j]))
         offset.append(params.squeeze if k in flexion and not locked[k] else 0.0)
     jo = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "object")
     return HoldModel(
         model=model,
         spec=spec,
-        dof=np.asarray(dof, np.int64),
         hand_qadr=np.asarray(qadr, np.int64),
         obj_qadr=int(model.jnt_qposadr[jo]),
         obj_body=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object"),
@@ -247,10 +244,10 @@ def initial_state(hm: HoldModel, q, wrist) -> tuple[np.ndarray, np.ndarray]:
         mujoco.mju_mat2Quat(quat[idx], np.ascontiguousarray(rot_o[idx]).ravel())
     batch = q.shape[:-1]
     qpos = np.zeros(batch + (hm.model.nq,))
-    qpos[..., hm.hand_qadr] = q[..., hm.dof]
+    qpos[..., hm.hand_qadr] = q
     qpos[..., hm.obj_qadr : hm.obj_qadr + 3] = pos_o
     qpos[..., hm.obj_qadr + 3 : hm.obj_qadr + 7] = quat
-    ctrl = q[..., hm.dof] + hm.target_offset
+    ctrl = q + hm.target_offset
     return qpos, ctrl
 
 
@@ -367,8 +364,9 @@ def check(
 
     Returns numpy arrays ``{"holds": (N,) bool, "displacement": (N, 6), "rotation": (N, 6),
     "settle_displacement": (N,), "finite": (N,)}``. ``N = 0`` returns empty arrays without
-    compiling. ``backend="mjx"``: :func:`simulate` in chunks of ``chunk_size`` grasps (the last
-    padded), one compilation per object structure; ``backend="c"``: the same protocol on
+    compiling. ``backend="mjx"``: :func:`simulate` in chunks of ``min(chunk_size, N)`` grasps
+    (the last padded), one compilation per object structure and chunk shape
+    (:func:`check_design` pads to ``2 * top_k`` so that a run compiles one per object); ``backend="c"``: the same protocol on
     MuJoCo C (float64, ``mujoco.rollout`` over the host's cores; steps as :func:`reference`)
     - on a CPU host ~40x faster per core than MJX and nothing to compile (benchmarks/RESULTS.md).
     """
@@ -427,7 +425,11 @@ def reference(hm: HoldModel, qpos, ctrl, params: HoldParams = HoldParams(), dire
     a = hm.obj_qadr
     force = hm.mass * GRAVITY * DIRECTIONS[direction]
     pos, quat = [], []
-    p0 = r0 = None
+    # the pose that displacements are measured from: the planned one, then the settled one
+    # (as in :func:`simulate`)
+    p0 = np.asarray(qpos[a : a + 3], np.float64)
+    r0 = np.asarray(qpos[a + 3 : a + 7], np.float64)
+    r0 = r0 / np.linalg.norm(r0)
     disp = rot = 0.0
     for t in range(params.settle_steps + params.shake_steps):
         on = t >= params.settle_steps
@@ -435,10 +437,8 @@ def reference(hm: HoldModel, qpos, ctrl, params: HoldParams = HoldParams(), dire
         mujoco.mj_step(model, data)
         p = data.qpos[a : a + 3].copy()
         r = data.qpos[a + 3 : a + 7] / np.linalg.norm(data.qpos[a + 3 : a + 7])
-        if t == params.settle_steps - 1 or (params.settle_steps == 0 and t == 0 and p0 is None):
+        if t == params.settle_steps - 1:
             p0, r0 = p, r
-        if params.settle_steps == 0 and p0 is None:
-            p0, r0 = np.asarray(qpos[a : a + 3]), np.asarray(qpos[a + 3 : a + 7])
         if on:
             disp = max(disp, float(np.linalg.norm(p - p0)))
             rot = max(rot, 2 * math.acos(min(1.0, abs(float(np.dot(r, r0))))))
