@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from atr_jax import atr_step, checkpoint, evaluate, fileio, objects, provenance
+from atr_jax import atr_step, checkpoint, evaluate, fileio, objects, outputs, provenance
 from atr_jax import config as config_lib
 from atr_jax import hand as hand_lib
 from atr_jax import scene as scene_lib
@@ -440,7 +440,7 @@ def _run(config, out_dir, *, resume, progress, write_outputs, mesh, log, time_li
         return report
     if write_outputs and primary:
         STATUS["stage"] = "writing the final outputs"
-        write_outputs_for(report, state, out_dir)
+        outputs.write(report, state, out_dir)
     return report
 
 
@@ -483,29 +483,6 @@ def build_report(config: RunConfig, state: dict) -> dict:
         # set-up of every call that ran (scenes, distance grids, compiling the programs)
         "setup_seconds": float(sum(state.get("setup_seconds", []))),
     }
-
-
-def write_outputs_for(report: dict, state: dict, out_dir: Path) -> None:
-    """Report files (Table III, figures, MJCF, report.md/json), the design analysis (PCA,
-    coupling, compliance) and pictures of the minimum-complexity hand (Fig. 6: initial, fully
-    open, fully closed) and of one kept grasp per object with it (Fig. 7)."""
-    from atr_jax import analysis, render
-    from atr_jax import report as report_lib
-
-    report_lib.write_all(report, out_dir)
-    final = report["minimum_complexity_iteration"]
-    design = checkpoint.design_at(report["iterations"][final])
-    render.render_hand(design, path=out_dir / "fig6_final_hand.png")
-    grasps = state["grasps"].get(str(final), {})
-    if grasps:
-        render.render_grasps(grasps, design, out_dir / "fig7_grasps.png")
-    sols = {
-        int(k): np.asarray(v, np.float64).reshape(-1, 24) for k, v in state["solutions"].items()
-    }
-    usable = {k: v for k, v in sols.items() if len(v) >= 3}
-    if 0 in usable and report["minimum_complexity_iteration"] in usable:
-        analysis.write_analysis(report, usable, out_dir)
-    _atomic_json(out_dir / "grasps.json", state["grasps"])
 
 
 __all__ = [

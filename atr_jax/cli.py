@@ -165,7 +165,7 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_analyse(args) -> int:
-    from atr_jax import atr, checkpoint
+    from atr_jax import atr, checkpoint, outputs
 
     d = Path(args.dir)
     if not (d / "checkpoint.json").is_file():
@@ -179,7 +179,7 @@ def _cmd_analyse(args) -> int:
 
         report = atr.build_report(config_lib.from_dict(saved["config"]), saved["state"])
         print(f"no report.json: partial report ({report['stopped_because']})")
-    atr.write_outputs_for(report, saved["state"], d)
+    outputs.write(report, saved["state"], d)
     print(f"rebuilt reports and figures in {d}/")
     return 0
 

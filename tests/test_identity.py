@@ -1,0 +1,103 @@
+"""Refactors keep results: the seeded smoke and cpu runs give the reports recorded before.
+
+``tests/data/identity_smoke.json`` and ``identity_cpu.json`` hold a run's results (its report
+without wall times and provenance, the kept grasps of every iteration, every planned energy
+and the per-iteration solutions) recorded at a commit before a change of structure (issue
+17). A change that is meant to move code, not results, must reproduce them exactly on the
+machine they were recorded on. float32 rounding differs between CPU models and XLA versions
+and the annealing amplifies it, so elsewhere the test says so and is skipped.
+
+Re-record after an intended change of results:
+``python tests/test_identity.py smoke`` (and ``cpu``; the cpu preset takes ~7 min).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+DATA = Path(__file__).parent / "data"
+# fields of the report that are not results: wall times, the machine, versions
+VOLATILE = {
+    "planning_seconds",
+    "planning_seconds_to_threshold",
+    "seconds",
+    "timings",
+    "device",
+    "provenance",
+    "provenance_calls",
+    "seconds_total",
+    "setup_seconds",
+    "wall_seconds_this_process",
+    "jax_version",
+}
+
+
+def _strip(obj):
+    if isinstance(obj, dict):
+        return {k: _strip(v) for k, v in obj.items() if k not in VOLATILE}
+    if isinstance(obj, list):
+        return [_strip(v) for v in obj]
+    return obj
+
+
+def fingerprint(run_dir: Path) -> dict:
+    """Everything a run concluded, from its output folder (no wall times or provenance)."""
+    report = json.loads((run_dir / "report.json").read_text())
+    state = json.loads((run_dir / "checkpoint.json").read_text())["state"]
+    return {
+        "report": _strip(report),
+        "grasps": json.loads((run_dir / "grasps.json").read_text()),
+        "energies": state["energies"],
+        "solutions": state["solutions"],
+    }
+
+
+def _machine() -> dict:
+    from atr_jax import provenance
+
+    return {"cpu_model": provenance.cpu_model(), "jax": provenance.versions()["jax"]}
+
+
+def _run(preset: str, out: Path) -> dict:
+    from atr_jax import cli
+
+    assert cli.main(["run", "--preset", preset, "--out", str(out), "--quiet"]) == 0
+    return fingerprint(out)
+
+
+def _check(preset: str, tmp_path: Path) -> None:
+    want = json.loads((DATA / f"identity_{preset}.json").read_text())
+    if want["recorded_on"] != _machine():
+        pytest.skip(f"record made on {want['recorded_on']}, this machine is {_machine()}")
+    got = _run(preset, tmp_path / "run")
+    for part in ("report", "grasps", "energies", "solutions"):
+        assert got[part] == want["results"][part], f"{preset}: {part} changed"
+
+
+def test_smoke_identical_to_record(tmp_path):
+    _check("smoke", tmp_path)
+
+
+@pytest.mark.slow
+def test_cpu_identical_to_record(tmp_path):
+    _check("cpu", tmp_path)
+
+
+if __name__ == "__main__":  # re-record: python tests/test_identity.py smoke|cpu [RUN_DIR]
+    import os
+    import tempfile
+
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    os.environ.setdefault("MUJOCO_GL", "disable")
+    preset = sys.argv[1]
+    if len(sys.argv) > 2:  # an existing run folder of that preset
+        results = fingerprint(Path(sys.argv[2]))
+    else:
+        results = _run(preset, Path(tempfile.mkdtemp()) / "run")
+    rec = {"recorded_on": _machine(), "preset": preset, "results": results}
+    (DATA / f"identity_{preset}.json").write_text(json.dumps(rec) + "\n")
+    print(f"recorded {DATA / f'identity_{preset}.json'}")
