@@ -107,10 +107,10 @@ def _cmd_run(args) -> int:
     if jax.process_index() != 0:
         print(f"process {jax.process_index()} of {jax.process_count()} done (outputs: process 0)")
         return 0
-    from atr_jax import report as report_lib
+    from atr_jax import paper, table3
 
-    report_lib.print_table3(report)
-    s = report_lib.summary(report)
+    table3.print_table(report)
+    s = paper.summary(report)
     print(
         json.dumps(
             {k: v for k, v in s.items() if not isinstance(v, list | dict)}, indent=1, default=str

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import io
 import json
 import os
 import socket
@@ -35,16 +36,26 @@ def atomic_write(path, data: str | bytes) -> Path:
 
 
 def json_default(o):
-    """``json.dumps`` fallback for numpy/JAX arrays and scalars."""
+    """``json.dumps`` fallback for numpy/JAX arrays and scalars, and sets (as lists)."""
     if hasattr(o, "__array__"):
         a = np.asarray(o)
         return a.item() if a.ndim == 0 else a.tolist()
+    if isinstance(o, set | frozenset):
+        return list(o)
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 def atomic_json(path, data, indent: int = 1) -> Path:
     """:func:`atomic_write` of ``json.dumps(data)`` (numpy values allowed)."""
     return atomic_write(path, json.dumps(data, indent=indent, default=json_default))
+
+
+def atomic_png(path, fig, dpi: int = 120, **savefig_kwargs) -> Path:
+    """:func:`atomic_write` of a matplotlib figure as PNG (``fig.savefig`` into memory first,
+    so a failed drawing leaves no file); ``savefig_kwargs`` go to ``savefig``."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, **savefig_kwargs)
+    return atomic_write(path, buf.getvalue())
 
 
 LOCK_NAME = ".atr-jax.lock"

@@ -1,4 +1,5 @@
-"""Tests for atr_jax.report: schema validation, Table III, summary, figures, MJCF, atomic files.
+"""Tests for a run's report files: schema validation (atr_jax.report), Table III (table3), the
+paper comparison (paper), report.md (report_md), figures and MJCF (mjcf).
 
 The synthetic report is the paper's own Table III (rows Original..7) turned into designs:
 Original = Table I; a demoted DOF gets its level's Table II range (4 -> 90 deg, 3 -> 60,
@@ -18,6 +19,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from atr_jax import checkpoint, figures, mjcf, paper, report_md, table3
 from atr_jax import report as rp
 from atr_jax.atr_step import levels_from_range
 from atr_jax.hand import DOF_NAMES, paper_hand
@@ -25,7 +27,7 @@ from atr_jax.hand import DOF_NAMES, paper_hand
 D = np.deg2rad
 LEVEL_RANGE = {1: 0.0, 2: D(30.0), 3: D(60.0), 4: D(90.0)}
 HIDDEN_DEMOTIONS = {3: [0], 4: [12]}  # left / right abduction, level 4 -> 4
-PAPER_ROWS = [levels for label, levels in rp.PAPER["table3"] if label != "Final"]
+PAPER_ROWS = [levels for label, levels in paper.PAPER["table3"] if label != "Final"]
 
 
 def synthetic_report(metrics=None):
@@ -92,16 +94,16 @@ def test_synthetic_report_matches_paper(report):
     for it, levels in zip(report["iterations"], PAPER_ROWS, strict=True):
         rng = np.asarray(it["upper"]) - np.asarray(it["lower"])
         assert np.asarray(levels_from_range(rng)).tolist() == list(levels)
-    assert rp.elimination_iterations(report) == rp.PAPER["elimination_iterations"]
-    s = rp.summary(report)
-    assert s["dofs_removed"] == rp.PAPER["dofs_removed"]
-    assert s["active_dofs_original"] == rp.PAPER["active_dofs_original"]
+    assert table3.elimination_iterations(report) == paper.PAPER["elimination_iterations"]
+    s = paper.summary(report)
+    assert s["dofs_removed"] == paper.PAPER["dofs_removed"]
+    assert s["active_dofs_original"] == paper.PAPER["active_dofs_original"]
     assert abs(s["aggregate_range_min_complexity_rad"] - D(1110.0)) < 1e-5  # float32 Table I
     assert abs(s["aggregate_range_min_complexity_rad"] - 19.39) < 0.05
 
 
 def test_paper_constant():
-    p = rp.PAPER
+    p = paper.PAPER
     assert p["iterations_run"] == 7 and p["min_complexity_iteration"] == 6
     assert p["dofs_removed"] == 5
     assert (p["aggregate_range_original_rad"], p["aggregate_range_min_complexity_rad"]) == (
@@ -198,7 +200,7 @@ def _demoted_sets(report):
 
 
 def test_table3_rows(report):
-    rows = rp.table3_rows(report)
+    rows = table3.rows(report)
     assert [r.label for r in rows] == ["Original", "1", "2", "3", "4", "5", "6*", "7"]
     assert [r.min_complexity for r in rows] == [i == 6 for i in range(8)]
     for r, demoted in zip(rows, _demoted_sets(report), strict=True):
@@ -214,7 +216,7 @@ def test_table3_md_and_csv(written, report):
     csv_rows = csv_rows[1:]
     assert len(md_rows) == len(csv_rows) == 8
     # First row = the paper's Original row: all 4, middle abduction 1, nothing marked.
-    assert md_rows[0] == ["Original", *map(str, rp.PAPER["table3"][0][1])]
+    assert md_rows[0] == ["Original", *map(str, paper.PAPER["table3"][0][1])]
     assert csv_rows[0] == md_rows[0]
     assert md_rows[6][0] == csv_rows[6][0] == "6*"
     for i, demoted in enumerate(_demoted_sets(report)):
@@ -229,7 +231,7 @@ def test_table3_md_and_csv(written, report):
 
 def test_print_table3(report):
     buf = io.StringIO()
-    rp.print_table3(report, file=buf)
+    table3.print_table(report, file=buf)
     lines = buf.getvalue().splitlines()
     assert any(ln.startswith("Original ") for ln in lines)
     row6 = next(ln for ln in lines if ln.startswith("6*"))
@@ -244,7 +246,7 @@ def test_summary_hand_made_metrics():
         6: {"mean_energy": 11.1, "quality_fraction": 0.7, "planning_seconds": 18.0},
     }
     r = synthetic_report(metrics)
-    s = rp.summary(r)
+    s = paper.summary(r)
     assert s["iterations_run"] == 7
     assert s["min_complexity_iteration"] == 6
     assert (s["active_dofs_original"], s["active_dofs_min_complexity"]) == (23, 18)
@@ -258,9 +260,9 @@ def test_summary_hand_made_metrics():
     assert s["elimination_iterations"] == (2, 6)
     # Undefined relative changes are None, and the comparison table still renders.
     r0 = synthetic_report({0: {"planning_seconds": 0.0, "quality_fraction": 0.0}})
-    s0 = rp.summary(r0)
+    s0 = paper.summary(r0)
     assert s0["planning_time_change_rel"] is None and s0["quality_change_rel"] is None
-    assert "n/a" in rp.comparison_markdown(r0)
+    assert "n/a" in paper.comparison_markdown(r0)
 
 
 # ------------------------------------------------------------------------------ files
@@ -316,13 +318,13 @@ def test_hand_mjcf_loads_with_design_ranges(written, report):
 
 def test_hand_mjcf_locked_dof_far_from_zero(tmp_path):
     """MjSpec.to_xml prints 6 digits: a DOF locked at 2.123456 must still load (range[0] <
-    range[1]); design_from_iteration and HandDesign inputs both work."""
+    range[1]); a report row and its HandDesign both work."""
     base = paper_hand()
     it = {k: np.asarray(getattr(base, k), np.float64).tolist() for k in ("lower", "upper", "init")}
     for k in (2, 4):
         it["lower"][k] = it["upper"][k] = it["init"][k] = 2.123456789
-    for src, name in ((it, "a.xml"), (rp.design_from_iteration(it), "b.xml")):
-        m = mujoco.MjModel.from_xml_path(str(rp.write_hand_mjcf(src, tmp_path / name)))
+    for src, name in ((it, "a.xml"), (checkpoint.design_at(it), "b.xml")):
+        m = mujoco.MjModel.from_xml_path(str(mjcf.write_hand(src, tmp_path / name)))
         assert m.jnt_range[3, 0] < 2.123456789 < m.jnt_range[3, 1]
         assert m.jnt_range[3, 1] - m.jnt_range[3, 0] < 1e-5
 
@@ -343,17 +345,8 @@ def test_atomic_write_failure_leaves_nothing(tmp_path, monkeypatch):
 
     monkeypatch.setattr(fileio.os, "replace", boom)
     with pytest.raises(OSError, match="disk full"):
-        rp._atomic_write(tmp_path / "x.txt", "data")
+        fileio.atomic_write(tmp_path / "x.txt", "data")
     assert list(tmp_path.iterdir()) == []
-
-
-def test_cli_regenerates(written, tmp_path, capsys):
-    out, _ = written
-    # Only the cheap artefacts are checked here; write_all itself is covered above.
-    assert rp.main([str(out / "report.json"), str(tmp_path)]) == 0
-    assert (tmp_path / "table3.md").read_text() == (out / "table3.md").read_text()
-    assert "6*" in capsys.readouterr().out
-    assert rp.main([]) == 2
 
 
 # ------------------------------------------------------------------------------ stage times
@@ -372,19 +365,19 @@ def _with_stage_times(report):
 
 def test_stage_seconds_sum_the_objects(report):
     r = _with_stage_times(report)
-    st = rp.stage_seconds(r["iterations"][3])
+    st = report_md.stage_seconds(r["iterations"][3])
     assert st == {"plan": 8.0, "grasp": 0.75, "rank": 0.25, "total": 13.0}
     # Rows without timings (older reports) give None, and the table still renders.
-    assert rp.stage_seconds(report["iterations"][0]) == dict.fromkeys(
+    assert report_md.stage_seconds(report["iterations"][0]) == dict.fromkeys(
         ("plan", "grasp", "rank", "total")
     )
-    assert "| Original | - | - | - | - |" in rp.stage_seconds_markdown(report)
+    assert "| Original | - | - | - | - |" in report_md.stage_seconds_markdown(report)
 
 
 def test_report_md_has_stage_table(report, tmp_path):
     r = _with_stage_times(report)
     rp.validate_report(r)
-    md = rp.write_report_md(r, tmp_path).read_text()
+    md = report_md.write(r, tmp_path).read_text()
     assert "## Wall time per stage (s)" in md
     assert "set-up: 47.5 s" in md
     n = len(r["iterations"])
@@ -402,12 +395,12 @@ def test_stage_table_names_each_rows_device(report, tmp_path):
     for i, it in enumerate(r["iterations"]):
         it["device"] = "gpu:NVIDIA H100 80GB HBM3 x1" if i < n - 1 else "cpu:cpu x1"
     rp.validate_report(r)
-    md = rp.stage_seconds_markdown(r)
+    md = report_md.stage_seconds_markdown(r)
     assert md.splitlines()[0].endswith("| device |")
     body = md.splitlines()[2:-1]
     assert sum(line.endswith("| gpu:NVIDIA H100 80GB HBM3 x1 |") for line in body) == n - 1
     assert body[-1].endswith("| cpu:cpu x1 |")
-    assert "device" not in rp.stage_seconds_markdown(report).splitlines()[0]  # none recorded
+    assert "device" not in report_md.stage_seconds_markdown(report).splitlines()[0]  # none recorded
     r["iterations"][1]["device"] = 3
     with pytest.raises(ValueError, match=r"report.iterations\[1\].device: expected a str"):
         rp.validate_report(r)
@@ -415,10 +408,10 @@ def test_stage_table_names_each_rows_device(report, tmp_path):
 
 def test_stage_table_shows_draws_per_iteration_where_recorded(report):
     r = _with_stage_times(report)
-    assert "draws" not in rp.stage_seconds_markdown(r).splitlines()[0]  # none recorded
+    assert "draws" not in report_md.stage_seconds_markdown(r).splitlines()[0]  # none recorded
     r["iterations"][1]["draws_per_iteration"] = {"mean": 1.25, "max": 2.5}
     rp.validate_report(r)
-    md = rp.stage_seconds_markdown(r).splitlines()
+    md = report_md.stage_seconds_markdown(r).splitlines()
     assert md[0].endswith("| whole iteration | draws / iteration (mean, max) |")
     assert md[3].endswith("| 1.25, 2.50 |") and md[2].endswith("| not recorded |")
     assert all(line.count("|") == md[0].count("|") for line in md)
@@ -469,20 +462,20 @@ def _with_planning_to_threshold(r, seconds):
 def test_planning_time_is_time_to_threshold_with_wall_time_beside(report, tmp_path):
     r = _with_planning_to_threshold(report, [10.0, 9.0, 8.0, 7.0, 6.0, 5.0, 1.8, 1.0])
     rp.validate_report(r)
-    s = rp.summary(r)
+    s = paper.summary(r)
     assert s["planning_time_measure"] == "to threshold"
     assert s["planning_time_change_rel"] == pytest.approx(-0.82)  # 10 -> 1.8 at iteration 6
     assert s["planning_wall_time_change_rel"] == pytest.approx((40.0 - 100.0) / 100.0)
-    table = rp.comparison_markdown(r)
+    table = paper.comparison_markdown(r)
     assert "planning time change (time to a satisfactory preshape) | -82.0 % | -82.0 % |" in table
     assert "planning wall time change (the fixed budget) | not reported | -60.0 % |" in table
-    md = rp.write_report_md(r, tmp_path).read_text()
+    md = report_md.write(r, tmp_path).read_text()
     assert "| planning to threshold (s) |" in md and "| 1.80 | 1800 | 50.0 | 40.0 |" in md
     assert "2000 / 2400" in md  # legal / all iterations
     # an older report (no time to threshold): the wall time, labelled as such
-    s_old = rp.summary(report)
+    s_old = paper.summary(report)
     assert s_old["planning_time_measure"] == "wall time"
-    assert "wall time: not recorded to threshold" in rp.comparison_markdown(report)
+    assert "wall time: not recorded to threshold" in paper.comparison_markdown(report)
 
 
 BROKEN_BUDGET = [
@@ -512,11 +505,11 @@ def test_report_md_names_the_provenance(report, tmp_path):
 
     r = copy.deepcopy(report)
     r["provenance"] = provenance.provenance()
-    md = rp.write_report_md(r, tmp_path).read_text()
+    md = report_md.write(r, tmp_path).read_text()
     v = r["provenance"]["versions"]
     assert f"jax {v['jax']}" in md and f"mujoco {v['mujoco']}" in md and f"numpy {v['numpy']}" in md
     assert r["provenance"]["cpu_model"] in md
-    assert "provenance: not recorded" in rp.write_report_md(report, tmp_path).read_text()
+    assert "provenance: not recorded" in report_md.write(report, tmp_path).read_text()
 
 
 def _with_hold(report):
@@ -544,16 +537,16 @@ def _with_hold(report):
 def test_hold_section_and_fig9(report, tmp_path):
     r = _with_hold(report)
     rp.validate_report(r)
-    md = rp.write_report_md(r, tmp_path).read_text()
+    md = report_md.write(r, tmp_path).read_text()
     assert "## Physics check: does the grasp hold?" in md and "simulator: MJX" in md
     assert "| Original | 20 | 50.0 | 10/10 | 0/10 | 3.0 |" in md
     n = len(r["iterations"])
     fc_holds = sum(10 - i for i in range(n))
     assert f"| epsilon > 0 | {fc_holds} | {sum(10 + i for i in range(n))} |" in md
     assert f"| epsilon <= 0 | {n} | {14 * n} |" in md
-    rp.plot_fig9(r, tmp_path / "fig9.png")
+    figures.plot_fig9(r, tmp_path / "fig9.png")
     assert (tmp_path / "fig9.png").stat().st_size > 1000
-    assert "Physics check" not in rp.write_report_md(report, tmp_path).read_text()
+    assert "Physics check" not in report_md.write(report, tmp_path).read_text()
     bad = copy.deepcopy(r)
     bad["iterations"][2]["hold"]["n_hold"] = 21
     with pytest.raises(ValueError, match=r"report.iterations\[2\].hold.n_hold"):

@@ -1,0 +1,236 @@
+"""``report.md`` of an ATR run: the run header and provenance, the paper-vs-this-run table,
+Table III (this run's and the paper's), the per-iteration metrics, the physics check, the wall
+time per stage, links to the figures and hand models, and the config."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from atr_jax import paper, table3
+from atr_jax import provenance as provenance_lib
+from atr_jax.fileio import atomic_write, json_default
+
+
+def _fmt(x, spec: str) -> str:
+    return "-" if x is None else format(x, spec)
+
+
+STAGES = ("plan", "grasp", "rank")  # the per-object ``timings`` keys of an iteration row
+
+
+def stage_seconds(iteration: dict) -> dict:
+    """Wall seconds of one iteration's stages, summed over its objects: ``plan`` (annealing),
+    ``grasp`` (autograsp + epsilon), ``rank`` (pruning and ranking), and ``total`` (the whole
+    iteration, compilation included where it happened). A value the row does not hold (e.g. a
+    report from an older version) is None."""
+    objs = iteration.get("objects") or {}
+    out = {}
+    for k in STAGES:
+        vals = [o.get("timings", {}).get(k) for o in objs.values() if isinstance(o, dict)]
+        out[k] = float(sum(vals)) if vals and all(v is not None for v in vals) else None
+    out["total"] = None if iteration.get("seconds") is None else float(iteration["seconds"])
+    return out
+
+
+def stage_seconds_markdown(report) -> str:
+    """The wall time per stage and iteration as a markdown table (one row per design)."""
+    # a device column only where a row recorded it (a resumed run may have changed machines),
+    # a draws column where a row recorded the planner's neighbours per iteration
+    dev = any(it.get("device") for it in report["iterations"])
+    drw = any(it.get("draws_per_iteration") for it in report["iterations"])
+    lines = [
+        "| iteration | planning | autograsp + epsilon | ranking | whole iteration |"
+        + (" draws / iteration (mean, max) |" if drw else "")
+        + (" device |" if dev else ""),
+        "|---|---:|---:|---:|---:|" + ("---:|" if drw else "") + ("---|" if dev else ""),
+    ]
+    cols = (*STAGES, "total")
+    sums = dict.fromkeys(cols, 0.0)
+    for r, it in zip(table3.rows(report), report["iterations"], strict=True):
+        st = stage_seconds(it)
+        for k in cols:
+            sums[k] = None if sums[k] is None or st[k] is None else sums[k] + st[k]
+        where = f" {it.get('device') or 'not recorded'} |" if dev else ""
+        d = it.get("draws_per_iteration")
+        draws = ""
+        if drw:
+            draws = f" {float(d['mean']):.2f}, {float(d['max']):.2f} |" if d else " not recorded |"
+        lines.append(
+            f"| {r.label} | " + " | ".join(_fmt(st[k], ".2f") for k in cols) + " |" + draws + where
+        )
+    lines.append(
+        "| all | "
+        + " | ".join(_fmt(sums[k], ".2f") for k in cols)
+        + " |"
+        + (" |" if drw else "")
+        + (" |" if dev else "")
+    )
+    return "\n".join(lines) + "\n"
+
+
+def hold_markdown(report) -> str:
+    """The hold-check section of report.md ("" when no row has a ``"hold"`` entry): hold
+    fractions of the kept grasps per design (overall and per object) and the agreement of
+    ``epsilon > 0`` with holding over every simulated grasp."""
+    rows = [(r, it) for r, it in zip(table3.rows(report), report["iterations"], strict=True)]
+    rows = [(r, it) for r, it in rows if it.get("hold") is not None]
+    if not rows:
+        return ""
+    names = list(report.get("config", {}).get("objects", [])) or sorted(
+        {n for _, it in rows for n in it["hold"]["objects"]}
+    )
+    lines = [
+        "| iteration | kept | hold % | " + " | ".join(names) + " | check (s) |",
+        "|---|---|---|" + "---|" * len(names) + "---|",
+    ]
+    table = {"fc_holds": 0, "fc_fails": 0, "no_fc_holds": 0, "no_fc_fails": 0}
+    for r, it in rows:
+        h = it["hold"]
+        cells = []
+        for n in names:
+            o = h["objects"].get(n)
+            cells.append("-" if o is None else f"{o['n_hold']}/{o['n_kept']}")
+        frac = h["hold_fraction"]
+        lines.append(
+            f"| {r.label} | {h['n_kept']} | {_fmt(None if frac is None else 100 * frac, '.1f')} "
+            f"| {' | '.join(cells)} | {_fmt(h.get('seconds'), '.1f')} |"
+        )
+        for k in table:
+            table[k] += int(h["epsilon_vs_hold"][k])
+    n = sum(table.values())
+    agree = table["fc_holds"] + table["no_fc_fails"]
+    cfg = report.get("config", {})
+    backends = sorted({str(it["hold"].get("backend", "mjx")) for _, it in rows})
+    return f"""## Physics check: does the grasp hold?
+
+Each kept grasp simulated with the design's hand (position actuators squeezing) and the
+object as a free body, gravity along +-x, +-y, +-z of the palm frame; it holds when the object
+moves < {100 * float(cfg.get("hold_max_displacement", 0.02)):g} cm and turns
+< {float(cfg.get("hold_max_rotation_deg", 30.0)):g} deg in all six (atr_jax/hold.py;
+simulator: {", ".join("MuJoCo C" if b == "c" else "MJX" for b in backends)}).
+
+{chr(10).join(lines)}
+
+Epsilon > 0 vs holding, every simulated grasp of every design (kept grasps plus as many
+planned grasps without force closure): agreement {_fmt(100 * agree / n if n else None, ".1f")} %
+of {n}.
+
+| | holds | does not hold |
+|---|---|---|
+| epsilon > 0 | {table["fc_holds"]} | {table["fc_fails"]} |
+| epsilon <= 0 | {table["no_fc_holds"]} | {table["no_fc_fails"]} |
+
+"""
+
+
+def metrics_markdown(report) -> str:
+    """The per-iteration metrics as a markdown table (one row per design)."""
+    metrics = [
+        "| iteration | active DOFs | aggregate range (rad) | mean energy | quality % "
+        "| planning to threshold (s) | mean steps to threshold | reached % "
+        "| planning wall time (s) | median steps (reached) | legal / all iterations "
+        "| draws per chain | planned | force closure |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r, it in zip(table3.rows(report), report["iterations"], strict=True):
+        b = it.get("budget")
+        legal = (
+            f"{float(b['mean_legal_iterations']):.0f} / {float(b['mean_iterations']):.0f}"
+            if b
+            else "-"
+        )
+        reached = it.get("reached_threshold_fraction")
+        metrics.append(
+            f"| {r.label} | {it['active_dofs']} | {float(it['aggregate_range_rad']):.2f} "
+            f"| {float(it['mean_energy']):.3f} | {100 * float(it['quality_fraction']):.1f} "
+            f"| {_fmt(it.get('planning_seconds_to_threshold'), '.2f')} "
+            f"| {_fmt(it.get('mean_steps_to_threshold'), '.0f')} "
+            f"| {_fmt(None if reached is None else 100 * float(reached), '.1f')} "
+            f"| {float(it['planning_seconds']):.1f} "
+            f"| {_fmt(it['median_steps_to_threshold'], '.0f')} | {legal} "
+            f"| {_fmt(None if not b else float(b['mean_draws']), '.0f')} | {it['n_planned']} "
+            f"| {it['n_force_closure']} |"
+        )
+    return "\n".join(metrics)
+
+
+def write(report, out_dir) -> Path:
+    """Write ``report.md``: run header, paper-vs-this-run table, Table III (this run and the
+    paper's), per-iteration metrics, figure links and the config."""
+    rows = table3.rows(report)
+    config = json.dumps(report["config"], indent=2, default=json_default)
+    setup = (
+        ""
+        if report.get("setup_seconds") is None
+        else f"\n- set-up: {float(report['setup_seconds']):.1f} s (scenes, distance grids, "
+        "compiling the programs; before the first iteration of each call)"
+    )
+    prov = report.get("provenance")
+    prov_md = provenance_lib.markdown(prov) if prov else "- provenance: not recorded\n"
+    text = f"""# ATR run report
+
+- device: {report["device"]}
+- jax: {report["jax_version"]}
+- total time: {float(report["seconds_total"]):.1f} s (the iterations){setup}
+- stopped because: {report["stopped_because"]}
+{prov_md}
+## Paper (Hammond et al., Sec. V) vs this run
+
+Changes compare the Original design with the minimum-complexity design.
+
+{paper.comparison_markdown(report)}
+## Table III - this run
+
+{table3.markdown(report)}
+## Table III - paper
+
+{paper.table3_markdown()}
+## Per-iteration metrics
+
+Planning time as the paper measures it: the legal iterations until a chain's best energy
+first fell below the threshold (the budget where it never did), at the object's measured
+seconds per iteration, summed over the objects. The wall time is that of the whole budget.
+GraspIt's budget counts legal iterations only; "legal / all iterations" and "draws per chain"
+are means over the chains.
+
+{metrics_markdown(report)}
+
+{hold_markdown(report)}## Wall time per stage (s)
+
+Summed over the objects; the whole iteration also holds what is not a stage (the demotion
+step, the checkpoint). The planning and autograsp programs compile in the set-up above (the
+memory check); the small ones (ranking, demotion) in the first iteration of each call.
+
+{stage_seconds_markdown(report)}
+## Figures
+
+- [Fig. 8: planning time and aggregate motion range](fig8_planning.png)
+- [Fig. 9: contact energy and quality-solution share](fig9_energy_quality.png)
+- [Table III heat-map](table3_heatmap.png)
+
+![Fig. 8](fig8_planning.png)
+![Fig. 9](fig9_energy_quality.png)
+![Table III](table3_heatmap.png)
+
+## Hand models
+
+{", ".join(f"[hand_iter{r.index:02d}.xml](hand_iter{r.index:02d}.xml)" for r in rows)}
+
+## Config
+
+```json
+{config}
+```
+"""
+    return atomic_write(Path(out_dir) / "report.md", text)
+
+
+__all__ = [
+    "STAGES",
+    "hold_markdown",
+    "metrics_markdown",
+    "stage_seconds",
+    "stage_seconds_markdown",
+    "write",
+]
