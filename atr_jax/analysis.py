@@ -22,7 +22,6 @@ the planner. All statistics are computed in float64 numpy.
 from __future__ import annotations
 
 import dataclasses
-import io
 import json
 import os
 from collections.abc import Mapping, Sequence
@@ -30,7 +29,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from atr_jax.atr_step import RANGE_TOL, levels_from_range
-from atr_jax.fileio import atomic_write
+from atr_jax.fileio import atomic_png, atomic_write
 from atr_jax.hand import DOF_NAMES
 
 __all__ = [
@@ -39,6 +38,7 @@ __all__ = [
     "CouplingSuggestion",
     "MultiPCWarning",
     "CouplingReport",
+    "CouplingThresholds",
     "coupling_suggestions",
     "format_suggestions",
     "ComplianceRow",
@@ -249,7 +249,8 @@ class MultiPCWarning:
 @dataclasses.dataclass(frozen=True)
 class CouplingReport:
     """Result of :func:`coupling_suggestions`: the suggestions, the multi-PC warnings, the PCA
-    they came from, the PCs considered and the thresholds used."""
+    they came from, the PCs considered and the thresholds used (:class:`CouplingThresholds`
+    as a dict, its defaults resolved)."""
 
     suggestions: tuple[CouplingSuggestion, ...]
     warnings: tuple[MultiPCWarning, ...]
@@ -291,16 +292,36 @@ def _complete_linkage(members, load, corr, corr_threshold):
     return sorted({g for g in group_of.values() if len(g) >= 2}, key=sorted)
 
 
+@dataclasses.dataclass(frozen=True)
+class CouplingThresholds:
+    """The thresholds of :func:`coupling_suggestions`.
+
+    Attributes:
+      loading_threshold: minimum ``|loading|`` (a DOF-PC correlation) on the shared PC.
+      corr_threshold: minimum pairwise ``|r|`` between group members.
+      variance_to_explain: consider the leading PCs up to this cumulative variance share.
+      max_pcs: optional cap on the number of PCs considered.
+      multi_pc_threshold: ``|loading|`` that counts as heavy for the multi-PC warning
+        (default: ``loading_threshold``).
+      multi_pc_min_eigenvalue: only PCs with a larger eigenvalue count for the warning.
+        Default: the Marchenko-Pastur edge ``(1 + sqrt(m / (n - 1)))**2``, the largest
+        eigenvalue expected from m *independent* DOFs; PCs below it are arbitrary rotations of
+        noise, and a DOF spread over several of them is no finding.
+    """
+
+    loading_threshold: float = 0.5
+    corr_threshold: float = 0.6
+    variance_to_explain: float = 0.9
+    max_pcs: int | None = None
+    multi_pc_threshold: float | None = None
+    multi_pc_min_eigenvalue: float | None = None
+
+
 def coupling_suggestions(
     solutions,
     active,
+    thresholds: CouplingThresholds | None = None,
     *,
-    loading_threshold: float = 0.5,
-    corr_threshold: float = 0.6,
-    variance_to_explain: float = 0.9,
-    max_pcs: int | None = None,
-    multi_pc_threshold: float | None = None,
-    multi_pc_min_eigenvalue: float | None = None,
     names=None,
     pca_result: PCAResult | None = None,
 ) -> CouplingReport:
@@ -316,16 +337,7 @@ def coupling_suggestions(
     Args:
       solutions: ``(n, d)`` kept grasps (radians).
       active: ``(d,)`` bool unlocked DOFs.
-      loading_threshold: minimum ``|loading|`` (a DOF-PC correlation) on the shared PC.
-      corr_threshold: minimum pairwise ``|r|`` between group members.
-      variance_to_explain: consider the leading PCs up to this cumulative variance share.
-      max_pcs: optional cap on the number of PCs considered.
-      multi_pc_threshold: ``|loading|`` that counts as heavy for the multi-PC warning
-        (default: ``loading_threshold``).
-      multi_pc_min_eigenvalue: only PCs with a larger eigenvalue count for the warning.
-        Default: the Marchenko-Pastur edge ``(1 + sqrt(m / (n - 1)))**2``, the largest
-        eigenvalue expected from m *independent* DOFs; PCs below it are arbitrary rotations of
-        noise, and a DOF spread over several of them is no finding.
+      thresholds: a :class:`CouplingThresholds` (default: its defaults).
       names: DOF names (default :data:`~atr_jax.hand.DOF_NAMES`).
       pca_result: reuse a :func:`pca` of the same solutions instead of recomputing it.
 
@@ -333,12 +345,13 @@ def coupling_suggestions(
       A :class:`CouplingReport`; ``report.suggestions`` is ordered by PC, then by mean
       ``|loading|``.
     """
+    t = CouplingThresholds() if thresholds is None else thresholds
     x, act, names = _as_solutions(solutions, active, names)
     res = pca(x, act, names=names) if pca_result is None else pca_result
     cum = np.cumsum(res.explained_variance_ratio)
-    n_pcs = int(min(np.searchsorted(cum, variance_to_explain - 1e-12) + 1, res.n_components))
-    if max_pcs is not None:
-        n_pcs = max(1, min(n_pcs, int(max_pcs)))
+    n_pcs = int(min(np.searchsorted(cum, t.variance_to_explain - 1e-12) + 1, res.n_components))
+    if t.max_pcs is not None:
+        n_pcs = max(1, min(n_pcs, int(t.max_pcs)))
     corr = np.atleast_2d(np.corrcoef(x[:, list(res.dof_index)], rowvar=False))
     pos = {name: i for i, name in enumerate(res.dof_names)}
 
@@ -348,8 +361,8 @@ def coupling_suggestions(
     best = {}
     for k in range(n_pcs):
         load = res.loadings[k]
-        members = [int(j) for j in np.flatnonzero(np.abs(load) >= loading_threshold)]
-        for group in _complete_linkage(members, load, corr, corr_threshold):
+        members = [int(j) for j in np.flatnonzero(np.abs(load) >= t.loading_threshold)]
+        for group in _complete_linkage(members, load, corr, t.corr_threshold):
             weight = float(np.sum(load[sorted(group)] ** 2))
             if group not in best or weight > best[group][0]:
                 best[group] = (weight, k)
@@ -384,11 +397,12 @@ def coupling_suggestions(
         )
     suggestions.sort(key=lambda s: (s.pc, -float(np.mean(np.abs(s.loadings)))))
 
-    heavy_thr = loading_threshold if multi_pc_threshold is None else multi_pc_threshold
+    heavy_thr = t.loading_threshold if t.multi_pc_threshold is None else t.multi_pc_threshold
     n, m = x.shape[0], len(res.dof_names)
-    if multi_pc_min_eigenvalue is None:
-        multi_pc_min_eigenvalue = (1.0 + np.sqrt(m / (n - 1))) ** 2
-    signal = res.explained_variance[:n_pcs] > multi_pc_min_eigenvalue
+    min_eig = t.multi_pc_min_eigenvalue
+    if min_eig is None:
+        min_eig = (1.0 + np.sqrt(m / (n - 1))) ** 2
+    signal = res.explained_variance[:n_pcs] > min_eig
     heavy = (np.abs(res.loadings[:n_pcs]) >= heavy_thr) & signal[:, None]
     warnings = tuple(
         MultiPCWarning(
@@ -400,15 +414,10 @@ def coupling_suggestions(
         for j, name in enumerate(res.dof_names)
         if heavy[:, j].sum() >= 2
     )
-    thresholds = dict(
-        loading_threshold=loading_threshold,
-        corr_threshold=corr_threshold,
-        variance_to_explain=variance_to_explain,
-        max_pcs=max_pcs,
-        multi_pc_threshold=heavy_thr,
-        multi_pc_min_eigenvalue=float(multi_pc_min_eigenvalue),
+    used = dataclasses.replace(
+        t, multi_pc_threshold=heavy_thr, multi_pc_min_eigenvalue=float(min_eig)
     )
-    return CouplingReport(tuple(suggestions), warnings, res, n_pcs, thresholds)
+    return CouplingReport(tuple(suggestions), warnings, res, n_pcs, dataclasses.asdict(used))
 
 
 def format_suggestions(report: CouplingReport, title: str | None = None) -> str:
@@ -534,9 +543,7 @@ def compliance_markdown(rows: Sequence[ComplianceRow], title: str | None = None)
 
 # ----------------------------------------------------------------------------------- figures
 def _save_figure(fig, path) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
-    return os.fspath(atomic_write(path, buf.getvalue()))
+    return os.fspath(atomic_png(path, fig, bbox_inches="tight"))
 
 
 def _write_text(path, text: str) -> str:
@@ -642,7 +649,10 @@ def _active_of(iteration: Mapping, tol: float = RANGE_TOL) -> np.ndarray:
 
 
 def write_analysis(
-    report: Mapping, solutions_by_iteration: Mapping, out_dir, **coupling_kwargs
+    report: Mapping,
+    solutions_by_iteration: Mapping,
+    out_dir,
+    thresholds: CouplingThresholds | None = None,
 ) -> dict[str, str]:
     """Write the PCA / coupling / compliance analysis of an ATR run into ``out_dir``.
 
@@ -659,7 +669,7 @@ def write_analysis(
         "init", ...}], "minimum_complexity_iteration", ...}`` (ranges in radians).
       solutions_by_iteration: iteration index (int or str) -> ``(n, 24)`` kept grasps.
       out_dir: output folder (created).
-      **coupling_kwargs: thresholds forwarded to :func:`coupling_suggestions`.
+      thresholds: the :class:`CouplingThresholds` of :func:`coupling_suggestions`.
 
     Returns:
       ``{file name: path}`` of everything written.
@@ -691,7 +701,7 @@ def write_analysis(
     for label, i in designs.items():
         active = _active_of(by_index[i])
         res = pca(sols[i], active)
-        coup = coupling_suggestions(sols[i], active, pca_result=res, **coupling_kwargs)
+        coup = coupling_suggestions(sols[i], active, thresholds, pca_result=res)
         results[label] = res
         coupling_md.append(format_suggestions(coup, title=f"{label} design (iteration {i})"))
         it = by_index[i]

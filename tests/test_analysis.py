@@ -8,6 +8,7 @@ import pytest
 
 from atr_jax import analysis
 from atr_jax.analysis import (
+    CouplingThresholds,
     compliance_markdown,
     compliance_table,
     coupling_suggestions,
@@ -169,7 +170,9 @@ def test_multi_pc_warning():
     groups = {frozenset(s.dofs) for s in report.suggestions}
     assert frozenset({"d1", "d2", "d3", "d4"}) in groups
     # Raising the eigenvalue floor above both PCs silences the warning.
-    quiet = coupling_suggestions(x, np.ones(9, bool), multi_pc_min_eigenvalue=10.0)
+    quiet = coupling_suggestions(
+        x, np.ones(9, bool), CouplingThresholds(multi_pc_min_eigenvalue=10.0)
+    )
     assert quiet.warnings == ()
 
 
