@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import io
 import math
 import os
 import warnings
@@ -32,7 +31,7 @@ import numpy as np
 
 from atr_jax import hand as hand_lib
 from atr_jax import objects as objects_lib
-from atr_jax.fileio import atomic_write as _atomic_write
+from atr_jax.fileio import atomic_png
 from atr_jax.scene import PLANE_MIN_EXTENT  # obstacles this wide are table/door planes
 
 BACKENDS = ("auto", "mujoco", "matplotlib")
@@ -198,7 +197,9 @@ def render_model(
     return spec.compile()
 
 
-def _posed_data(model: mujoco.MjModel, qpos: np.ndarray | None) -> mujoco.MjData:
+def posed_data(model: mujoco.MjModel, qpos: np.ndarray | None) -> mujoco.MjData:
+    """``model``'s data after ``mj_kinematics`` at ``qpos`` (default: the model's ``qpos0``):
+    the geom and site poses every picture is drawn from."""
     data = mujoco.MjData(model)
     if qpos is not None:
         data.qpos[:] = qpos
@@ -223,7 +224,10 @@ def wrist_qpos(wrist, q) -> np.ndarray:
     return np.concatenate([wrist[:, 3], quat, q])
 
 
-def _pose_q(design: hand_lib.HandDesign, pose) -> np.ndarray:
+def pose_joints(design: hand_lib.HandDesign, pose) -> np.ndarray:
+    """``(24,)`` joint values of a posture of ``design``: ``"initial"`` (``design.init``),
+    ``"open"`` / ``"closed"`` (flexion DOFs at their lower / upper limits, the others at init),
+    or an explicit ``(24,)`` vector (checked and returned as float64)."""
     init = np.asarray(design.init, np.float64)
     if not isinstance(pose, str):
         q = np.asarray(pose, np.float64)
@@ -535,7 +539,7 @@ def _render_panels(
     nrows = math.ceil(n / ncols)
     drawn = []
     for panel in panels:
-        data = _posed_data(panel.model, panel.qpos)
+        data = posed_data(panel.model, panel.qpos)
         tris, colours = scene_triangles(panel.model, data, show_sites=panel.show_sites)
         drawn.append((data, tris, colours, _padded(*_bounds(tris))))
     if shared_bounds:
@@ -573,9 +577,7 @@ def _render_panels(
         ax.set_title(panel.title, fontsize=10, pad=3)
     top = 1.0 - title_inches / (cell_h + title_inches) / nrows
     fig.subplots_adjust(left=0.01, right=0.99, bottom=0.01, top=top, wspace=0.04, hspace=0.25)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi, facecolor="white")
-    return _atomic_write(path, buf.getvalue())
+    return atomic_png(path, fig, dpi=dpi, facecolor="white")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -613,7 +615,7 @@ def render_hand(
     model = render_model(design, geometry)
     panels = []
     for k, pose in enumerate(poses):
-        q = _pose_q(design, pose)
+        q = pose_joints(design, pose)
         qpos = np.concatenate([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], q])
         title = _POSE_TITLES[pose] if isinstance(pose, str) else f"pose {k}"
         panels.append(_Panel(model, qpos, view, title))
@@ -655,9 +657,20 @@ def render_objects_grid(
     return _render_panels(panels, path, backend, ncols, panel_inches, dpi)
 
 
-def _grasp_panel(obj, design, geometry, wrist, q, view: View | None) -> _Panel:
-    obj = _as_object(obj)
-    qpos = wrist_qpos(wrist, q)
+@dataclasses.dataclass(frozen=True)
+class Grasp:
+    """One grasp to draw: the object (a name in :data:`~atr_jax.objects.NAMES` or a
+    :class:`~atr_jax.objects.GraspObject`), the wrist pose ``wrist: (3, 4)`` ``[rot | pos]`` in
+    the object frame and the joint values ``q: (24,)`` (lists or arrays)."""
+
+    obj: str | objects_lib.GraspObject
+    wrist: object
+    q: object
+
+
+def _grasp_panel(grasp: Grasp, design, geometry, view: View | None) -> _Panel:
+    obj = _as_object(grasp.obj)
+    qpos = wrist_qpos(grasp.wrist, grasp.q)
     if view is None:
         # Look from 55 degrees beside the wrist's side of the object so hand and object both show.
         d = qpos[:2] - np.asarray(obj.com, np.float64)[:2]
@@ -668,10 +681,8 @@ def _grasp_panel(obj, design, geometry, wrist, q, view: View | None) -> _Panel:
 
 
 def render_grasp(
-    obj,
+    grasp: Grasp,
     design: hand_lib.HandDesign | None,
-    wrist,
-    q,
     path,
     backend: str = "auto",
     *,
@@ -680,9 +691,10 @@ def render_grasp(
     panel_inches: float = 4.0,
     dpi: int = 100,
 ) -> Path:
-    """One grasp: the hand at ``q: (24,)`` with the wrist at ``wrist: (3, 4)`` ``[rot | pos]`` in
-    the object frame (``qpos = [pos, quat wxyz of rot, q]``), with the object and its obstacles."""
-    panel = _grasp_panel(obj, design, geometry, wrist, q, view)
+    """One :class:`Grasp`: the hand at ``grasp.q`` with the wrist at ``grasp.wrist`` (``qpos =
+    [pos, quat wxyz of rot, q]``), with the object and its obstacles. ``view`` defaults to a
+    camera 55 degrees beside the wrist's side of the object."""
+    panel = _grasp_panel(grasp, design, geometry, view)
     return _render_panels([panel], path, backend, 1, panel_inches, dpi)
 
 
@@ -710,30 +722,8 @@ def render_grasps(
     for name, g in grasps.items():
         if "q" not in g or "wrist" not in g:
             raise ValueError(f"grasps[{name!r}]: needs keys 'q' and 'wrist', got {sorted(g)}")
-        panels.append(_grasp_panel(name, design, geometry, g["wrist"], g["q"], None))
+        panels.append(_grasp_panel(Grasp(name, g["wrist"], g["q"]), design, geometry, None))
     return _render_panels(panels, path, backend, ncols, panel_inches, dpi)
-
-
-def write_figures(out_dir="docs", backend: str = "matplotlib") -> list[Path]:
-    """The committed pictures: ``docs/hand.png`` (initial/open/closed) and ``docs/objects.png``."""
-    out = Path(out_dir)
-    return [
-        render_hand(path=out / "hand.png", backend=backend),
-        render_objects_grid(out / "objects.png", backend=backend),
-    ]
-
-
-def main(argv=None) -> int:
-    """``python -m atr_jax.render [--out DIR] [--backend B]``: regenerate the docs pictures."""
-    import argparse
-
-    p = argparse.ArgumentParser(prog="python -m atr_jax.render", description=main.__doc__)
-    p.add_argument("--out", default="docs")
-    p.add_argument("--backend", default="matplotlib", choices=BACKENDS)
-    args = p.parse_args(argv)
-    for path in write_figures(args.out, args.backend):
-        print(path)
-    return 0
 
 
 __all__ = [
@@ -750,8 +740,7 @@ __all__ = [
     "render_objects_grid",
     "render_grasp",
     "render_grasps",
-    "write_figures",
+    "posed_data",
+    "pose_joints",
+    "Grasp",
 ]
-
-if __name__ == "__main__":
-    raise SystemExit(main())

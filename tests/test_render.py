@@ -38,15 +38,8 @@ def test_render_object_matplotlib(tmp_path):
 
 def test_render_grasp_initial_posture(tmp_path):
     design = hand.paper_hand()
-    out = render.render_grasp(
-        "two_liter_bottle",
-        design,
-        _wrist_beside_bottle(),
-        design.init,
-        tmp_path / "grasp.png",
-        backend="matplotlib",
-        dpi=50,
-    )
+    grasp = render.Grasp("two_liter_bottle", _wrist_beside_bottle(), design.init)
+    out = render.render_grasp(grasp, design, tmp_path / "grasp.png", backend="matplotlib", dpi=50)
     _check_png(out)
 
 
@@ -69,11 +62,11 @@ def test_wrist_qpos_and_poses():
     np.testing.assert_allclose(qpos[:3], [0.085, 0.0, 0.12])
     np.testing.assert_allclose(np.linalg.norm(qpos[3:7]), 1.0, atol=1e-12)
     model = render.render_model(design)
-    data = render._posed_data(model, qpos)
+    data = render.posed_data(model, qpos)
     rot = data.xmat[model.body("palm").id].reshape(3, 3)
     np.testing.assert_allclose(rot, _wrist_beside_bottle()[:, :3], atol=1e-9)
     flex = list(hand.FLEXION)
-    closed = render._pose_q(design, "closed")
+    closed = render.pose_joints(design, "closed")
     np.testing.assert_allclose(closed[flex], np.asarray(design.upper)[flex])
     others = [i for i in range(hand.N_DOF) if i not in flex]
     np.testing.assert_allclose(closed[others], np.asarray(design.init)[others])
@@ -85,7 +78,7 @@ def test_wrist_qpos_and_poses():
 
 def test_scene_triangles_cover_visible_geoms():
     model = render.render_model()
-    data = render._posed_data(model, None)
+    data = render.posed_data(model, None)
     tris, rgba = render.scene_triangles(model, data, show_sites=False)
     assert tris.shape[1:] == (3, 3) and rgba.shape == (len(tris), 4)
     # Hand at the origin: palm radius 45 mm plus two links of 50 + 40 mm and a 10 mm tip.
