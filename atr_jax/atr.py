@@ -284,7 +284,7 @@ def _run(config, out_dir, *, resume, progress, write_outputs, mesh, log, time_li
     )
     objs = [objects.load(n, friction=config.friction or None) for n in config.objects]
     design = hand_lib.paper_hand()
-    scenes = [scene_lib.compile_scene(design, o, mjx=False).scene for o in objs]
+    scenes = [scene_lib.compile_scene(design, o).scene for o in objs]
     eval_cfg = evaluate.EvalConfig(
         n_chains=config.n_chains,
         n_steps=config.n_iterations,

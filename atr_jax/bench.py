@@ -52,7 +52,7 @@ def _time(compiled, args, min_seconds: float = 1.0, max_reps: int = 1000) -> flo
 def _scene(object_name: str):
     from atr_jax import objects, scene
 
-    return scene.compile_scene(None, objects.load(object_name), mjx=False).scene
+    return scene.compile_scene(None, objects.load(object_name)).scene
 
 
 def _states(design, n: int, seed: int = 0):

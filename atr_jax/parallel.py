@@ -14,7 +14,7 @@ from collections.abc import Callable
 
 import jax
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import Mesh
 
 AXIS = "chains"
 
@@ -23,16 +23,6 @@ def chain_mesh(devices=None) -> Mesh:
     """A 1-D mesh named ``"chains"`` over ``devices`` (default: all devices)."""
     devices = jax.devices() if devices is None else list(devices)
     return Mesh(np.asarray(devices), (AXIS,))
-
-
-def shard_chains(x, mesh: Mesh):
-    """Place a pytree whose leaves have a leading chain axis across the mesh."""
-    return jax.device_put(x, NamedSharding(mesh, PartitionSpec(AXIS)))
-
-
-def replicate(x, mesh: Mesh):
-    """Place a pytree on every device of the mesh."""
-    return jax.device_put(x, NamedSharding(mesh, PartitionSpec()))
 
 
 class DoesNotFit(ValueError):

@@ -1,16 +1,17 @@
-"""Hand + object + obstacles as one MuJoCo model, put on the device with MJX, plus the pytree of
-everything the planning kernels need (paper Sec. III-A/B).
+"""Hand + object + obstacles as one MuJoCo model, plus the pytree of everything the planning
+kernels need (paper Sec. III-A/B).
 
 :func:`compile_scene` returns a :class:`CompiledScene`:
 
-* ``model`` / ``mjx_model``: the MuJoCo model (hand with a free wrist, the object's convex
-  pieces and the obstacles as static geoms) and its MJX counterpart - used by rendering, the
-  autograsp reference and anything that wants MuJoCo's collision;
+* ``model``: the MuJoCo model (hand with a free wrist, the object's convex pieces and the
+  obstacles as static geoms) - used by the autograsp reference and anything that wants
+  MuJoCo's collision;
 * ``scene``: a :class:`Scene` pytree - the hand's kinematic tables (read from ``model``), the
   object's exact distance field, the object-plus-obstacles field for penetration tests, the
   legality spheres and capsules, and the object's physical constants. Scenes of different
   objects have identical shapes, so a batch of objects is a stacked ``Scene``
-  (:func:`stack_scenes`) and the kernels compile once for all objects.
+  (:func:`stack_scenes`) and the kernels compile once for all objects;
+* ``obj``: the :class:`~atr_jax.objects.GraspObject` they were built from.
 """
 
 from __future__ import annotations
@@ -75,15 +76,11 @@ class Scene:
 
 @dataclasses.dataclass(frozen=True)
 class CompiledScene:
-    """A compiled scene: MuJoCo model, MJX model (or None) and the kernel pytree."""
+    """A compiled scene: the MuJoCo model, the kernel pytree and the object they hold."""
 
     model: mujoco.MjModel
-    mjx_model: object
     scene: Scene
-    spec: mujoco.MjSpec
     obj: GraspObject
-    design: hand_lib.HandDesign
-    geometry: hand_lib.HandGeometry
 
 
 def add_pieces(spec: mujoco.MjSpec, body, obj: GraspObject, **geom_kw) -> None:
@@ -241,32 +238,18 @@ def compile_scene(
     design: hand_lib.HandDesign | None,
     obj: GraspObject,
     geometry: hand_lib.HandGeometry | None = None,
-    *,
-    mjx: bool = True,
 ) -> CompiledScene:
-    """Compile hand + object + obstacles (MuJoCo, then MJX with ``mjx=True``) and the kernel
-    pytree. ``design`` sets the joint limits in the MuJoCo model (the kernels take limits as
-    arguments, so one scene serves every design of an ATR run)."""
+    """Compile hand + object + obstacles (MuJoCo) and the kernel pytree. ``design`` sets the
+    joint limits in the MuJoCo model (the kernels take limits as arguments, so one scene serves
+    every design of an ATR run)."""
     design = hand_lib.paper_hand() if design is None else design
     geometry = hand_lib.HandGeometry() if geometry is None else geometry
     spec = hand_lib.build_hand_spec(design, geometry, name=f"atr_hand_{obj.name}")
     add_object(spec, obj)
     model = spec.compile()
-    mjx_model = None
-    if mjx:
-        from mujoco import mjx as mjx_lib
-
-        mjx_model = mjx_lib.put_model(model)
-    return CompiledScene(
-        model, mjx_model, make_scene(model, obj, geometry), spec, obj, design, geometry
-    )
+    return CompiledScene(model, make_scene(model, obj, geometry), obj)
 
 
 def stack_scenes(scenes: list[Scene]) -> Scene:
     """Stack same-shaped scenes along a new leading (object) axis."""
     return jax.tree.map(lambda *xs: jnp.stack(xs), *scenes)
-
-
-def index_scene(scenes: Scene, i) -> Scene:
-    """The ``i``-th scene of a stacked batch."""
-    return jax.tree.map(lambda x: x[i], scenes)

@@ -34,7 +34,7 @@ def main(argv=None):
     args = p.parse_args(argv)
 
     design = hand.paper_hand()
-    sc = scene.compile_scene(design, objects.load(args.object), mjx=False).scene
+    sc = scene.compile_scene(design, objects.load(args.object)).scene
     fn = evaluate.energy_fn(sc, design.lower, design.upper)
     params = anneal.AnnealParams()
     if args.k0 != 30_000:

@@ -64,7 +64,7 @@ def main(argv=None) -> int:
 
     design = hand.paper_hand()
     names = objects.NAMES[: args.objects]
-    scenes = [scene_lib.compile_scene(design, objects.load(n), mjx=False).scene for n in names]
+    scenes = [scene_lib.compile_scene(design, objects.load(n)).scene for n in names]
     n_obj = len(scenes)
     fn = evaluate.energy_fn(
         scene_lib.stack_scenes(scenes),

@@ -106,7 +106,7 @@ CASES = {
 @pytest.fixture(scope="module")
 def compiled():
     return {
-        name: scene.compile_scene(None, objects.load(name), mjx=False)
+        name: scene.compile_scene(None, objects.load(name))
         for name in ("two_liter_bottle", "coffee_cup")
     }
 

@@ -65,7 +65,7 @@ def test_grid_accuracy_all(name):
 
 def test_grid_sign_and_obstacles():
     obj = objects.load("coffee_cup")
-    sc = scene.compile_scene(None, obj, mjx=False).scene
+    sc = scene.compile_scene(None, obj).scene
     from atr_jax import energy
 
     inside_cavity = jnp.asarray([0.0, 0.0, 0.06])  # in the cup's cavity: inside the plug

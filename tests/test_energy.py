@@ -14,7 +14,7 @@ OBJECT = "two_liter_bottle"
 
 @pytest.fixture(scope="module")
 def compiled():
-    return scene.compile_scene(None, objects.load(OBJECT), mjx=False)
+    return scene.compile_scene(None, objects.load(OBJECT))
 
 
 def _legal_states(sc, design, n, seed=0, want=24):
@@ -76,7 +76,7 @@ def test_energy_matches_float64_reference(compiled):
 def test_energy_terms_known_cases():
     """A site 10 mm from a plane-like surface pointing at it: 10; pointing away: 10 + 100."""
     grid_like = objects.load(OBJECT)
-    sc = scene.compile_scene(None, grid_like, mjx=False).scene
+    sc = scene.compile_scene(None, grid_like).scene
     # Site 10 mm outside the bottle's side wall (r = 54 mm) at mid-height, facing the axis.
     site = jnp.asarray([[0.064, 0.0, 0.1]], jnp.float32)
     facing = jnp.asarray([[-1.0, 0.0, 0.0]], jnp.float32)

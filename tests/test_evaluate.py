@@ -30,7 +30,7 @@ def test_rank_filters_orders_and_pads():
 
 @pytest.fixture(scope="module")
 def compiled():
-    return scene.compile_scene(None, objects.load(OBJECT), mjx=False)
+    return scene.compile_scene(None, objects.load(OBJECT))
 
 
 @pytest.fixture(scope="module")
@@ -120,7 +120,7 @@ def test_objects_in_one_program_equal_per_object_and_memory_check(compiled):
     d = hand.paper_hand()
     scenes = [
         compiled.scene,
-        scene.compile_scene(None, objects.load("aerosol_can"), mjx=False).scene,
+        scene.compile_scene(None, objects.load("aerosol_can")).scene,
     ]
     cfg = evaluate.EvalConfig(n_chains=4, n_steps=60, top_k=2)
     keys = [jax.random.key(5), jax.random.key(6)]

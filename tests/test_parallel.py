@@ -62,10 +62,7 @@ def test_object_batch_equals_per_object_and_sharded():
 
 def test_mesh_helpers():
     mesh = parallel.chain_mesh()
-    x = parallel.shard_chains(jnp.arange(8.0), mesh)
-    assert len(x.sharding.device_set) == 4
-    r = parallel.replicate(jnp.ones(3), mesh)
-    assert r.sharding.is_fully_replicated
+    assert mesh.axis_names == (parallel.AXIS,) and mesh.devices.size == 4
     assert parallel.device_memory_budget() > 0
 
 
@@ -85,28 +82,27 @@ def test_choose_chunk_affine_model():
         parallel.choose_chunk(bytes_at, 500, 1030, multiple=4, what="plan")
 
 
-def test_auto_chunk_fits_budget_and_matches_unchunked():
+def test_auto_chunk_fits_budget_and_matches_unchunked(monkeypatch):
     fn = jax.tree_util.Partial(_toy, _centres(1)[0])
     key = jax.random.key(3)
     full = anneal.plan(key, fn, SPACE, 16, 60, init="random")
-    # the same program's bytes at 16 and 4 chains, measured as plan measures them
+    # the program's bytes at 16 and 4 chains, as plan measures them (plan of 4 chains compiles
+    # the same program as a chunk of 4)
+    measured = []
+
+    def spy(compiled):
+        measured.append(program_bytes(compiled))
+        return measured[-1]
+
+    program_bytes = parallel.program_bytes
+    monkeypatch.setattr(parallel, "program_bytes", spy)
     sizes = {}
     for c in (16, 4):
-        sizes[c] = parallel.program_bytes(
-            anneal._plan_chunk.lower(
-                jax.random.split(key, c),
-                *anneal._partition(fn)[:1],
-                SPACE,
-                anneal.AnnealParams(),
-                jnp.float32(15.0),
-                fn_static=anneal._partition(fn)[1],
-                n_steps=60,
-                n_tries=11,
-                init_mode="random",
-                record_every=0,
-                tries="async",
-            ).compile()
+        anneal.plan_chunk_size(
+            key, fn, SPACE, c, 60, init="random", chunk_size="auto", memory_budget=10**12
         )
+        sizes[c] = measured[-1]
+    monkeypatch.undo()
     assert sizes[16] > sizes[4] > 0
     budget = (sizes[16] + sizes[4]) // 2
     chunk = anneal.plan_chunk_size(

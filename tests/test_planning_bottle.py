@@ -10,7 +10,7 @@ from atr_jax import anneal, evaluate, hand, objects, scene
 @pytest.mark.slow
 def test_bottle_64_chains_20k_iterations_reach_threshold():
     design = hand.paper_hand()
-    sc = scene.compile_scene(design, objects.load("two_liter_bottle"), mjx=False).scene
+    sc = scene.compile_scene(design, objects.load("two_liter_bottle")).scene
     fn = evaluate.energy_fn(sc, design.lower, design.upper)
     res = anneal.plan(
         jax.random.key(0),
@@ -33,7 +33,7 @@ def test_bottle_64_chains_20k_iterations_reach_threshold():
 def test_bottle_short_plan_improves():
     """Quick version: 16 chains x 400 iterations lower the energy of their start."""
     design = hand.paper_hand()
-    sc = scene.compile_scene(design, objects.load("two_liter_bottle"), mjx=False).scene
+    sc = scene.compile_scene(design, objects.load("two_liter_bottle")).scene
     fn = evaluate.energy_fn(sc, design.lower, design.upper)
     res = anneal.plan(
         jax.random.key(1),
