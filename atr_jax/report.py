@@ -38,6 +38,8 @@ the call that wrote it; ``"provenance_calls"``: of every call of a resumed run);
 (:func:`atr_jax.hold.check_design`): ``{"hold_fraction": float | None, "n_kept", "n_hold",
 "objects": {name: {"n_kept", "n_hold", "hold_fraction", "n_checked", "holds": [bool per kept
 grasp]}}, "epsilon_vs_hold":
+{"fc_holds", "fc_fails", "no_fc_holds", "no_fc_fails"}, "seconds"}`` (shown in report.md and
+as a third line in Fig. 9).
 
 Outputs of :func:`write_all` (each written atomically: temp file in the same folder, then
 ``os.replace``): ``report.json``; Table III as ``table3.csv``, ``table3.md`` and
