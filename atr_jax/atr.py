@@ -14,12 +14,14 @@ The pure step functions live in :mod:`atr_jax.atr_step` and are re-exported here
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from atr_jax import atr_step, checkpoint, evaluate, fileio, objects, outputs, provenance
@@ -34,28 +36,13 @@ from atr_jax.atr_step import (  # noqa: F401  (re-exported API)
     should_stop,
     utility_index,
 )
+from atr_jax.checkpoint import CHECKPOINT  # noqa: F401  (the run folder's checkpoint file)
 from atr_jax.config import RunConfig
-from atr_jax.fileio import atomic_json as _atomic_json
 from atr_jax.fileio import json_default as _json_default
-
-CHECKPOINT = "checkpoint.json"
 
 # Where the running :func:`run` is (read by the CLI's Ctrl-C handler, which runs on another
 # thread): its output folder, its stage and how many iterations its checkpoint holds.
 STATUS: dict = {"out": None, "stage": "starting", "done": 0}
-
-
-def _design_to_dict(d: hand_lib.HandDesign) -> dict:
-    return {
-        k: np.asarray(getattr(d, k), np.float64).tolist()
-        for k in ("lower", "upper", "init", "bound_lower", "bound_upper")
-    }
-
-
-def _design_from_dict(d: dict) -> hand_lib.HandDesign:
-    return hand_lib.design_from_arrays(
-        d["lower"], d["upper"], d["init"], d["bound_lower"], d["bound_upper"]
-    )
 
 
 _CHAIN_FIELDS = ("steps_to_threshold", "reached_threshold", "n_draws", "n_legal", "n_iterations")
@@ -125,65 +112,6 @@ def iteration_row(
     }
 
 
-def _only_config_json(out_dir: Path, names: list[str]) -> bool:
-    """True when ``out_dir`` holds just a run's ``config.json``: a run stopped before its first
-    checkpoint (killed in iteration 0), which left no results."""
-    if names != ["config.json"]:
-        return False
-    try:
-        d = json.loads((out_dir / "config.json").read_text())
-    except (OSError, ValueError):
-        return False
-    if isinstance(d, dict) and set(d) == {"config", "provenance"}:
-        d = d["config"]  # this version's config.json; older ones held the config alone
-    return isinstance(d, dict) and set(d) <= set(RunConfig().to_dict())
-
-
-def check_out_dir(out_dir: Path, resume: bool) -> None:
-    """Refuse an output directory that another run holds (its lock), or a non-empty one
-    unless resuming (nothing is written on error). A folder holding only a run's
-    ``config.json`` (killed before its first checkpoint), the lock file or temp files of cut
-    writes holds no results: a fresh run and ``resume`` both start the run there."""
-    if out_dir.exists() and not out_dir.is_dir():
-        raise ValueError(f"out: {str(out_dir)!r} exists and is not a directory")
-    if not out_dir.is_dir():
-        if resume:
-            raise ValueError(f"resume: no {CHECKPOINT} in {str(out_dir)!r} (no such folder)")
-        return
-    holder = fileio.lock_holder(out_dir)
-    if holder is not None:
-        raise ValueError(
-            f"out: {str(out_dir)!r} is in use by another atr-jax run ({holder}); wait for it "
-            "to end or choose another --out"
-        )
-    names = sorted(p.name for p in out_dir.iterdir() if not fileio.is_scratch(p.name))
-    if not names or _only_config_json(out_dir, names):
-        return
-    if resume:
-        if CHECKPOINT not in names:
-            raise ValueError(f"resume: no {CHECKPOINT} in {str(out_dir)!r}")
-    else:
-        raise ValueError(f"out: {str(out_dir)!r} is not empty (use --resume to continue a run)")
-
-
-def claim_out_dir(out_dir: Path, resume: bool) -> fileio.DirLock:
-    """:func:`check_out_dir`, then lock ``out_dir`` for this process (creating it) and check
-    again under the lock. ``release()`` the returned lock when the run ends; a folder the run
-    wrote nothing into is removed again. Raises ``ValueError`` (another run holds it, it
-    cannot be written, ...)."""
-    check_out_dir(out_dir, resume)
-    try:
-        lock = fileio.lock_dir(out_dir)
-    except OSError as e:
-        raise ValueError(f"out: cannot write to {str(out_dir)!r} ({e.strerror or e})") from None
-    try:
-        check_out_dir(out_dir, resume)
-    except BaseException:
-        lock.release()
-        raise
-    return lock
-
-
 def _from_process_0(fn):
     """``fn()`` on process 0, its JSON value (or its ``ValueError``) given to every process.
 
@@ -210,6 +138,18 @@ def _from_process_0(fn):
     return msg["value"]
 
 
+@dataclasses.dataclass(frozen=True)
+class _Options:
+    """How :func:`run` runs (not what it computes)."""
+
+    resume: bool
+    progress: bool
+    write_outputs: bool
+    mesh: Any
+    log: Callable
+    time_limit: float | None
+
+
 def run(
     config: RunConfig,
     out_dir,
@@ -232,56 +172,95 @@ def run(
     multi-process run (``mesh`` over several processes) every process computes and returns
     the report; only process 0 touches ``out_dir``.
 
-    Process 0 owns ``out_dir`` while it runs (:func:`claim_out_dir`: a second run into it
-    fails naming this one's pid). A resumed checkpoint is verified first
+    Process 0 owns ``out_dir`` while it runs (:func:`atr_jax.checkpoint.claim_out_dir`: a
+    second run into it fails naming this one's pid). A resumed checkpoint is verified first
     (:func:`atr_jax.checkpoint.load`); ``resume=True`` on a folder with no checkpoint yet (a
     run killed in iteration 0) starts the run.
     """
     config = config.validate()
     out_dir = Path(out_dir)
     locks: list[fileio.DirLock] = []
-    _from_process_0(lambda: locks.append(claim_out_dir(out_dir, resume)))
+    _from_process_0(lambda: locks.append(checkpoint.claim_out_dir(out_dir, resume)))
     STATUS.update(out=str(out_dir), stage="checking the output folder", done=0)
     try:
-        return _run(
-            config,
-            out_dir,
-            resume=resume,
-            progress=progress,
-            write_outputs=write_outputs,
-            mesh=mesh,
-            log=log,
-            time_limit=time_limit,
-        )
+        opts = _Options(resume, progress, write_outputs, mesh, log, time_limit)
+        return _loop(config, out_dir, opts)
     finally:
         for lock in locks:
             lock.release()
 
 
-def _run(config, out_dir, *, resume, progress, write_outputs, mesh, log, time_limit) -> dict:
-    from tqdm.auto import tqdm
-
-    primary = jax.process_index() == 0  # the only process that reads or writes out_dir
+def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
+    """The ATR loop: plan -> acquire -> rank -> utility -> demote -> stop, one design each."""
     t_start = time.perf_counter()
-    saved = None
-    if resume and _from_process_0(lambda: (out_dir / CHECKPOINT).is_file()):
-        # verified before the set-up: a bad checkpoint stops the run at once
-        saved = _from_process_0(lambda: checkpoint.load(out_dir / CHECKPOINT))
-        diff = config_lib.result_differences(saved["config"], config)
-        if diff:
-            raise ValueError(
-                "resume: the checkpoint was written with a different config ("
-                + "; ".join(diff)
-                + ")"
+    primary = jax.process_index() == 0  # the only process that reads or writes out_dir
+    # a resumed checkpoint is verified before the set-up: a bad one stops the run at once
+    saved = _from_process_0(lambda: checkpoint.resume_state(out_dir, config, opts.resume, opts.log))
+    STATUS.update(stage="set-up (objects, distance grids, compiling the programs)")
+    setup = _set_up(config, opts.mesh)
+    state = saved or checkpoint.new_state(setup.design)
+    state = checkpoint.begin_call(state, time.perf_counter() - t_start)
+    if primary and saved is None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        fileio.atomic_json(
+            out_dir / "config.json",
+            {"config": config.to_dict(), "provenance": state["provenance"][-1]},
+        )
+    key = config_lib.prng_key(config.seed)
+    design = checkpoint.state_design(state)
+    bar = _progress_bar(config, state, opts.progress)
+    paused, done_here = False, 0  # iterations completed by this call
+    while state["stopped_because"] is None:
+        if _out_of_time(state, t_start, opts.time_limit, done_here > 0):
+            paused = True
+            break
+        i = len(state["rows"])
+        STATUS.update(stage=f"iteration {i}", done=i)
+        t_iter = time.perf_counter()
+        results = _plan_and_rank(jax.random.fold_in(key, i), design, setup, config, opts)
+        row, use = _measure(i, design, results, setup, config, state["pending_demoted"])
+        row["seconds"] = time.perf_counter() - t_iter
+        row["device"] = provenance.device_label()  # provenance: a resumed run may change machines
+        kept = checkpoint.record(state, row, results, use, config.objects)
+        energies = np.concatenate([r.energies for r in results])
+        stop = atr_step.should_stop(
+            energies, setup.params.energy_threshold, setup.params.min_fraction
+        )
+        if not bool(stop):
+            state["min_complexity"] = i
+        state["stopped_because"] = checkpoint.stop_reason(not stop, row, len(kept), design, config)
+        if state["stopped_because"] is None:
+            design, state["pending_demoted"] = checkpoint.next_design(
+                design, kept, config, setup.params
             )
-        STATUS["done"] = len(saved["state"]["rows"])
-    elif resume:
-        log(f"no {CHECKPOINT} in {out_dir} yet: starting the run")
-    STATUS["stage"] = "set-up (objects, distance grids, compiling the programs)"
-    params = DemotionParams().replace(
-        energy_threshold=jnp.float32(config.energy_threshold),
-        min_fraction=jnp.float32(config.min_fraction),
-    )
+            state["design"] = checkpoint.design_dict(design)
+        state["seconds"] += row["seconds"]
+        state = _from_process_0(lambda state=state: state)  # the same state on every process
+        if primary:
+            checkpoint.save(out_dir / checkpoint.CHECKPOINT, config, state)
+        STATUS.update(done=len(state["rows"]))
+        done_here += 1
+        bar.update(1)
+        bar.set_postfix(
+            q=f"{row['quality_fraction']:.2f}",
+            E=f"{row['mean_energy']:.1f}",
+            dofs=row["active_dofs"],
+        )
+    bar.close()
+    return _finish(config, state, out_dir, opts, paused, t_start)
+
+
+class _SetUp(NamedTuple):
+    design: hand_lib.HandDesign  # the original hand (Table I)
+    objects: list  # GraspObject per config object
+    scenes: list  # their compiled scenes
+    eval_config: evaluate.EvalConfig
+    params: DemotionParams  # the stopping rule's threshold and fraction
+
+
+def _set_up(config: RunConfig, mesh) -> _SetUp:
+    """Objects, scenes (distance grids) and the evaluation settings; the memory pre-check
+    compiles the programs (cached for the run) before anything is written."""
     objs = [objects.load(n, friction=config.friction or None) for n in config.objects]
     design = hand_lib.paper_hand()
     scenes = [scene_lib.compile_scene(design, o, mjx=False).scene for o in objs]
@@ -296,149 +275,70 @@ def _run(config, out_dir, *, resume, progress, write_outputs, mesh, log, time_li
         solution=config.solution,
         tries_per_turn=config.tries_per_turn,
     )
-    # Memory pre-check (compiles the programs; cached for the run): before anything is written.
     eval_cfg = evaluate.check_memory(
         scenes, design.lower, design.upper, eval_cfg, mesh, config.batch_objects
     )
-    setup_seconds = time.perf_counter() - t_start  # scenes, grids, compiling the programs
-    state = {
-        "rows": [],
-        "solutions": {},
-        "grasps": {},
-        "design": _design_to_dict(design),
-        "pending_demoted": [],
-        "min_complexity": None,
-        "stopped_because": None,
-        "seconds": 0.0,
-    }
-    if saved is not None:
-        state = saved["state"]
-        log(f"resuming after iteration {len(state['rows']) - 1}")
-    state["setup_seconds"] = [*state.get("setup_seconds", []), setup_seconds]
-    # provenance of every call that ran (a resumed run may change machines or code)
-    state["provenance"] = [*state.get("provenance", []), provenance.provenance()]
-    if primary:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    if primary and saved is None:
-        _atomic_json(
-            out_dir / "config.json",
-            {"config": config.to_dict(), "provenance": state["provenance"][-1]},
-        )
-    key = config_lib.prng_key(config.seed)
-    bar = tqdm(
+    return _SetUp(design, objs, scenes, eval_cfg, checkpoint.demotion_params(config))
+
+
+def _plan_and_rank(key, design, setup: _SetUp, config: RunConfig, opts: _Options) -> list:
+    """Plan every object's grasps with ``design``, close them (autograsp), score and rank
+    them (:func:`atr_jax.evaluate.evaluate_object`); one result per object."""
+    from tqdm.auto import tqdm
+
+    keys = [jax.random.fold_in(key, objects.NAMES.index(n)) for n in config.objects]
+    lo, hi, cfg = design.lower, design.upper, setup.eval_config
+    if config.batch_objects:
+        return evaluate.evaluate_objects(keys, setup.scenes, lo, hi, cfg, mesh=opts.mesh)
+    pairs = list(zip(keys, setup.scenes, strict=True))
+    bar = tqdm(pairs, desc="objects", leave=False, disable=not opts.progress)
+    return [evaluate.evaluate_object(k, sc, lo, hi, cfg, mesh=opts.mesh) for k, sc in bar]
+
+
+def _measure(i, design, results, setup: _SetUp, config: RunConfig, demoted) -> tuple:
+    """The iteration's report row and, per object, the kept grasps that enter the utility
+    index (all kept ones; with ``hold_prune`` only those that hold)."""
+    row = iteration_row(i, design, results, config, demoted, setup.params)
+    use = [r.kept_mask for r in results]
+    if config.hold_check:  # physics check of the kept grasps (atr_jax.hold)
+        from atr_jax import hold
+
+        row["hold"], holds = hold.check_design(design, setup.objects, results, config)
+        if config.hold_prune:
+            use = [m & h for m, h in zip(use, holds, strict=True)]
+    return row, use
+
+
+def _out_of_time(state: dict, t_start: float, time_limit, ran_one: bool) -> bool:
+    """Pause before an iteration that, estimated by the last one, would end past the limit
+    (at least one iteration runs per call; the checkpoint is already written)."""
+    if time_limit is None or not ran_one or not state["rows"]:
+        return False
+    return time.perf_counter() - t_start + state["rows"][-1]["seconds"] > time_limit
+
+
+def _progress_bar(config: RunConfig, state: dict, progress: bool):
+    from tqdm.auto import tqdm
+
+    return tqdm(
         total=config.max_iterations + 1,
         desc="ATR iterations",
         disable=not progress,
         initial=len(state["rows"]),
     )
-    done_here = 0  # iterations completed by this call
-    paused = False
-    while state["stopped_because"] is None:
-        i = len(state["rows"])
-        if time_limit is not None and done_here and state["rows"]:
-            # stop at an iteration boundary when the next iteration (estimated by the last
-            # one) would end past the limit; the checkpoint is already written.
-            if time.perf_counter() - t_start + state["rows"][-1]["seconds"] > time_limit:
-                paused = True
-                break
-        design = _design_from_dict(state["design"])
-        STATUS["stage"] = f"iteration {i}"
-        t_iter = time.perf_counter()
-        keys = [
-            jax.random.fold_in(jax.random.fold_in(key, i), objects.NAMES.index(n))
-            for n in config.objects
-        ]
-        if config.batch_objects:
-            results = evaluate.evaluate_objects(
-                keys, scenes, design.lower, design.upper, eval_cfg, mesh=mesh
-            )
-        else:
-            results = [
-                evaluate.evaluate_object(k, sc, design.lower, design.upper, eval_cfg, mesh=mesh)
-                for k, sc in tqdm(
-                    list(zip(keys, scenes, strict=True)),
-                    desc=f"iteration {i} objects",
-                    leave=False,
-                    disable=not progress,
-                )
-            ]
-        row = iteration_row(i, design, results, config, state["pending_demoted"], params)
-        use = [r.kept_mask for r in results]  # kept grasps that enter the utility index
-        if config.hold_check:  # physics check of the kept grasps (atr_jax.hold)
-            from atr_jax import hold
 
-            row["hold"], holds = hold.check_design(design, objs, results, config)
-            if config.hold_prune:
-                use = [m & h for m, h in zip(use, holds, strict=True)]
-        row["seconds"] = time.perf_counter() - t_iter
-        row["device"] = provenance.device_label()  # provenance: a resumed run may change machines
-        kept = np.concatenate([r.kept_q[m] for r, m in zip(results, use, strict=True)])
-        state["rows"].append(row)
-        state["solutions"][str(i)] = kept.tolist()
-        state.setdefault("energies", {})[str(i)] = np.concatenate(
-            [r.energies for r in results]
-        ).tolist()
-        state["grasps"][str(i)] = {
-            name: {
-                "q": r.grasp_q[r.kept_index[0]].tolist(),
-                "wrist": r.grasp_wrist[r.kept_index[0]].tolist(),
-                "epsilon": float(r.epsilon[r.kept_index[0]]),
-                "energy": float(r.energies[r.kept_index[0]]),
-            }
-            for name, r in zip(config.objects, results, strict=True)
-            if r.kept_index[0] >= 0
-        }
-        met = row["quality_fraction"] >= config.min_fraction
-        if met:
-            state["min_complexity"] = i
-        if not met:
-            state["stopped_because"] = (
-                f"quality fraction {row['quality_fraction']:.3f} < {config.min_fraction} "
-                f"(energy < {config.energy_threshold}) at iteration {i}"
-            )
-        elif i >= config.max_iterations:
-            state["stopped_because"] = f"reached max_iterations = {config.max_iterations}"
-        elif len(kept) == 0:
-            state["stopped_because"] = f"no force-closure grasp kept at iteration {i}"
-        elif not np.any(np.asarray(design.motion_range) > atr_step.RANGE_TOL):
-            state["stopped_because"] = "every DOF is locked"
-        else:
-            sol = jnp.zeros((len(config.objects) * config.top_k, 24), jnp.float32)
-            mask = jnp.arange(sol.shape[0]) < len(kept)
-            sol = sol.at[: len(kept)].set(jnp.asarray(kept, jnp.float32))
-            new_design, demoted = atr_step.demote(
-                design,
-                sol,
-                n_demote=config.n_demote,
-                mask=mask,
-                variant=config.utility_variant,
-                params=params,
-            )
-            state["design"] = _design_to_dict(new_design)
-            state["pending_demoted"] = list(atr_step.demoted_indices(demoted))
-        state["seconds"] += row["seconds"]
-        state = _from_process_0(lambda state=state: state)  # the same state on every process
-        if primary:
-            checkpoint.save(out_dir / CHECKPOINT, config, state)
-        STATUS["done"] = len(state["rows"])
-        done_here += 1
-        bar.update(1)
-        bar.set_postfix(
-            q=f"{row['quality_fraction']:.2f}",
-            E=f"{row['mean_energy']:.1f}",
-            dofs=row["active_dofs"],
-        )
-    bar.close()
+
+def _finish(config, state, out_dir: Path, opts: _Options, paused: bool, t_start: float) -> dict:
+    """The report; with the run complete, its final outputs (:func:`atr_jax.outputs.write`)."""
     report = build_report(config, state)
     report["wall_seconds_this_process"] = time.perf_counter() - t_start
     report["paused"] = paused
     if paused:
-        log(
-            f"paused after iteration {len(state['rows']) - 1} (time limit {time_limit:g} s); "
+        opts.log(
+            f"paused after iteration {len(state['rows']) - 1} (time limit {opts.time_limit:g} s); "
             f"continue with --resume"
         )
-        return report
-    if write_outputs and primary:
+    elif opts.write_outputs and jax.process_index() == 0:
         STATUS["stage"] = "writing the final outputs"
         outputs.write(report, state, out_dir)
     return report
@@ -488,7 +388,7 @@ def build_report(config: RunConfig, state: dict) -> dict:
 __all__ = [
     "run",
     "iteration_row",
-    "check_out_dir",
+    "build_report",
     "DemotionParams",
     "demote",
     "levels",

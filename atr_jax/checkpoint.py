@@ -32,8 +32,10 @@ from pathlib import Path
 import numpy as np
 
 from atr_jax import config as config_lib
+from atr_jax import fileio, provenance
 from atr_jax.fileio import atomic_write, json_default
 
+CHECKPOINT = "checkpoint.json"  # in the run's output folder
 FORMAT = "atr-jax checkpoint"
 VERSION = 2
 # Re-derived limits may differ from a checkpoint's by float32 rounding when the run was made
@@ -185,6 +187,206 @@ def verify(doc, require_hash: bool = True) -> None:
     verify_state(doc["state"], cfg, require_energies="version" in doc)
 
 
+# ----------------------------------------------------------------------------- the run's state
+# The state is the loop's whole memory between iterations, as JSON values: the report rows,
+# each iteration's kept solutions, planned energies and one grasp per object, the design the
+# next iteration plans with and the DOFs its predecessor demoted, the stopping point, and the
+# time and provenance of every call that ran (a resumed run may change machines or code).
+
+
+def new_state(design) -> dict:
+    """The state before iteration 0, planning with ``design``."""
+    return {
+        "rows": [],
+        "solutions": {},
+        "energies": {},
+        "grasps": {},
+        "design": design_dict(design),
+        "pending_demoted": [],
+        "min_complexity": None,
+        "stopped_because": None,
+        "seconds": 0.0,
+    }
+
+
+def design_dict(d) -> dict:
+    """A design's limits, initial posture and bounds as JSON lists (float32 values exactly)."""
+    return {k: np.asarray(getattr(d, k), np.float64).tolist() for k in _DESIGN_KEYS}
+
+
+def state_design(state: dict):
+    """The design the state's next iteration plans with."""
+    from atr_jax import hand as hand_lib
+
+    return hand_lib.design_from_arrays(*(state["design"][k] for k in _DESIGN_KEYS))
+
+
+def begin_call(state: dict, setup_seconds: float) -> dict:
+    """``state`` with this call's set-up time and provenance appended."""
+    state["setup_seconds"] = [*state.get("setup_seconds", []), setup_seconds]
+    state["provenance"] = [*state.get("provenance", []), provenance.provenance()]
+    return state
+
+
+def record(state: dict, row: dict, results, use, names) -> np.ndarray:
+    """Append an evaluated iteration to ``state``: its report ``row``, the kept solutions
+    (``use``: per object, the grasps that enter the utility index), every planned energy and
+    the best kept grasp of each object. Returns the pooled kept solutions ``(n, n_dof)``."""
+    i = str(row["index"])
+    kept = np.concatenate([r.kept_q[m] for r, m in zip(results, use, strict=True)])
+    state["rows"].append(row)
+    state["solutions"][i] = kept.tolist()
+    state.setdefault("energies", {})[i] = np.concatenate([r.energies for r in results]).tolist()
+    state["grasps"][i] = {
+        name: {
+            "q": r.grasp_q[r.kept_index[0]].tolist(),
+            "wrist": r.grasp_wrist[r.kept_index[0]].tolist(),
+            "epsilon": float(r.epsilon[r.kept_index[0]]),
+            "energy": float(r.energies[r.kept_index[0]]),
+        }
+        for name, r in zip(names, results, strict=True)
+        if r.kept_index[0] >= 0
+    }
+    return kept
+
+
+def stop_reason(met: bool, row: dict, n_kept: int, design, cfg: config_lib.RunConfig) -> str | None:
+    """Why the run stops after the iteration of report ``row`` (None: it goes on). ``met``:
+    its grasps met the quality criterion (:func:`atr_jax.atr_step.should_stop` is False)."""
+    from atr_jax import atr_step
+
+    i = row["index"]
+    if not met:
+        return (
+            f"quality fraction {row['quality_fraction']:.3f} < {cfg.min_fraction} "
+            f"(energy < {cfg.energy_threshold}) at iteration {i}"
+        )
+    if i >= cfg.max_iterations:
+        return f"reached max_iterations = {cfg.max_iterations}"
+    if n_kept == 0:
+        return f"no force-closure grasp kept at iteration {i}"
+    if not np.any(np.asarray(design.motion_range) > atr_step.RANGE_TOL):
+        return "every DOF is locked"
+    return None
+
+
+def demotion_params(cfg: config_lib.RunConfig):
+    """The :class:`~atr_jax.atr_step.DemotionParams` of ``cfg`` (its stopping rule)."""
+    import jax.numpy as jnp
+
+    from atr_jax import atr_step
+
+    return atr_step.DemotionParams().replace(
+        energy_threshold=jnp.float32(cfg.energy_threshold),
+        min_fraction=jnp.float32(cfg.min_fraction),
+    )
+
+
+def next_design(design, kept: np.ndarray, cfg: config_lib.RunConfig, params):
+    """The demoted design (:func:`atr_jax.atr_step.demote`) from an iteration's pooled kept
+    solutions, padded to the pool's static size (objects x top_k) with a mask; returns
+    ``(design, demoted DOF indices)``."""
+    import jax.numpy as jnp
+
+    from atr_jax import atr_step
+
+    n_pool = len(cfg.objects) * cfg.top_k
+    pool = jnp.zeros((n_pool, kept.shape[1]), jnp.float32)
+    pool = pool.at[: len(kept)].set(jnp.asarray(kept, jnp.float32))
+    new, demoted = atr_step.demote(
+        design,
+        pool,
+        n_demote=cfg.n_demote,
+        mask=jnp.arange(n_pool) < len(kept),
+        variant=cfg.utility_variant,
+        params=params,
+    )
+    return new, list(atr_step.demoted_indices(demoted))
+
+
+# ----------------------------------------------------------------------------- the run folder
+
+
+def _only_config_json(out_dir: Path, names: list[str]) -> bool:
+    """True when ``out_dir`` holds just a run's ``config.json``: a run stopped before its first
+    checkpoint (killed in iteration 0), which left no results."""
+    if names != ["config.json"]:
+        return False
+    try:
+        d = json.loads((out_dir / "config.json").read_text())
+    except (OSError, ValueError):
+        return False
+    if isinstance(d, dict) and set(d) == {"config", "provenance"}:
+        d = d["config"]  # this version's config.json; older ones held the config alone
+    return isinstance(d, dict) and set(d) <= set(config_lib.RunConfig().to_dict())
+
+
+def check_out_dir(out_dir: Path, resume: bool) -> None:
+    """Refuse an output directory that another run holds (its lock), or a non-empty one
+    unless resuming (nothing is written on error). A folder holding only a run's
+    ``config.json`` (killed before its first checkpoint), the lock file or temp files of cut
+    writes holds no results: a fresh run and ``resume`` both start the run there."""
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"out: {str(out_dir)!r} exists and is not a directory")
+    if not out_dir.is_dir():
+        if resume:
+            raise ValueError(f"resume: no {CHECKPOINT} in {str(out_dir)!r} (no such folder)")
+        return
+    holder = fileio.lock_holder(out_dir)
+    if holder is not None:
+        raise ValueError(
+            f"out: {str(out_dir)!r} is in use by another atr-jax run ({holder}); wait for it "
+            "to end or choose another --out"
+        )
+    names = sorted(p.name for p in out_dir.iterdir() if not fileio.is_scratch(p.name))
+    if not names or _only_config_json(out_dir, names):
+        return
+    if resume:
+        if CHECKPOINT not in names:
+            raise ValueError(f"resume: no {CHECKPOINT} in {str(out_dir)!r}")
+    else:
+        raise ValueError(f"out: {str(out_dir)!r} is not empty (use --resume to continue a run)")
+
+
+def claim_out_dir(out_dir: Path, resume: bool) -> fileio.DirLock:
+    """:func:`check_out_dir`, then lock ``out_dir`` for this process (creating it) and check
+    again under the lock. ``release()`` the returned lock when the run ends; a folder the run
+    wrote nothing into is removed again. Raises ``ValueError`` (another run holds it, it
+    cannot be written, ...)."""
+    check_out_dir(out_dir, resume)
+    try:
+        lock = fileio.lock_dir(out_dir)
+    except OSError as e:
+        raise ValueError(f"out: cannot write to {str(out_dir)!r} ({e.strerror or e})") from None
+    try:
+        check_out_dir(out_dir, resume)
+    except BaseException:
+        lock.release()
+        raise
+    return lock
+
+
+def resume_state(out_dir: Path, cfg: config_lib.RunConfig, resume: bool, log=print) -> dict | None:
+    """The verified state of ``out_dir``'s checkpoint when resuming (None: start the run).
+    Raises :class:`CheckpointError` for a bad checkpoint and ``ValueError`` for one written
+    with a config whose results differ."""
+    path = Path(out_dir) / CHECKPOINT
+    if not resume:
+        return None
+    if not path.is_file():
+        log(f"no {CHECKPOINT} in {out_dir} yet: starting the run")
+        return None
+    saved = load(path)
+    diff = config_lib.result_differences(saved["config"], cfg)
+    if diff:
+        raise ValueError(
+            "resume: the checkpoint was written with a different config (" + "; ".join(diff) + ")"
+        )
+    log(f"resuming after iteration {len(saved['state']['rows']) - 1}")
+    return saved["state"]
+
+
 def design_at(row: dict):
     """The design of a report row (its limits and initial posture; Table I's bounds)."""
     from atr_jax import hand as hand_lib
@@ -200,8 +402,6 @@ def finite_mean(x: np.ndarray) -> float:
 
 def verify_state(state, cfg: config_lib.RunConfig, require_energies: bool = True) -> None:
     """Schema and history checks of a checkpoint's ``state`` against its config ``cfg``."""
-    import jax.numpy as jnp
-
     from atr_jax import atr_step
     from atr_jax import hand as hand_lib
 
@@ -242,10 +442,7 @@ def verify_state(state, cfg: config_lib.RunConfig, require_energies: bool = True
         f"state.rows: {len(rows)} rows, more than max_iterations + 1 = {cfg.max_iterations + 1}",
     )
     _need(rows or state["stopped_because"] is None, "state.stopped_because: set with no rows")
-    params = atr_step.DemotionParams().replace(
-        energy_threshold=jnp.float32(cfg.energy_threshold),
-        min_fraction=jnp.float32(cfg.min_fraction),
-    )
+    params = demotion_params(cfg)
     n_pool = len(cfg.objects) * cfg.top_k
     expected = base  # the design row i must have
     expected_demoted: list[int] = []
@@ -350,25 +547,11 @@ def verify_state(state, cfg: config_lib.RunConfig, require_energies: bool = True
         last = i == len(rows) - 1
         if met:
             min_complexity = i
-        going_on = (
-            met
-            and i < cfg.max_iterations
-            and len(sol) > 0
-            and bool(np.any(rng > atr_step.RANGE_TOL))
-        )
+        going_on = stop_reason(met, row, len(sol), design, cfg) is None
         if not last:
             _need(going_on, f"{where}: the run should have stopped here (stopping rule)")
         if going_on:
-            pool = jnp.zeros((n_pool, 24), jnp.float32).at[: len(sol)].set(jnp.asarray(sol))
-            expected, demoted = atr_step.demote(
-                design,
-                pool,
-                n_demote=cfg.n_demote,
-                mask=jnp.arange(n_pool) < len(sol),
-                variant=cfg.utility_variant,
-                params=params,
-            )
-            expected_demoted = list(atr_step.demoted_indices(demoted))
+            expected, expected_demoted = next_design(design, sol, cfg, params)
         else:
             expected = design
         if last:

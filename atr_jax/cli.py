@@ -65,7 +65,7 @@ def _cmd_run(args) -> int:
         )
     out = Path(args.out) if args.out else Path("runs") / f"{cfg.preset}-seed{cfg.seed}"
     args.out_resolved = out  # for the Ctrl-C line
-    from atr_jax import atr, parallel
+    from atr_jax import atr, checkpoint, parallel
 
     dist = {
         "--coordinator": args.coordinator,
@@ -84,7 +84,7 @@ def _cmd_run(args) -> int:
     else:
         # before any JAX work: own the folder (a second run into it fails now), check that it
         # can be written; nothing is left behind on error
-        lock = atr.claim_out_dir(out, args.resume)
+        lock = checkpoint.claim_out_dir(out, args.resume)
     try:
         if args.shard or args.distributed:  # --distributed: the mesh spans every process
             mesh = parallel.chain_mesh()

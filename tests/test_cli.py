@@ -172,7 +172,7 @@ def _wait_for(path, proc, timeout=120.0):
 
 
 def test_second_run_into_a_held_folder_exits_2_naming_the_holder(tmp_path, capsys):
-    from atr_jax import atr, fileio
+    from atr_jax import checkpoint, fileio
 
     out = tmp_path / "D"
     first = _start(
@@ -190,8 +190,8 @@ def test_second_run_into_a_held_folder_exits_2_naming_the_holder(tmp_path, capsy
         first.kill()  # SIGKILL: the lock dies with the process
         first.communicate()
     # a killed run does not leave the folder stuck: both forms may take it over
-    atr.check_out_dir(out, resume=False)
-    atr.check_out_dir(out, resume=True)
+    checkpoint.check_out_dir(out, resume=False)
+    checkpoint.check_out_dir(out, resume=True)
     fileio.lock_dir(out).release()
 
 
@@ -260,7 +260,7 @@ def test_bad_numbers_exit_2_naming_the_field(tmp_path, capsys, argv, toml, field
 
 
 def test_run_killed_in_iteration_0_is_not_a_non_empty_folder(tmp_path):
-    from atr_jax import atr, fileio
+    from atr_jax import checkpoint, fileio
 
     out = tmp_path / "D"
     out.mkdir()
@@ -268,22 +268,22 @@ def test_run_killed_in_iteration_0_is_not_a_non_empty_folder(tmp_path):
     (out / "config.json").write_text(json.dumps(config.PRESETS["smoke"].to_dict()))
     (out / fileio.LOCK_NAME).write_text("pid 1 on nowhere\n")
     (out / ".checkpoint.json.abc123.tmp").write_text("{")
-    atr.check_out_dir(out, resume=False)  # a fresh run starts
-    atr.check_out_dir(out, resume=True)  # and so does --resume (there is nothing to resume)
+    checkpoint.check_out_dir(out, resume=False)  # a fresh run starts
+    checkpoint.check_out_dir(out, resume=True)  # and so does --resume (there is nothing to resume)
     (out / "report.md").write_text("x")  # results without a checkpoint: refused
     with pytest.raises(ValueError, match="not empty"):
-        atr.check_out_dir(out, resume=False)
+        checkpoint.check_out_dir(out, resume=False)
     with pytest.raises(ValueError, match="resume: no checkpoint.json"):
-        atr.check_out_dir(out, resume=True)
+        checkpoint.check_out_dir(out, resume=True)
     (out / "report.md").unlink()
     # this version's config.json: the config with its provenance
     cfg_doc = {"config": config.PRESETS["smoke"].to_dict(), "provenance": {"git_commit": "x"}}
     (out / "config.json").write_text(json.dumps(cfg_doc))
-    atr.check_out_dir(out, resume=False)
-    atr.check_out_dir(out, resume=True)
+    checkpoint.check_out_dir(out, resume=False)
+    checkpoint.check_out_dir(out, resume=True)
     (out / "config.json").write_text("my own notes")  # not a run's config: kept, refused
     with pytest.raises(ValueError, match="not empty"):
-        atr.check_out_dir(out, resume=False)
+        checkpoint.check_out_dir(out, resume=False)
 
 
 def _interrupt_in(proc, timeout=60.0):
@@ -297,7 +297,7 @@ def _interrupt_in(proc, timeout=60.0):
 def test_ctrl_c_during_set_up_is_one_line_and_exit_130(tmp_path):
     import time
 
-    from atr_jax import atr, fileio
+    from atr_jax import checkpoint, fileio
 
     (tmp_path / "tiny.toml").write_text(TINY)
     out = tmp_path / "D"
@@ -309,7 +309,7 @@ def test_ctrl_c_during_set_up_is_one_line_and_exit_130(tmp_path):
     assert len(err) == 1 and err[0].startswith("atr-jax: interrupted during "), err
     assert "continue with: atr-jax run --config tiny.toml --out" in err[0] and "--resume" in err[0]
     assert not (out / "checkpoint.json").exists()
-    atr.check_out_dir(out, resume=True)  # the printed command may continue it
+    checkpoint.check_out_dir(out, resume=True)  # the printed command may continue it
 
 
 @pytest.mark.slow
