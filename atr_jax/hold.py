@@ -268,11 +268,23 @@ def _quat_angle(q0, q1):
     return 2.0 * jnp.arccos(jnp.clip(dot, 0.0, 1.0))
 
 
-def _simulate_one(m, qpos, ctrl, forces, limits, settle_steps, shake_steps, obj_qadr, obj_body):
+class Protocol(NamedTuple):
+    """The static half of a hold simulation (hashable: one program per protocol): steps
+    without gravity, steps per gravity direction, the object's free-joint qpos address and its
+    body id."""
+
+    settle_steps: int
+    shake_steps: int
+    obj_qadr: int
+    obj_body: int
+
+
+def _simulate_one(m, qpos, ctrl, forces, limits, protocol: Protocol):
     """One grasp: ``(6,)`` directions vmapped over one scan of settle + shake steps."""
     from mujoco import mjx
 
-    a = obj_qadr
+    a, obj_body = protocol.obj_qadr, protocol.obj_body
+    settle_steps, shake_steps = protocol.settle_steps, protocol.shake_steps
     max_disp, max_rot = limits[0], limits[1]
     d0 = mjx.forward(m, mjx.make_data(m).replace(qpos=qpos, ctrl=ctrl))
     unit = lambda r: r / jnp.linalg.norm(r)  # noqa: E731
@@ -305,19 +317,14 @@ def _simulate_one(m, qpos, ctrl, forces, limits, settle_steps, shake_steps, obj_
     return HoldResult(holds, disp, rot, settle[0], finite)
 
 
-@functools.partial(jax.jit, static_argnames=("settle_steps", "shake_steps", "obj_qadr", "obj_body"))
-def simulate(m, qpos, ctrl, forces, limits, *, settle_steps, shake_steps, obj_qadr, obj_body):
+@functools.partial(jax.jit, static_argnames=("protocol",))
+def simulate(m, qpos, ctrl, forces, limits, *, protocol: Protocol):
     """Batched hold simulation: ``m`` an MJX model (traced: designs of one object share the
     program), ``qpos (B, nq)``, ``ctrl (B, nu)``, ``forces (6, 3)`` the gravity forces (N),
-    ``limits (2,)`` = (max displacement m, max rotation rad) -> :class:`HoldResult` (B,).
-    A settled direction's displacement is measured from the pose at the end of settling."""
-    fn = functools.partial(
-        _simulate_one,
-        settle_steps=settle_steps,
-        shake_steps=shake_steps,
-        obj_qadr=obj_qadr,
-        obj_body=obj_body,
-    )
+    ``limits (2,)`` = (max displacement m, max rotation rad), ``protocol`` its steps and the
+    object's addresses -> :class:`HoldResult` (B,). A settled direction's displacement is
+    measured from the pose at the end of settling."""
+    fn = functools.partial(_simulate_one, protocol=protocol)
     with jax.numpy_rank_promotion("allow"):  # MJX's own code relies on rank promotion
         return jax.vmap(fn, in_axes=(None, 0, 0, None, None))(m, qpos, ctrl, forces, limits)
 
@@ -340,10 +347,7 @@ def simulator(hm: HoldModel, params: HoldParams = HoldParams()):
             jnp.asarray(ctrl, jnp.float32),
             forces,
             limits,
-            settle_steps=params.settle_steps,
-            shake_steps=params.shake_steps,
-            obj_qadr=hm.obj_qadr,
-            obj_body=hm.obj_body,
+            protocol=Protocol(params.settle_steps, params.shake_steps, hm.obj_qadr, hm.obj_body),
         )
 
     return run

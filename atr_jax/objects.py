@@ -571,6 +571,27 @@ def _reduce_hull(points: np.ndarray) -> trimesh.Trimesh:
     return trimesh.convex.convex_hull(v[keep])
 
 
+@dataclasses.dataclass(frozen=True)
+class MeshOptions:
+    """How :func:`load_mesh` turns a mesh into an object.
+
+    Attributes:
+      resolution, padding: grid of :func:`~atr_jax.sdf.grid_from_mesh` (cells per side, m of
+        margin around the mesh).
+      max_pieces, fill_tol: the convex decomposition's bisection stops when hull volume
+        <= (1 + fill_tol) x part volume, or at ``max_pieces`` pieces.
+      max_faces: refuse a larger mesh (None: no limit). The SDF grid costs
+        ``resolution^3 x faces`` point-triangle tests (a progress bar shows on a terminal
+        when it takes long).
+    """
+
+    resolution: int = 64
+    padding: float = 0.01
+    max_pieces: int = 16
+    fill_tol: float = 0.05
+    max_faces: int | None = MAX_FACES
+
+
 def load_mesh(
     path_or_mesh: str | pathlib.Path | trimesh.Trimesh,
     name: str | None = None,
@@ -579,11 +600,7 @@ def load_mesh(
     com=None,
     obstacles: Sequence[sdf.Revolve | sdf.Extrude] = (),
     scale: float = 1.0,
-    resolution: int = 64,
-    padding: float = 0.01,
-    max_pieces: int = 16,
-    fill_tol: float = 0.05,
-    max_faces: int | None = MAX_FACES,
+    options: MeshOptions = MeshOptions(),
 ) -> GraspObject:
     """A :class:`GraspObject` from a user mesh: :class:`~atr_jax.sdf.GridField` SDF (cached) and a
     convex decomposition by recursive bisection (no coacd needed).
@@ -594,16 +611,13 @@ def load_mesh(
       mass: kg. friction: mu. com: ``(3,)`` m, default the volume centroid.
       obstacles: analytic obstacle primitives (``sdf.box`` etc.), exact :class:`EdgeField`.
       scale: multiply vertices (e.g. 1e-3 for a mesh in mm).
-      resolution, padding: grid of :func:`~atr_jax.sdf.grid_from_mesh`.
-      max_pieces, fill_tol: bisection stops when hull volume <= (1 + fill_tol) x part volume.
-      max_faces: refuse a larger mesh (default :data:`MAX_FACES` = 200,000; None: no limit).
-        The SDF grid costs ``resolution^3 x faces`` point-triangle tests (a progress bar shows
-        on a terminal when it takes long).
+      options: :class:`MeshOptions` (SDF grid, convex decomposition, face limit: default
+        :data:`MAX_FACES`).
 
     Raises:
       ValueError: naming the argument, for a non-finite or non-positive ``scale``/``mass``, a
         non-finite or negative ``friction``, NaN/inf vertices, no faces, more than
-        ``max_faces`` faces, a mesh not watertight, or one larger than :data:`MAX_EXTENT`
+        ``options.max_faces`` faces, a mesh not watertight, or one larger than :data:`MAX_EXTENT`
         (2 m) across after scaling - a hand-sized object in metres; the message suggests
         ``scale=1e-3`` where the numbers read as millimetres.
     """
@@ -621,6 +635,7 @@ def load_mesh(
         name = name or path.stem
     if len(mesh.faces) == 0:
         raise ValueError(f"path_or_mesh: mesh {name!r} has no faces")
+    max_faces = options.max_faces
     if max_faces is not None and len(mesh.faces) > max_faces:
         raise ValueError(
             f"path_or_mesh: mesh {name!r} has {len(mesh.faces):,} faces, more than "
@@ -653,8 +668,8 @@ def load_mesh(
         )
     if not mesh.is_watertight:
         raise ValueError(f"path_or_mesh: mesh {name!r} is not watertight")
-    field = sdf.grid_from_mesh(mesh, resolution=resolution, padding=padding)
-    pieces = _split_pieces(mesh, max_pieces, fill_tol)
+    field = sdf.grid_from_mesh(mesh, resolution=options.resolution, padding=options.padding)
+    pieces = _split_pieces(mesh, options.max_pieces, options.fill_tol)
     obj = _finish(name, mesh, mass, friction, list(obstacles), field, pieces)
     if com is not None:
         com = np.asarray(com, np.float64).reshape(3)

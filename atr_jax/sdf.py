@@ -293,7 +293,7 @@ def grid_cache_dir() -> pathlib.Path:
     return pathlib.Path(os.environ.get("ATR_JAX_CACHE", "~/.cache/atr_jax")).expanduser()
 
 
-def _triangle_table(vertices: np.ndarray, faces: np.ndarray) -> dict[str, jax.Array]:
+def triangle_table(vertices: np.ndarray, faces: np.ndarray) -> dict[str, jax.Array]:
     """Per-triangle constants as structure of arrays: each entry ``(3, F)`` or ``(F,)``.
 
     Keeping x, y, z in separate ``(P, F)`` planes matters: an array-of-structures ``(P, F, 3)``
@@ -313,7 +313,7 @@ def _triangle_table(vertices: np.ndarray, faces: np.ndarray) -> dict[str, jax.Ar
     return {k: jnp.asarray(v, jnp.float32) for k, v in t.items()}
 
 
-def _points_vs_triangles(tab: dict[str, jax.Array], pts: jax.Array):
+def points_vs_triangles(tab: dict[str, jax.Array], pts: jax.Array):
     """Unsigned distance ``(P,)`` and winding number ``(P,)`` of ``pts: (P, 3)``, brute force."""
     p = [pts[:, i : i + 1] for i in range(3)]  # three (P, 1) columns
     row = lambda key: [tab[key][i][None, :] for i in range(3)]  # noqa: E731  three (1, F)
@@ -353,7 +353,7 @@ def _points_vs_triangles(tab: dict[str, jax.Array], pts: jax.Array):
 @functools.partial(jax.jit, static_argnames="signed")
 def _brute_force(tab, chunks, signed: bool):
     def one(pts):
-        dist, winding = _points_vs_triangles(tab, pts)
+        dist, winding = points_vs_triangles(tab, pts)
         return jnp.where(winding > 0.5, -dist, dist) if signed else dist
 
     return jax.lax.map(one, chunks)
@@ -372,7 +372,7 @@ def mesh_signed_distance(
     points = np.asarray(points, np.float64).reshape(-1, 3)
     # Work relative to the mesh centre: float32 keeps ~1e-8 m resolution near the surface.
     centre = 0.5 * (vertices.min(0) + vertices.max(0))
-    tab = _triangle_table(vertices - centre, faces)
+    tab = triangle_table(vertices - centre, faces)
     if chunk is None:
         chunk = int(np.clip(2**21 // max(len(faces), 1), 16, 65536))
     n = len(points)

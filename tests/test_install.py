@@ -133,7 +133,9 @@ def test_load_mesh_of_a_torus(tmp_path):
     )
     path = tmp_path / "torus.stl"
     torus.export(path)
-    obj = objects.load_mesh(path, mass=0.2, friction=0.5, resolution=24, max_pieces=8)
+    obj = objects.load_mesh(
+        path, mass=0.2, friction=0.5, options=objects.MeshOptions(resolution=24, max_pieces=8)
+    )
     assert obj.name == "torus"
     assert len(obj.pieces) >= 2  # a torus is not convex: bisection must split it
     # the distance field is negative inside the tube, positive in the hole

@@ -137,7 +137,7 @@ def test_obstacles_block_what_they_should():
 @jax.jit
 def _pieces_sd(tabs, pts):
     def one(tab):
-        d, w = sdf._points_vs_triangles(tab, pts)
+        d, w = sdf.points_vs_triangles(tab, pts)
         return jnp.where(w > 0.5, -d, d)
 
     return jnp.min(jax.lax.map(one, tabs), axis=0)
@@ -150,7 +150,7 @@ def _pieces_signed_distance(pieces, pts, fmax=128):
         v = np.concatenate([p.vertices, [[1.0, 1.0, 1.0]]])  # degenerate padding triangles
         f = np.full((fmax, 3), len(v) - 1)
         f[: len(p.faces)] = p.faces
-        tabs.append(sdf._triangle_table(v, f))
+        tabs.append(sdf.triangle_table(v, f))
     tabs = jax.tree.map(lambda *x: jnp.stack(x), *tabs)
     return np.asarray(_pieces_sd(tabs, jnp.asarray(pts, jnp.float32)), np.float64)
 
@@ -202,7 +202,7 @@ def test_load_user_mesh_nonconvex(tmp_path, monkeypatch):
     b = trimesh.creation.box((0.02, 0.1, 0.02))
     b.apply_translation((0.04, 0.04, 0))
     mesh = trimesh.boolean.union([a, b], engine="manifold")  # an L
-    o = objects.load_mesh(mesh, name="ell", resolution=32)
+    o = objects.load_mesh(mesh, name="ell", options=objects.MeshOptions(resolution=32))
     assert 2 <= len(o.pieces) <= 16
     hull_vol = sum(p.volume for p in o.pieces)
     assert hull_vol == pytest.approx(mesh.volume, rel=0.1)
@@ -261,7 +261,7 @@ def test_load_mesh_refuses_past_max_faces():
     sphere = trimesh.creation.icosphere(subdivisions=2, radius=0.05)  # 320 faces
     assert objects.MAX_FACES == 200_000
     with pytest.raises(ValueError, match=r"320 faces, more than max_faces=319"):
-        objects.load_mesh(sphere, max_faces=319)
+        objects.load_mesh(sphere, options=objects.MeshOptions(max_faces=319))
     empty = trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), int))
     with pytest.raises(ValueError, match="no faces"):
         objects.load_mesh(empty)
