@@ -36,7 +36,8 @@ def _finite(v) -> bool:
 
 @dataclasses.dataclass(frozen=True)
 class RunConfig:
-    """Settings of one ATR run (sizes are static; everything else is a plain number).
+    """Settings of one ATR run (sizes are static; everything else is a plain number). The
+    defaults are the ``cpu`` preset (:data:`PRESETS`).
 
     Attributes:
       preset: the preset this config started from (informational).
@@ -65,8 +66,8 @@ class RunConfig:
       tries_per_turn: annealing neighbours each chain evaluates per loop turn, 1..11 (GraspIt's
         tries per iteration); the same results for every value (up to float32 rounding).
         0 = automatic: 1 on a CPU (where a turn costs in proportion to the states it
-        evaluates), 11 on a GPU (where the paper's 800 chains leave it latency-bound: one H100
-        plans a design in 57 s instead of 179 s).
+        evaluates), 11 on a GPU (where the paper's 800 chains leave it latency-bound, so a turn
+        of 11 tries costs little more than one of 1: benchmarks/RESULTS.md).
       seed: PRNG seed, 0 <= seed < 2**64 (every value its own stream: :func:`prng_key`).
       hold_check: simulate every kept grasp (plus as many planned grasps without force
         closure, for the epsilon-vs-hold table) under gravity in six palm-frame directions
@@ -81,24 +82,23 @@ class RunConfig:
       hold_prune: drop kept grasps that do not hold before the utility index (the paper's
         Sec. VI-B question; off = the paper's protocol). Needs ``hold_check``.
       hold_backend: "mjx", "c" (MuJoCo C, the reference: the same model and protocol) or
-        "auto" (C for now: on a CPU MJX compiles for minutes and steps ~40x slower per core;
-        on a GPU its cost is not yet measured). Same verdicts up to float32 and
-        MJX's collision.
+        "auto" (C: no compilation, see :mod:`atr_jax.hold`). Same verdicts up to float32
+        and MJX's collision.
     """
 
     preset: str = "cpu"
     objects: tuple[str, ...] = OBJECT_NAMES
     n_chains: int = 24
-    n_steps: int = 2500
+    n_steps: int = 3000
     step_reading: str = "iterations"
     top_k: int = 10
     chunk_size: int = 0
     memory_budget_gb: float = 0.0
-    energy_threshold: float = 15.0
+    energy_threshold: float = 38.0
     min_fraction: float = 0.6
     n_demote: int = 4
     utility_variant: str = "range"
-    max_iterations: int = 8
+    max_iterations: int = 5
     init: str = "random_legal"
     solution: str = "grasp"
     friction: float = 0.0
@@ -238,14 +238,8 @@ PRESETS: dict[str, RunConfig] = {
     # fewer iterations than the paper, so its contact energies are ~2x higher; its threshold is
     # about the pooled 60th percentile of the original hand's energies at this budget, so that
     # the loop runs several iterations before the stopping rule fires (the paper preset: 15).
-    "cpu": RunConfig(
-        preset="cpu",
-        n_chains=24,
-        n_steps=3000,
-        top_k=10,
-        max_iterations=5,
-        energy_threshold=38.0,
-    ),
+    # RunConfig's defaults are this preset.
+    "cpu": RunConfig(),
     # The paper's counts: 100 plans per object, top 10, the 125,000-step budget (GPU).
     "paper": RunConfig(
         preset="paper",

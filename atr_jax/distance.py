@@ -250,7 +250,7 @@ def build_grid(
 class CellGrid:
     """A distance-only grid stored cell-major: row ``c`` holds the 8 corner values of cell
     ``c`` (float16), so a query is one contiguous 16-byte gather instead of 8 scattered ones
-    (measured 1.8-2.7x faster on the 2-core CPU). Used for the penetration test (93 queries
+    (a CPU fetches one cache line instead of up to eight). Used for the penetration test (93 queries
     per state); same frame conventions as :class:`DistanceGrid`."""
 
     rot: jax.Array

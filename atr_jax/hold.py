@@ -23,9 +23,8 @@ simulations (a batch axis, not six sequential phases: on a GPU they run in paral
 is attributed to one direction, and a direction is not judged on an object already loosened
 by the previous ones). Each repeats the identical settling phase, so that one ``lax.scan``
 with ONE ``mjx.step`` serves both phases: sharing the settled state would trace and compile
-MJX's step twice (measured: ~2x the compile time) to save 50 of 150 steps per direction. The
-grasp **holds** when,
-in all six, the object's largest displacement from its settled pose stays under
+MJX's step twice, and compiling it costs more than the 50 of 150 steps per direction that
+sharing would save. The grasp **holds** when, in all six, the object's largest displacement from its settled pose stays under
 ``max_displacement`` (2 cm) and its largest rotation under ``max_rotation_deg`` (30 deg), and
 the state stays finite.
 
@@ -37,11 +36,10 @@ last padded), as the planner does.
 Backends (:func:`check`'s ``backend``, ``RunConfig.hold_backend``): ``"mjx"`` (the batched
 device path) and ``"c"``, the same model and protocol on float64 MuJoCo C (:func:`reference`),
 the source of truth that the MJX path is tested against (tests/test_hold.py). ``"auto"``
-picks C on every device for now: on a CPU MJX traces and compiles for ~1.5 min per object,
-steps ~40x slower per core than C, and 4 of 6 unpinned CPU processes stalled (threads in
-futex wait) - see benchmarks/RESULTS.md; on a GPU its cost (eight objects' compilations
-against a ~70 s design) has not been measured yet, while C's threaded rollout of a design's
-~160 grasps takes seconds on the host's cores. ``"mjx"`` runs the batched device path.
+picks C on every device: a design's hold check is a few hundred grasps, which C's threaded
+rollout simulates on the host's cores with nothing to compile, while MJX must first trace and
+compile its step for every object, and on a CPU it also steps slower per core than C
+(benchmarks/RESULTS.md has both backends' timings). ``"mjx"`` runs the batched device path.
 
 Solver settings (:class:`HoldParams`): Newton, 4 iterations, 4 line-search iterations,
 pyramidal friction cones, ``condim`` 3, 2 ms steps, no gravity on the hand (the palm is
@@ -372,7 +370,7 @@ def check(
     (the last padded), one compilation per object structure and chunk shape
     (:func:`check_design` pads to ``2 * top_k`` so that a run compiles one per object); ``backend="c"``: the same protocol on
     MuJoCo C (float64, ``mujoco.rollout`` over the host's cores; steps as :func:`reference`)
-    - on a CPU host ~40x faster per core than MJX and nothing to compile (benchmarks/RESULTS.md).
+    - faster per core than MJX on a CPU and nothing to compile (benchmarks/RESULTS.md).
     """
     params = params.validate()
     if backend not in BACKENDS:
@@ -637,8 +635,8 @@ def _check_c(hm: HoldModel, qpos, ctrl, params: HoldParams, n_threads: int | Non
 
 
 def resolve_backend(backend: str) -> str:
-    """``"auto"``: MuJoCo C (see the module docstring: MJX is slower on a CPU and not yet
-    measured on a GPU); else ``backend``."""
+    """``"auto"``: MuJoCo C (see the module docstring: no compilation, and the check's few
+    hundred grasps per design leave little for a device to batch); else ``backend``."""
     if backend == "auto":
         return "c"
     if backend not in BACKENDS:

@@ -167,3 +167,9 @@ def test_large_seeds_have_their_own_streams():
     assert not np.allclose(a, b)
     with pytest.raises(ValueError, match="config.seed"):
         config.prng_key(2**64)
+
+
+def test_defaults_are_the_cpu_preset():
+    """``RunConfig()`` says ``preset="cpu"``, so its every field is the cpu preset's."""
+    assert config.RunConfig() == config.PRESETS["cpu"]
+    assert config.from_dict({}) == config.RunConfig()
