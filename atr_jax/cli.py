@@ -143,13 +143,10 @@ def _cmd_bench(args) -> int:
 
     if args.what == "suite":
         out = args.out or str(Path("benchmarks") / "results" / args.size)
-        res = bench.run_suite(
-            args.size,
-            out,
-            max_chains=args.max_chains,
-            devices=args.devices,
-            object_name=args.object,
+        options = bench.SuiteOptions(
+            max_chains=args.max_chains, devices=args.devices, object_name=args.object
         )
+        res = bench.run_suite(args.size, out, options)
         print(f"wrote {', '.join(res['files'])} in {out}/ ({res['wall_s']:.0f} s)", file=sys.stderr)
         return 0
     rows = bench.run(

@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import functools
 import math
-import time
 
 import jax
 import jax.numpy as jnp
@@ -58,7 +57,6 @@ __all__ = [
     "bucket_batch",
     "random_wrench_sets",
     "qhull_epsilon",
-    "bench_quality",
 ]
 
 # Relative perturbation of the polar right-hand side b = 1 during the search only (qhull's QJ
@@ -685,75 +683,3 @@ def qhull_epsilon(w: np.ndarray) -> float:
     except (QhullError, ValueError):
         return float("nan")
     return float(np.min(-hull.equations[:, -1]))
-
-
-def bench_quality(
-    batch_sizes: tuple[int, ...] = (1024, 4096),
-    k: int = 64,
-    kind: str = "cylinder",
-    n_qhull: int = 100,
-    repeats: int = 3,
-    seed: int = 0,
-    **eps_kwargs,
-) -> list[dict]:
-    """Time :func:`epsilon` against scipy's qhull on the same wrench sets.
-
-    Compilation is timed apart (``lower().compile()``), execution is the best of ``repeats``
-    runs with ``block_until_ready``. qhull runs on the first ``n_qhull`` sets of each batch (it
-    is ~1e2 grasps/s), which also gives the accuracy columns.
-
-    Args:
-      batch_sizes: batches to time.
-      k: wrenches per set.
-      kind: wrench sets, see :func:`random_wrench_sets`.
-      n_qhull: sets per batch timed with qhull (0 to skip).
-      repeats: timed executions per batch.
-      seed: PRNG seed.
-      **eps_kwargs: static options forwarded to :func:`epsilon`.
-
-    Returns:
-      One dict per (method, batch): ``name`` ("epsilon" or "qhull"), ``batch``, ``k``,
-      ``kind``, ``grasps_per_s``, ``compile_s`` (epsilon), ``max_rel_err_inside`` (epsilon,
-      against qhull), ``device``.
-    """
-    device = str(jax.devices()[0].device_kind)
-    rows = []
-    for batch in batch_sizes:
-        w, m = random_wrench_sets(jax.random.key(seed), batch, k, kind)
-        fn = jax.jit(functools.partial(epsilon, **eps_kwargs))
-        t0 = time.perf_counter()
-        compiled = fn.lower(w, m).compile()
-        compile_s = time.perf_counter() - t0
-        eps = compiled(w, m).block_until_ready()
-        best = math.inf
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            compiled(w, m).block_until_ready()
-            best = min(best, time.perf_counter() - t0)
-        row = dict(
-            name="epsilon",
-            batch=batch,
-            k=k,
-            kind=kind,
-            grasps_per_s=batch / best,
-            compile_s=compile_s,
-            device=device,
-        )
-        if n_qhull:
-            wn, mn, en = np.asarray(w, np.float64), np.asarray(m), np.asarray(eps, np.float64)
-            n = min(n_qhull, batch)
-            t0 = time.perf_counter()
-            ref = np.array([qhull_epsilon(wn[i][mn[i]]) for i in range(n)])
-            dt = time.perf_counter() - t0
-            inside = np.isfinite(ref) & (ref > 1e-3)
-            rel = np.abs(en[:n] - ref) / np.abs(ref)
-            row["max_rel_err_inside"] = float(np.max(rel[inside])) if inside.any() else math.nan
-            rows.append(row)
-            rows.append(
-                dict(
-                    name="qhull", batch=n, k=k, kind=kind, grasps_per_s=n / dt, device="cpu (scipy)"
-                )
-            )
-        else:
-            rows.append(row)
-    return rows

@@ -1,4 +1,4 @@
-"""The whole benchmark suite in one command (issue "scale out", item 4).
+"""The whole benchmark suite in one command.
 
     python benchmarks/suite.py --size cpu --out benchmarks/results/cpu
     python benchmarks/suite.py --size gpu --out benchmarks/results/h100
@@ -43,15 +43,14 @@ def main(argv=None) -> int:
         from atr_jax import bench
 
     out = args.out or str(Path(__file__).resolve().parent / "results" / args.size)
-    res = bench.run_suite(
-        args.size,
-        out,
-        stages=args.stages,
+    options = bench.SuiteOptions(
+        stages=args.stages and tuple(args.stages),
         max_chains=args.max_chains,
         devices=args.devices,
         device_mode=args.device_mode,
         object_name=args.object,
     )
+    res = bench.run_suite(args.size, out, options)
     print(f"wrote {', '.join(res['files'])} in {out}/ ({res['wall_s']:.0f} s)", file=sys.stderr)
     return 0
 

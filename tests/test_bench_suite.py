@@ -59,7 +59,7 @@ def _synthetic():
         | {"iterations_per_s": 1e4 * n**0.5, "seconds_per_turn": 1e-3 * n**0.2, "seconds": 1.0}
         for n in (100, 1000, 10_000)
     ] + [{"name": "chain_scaling", "chains": 1_000_000, "error": "XlaRuntimeError: OOM"}]
-    devices = bench._add_efficiency(
+    devices = bench.add_efficiency(
         [
             {"name": "device_scaling", "devices": d, "chains": 64, "steps": 50}
             | {"iterations_per_s": 1e4 * d**0.8, "note": "forced host devices"}
@@ -121,7 +121,7 @@ def _synthetic():
 
 
 def test_writers_on_synthetic_rows(tmp_path):
-    results = bench._clean(_synthetic())
+    results = bench.json_safe(_synthetic())
     files = bench.write_suite(results, tmp_path)
     assert set(files) == {"results.json", "results.md", *PLOTS}
     res, md = _check_files(tmp_path, HEADINGS)
@@ -129,17 +129,21 @@ def test_writers_on_synthetic_rows(tmp_path):
     assert "5.5-7.6e3" in md and "45-82" in md and "1,000 (one chain)" in md  # GraspIt's numbers
     eff = [r["efficiency"] for r in res["sections"]["device_scaling"]]
     assert eff[0] == pytest.approx(1.0) and eff[2] == pytest.approx(4**0.8 / 4)
-    assert bench._device_counts(6) == [1, 2, 4, 6] and bench._device_counts(1) == [1]
+    assert bench.device_counts(6) == [1, 2, 4, 6] and bench.device_counts(1) == [1]
 
 
 def test_one_real_stage_and_a_failing_stage(tmp_path, monkeypatch):
     def boom(**kw):
         raise MemoryError("pretend out of memory")
 
-    monkeypatch.setattr(bench, "bench_autograsp", boom)
+    monkeypatch.setattr(bench.kernels, "bench_autograsp", boom)
     tiny = bench.SUITE_SIZES["tiny"].replace(energy_batches=(32,), energy_min_seconds=0.05)
     res = bench.run_suite(
-        tiny, tmp_path, stages=("energy", "autograsp"), progress=None, print_table=False
+        tiny,
+        tmp_path,
+        bench.SuiteOptions(stages=("energy", "autograsp")),
+        progress=None,
+        print_table=False,
     )
     (row,) = res["sections"]["energy"]
     assert row["evals_per_s"] > 0 and math.isfinite(row["evals_per_s"]) and row["compile_s"] > 0
@@ -181,8 +185,8 @@ def test_cli_bench_suite_arguments(tmp_path, monkeypatch):
 
     seen = {}
 
-    def fake(size, out, **kw):
-        seen.update(size=size, out=out, **kw)
+    def fake(size, out, options):
+        seen.update(size=size, out=out, options=options)
         return {"files": ["results.json"], "wall_s": 0.0}
 
     monkeypatch.setattr(bench, "run_suite", fake)
@@ -191,7 +195,5 @@ def test_cli_bench_suite_arguments(tmp_path, monkeypatch):
     assert seen == {
         "size": "tiny",
         "out": str(tmp_path),
-        "max_chains": 1000,
-        "devices": 2,
-        "object_name": "two_liter_bottle",
+        "options": bench.SuiteOptions(max_chains=1000, devices=2),
     }

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from scipy.optimize import nnls
 
+from atr_jax.bench import bench_quality
 from atr_jax.quality import (
-    bench_quality,
     epsilon,
     grasp_wrenches,
     qhull_epsilon,

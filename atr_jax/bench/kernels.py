@@ -1,0 +1,339 @@
+"""Kernel benchmarks: ``atr-jax bench energy|anneal|quality|autograsp|hold|all``.
+
+Compilation is timed apart (``jit(...).lower(...).compile()``), then the compiled call is run
+until at least ``min_seconds`` have passed (``block_until_ready``). Each row is a dict with at
+least ``name``, ``batch``, the rate (``evals_per_s``, ``iterations_per_s`` or ``grasps_per_s``)
+and ``device``; ``--json`` prints one JSON object per line.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import time
+
+import jax
+import numpy as np
+
+from atr_jax import provenance, quality
+
+
+def _time(compiled, args, min_seconds: float = 1.0, max_reps: int = 1000) -> float:
+    jax.block_until_ready(compiled(*args))
+    reps, t0 = 0, time.perf_counter()
+    while True:
+        jax.block_until_ready(compiled(*args))
+        reps += 1
+        dt = time.perf_counter() - t0
+        if dt >= min_seconds or reps >= max_reps:
+            return dt / reps
+
+
+def scene_of(object_name: str):
+    """The collision scene of one object and the paper's hand (no MJX model)."""
+    from atr_jax import objects, scene
+
+    return scene.compile_scene(None, objects.load(object_name), mjx=False).scene
+
+
+def _states(design, n: int, seed: int = 0):
+    from atr_jax import anneal
+
+    space = anneal.search_space(design)
+    keys = jax.random.split(jax.random.key(seed), n)
+    return jax.vmap(lambda k: anneal.initial_state(k, space, "random"))(keys)
+
+
+def bench_energy(batches=(256, 4096, 65536), object_name="two_liter_bottle", min_seconds=1.0):
+    """Contact energy + legality evaluations per second."""
+    from atr_jax import evaluate, hand
+
+    sc, design = scene_of(object_name), hand.paper_hand()
+    fn = jax.jit(jax.vmap(evaluate.state_energy, in_axes=(None, None, None, 0)))
+    rows = []
+    for b in batches:
+        x = _states(design, b)
+        t0 = time.perf_counter()
+        compiled = fn.lower(sc, design.lower, design.upper, x).compile()
+        compile_s = time.perf_counter() - t0
+        dt = _time(compiled, (sc, design.lower, design.upper, x), min_seconds)
+        rows.append(
+            {
+                "name": "energy",
+                "batch": b,
+                "evals_per_s": b / dt,
+                "seconds": dt,
+                "compile_s": compile_s,
+                "device": provenance.device_name(),
+                "object": object_name,
+            }
+        )
+    return rows
+
+
+def bench_anneal(batches=(64, 1024), steps=1000, object_name="two_liter_bottle"):
+    """GraspIt-schedule annealing iterations per second (all chains together and per chain)."""
+    from atr_jax import anneal, evaluate, hand
+
+    sc, design = scene_of(object_name), hand.paper_hand()
+    fn = evaluate.energy_fn(sc, design.lower, design.upper)
+    space = anneal.search_space(design)
+    rows = []
+    for b in batches:
+        t0 = time.perf_counter()
+        jax.block_until_ready(
+            anneal.plan(jax.random.key(0), fn, space, b, steps, init="random_legal").best_energy
+        )
+        first = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        res = anneal.plan(jax.random.key(1), fn, space, b, steps, init="random_legal")
+        jax.block_until_ready(res.best_energy)
+        dt = time.perf_counter() - t0
+        rows.append(
+            {
+                "name": "anneal",
+                "batch": b,
+                "steps": steps,
+                "iterations_per_s": b * steps / dt,
+                "legal_rate": float(np.mean(np.asarray(res.legal_rate))),
+                "seconds": dt,
+                "compile_s": max(first - dt, 0.0),
+                "device": provenance.device_name(),
+                "median_best_energy": float(np.median(np.asarray(res.best_energy))),
+            }
+        )
+    return rows
+
+
+def bench_autograsp(batches=(64, 512), object_name="two_liter_bottle", steps=300):
+    """Autograsp + epsilon of planned preshapes, grasps per second."""
+    from atr_jax import anneal, autograsp, evaluate, hand
+
+    sc, design = scene_of(object_name), hand.paper_hand()
+    fn = evaluate.energy_fn(sc, design.lower, design.upper)
+    space = anneal.search_space(design)
+    plan = anneal.plan(jax.random.key(0), fn, space, max(batches), steps, init="random_legal")
+    rows = []
+    params = autograsp.AutograspParams()
+    for b in batches:
+        x = plan.best_x[:b]
+        t0 = time.perf_counter()
+        compiled = evaluate.grasp_and_score.lower(
+            sc, x, design.lower, design.upper, params
+        ).compile()
+        compile_s = time.perf_counter() - t0
+        dt = _time(compiled, (sc, x, design.lower, design.upper, params), 0.5, 5)
+        rows.append(
+            {
+                "name": "autograsp",
+                "batch": b,
+                "grasps_per_s": b / dt,
+                "seconds": dt,
+                "compile_s": compile_s,
+                "device": provenance.device_name(),
+            }
+        )
+    return rows
+
+
+def bench_hold(batches=(16,), object_name="two_liter_bottle", steps=None, c_backend=True):
+    """MJX hold check (:mod:`atr_jax.hold`) of autograsped preshapes, grasps per second (each
+    grasp = settle + 6 gravity directions; ``steps`` overrides the shake steps), then (with
+    ``c_backend``) the MuJoCo C backend on the same grasps, with the verdicts' agreement."""
+    from atr_jax import anneal, autograsp, evaluate, hand, hold, objects
+
+    sc, design = scene_of(object_name), hand.paper_hand()
+    obj = objects.load(object_name)
+    params = hold.HoldParams() if steps is None else hold.HoldParams(shake_steps=int(steps))
+    fn = evaluate.energy_fn(sc, design.lower, design.upper)
+    plan = anneal.plan(
+        jax.random.key(0), fn, anneal.search_space(design), max(batches), 50, init="random_legal"
+    )
+    g, _ = evaluate.grasp_and_score(
+        sc, plan.best_x, design.lower, design.upper, autograsp.AutograspParams()
+    )
+    wrist = np.concatenate([np.asarray(g.wrist_rot), np.asarray(g.wrist_pos)[:, :, None]], axis=2)
+    hm = hold.hold_model(design, obj, params=params)
+    sim = hold.simulator(hm, params)
+    rows = []
+    for b in batches:
+        qpos, ctrl = hold.initial_state(hm, np.asarray(g.q)[:b], wrist[:b])
+        t0 = time.perf_counter()
+        jax.block_until_ready(sim(qpos, ctrl))
+        first = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        res = jax.block_until_ready(sim(qpos, ctrl))
+        dt = time.perf_counter() - t0
+        rows.append(
+            {
+                "name": "hold",
+                "backend": "mjx",
+                "batch": b,
+                "object": object_name,
+                "grasps_per_s": b / dt,
+                "sim_steps_per_s": b * 6 * (params.settle_steps + params.shake_steps) / dt,
+                "seconds": dt,
+                "compile_s": max(first - dt, 0.0),
+                "hold_fraction": float(np.mean(np.asarray(res.holds))),
+                "device": provenance.device_name(),
+            }
+        )
+        if c_backend:  # the MuJoCo C reference on the host, same grasps and protocol
+            t0 = time.perf_counter()
+            ref = hold.check(
+                design, obj, np.asarray(g.q)[:b], wrist[:b], params=params, backend="c"
+            )
+            dt = time.perf_counter() - t0
+            rows.append(
+                {
+                    "name": "hold",
+                    "backend": "c",
+                    "batch": b,
+                    "object": object_name,
+                    "grasps_per_s": b / dt,
+                    "sim_steps_per_s": b * 6 * (params.settle_steps + params.shake_steps) / dt,
+                    "seconds": dt,
+                    "compile_s": 0.0,
+                    "hold_fraction": float(np.mean(ref["holds"])),
+                    "agreement_with_mjx": float(np.mean(ref["holds"] == np.asarray(res.holds))),
+                    "device": "cpu (MuJoCo C, one thread)",
+                }
+            )
+    return rows
+
+
+def bench_quality(
+    batch_sizes: tuple[int, ...] = (1024, 4096),
+    k: int = 64,
+    kind: str = "cylinder",
+    n_qhull: int = 100,
+    repeats: int = 3,
+    seed: int = 0,
+    **eps_kwargs,
+) -> list[dict]:
+    """Time :func:`atr_jax.quality.epsilon` against scipy's qhull on the same wrench sets.
+
+    Compilation is timed apart (``lower().compile()``), execution is the best of ``repeats``
+    runs with ``block_until_ready``. qhull runs on the first ``n_qhull`` sets of each batch (it
+    is ~1e2 grasps/s), which also gives the accuracy columns.
+
+    Args:
+      batch_sizes: batches to time.
+      k: wrenches per set.
+      kind: wrench sets, see :func:`atr_jax.quality.random_wrench_sets`.
+      n_qhull: sets per batch timed with qhull (0 to skip).
+      repeats: timed executions per batch.
+      seed: PRNG seed.
+      **eps_kwargs: static options forwarded to :func:`atr_jax.quality.epsilon`.
+
+    Returns:
+      One dict per (method, batch): ``name`` ("epsilon" or "qhull"), ``batch``, ``k``,
+      ``kind``, ``grasps_per_s``, ``compile_s`` (epsilon), ``max_rel_err_inside`` (epsilon,
+      against qhull), ``device``.
+    """
+    device = str(jax.devices()[0].device_kind)
+    rows = []
+    for batch in batch_sizes:
+        w, m = quality.random_wrench_sets(jax.random.key(seed), batch, k, kind)
+        fn = jax.jit(functools.partial(quality.epsilon, **eps_kwargs))
+        t0 = time.perf_counter()
+        compiled = fn.lower(w, m).compile()
+        compile_s = time.perf_counter() - t0
+        eps = compiled(w, m).block_until_ready()
+        best = math.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            compiled(w, m).block_until_ready()
+            best = min(best, time.perf_counter() - t0)
+        row = dict(
+            name="epsilon",
+            batch=batch,
+            k=k,
+            kind=kind,
+            grasps_per_s=batch / best,
+            compile_s=compile_s,
+            device=device,
+        )
+        if n_qhull:
+            wn, mn, en = np.asarray(w, np.float64), np.asarray(m), np.asarray(eps, np.float64)
+            n = min(n_qhull, batch)
+            t0 = time.perf_counter()
+            ref = np.array([quality.qhull_epsilon(wn[i][mn[i]]) for i in range(n)])
+            dt = time.perf_counter() - t0
+            inside = np.isfinite(ref) & (ref > 1e-3)
+            rel = np.abs(en[:n] - ref) / np.abs(ref)
+            row["max_rel_err_inside"] = float(np.max(rel[inside])) if inside.any() else math.nan
+            rows.append(row)
+            rows.append(
+                dict(
+                    name="qhull", batch=n, k=k, kind=kind, grasps_per_s=n / dt, device="cpu (scipy)"
+                )
+            )
+        else:
+            rows.append(row)
+    return rows
+
+
+def bench_quality_rows(batches=(1024, 4096)):
+    return bench_quality(batch_sizes=batches)
+
+
+def run(
+    what: str, batches=None, json_lines: bool = False, object_name="two_liter_bottle", steps=None
+):
+    rows = []
+    kw = {} if batches is None else {"batches": tuple(batches)}
+    if what in ("energy", "all"):
+        rows += _emit(bench_energy(object_name=object_name, **kw), json_lines)
+    if what in ("anneal", "all"):
+        rows += _emit(bench_anneal(object_name=object_name, steps=steps or 1000, **kw), json_lines)
+    if what in ("autograsp", "all"):
+        rows += _emit(bench_autograsp(object_name=object_name, **kw), json_lines)
+    if what in ("quality", "all"):
+        rows += _emit(bench_quality_rows(**kw), json_lines)
+    if what == "hold":  # not in "all": MJX compiles for minutes on a CPU
+        rows += _emit(bench_hold(object_name=object_name, steps=steps, **kw), json_lines)
+    return rows
+
+
+def _emit(rows, json_lines):
+    if json_lines:
+        for r in rows:
+            print(json.dumps(r), flush=True)
+    return rows
+
+
+def error_row(name: str, exc: BaseException, **fields) -> dict:
+    msg = str(exc).strip().splitlines()
+    return {
+        "name": name,
+        **fields,
+        "error": f"{type(exc).__name__}: {msg[0][:300] if msg else ''}".strip(),
+        "device": provenance.device_name(),
+    }
+
+
+def per_batch(name: str, fn, batches, **kw) -> list[dict]:
+    """``fn(batches=(b,), **kw)`` for each batch; a failing batch becomes an error row."""
+    rows = []
+    for b in batches:
+        try:
+            rows += fn(batches=(b,), **kw)
+        except Exception as e:  # noqa: BLE001 - recorded, the suite goes on
+            rows.append(error_row(name, e, batch=int(b)))
+    return rows
+
+
+__all__ = [
+    "bench_anneal",
+    "bench_autograsp",
+    "bench_energy",
+    "bench_hold",
+    "bench_quality",
+    "bench_quality_rows",
+    "error_row",
+    "per_batch",
+    "run",
+    "scene_of",
+]

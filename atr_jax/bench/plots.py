@@ -1,0 +1,117 @@
+"""The suite's PNG plots (matplotlib's Agg canvas, no global backend change)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from atr_jax import fileio
+from atr_jax.bench.graspit import GRASPIT
+
+
+def _ok(rows, *keys):
+    return [
+        r
+        for r in rows
+        if "error" not in r
+        and all(
+            isinstance(r.get(k), int | float) and math.isfinite(r[k]) and r[k] > 0 for k in keys
+        )
+    ]
+
+
+def _save(fig, path: Path) -> None:
+    import io
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    fileio.atomic_write(path, buf.getvalue())
+
+
+def _no_data(ax):
+    ax.text(0.5, 0.5, "no data", ha="center", va="center", transform=ax.transAxes)
+
+
+def write_suite_plots(results: dict, out_dir) -> list[str]:
+    """``chain_scaling.png``, ``device_scaling.png`` and ``energy_scaling.png`` (Agg, no
+    global backend change). Failed rows are left out; an empty plot says "no data"."""
+    from matplotlib.figure import Figure
+
+    out, sec = Path(out_dir), results["sections"]
+    dev = f"{results['machine'].get('platform')}:{results['machine'].get('device_kind')}"
+    names = []
+
+    rows = _ok(sec.get("chain_scaling", []), "chains", "iterations_per_s", "seconds_per_turn")
+    fig = Figure(figsize=(9, 3.6))
+    a1, a2 = fig.subplots(1, 2)
+    if rows:
+        x = [r["chains"] for r in rows]
+        a1.loglog(x, [r["iterations_per_s"] for r in rows], "o-", label="atr-jax (all chains)")
+        a1.axhline(
+            GRASPIT["anneal_one_chain"], color="k", ls="--", lw=0.8, label="GraspIt, 1 chain"
+        )
+        a1.legend(fontsize=8)
+        a2.loglog(x, [r["seconds_per_turn"] for r in rows], "s-", color="C1")
+        chunk = results.get("size", {}).get("chain_chunk")
+        if chunk and max(x) > chunk:  # above it, a loop turn serves one chunk, not all chains
+            for a in (a1, a2):
+                a.axvline(chunk, color="0.5", ls=":", lw=0.8)
+            a2.annotate(" chunk", (chunk, 0.04), xycoords=("data", "axes fraction"), fontsize=8)
+    else:
+        _no_data(a1)
+        _no_data(a2)
+    a1.set(xlabel="chains", ylabel="chain-iterations / s", title="annealing throughput")
+    a2.set(xlabel="chains", ylabel="seconds per loop turn", title="loop-turn time")
+    fig.suptitle(f"chain-count scaling ({dev})", fontsize=10)
+    fig.tight_layout()
+    _save(fig, out / "chain_scaling.png")
+    names.append("chain_scaling.png")
+
+    rows = _ok(sec.get("device_scaling", []), "devices", "iterations_per_s")
+    fig = Figure(figsize=(9, 3.6))
+    a1, a2 = fig.subplots(1, 2)
+    eff = [r for r in rows if isinstance(r.get("efficiency"), int | float)]
+    if eff:
+        d = [r["devices"] for r in eff]
+        a1.plot(d, [r["efficiency"] for r in eff], "o-")
+        a1.axhline(1.0, color="k", ls="--", lw=0.8, label="ideal")
+        a1.set_ylim(0, max(1.1, max(r["efficiency"] for r in eff) * 1.1))
+        a1.legend(fontsize=8)
+        base = eff[0]["iterations_per_s"] / eff[0]["devices"] / eff[0]["efficiency"]
+        a2.plot(d, [r["iterations_per_s"] for r in eff], "o-", label="measured")
+        a2.plot(d, [base * k for k in d], "k--", lw=0.8, label="linear")
+        a2.legend(fontsize=8)
+        for a in (a1, a2):
+            a.set_xticks(d)
+    else:
+        _no_data(a1)
+        _no_data(a2)
+    a1.set(xlabel="devices", ylabel="efficiency rate(d) / (d rate(1))", title="efficiency")
+    a2.set(xlabel="devices", ylabel="chain-iterations / s", title="throughput")
+    fig.suptitle(f"device-count scaling ({dev})", fontsize=10)
+    fig.tight_layout()
+    _save(fig, out / "device_scaling.png")
+    names.append("device_scaling.png")
+
+    rows = _ok(sec.get("energy", []), "batch", "evals_per_s")
+    fig = Figure(figsize=(5, 3.6))
+    ax = fig.subplots()
+    if rows:
+        ax.loglog(
+            [r["batch"] for r in rows], [r["evals_per_s"] for r in rows], "o-", label="atr-jax"
+        )
+        ax.axhspan(*GRASPIT["energy"], color="0.6", alpha=0.5, label="GraspIt")
+        ax.legend(fontsize=8)
+    else:
+        _no_data(ax)
+    ax.set(xlabel="batch", ylabel="evaluations / s", title=f"contact energy + legality ({dev})")
+    fig.tight_layout()
+    _save(fig, out / "energy_scaling.png")
+    names.append("energy_scaling.png")
+    return names
+
+
+__all__ = ["write_suite_plots"]
