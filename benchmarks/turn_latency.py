@@ -128,22 +128,21 @@ def main(argv=None) -> int:
         print(json.dumps(row), flush=True)
         rows.append(row)
     if args.hlo:
-        dyn, static = anneal._partition(fn)
-        ck = jax.vmap(lambda k: jax.random.split(k, args.chains[0]))(keys)
-        compiled = anneal._plan_chunk_objects.lower(
-            ck,
-            dyn,
-            space,
-            anneal.AnnealParams(),
-            jnp.float32(15.0),
-            fn_static=static,
-            n_steps=steps_list[0],
-            n_tries=11,
-            init_mode="random_legal",
-            record_every=0,
-            tries="async",
-            tries_per_turn=args.tries_per_turn[0],
-        ).compile()
+        # plan's own program, compiled whole (keys and energy function as arguments, so the
+        # scenes are traced, not constants): the loop body's kernels as plan runs them
+        def program(k, f):
+            return anneal.plan(
+                k,
+                f,
+                space,
+                args.chains[0],
+                steps_list[0],
+                init="random_legal",
+                objects=True,
+                tries_per_turn=args.tries_per_turn[0],
+            )
+
+        compiled = jax.jit(program).lower(keys, fn).compile()
         Path(args.hlo).write_text(compiled.as_text())
     if args.out:
         Path(args.out).write_text(json.dumps(rows, indent=1))

@@ -1,0 +1,134 @@
+"""The package's import structure, read from the source with ``ast`` (nothing is imported).
+
+* No import cycle among ``atr_jax`` modules, counting the imports inside functions too: a
+  lazy import hides a cycle from Python at start-up but not from a reader.
+* The benchmarks stand outside the library: only ``atr_jax/cli.py`` and ``atr_jax/bench/``
+  import ``atr_jax.bench``, and no ``atr_jax`` module imports the ``benchmarks/`` scripts.
+* No function of ``atr_jax/bench/`` takes more than 8 parameters.
+"""
+
+import ast
+import pathlib
+
+import pytest
+
+PACKAGE = pathlib.Path(__file__).resolve().parents[1] / "atr_jax"
+BENCH_IMPORTERS = ("atr_jax.cli", "atr_jax.bench")  # the CLI, and the subpackage itself
+MAX_PARAMETERS = 8
+
+
+def _modules(package: pathlib.Path) -> dict[str, pathlib.Path]:
+    """``{dotted name: path}`` of every module of ``package`` (a folder)."""
+    out = {}
+    for p in sorted(package.rglob("*.py")):
+        parts = p.relative_to(package.parent).with_suffix("").parts
+        out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = p
+    return out
+
+
+def _imported(name: str, path: pathlib.Path, known: set[str]) -> set[str]:
+    """Every module of ``known`` that ``name`` (at ``path``) imports, anywhere in it.
+
+    ``from P import x`` imports the module ``P.x`` where there is one, else ``P`` itself."""
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:  # relative: from the package, one level up per extra dot
+                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join(anchor + ([base] if base else []))
+            targets = [
+                f"{base}.{a.name}" if f"{base}.{a.name}" in known else base for a in node.names
+            ]
+        else:
+            continue
+        out |= {t for t in targets if t in known or t.split(".")[0] == "benchmarks"}
+    return out - {name}
+
+
+def import_graph(package: pathlib.Path = PACKAGE) -> dict[str, set[str]]:
+    """``{module: the modules (of the package, or benchmarks.*) it imports}``."""
+    mods = _modules(package)
+    return {name: _imported(name, path, set(mods)) for name, path in mods.items()}
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One cycle of ``graph`` as ``[a, b, ..., a]``, or None (depth-first, iterative)."""
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    for root in sorted(graph):
+        if state.get(root):
+            continue
+        path, stack = [root], [iter(sorted(graph.get(root, ())))]
+        state[root] = 1
+        while stack:
+            nxt = next(stack[-1], None)
+            if nxt is None:
+                state[path.pop()] = 2
+                stack.pop()
+            elif state.get(nxt) == 1:
+                return path[path.index(nxt) :] + [nxt]
+            elif not state.get(nxt):
+                state[nxt] = 1
+                path.append(nxt)
+                stack.append(iter(sorted(graph.get(nxt, ()))))
+    return None
+
+
+def bench_importers(graph: dict[str, set[str]]) -> list[str]:
+    """Modules outside :data:`BENCH_IMPORTERS` that import ``atr_jax.bench`` or
+    ``benchmarks``."""
+
+    def allowed(m):
+        return any(m == a or m.startswith(a + ".") for a in BENCH_IMPORTERS)
+
+    def is_bench(t):
+        return t == "atr_jax.bench" or t.startswith(("atr_jax.bench.", "benchmarks"))
+
+    return sorted(m for m, deps in graph.items() if not allowed(m) and any(map(is_bench, deps)))
+
+
+def test_the_cycle_finder_finds_planted_cycles():
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": set()}) is None
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert find_cycle({"x": {"a"}, "a": {"b"}, "b": {"a"}}) == ["a", "b", "a"]
+    assert find_cycle({"a": {"b", "c"}, "b": {"d"}, "c": {"d"}, "d": set()}) is None
+
+
+def test_the_graph_sees_every_kind_of_import(tmp_path):
+    pkg = tmp_path / "atr_jax"
+    (pkg / "bench").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "bench" / "__init__.py").write_text("from atr_jax.bench import kernels\n")
+    (pkg / "bench" / "kernels.py").write_text("from . import tables\n")
+    (pkg / "bench" / "tables.py").write_text("import atr_jax.bench.kernels\n")
+    (pkg / "cli.py").write_text("from atr_jax import bench\n")
+    (pkg / "anneal.py").write_text("def f():\n    from atr_jax.bench import kernels\n")
+    graph = import_graph(pkg)
+    assert graph["atr_jax.cli"] == {"atr_jax.bench"}
+    assert graph["atr_jax.bench.kernels"] == {"atr_jax.bench.tables"}  # relative import
+    cycle = ["atr_jax.bench.kernels", "atr_jax.bench.tables", "atr_jax.bench.kernels"]
+    assert find_cycle(graph) == cycle
+    assert bench_importers(graph) == ["atr_jax.anneal"]  # the function-level import counts
+
+
+def test_no_import_cycle():
+    graph = import_graph()
+    assert "atr_jax.anneal" in graph and "atr_jax.bench.suite" in graph
+    assert find_cycle(graph) is None, " -> ".join(find_cycle(graph))
+
+
+def test_only_the_cli_imports_the_benchmarks():
+    assert bench_importers(import_graph()) == []
+
+
+@pytest.mark.parametrize("path", sorted((PACKAGE / "bench").glob("*.py")), ids=lambda p: p.name)
+def test_bench_functions_take_at_most_8_parameters(path):
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda):
+            a = node.args
+            n = len(a.posonlyargs + a.args + a.kwonlyargs) + bool(a.vararg) + bool(a.kwarg)
+            n -= bool(a.args) and a.args[0].arg in ("self", "cls")
+            assert n <= MAX_PARAMETERS, f"{path.name}:{node.lineno} takes {n} parameters"
