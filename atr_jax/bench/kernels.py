@@ -215,8 +215,9 @@ def bench_quality(
     """Time :func:`atr_jax.quality.epsilon` against scipy's qhull on the same wrench sets.
 
     Compilation is timed apart (``lower().compile()``), execution is the best of ``repeats``
-    runs with ``block_until_ready``. qhull runs on the first ``n_qhull`` sets of each batch (it
-    is ~1e2 grasps/s), which also gives the accuracy columns.
+    runs with ``block_until_ready``. qhull runs on the first ``n_qhull`` sets of each batch only (one
+    set at a time on the host, far slower than a batch), which also gives the accuracy
+    columns.
 
     Args:
       batch_sizes: batches to time.
