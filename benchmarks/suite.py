@@ -7,8 +7,9 @@ Same as ``atr-jax bench suite --size ... --out ...``: energy evaluations/s, anne
 chain-iterations/s, autograsp grasps/s, epsilon against scipy qhull, one whole ATR iteration,
 annealing against the chain count and the device count. Writes ``results.json`` (rows +
 machine info), ``results.md`` (tables with GraspIt's numbers) and PNG plots into ``--out``,
-and prints the tables. Sizes: ``tiny`` (the test's), ``cpu`` (sized for a 2-core
-CPU), ``gpu`` (sized for one H100); their wall times are in ``benchmarks/RESULTS.md``. See :func:`atr_jax.bench.run_suite`.
+and prints the tables. Sizes: ``tiny`` (the test's), ``cpu`` (sized for a 2-core CPU),
+``gpu`` (sized for one H100); a run's wall times are in its ``results.md``. See
+:func:`atr_jax.bench.run_suite`.
 """
 
 from __future__ import annotations
