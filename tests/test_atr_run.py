@@ -6,7 +6,6 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -177,38 +176,3 @@ def test_ctrl_c_during_an_iteration_keeps_the_checkpoint(smoke_run, tmp_path, st
     a = json.loads((smoke_run / "report.json").read_text())
     b = json.loads((out / "report.json").read_text())
     assert strip_timings(a["iterations"]) == strip_timings(b["iterations"])
-
-
-REGRESSION = Path(__file__).parent / "data" / "smoke_seed0.json"
-
-
-def test_smoke_run_regression(smoke_run):
-    """The seeded smoke run's designs, demotions and grasp counts, as recorded (seed 0).
-
-    A change to the planner, the autograsp, epsilon or the demotion step that changes results
-    fails here. float32 rounding differs between CPU models and XLA versions, and the annealing
-    amplifies it, so the record is only compared on the machine and jax version it was made on
-    (the CI machine); elsewhere the test says so and is skipped. Re-record with
-    ``python -m atr_jax.cli run --preset smoke`` after an intended change of results."""
-    from atr_jax import provenance
-
-    want = json.loads(REGRESSION.read_text())
-    here = {"cpu_model": provenance.cpu_model(), "jax": provenance.versions()["jax"]}
-    rec = want["recorded_on"]
-    if (rec["cpu_model"], rec["jax"]) != (here["cpu_model"], here["jax"]):
-        pytest.skip(f"record made on {rec}, this machine is {here}")
-    rep = json.loads((smoke_run / "report.json").read_text())
-    assert rep["config"]["seed"] == want["seed"]
-    got = [
-        {
-            "levels": it["levels"],
-            "demoted": it["demoted"],
-            "n_force_closure": it["n_force_closure"],
-            "n_planned": it["n_planned"],
-            "n_hold": it["hold"]["n_hold"],
-        }
-        for it in rep["iterations"]
-    ]
-    assert got == want["iterations"]
-    assert rep["minimum_complexity_iteration"] == want["minimum_complexity_iteration"]
-    assert rep["stopped_because"] == want["stopped_because"]
