@@ -1,7 +1,7 @@
 """GraspIt's simulated-annealing grasp planner as a vectorised JAX kernel (GRASPIT.md Sec. 2).
 
-Ingber's "very fast simulated re-annealing" exactly as GraspIt's ``SimAnn`` runs it, for
-thousands of independent chains at once:
+Ingber's "very fast simulated re-annealing" exactly as GraspIt's ``SimAnn`` runs it, for one
+chain (:mod:`atr_jax.planner` runs thousands at once):
 
 * state: wrist pose in GraspIt's axis-angle space relative to the object frame
   ``(Tx, Ty, Tz, theta, phi, alpha)`` followed by the 24 joint angles (:func:`search_space`);
@@ -18,15 +18,16 @@ thousands of independent chains at once:
 The energy is generic: ``energy_fn(x) -> (energy (), legal () bool)`` for ONE state ``x (n,)``.
 A non-finite energy counts as illegal, so it is never accepted and never becomes best.
 
-API (pure, key first): :func:`init`, :func:`step`, :func:`run` act on ONE chain; :func:`plan`
-adds the chain axis in one place (``jax.vmap`` with explicit ``in_axes``), in chunks of
-``chunk_size`` chains, optionally sharded over a device mesh. Per-chain keys are made by
-``plan`` before chunking, so a chain's result depends only on its key.
+API (pure, key first), for ONE chain: :func:`init` -> :class:`AnnealState`, :func:`step` (one
+loop turn: the chain's next ``tries_per_turn`` neighbours), :func:`run` (the loop until the
+budget is used), all under one static :class:`ChainSettings`. :mod:`atr_jax.planner` adds the
+chain axis (many chains, chunks, devices).
 
 Example::
 
     space = search_space(paper_hand())
-    res = plan(jax.random.key(0), energy_fn, space, n_chains=1024, n_steps=graspit_steps())
+    state, trace = run(jax.random.key(0), energy_fn, space, AnnealParams(), 15.0,
+                       ChainSettings(n_steps=graspit_steps()))
 """
 
 from __future__ import annotations
@@ -34,12 +35,13 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from atr_jax import kinematics
 from atr_jax.hand import N_DOF, HandDesign
 
 N_POSE = 6
@@ -47,7 +49,7 @@ N_STATE = N_POSE + N_DOF  # 30
 POSE_NAMES: tuple[str, ...] = ("Tx", "Ty", "Tz", "theta", "phi", "alpha")
 INIT_MODES = ("default", "random", "random_legal")
 N_INIT_DRAWS = 32  # candidates drawn by init="random_legal"
-TRIES_MODES = ("async", "lazy", "batched")
+K0 = 30_000  # GraspIt's initial step counter (ANNEAL_DEFAULT); its "max steps" count from it
 
 
 def _f32(x) -> jax.Array:
@@ -149,29 +151,15 @@ def search_space(design: HandDesign, translation_scale: float = 1.0) -> SearchSp
     return space.validate()
 
 
-def axis_angle_matrix(theta: jax.Array, phi: jax.Array, alpha: jax.Array) -> jax.Array:
-    """Rotation (3, 3) by ``alpha`` about ``(sin th cos ph, sin th sin ph, cos th)`` (Rodrigues)."""
+def wrist_pose(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Wrist pose of a state ``x (30,)`` in the object frame: ``(pos (3,), rot (3, 3))``.
+
+    GraspIt's rotation variables: the rotation by ``alpha`` about the unit axis of polar angle
+    ``theta`` and azimuth ``phi``, ``(sin th cos ph, sin th sin ph, cos th)``."""
+    theta, phi, alpha = x[3], x[4], x[5]
     st = jnp.sin(theta)
     axis = jnp.stack([st * jnp.cos(phi), st * jnp.sin(phi), jnp.cos(theta)])
-    zero = jnp.zeros_like(theta)
-    k = jnp.stack(
-        [
-            jnp.stack([zero, -axis[2], axis[1]]),
-            jnp.stack([axis[2], zero, -axis[0]]),
-            jnp.stack([-axis[1], axis[0], zero]),
-        ]
-    )
-    eye = jnp.eye(3, dtype=k.dtype)
-    return (
-        eye
-        + jnp.sin(alpha) * k
-        + (1.0 - jnp.cos(alpha)) * jnp.matmul(k, k, precision=jax.lax.Precision.HIGHEST)
-    )
-
-
-def wrist_pose(x: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Wrist pose of a state ``x (30,)`` in the object frame: ``(pos (3,), rot (3, 3))``."""
-    return x[:3], axis_angle_matrix(x[3], x[4], x[5])
+    return x[:3], kinematics.axis_angle_matrix(axis, alpha)
 
 
 def joints(x: jax.Array) -> jax.Array:
@@ -193,7 +181,7 @@ class AnnealParams:
 
     Attributes:
       t0: initial temperature T0 (1e6).
-      k0: initial step counter K0 (30000, int32).
+      k0: initial step counter :data:`K0` (30000, int32).
       y_c, y_dims: neighbour cooling constants YC (7), YDIMS (8).
       h_c, h_dims: acceptance cooling constants HC (7), HDIMS (8).
       nbr_adj: NBR_ADJ (1), multiplies the neighbour temperature.
@@ -201,7 +189,7 @@ class AnnealParams:
     """
 
     t0: jax.Array = _param(1e6)
-    k0: jax.Array = _param(30000, jnp.int32)
+    k0: jax.Array = _param(K0, jnp.int32)
     y_c: jax.Array = _param(7.0)
     y_dims: jax.Array = _param(8.0)
     h_c: jax.Array = _param(7.0)
@@ -226,7 +214,7 @@ def log_temperatures(params: AnnealParams, k: jax.Array) -> tuple[jax.Array, jax
     return log_ty, log_th
 
 
-def graspit_steps(max_steps: int = 125_000, reading: str = "graspit", k0: int = 30_000) -> int:
+def graspit_steps(max_steps: int = 125_000, reading: str = "graspit", k0: int = K0) -> int:
     """Real iterations for a GraspIt "max steps" setting.
 
     GraspIt's planner counts steps from K0, so under ``reading="graspit"`` (the default, used by
@@ -306,6 +294,88 @@ def initial_state(key: jax.Array, space: SearchSpace, init: str = "default") -> 
     raise ValueError(f"init must be one of {INIT_MODES}, got {init!r}")
 
 
+# ----------------------------------------------------------------------------- settings
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+@dataclasses.dataclass(frozen=True)
+class ChainSettings:
+    """Static settings of one chain (hashable: a jit static argument; validated on creation).
+
+    Attributes:
+      n_steps: GraspIt's budget: legal iterations per chain (failed ones do not count, as
+        GraspIt's counter does not advance on them); see :func:`graspit_steps` for the reading
+        of GraspIt's "max steps".
+      n_tries: neighbours drawn per iteration until one is legal (GraspIt: 11).
+      init: the initial state: "default" (GraspIt's), "random" (uniform within the limits) or
+        "random_legal" (uniform, the first legal of :data:`N_INIT_DRAWS` draws).
+      record_every: if > 0, record the best energy every ``record_every`` legal iterations.
+      tries_per_turn: neighbours evaluated per loop turn, 1..``n_tries``; every value draws the
+        same neighbours and gives the same results (up to float32 rounding of a batched
+        energy). It trades turns for states per turn: 1 evaluates no state past the first legal
+        one (best where a turn costs in proportion to its states, a CPU); ``n_tries`` completes
+        an iteration per turn (best where a turn's cost hardly grows with its states, a GPU
+        with few chains: :func:`atr_jax.planner.auto_tries_per_turn`).
+      max_draws: cap on the chain's neighbour draws (None: :func:`default_max_draws`); a chain
+        stuck in illegal space ends there.
+    """
+
+    n_steps: int
+    n_tries: int = 11
+    init: str = "default"
+    record_every: int = 0
+    tries_per_turn: int = 1
+    max_draws: int | None = None
+
+    def __post_init__(self):
+        for name in ("n_steps", "n_tries", "record_every", "tries_per_turn"):
+            if not _is_int(getattr(self, name)):
+                raise ValueError(
+                    f"ChainSettings.{name}: expected an int, got {getattr(self, name)!r}"
+                )
+        checks = (
+            ("n_steps", self.n_steps >= 0, ">= 0"),
+            ("n_tries", self.n_tries >= 1, ">= 1"),
+            ("init", self.init in INIT_MODES, f"one of {INIT_MODES}"),
+            ("record_every", self.record_every >= 0, ">= 0"),
+            (
+                "tries_per_turn",
+                1 <= self.tries_per_turn <= self.n_tries,
+                f"in 1..n_tries ({self.n_tries})",
+            ),
+            (
+                "max_draws",
+                self.max_draws is None or (_is_int(self.max_draws) and self.max_draws >= 0),
+                "None or an int >= 0",
+            ),
+        )
+        for name, ok, want in checks:
+            if not ok:
+                raise ValueError(
+                    f"ChainSettings.{name}: must be {want}, got {getattr(self, name)!r}"
+                )
+
+    @property
+    def draw_cap(self) -> int:
+        """The chain's cap on neighbour draws: ``max_draws``, or :func:`default_max_draws`."""
+        if self.max_draws is None:
+            return default_max_draws(self.n_steps, self.n_tries)
+        return self.max_draws
+
+    def replace(self, **changes) -> ChainSettings:
+        return dataclasses.replace(self, **changes)
+
+
+def default_max_draws(n_steps: int, n_tries: int = 11) -> int:
+    """The default cap on a chain's neighbour draws: ``n_tries * n_steps``, what ``n_steps``
+    iterations that all fail would draw. A chain with GraspIt's usual share of failed iterations
+    (about a fifth near the object) reaches its ``n_steps`` legal iterations long before."""
+    return int(n_tries) * int(n_steps)
+
+
 # ----------------------------------------------------------------------------- one chain
 
 
@@ -321,10 +391,12 @@ class AnnealState(NamedTuple):
       step: iterations run (legal or not).
       steps_to_threshold: the legal iteration (``n_legal``, 1-based) after which best_energy
         first fell below ``threshold``; -1 while it has not.
-      n_draws: neighbours drawn over the iterations: per iteration, tries up to and including
-        the first legal one (``n_tries`` if none). The same in every ``tries`` mode; it is the
-        chain's energy evaluations in ``"lazy"`` and in ``"async"`` with one try per turn, and
-        then also its loop turns (the initial state's evaluations are not counted).
+      n_draws: neighbours drawn over the completed iterations: per iteration, tries up to and
+        including the first legal one (``n_tries`` if none), whatever ``tries_per_turn``. With
+        one try per turn it is also the chain's loop turns and energy evaluations (the initial
+        state's evaluations are not counted).
+      tries: neighbours already drawn in the current, unfinished iteration (0 between
+        iterations; only a turn of fewer than ``n_tries`` tries leaves it unfinished).
     """
 
     x: jax.Array
@@ -337,6 +409,7 @@ class AnnealState(NamedTuple):
     step: jax.Array
     steps_to_threshold: jax.Array
     n_draws: jax.Array
+    tries: jax.Array
 
 
 def init(
@@ -373,6 +446,7 @@ def init(
         step=zero,
         steps_to_threshold=zero - 1,
         n_draws=zero,
+        tries=zero,
     )
 
 
@@ -383,37 +457,14 @@ def _evaluate(energy_fn, x):
     return energy, jnp.asarray(legal, bool) & jnp.isfinite(energy)
 
 
-def _legal_neighbour(key, x, energy_fn, space, log_ty, n_tries: int, tries: str):
-    """First legal of up to ``n_tries`` neighbours: ``(found, x_new, e_new, draws)``.
+class _Draw(NamedTuple):
+    """A turn's outcome: ``found`` a legal neighbour ``x`` of energy ``energy`` (0 if not), after
+    ``draws`` tries of the iteration in all."""
 
-    Try ``j`` always uses ``fold_in(key, j)``, so both modes give identical results.
-    ``"lazy"`` evaluates neighbours one at a time in a bounded while_loop (under vmap it runs
-    as many rounds as the chunk's slowest chain); ``"batched"`` evaluates all ``n_tries`` at once.
-    """
-    if tries == "batched":
-        xs = jax.vmap(lambda j: neighbour(jax.random.fold_in(key, j), x, space, log_ty))(
-            jnp.arange(n_tries)
-        )
-        es, ok = jax.vmap(functools.partial(_evaluate, energy_fn))(xs)
-        first = jnp.argmax(ok)
-        draws = jnp.where(ok[first], first + 1, n_tries).astype(jnp.int32)
-        return ok[first], xs[first], jnp.where(ok[first], es[first], 0.0), draws
-    if tries != "lazy":
-        raise ValueError(f"tries must be one of {TRIES_MODES}, got {tries!r}")
-
-    def cond(carry):
-        j, found, _, _ = carry
-        return (~found) & (j < n_tries)
-
-    def body(carry):
-        j, _, _, _ = carry
-        x_try = neighbour(jax.random.fold_in(key, j), x, space, log_ty)
-        e_try, ok = _evaluate(energy_fn, x_try)
-        return j + 1, ok, x_try, jnp.where(ok, e_try, 0.0)
-
-    carry0 = (jnp.zeros((), jnp.int32), jnp.zeros((), bool), x, jnp.zeros((), jnp.float32))
-    draws, found, x_new, e_new = jax.lax.while_loop(cond, body, carry0)
-    return found, x_new, e_new, draws
+    found: jax.Array
+    x: jax.Array
+    energy: jax.Array
+    draws: jax.Array
 
 
 def step(
@@ -423,28 +474,55 @@ def step(
     space: SearchSpace,
     params: AnnealParams,
     threshold: jax.Array,
-    n_tries: int = 11,
-    tries: str = "lazy",
+    settings: ChainSettings,
 ) -> AnnealState:
-    """One GraspIt ``SimAnn::iterate`` of one chain.
+    """One loop turn of one chain: the next ``settings.tries_per_turn`` tries of its current
+    iteration (GraspIt's ``SimAnn::iterate``, tries ``state.tries ..``, never past ``n_tries``).
 
-    Draw up to ``n_tries`` neighbours at ``Ty(k)`` until one is legal; if none, the iteration
-    fails and ``k`` does not advance. Else accept with ``log u < ERR_ADJ (E_cur - E_new) / Th(k)``
-    (always if ``E_new < E_cur``) and advance ``k``.
+    Try ``j`` of an iteration draws its neighbour at ``Ty(k)`` with ``fold_in(key_nbr, j)``,
+    ``key_nbr, key_accept = split(key)``, so an iteration's draws do not depend on how its
+    tries are split into turns. The first legal one completes the iteration: accept with
+    ``log u < ERR_ADJ (E_cur - E_new) / Th(k)`` (always if ``E_new < E_cur``) and advance ``k``.
+    The ``n_tries``-th illegal one completes it as a failed iteration (``k`` does not advance).
+    Otherwise the turn only records its tries in ``state.tries``.
+
+    Under ``vmap`` chains at different tries progress independently: a turn costs one batched
+    evaluation of ``tries_per_turn`` states per chain, instead of as many sequential
+    evaluations as the unluckiest chain of the batch needs. With ``tries_per_turn = n_tries``
+    every turn is a whole iteration.
+
+    Args:
+      key: the key of the chain's current iteration; every turn of one iteration must get the
+        same key (:func:`run` passes ``fold_in(key_steps, state.step)``).
     """
+    m, n_tries = settings.tries_per_turn, settings.n_tries
+    j = state.tries
     key_nbr, key_accept = jax.random.split(key)
     log_ty, log_th = log_temperatures(params, state.k)
-    found, x_new, e_new, draws = _legal_neighbour(
-        key_nbr, state.x, energy_fn, space, log_ty, n_tries, tries
-    )
-    return _finish_iteration(
-        state, found, x_new, e_new, key_accept, log_th, params, threshold, draws
-    )
+    if m == 1:
+        x_try = neighbour(jax.random.fold_in(key_nbr, j), state.x, space, log_ty)
+        e_try, ok = _evaluate(energy_fn, x_try)
+        draws = j + 1
+    else:
+        js = j + jnp.arange(m, dtype=jnp.int32)
+        xs = jax.vmap(lambda i: neighbour(jax.random.fold_in(key_nbr, i), state.x, space, log_ty))(
+            js
+        )
+        es, oks = jax.vmap(functools.partial(_evaluate, energy_fn))(xs)
+        oks = oks & (js < n_tries)  # the last turn of an iteration may overshoot n_tries
+        first = jnp.argmax(oks)
+        x_try, e_try, ok = xs[first], es[first], oks[first]
+        draws = jnp.where(ok, j + first + 1, jnp.minimum(j + m, n_tries))
+    done = ok | (j + m >= n_tries)
+    draw = _Draw(ok, x_try, jnp.where(ok, e_try, 0.0), draws)
+    nxt = _finish_iteration(state, draw, key_accept, log_th, params, threshold)
+    state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), nxt, state)
+    return state._replace(tries=jnp.where(done, 0, j + m))
 
 
-def _finish_iteration(state, found, x_new, e_new, key_accept, log_th, params, threshold, draws):
-    """Metropolis on the iteration's legal neighbour (if ``found``) and the bookkeeping;
-    ``draws``: the neighbours the iteration drew."""
+def _finish_iteration(state, draw: _Draw, key_accept, log_th, params, threshold):
+    """Metropolis on the iteration's legal neighbour (if ``draw.found``) and the bookkeeping."""
+    found, x_new, e_new = draw.found, draw.x, draw.energy
     log_u = jnp.log(jax.random.uniform(key_accept, (), dtype=jnp.float32))
     log_p = params.err_adj * (state.energy - e_new) * jnp.exp(-log_th)  # +inf on the first
     accept = found & ((e_new < state.energy) | (log_u < log_p))
@@ -463,27 +541,17 @@ def _finish_iteration(state, found, x_new, e_new, key_accept, log_th, params, th
         n_accept=state.n_accept + accept.astype(jnp.int32),
         step=n,
         steps_to_threshold=jnp.where(reached, n_legal, state.steps_to_threshold),
-        n_draws=state.n_draws + draws,
+        n_draws=state.n_draws + draw.draws,
+        tries=jnp.zeros_like(state.tries),
     )
 
 
-def default_max_draws(n_steps: int, n_tries: int = 11) -> int:
-    """The default cap on a chain's neighbour draws: ``n_tries * n_steps``, what ``n_steps``
-    iterations that all fail would draw. A chain with GraspIt's usual share of failed iterations
-    (about a fifth near the object) reaches its ``n_steps`` legal iterations long before."""
-    return int(n_tries) * int(n_steps)
-
-
-def _max_draws(max_draws: int | None, n_steps: int, n_tries: int) -> int:
-    return default_max_draws(n_steps, n_tries) if max_draws is None else int(max_draws)
-
-
-def finished(state: AnnealState, n_steps: int, max_draws: int) -> jax.Array:
+def finished(state: AnnealState, settings: ChainSettings) -> jax.Array:
     """``()`` bool: the chain has used its budget (``n_steps`` legal iterations, GraspIt's
-    counter advanced ``n_steps`` times) or its draw cap. Checked between iterations: an
-    iteration that has started always completes, so ``n_draws`` may end up to ``n_tries - 1``
-    past ``max_draws``."""
-    return (state.n_legal >= n_steps) | (state.n_draws >= max_draws)
+    counter advanced ``n_steps`` times) or its draw cap (:attr:`ChainSettings.draw_cap`).
+    Checked between turns: an iteration that has started always completes, so ``n_draws`` may
+    end up to ``n_tries - 1`` past the cap."""
+    return (state.n_legal >= settings.n_steps) | (state.n_draws >= settings.draw_cap)
 
 
 def _record(trace, state, found, record_every: int):
@@ -496,102 +564,19 @@ def _record(trace, state, found, record_every: int):
     return jnp.where(rec, trace.at[jnp.clip(at, 0, n_blocks - 1)].set(state.best_energy), trace)
 
 
-def run_async(
-    key: jax.Array,
-    energy_fn,
-    space: SearchSpace,
-    params: AnnealParams,
-    threshold: jax.Array,
-    *,
-    n_steps: int,
-    n_tries: int = 11,
-    init_mode: str = "default",
-    record_every: int = 0,
-    tries_per_turn: int = 1,
-    max_draws: int | None = None,
-) -> tuple[AnnealState, jax.Array]:
-    """:func:`run` with ``tries_per_turn`` energy evaluations per loop turn (``tries="async"``).
-
-    Each turn draws the chain's next ``tries_per_turn`` neighbours (tries ``j .. j+m-1`` of
-    its current iteration, never past ``n_tries``); the first legal one, or the ``n_tries``-th
-    illegal one, completes the iteration. Chains therefore progress independently: under
-    ``vmap`` a turn costs one batched evaluation, instead of as many as the chunk's unluckiest
-    chain needs (``"lazy"``: ~6 rounds per iteration for 256 chains). The loop ends when every
-    chain has run ``n_steps`` iterations, i.e. it runs as many turns as the chain that needs
-    the most. Try ``j`` uses the key of ``"lazy"``'s try ``j``, so every ``tries_per_turn``
-    draws the same neighbours and gives the same results (up to float32 rounding where the
-    energy is evaluated in a batch); a larger one evaluates more states per turn (those past
-    the first legal one are wasted) in fewer turns. The budget is :func:`run`'s.
-    """
-    m = int(tries_per_turn)
-    max_draws = _max_draws(max_draws, n_steps, n_tries)
-    if not 1 <= m <= n_tries:
-        raise ValueError(f"tries_per_turn must be in 1..n_tries ({n_tries}), got {m}")
-    key_init, key_steps = jax.random.split(key)
-    state = init(key_init, space, params, init_mode, energy_fn)
-    threshold = jnp.asarray(threshold, jnp.float32)
-    n_blocks = n_steps // record_every if record_every > 0 else 0
-    trace0 = jnp.full((n_blocks,), jnp.inf, jnp.float32)
-
-    def cond(carry):
-        return ~finished(carry[0], n_steps, max_draws)
-
-    def body(carry):
-        state, j, trace = carry
-        key_nbr, key_accept = jax.random.split(jax.random.fold_in(key_steps, state.step))
-        log_ty, log_th = log_temperatures(params, state.k)
-        if m == 1:
-            x_try = neighbour(jax.random.fold_in(key_nbr, j), state.x, space, log_ty)
-            e_try, ok = _evaluate(energy_fn, x_try)
-            draws = j + 1
-        else:
-            js = j + jnp.arange(m, dtype=jnp.int32)
-            xs = jax.vmap(
-                lambda i: neighbour(jax.random.fold_in(key_nbr, i), state.x, space, log_ty)
-            )(js)
-            es, oks = jax.vmap(functools.partial(_evaluate, energy_fn))(xs)
-            oks = oks & (js < n_tries)  # the last turn of an iteration may overshoot n_tries
-            first = jnp.argmax(oks)
-            x_try, e_try, ok = xs[first], es[first], oks[first]
-            draws = jnp.where(ok, j + first + 1, jnp.minimum(j + m, n_tries))
-        done = ok | (j + m >= n_tries)
-        nxt = _finish_iteration(
-            state,
-            ok,
-            x_try,
-            jnp.where(ok, e_try, 0.0),
-            key_accept,
-            log_th,
-            params,
-            threshold,
-            draws,
-        )
-        state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), nxt, state)
-        trace = _record(trace, state, done & ok, record_every)
-        return state, jnp.where(done, 0, j + m), trace
-
-    state, _, trace = jax.lax.while_loop(cond, body, (state, jnp.zeros((), jnp.int32), trace0))
-    return state, trace
-
-
 def run(
     key: jax.Array,
     energy_fn,
     space: SearchSpace,
     params: AnnealParams,
     threshold: jax.Array,
-    *,
-    n_steps: int,
-    n_tries: int = 11,
-    init_mode: str = "default",
-    record_every: int = 0,
-    tries: str = "lazy",
-    max_draws: int | None = None,
+    settings: ChainSettings,
 ) -> tuple[AnnealState, jax.Array]:
     """Run ONE chain on GraspIt's budget: ``n_steps`` legal iterations (GraspIt's counter
-    advances only on those), or ``max_draws`` neighbours drawn if that comes first
-    (:func:`finished`; default :func:`default_max_draws`). A ``lax.while_loop``: the number of
-    iterations depends on how many fail.
+    advances only on those), or its draw cap if that comes first (:func:`finished`). One
+    ``lax.while_loop`` of :func:`step` turns: the number of turns depends on how many tries
+    fail, and it is the only loop, so under ``vmap`` it runs as many turns as the chain that
+    needs the most.
 
     Iteration ``t`` (0-based, failed ones included) uses the key ``fold_in(key_steps, t)``
     (pre-splitting keys per chain would cost 8 bytes per iteration per chain). The
@@ -603,372 +588,35 @@ def run(
       every ``record_every`` legal iterations (``(0,)`` when ``record_every == 0``; +inf where
       the chain hit its draw cap first).
     """
-    max_draws = _max_draws(max_draws, n_steps, n_tries)
     key_init, key_steps = jax.random.split(key)
-    state = init(key_init, space, params, init_mode, energy_fn)
+    state = init(key_init, space, params, settings.init, energy_fn)
     threshold = jnp.asarray(threshold, jnp.float32)
-    n_blocks = n_steps // record_every if record_every > 0 else 0
+    every = settings.record_every
+    n_blocks = settings.n_steps // every if every > 0 else 0
     trace0 = jnp.full((n_blocks,), jnp.inf, jnp.float32)
 
     def cond(carry):
-        return ~finished(carry[0], n_steps, max_draws)
+        return ~finished(carry[0], settings)
 
     def body(carry):
         state, trace = carry
-        k = jax.random.fold_in(key_steps, state.step)
-        nxt = step(k, state, energy_fn, space, params, threshold, n_tries, tries)
-        return nxt, _record(trace, nxt, nxt.n_legal > state.n_legal, record_every)
+        key_it = jax.random.fold_in(key_steps, state.step)
+        nxt = step(key_it, state, energy_fn, space, params, threshold, settings)
+        return nxt, _record(trace, nxt, nxt.n_legal > state.n_legal, every)
 
     return jax.lax.while_loop(cond, body, (state, trace0))
 
 
-# ----------------------------------------------------------------------------- many chains
-
-
-class PlanResult(NamedTuple):
-    """Per-chain results of :func:`plan`, leading axis C = n_chains.
-
-    best_x (C, n), best_energy (C,) (+inf if no legal state was found), final_x (C, n),
-    final_energy (C,), accept_rate (C,) = accepted / legal iterations, legal_rate (C,) =
-    legal / all iterations, steps_to_threshold (C,) int32 (the legal iteration, 1-based, after
-    which best_energy first fell below threshold; ``n_steps``, the budget, where it never
-    did), reached_threshold (C,) bool, k_final (C,) int32 GraspIt counter at the end (K0 +
-    n_legal), trace (C, n_steps // record_every) best energy every record_every legal
-    iterations, n_draws (C,) int32 neighbours drawn (:class:`AnnealState`; with
-    ``tries="async"`` and one try per turn the planning loop of a chunk runs as many turns as
-    the largest ``n_draws`` in it), n_legal (C,) int32 legal iterations (``n_steps`` unless the
-    draw cap ended the chain), n_iterations (C,) int32 iterations run, failed ones included.
-    """
-
-    best_x: jax.Array
-    best_energy: jax.Array
-    final_x: jax.Array
-    final_energy: jax.Array
-    accept_rate: jax.Array
-    legal_rate: jax.Array
-    steps_to_threshold: jax.Array
-    reached_threshold: jax.Array
-    k_final: jax.Array
-    trace: jax.Array
-    n_draws: jax.Array
-    n_legal: jax.Array
-    n_iterations: jax.Array
-
-
-_ARRAY = object()  # placeholder for an array leaf in the static half of energy_fn
-
-
-def _partition(fn):
-    """Split a (possibly pytree, e.g. ``jax.tree_util.Partial``) callable into arrays + static."""
-    leaves, treedef = jax.tree_util.tree_flatten(fn)
-    is_arr = [isinstance(leaf, jax.Array | np.ndarray) for leaf in leaves]
-    dynamic = [leaf for leaf, a in zip(leaves, is_arr, strict=True) if a]
-    static = tuple(_ARRAY if a else leaf for leaf, a in zip(leaves, is_arr, strict=True))
-    return dynamic, (treedef, static)
-
-
-def _combine(dynamic, static):
-    treedef, leaves = static
-    it = iter(dynamic)
-    return jax.tree_util.tree_unflatten(treedef, [next(it) if s is _ARRAY else s for s in leaves])
-
-
-_STATIC = (
-    "fn_static",
-    "n_steps",
-    "n_tries",
-    "init_mode",
-    "record_every",
-    "tries",
-    "tries_per_turn",
-    "max_draws",
-)
-
-
-def _plan_chunk_body(keys, fn_dynamic, space, params, threshold, *, fn_static, **static):
-    energy_fn = _combine(fn_dynamic, fn_static)
-
-    def chain(key, space, params, threshold):
-        if static["tries"] == "async":
-            kw = {k: v for k, v in static.items() if k != "tries"}
-            return run_async(key, energy_fn, space, params, threshold, **kw)
-        kw = {k: v for k, v in static.items() if k != "tries_per_turn"}
-        return run(key, energy_fn, space, params, threshold, **kw)
-
-    # the one place where the chain axis is added.
-    state, trace = jax.vmap(chain, in_axes=(0, None, None, None))(keys, space, params, threshold)
-    reached = state.steps_to_threshold >= 0
-    return PlanResult(
-        best_x=state.best_x,
-        best_energy=state.best_energy,
-        final_x=state.x,
-        final_energy=state.energy,
-        accept_rate=state.n_accept.astype(jnp.float32)
-        / jnp.maximum(state.n_legal, 1).astype(jnp.float32),
-        legal_rate=state.n_legal.astype(jnp.float32)
-        / jnp.maximum(state.step, 1).astype(jnp.float32),
-        steps_to_threshold=jnp.where(reached, state.steps_to_threshold, static["n_steps"]),
-        reached_threshold=reached,
-        k_final=state.k,
-        trace=trace,
-        n_draws=state.n_draws,
-        n_legal=state.n_legal,
-        n_iterations=state.step,
-    )
-
-
-_plan_chunk = jax.jit(_plan_chunk_body, static_argnames=_STATIC)
-
-
-@functools.partial(jax.jit, static_argnames=_STATIC)
-def _plan_chunk_objects(keys, fn_dynamic, space, params, threshold, **static):
-    # The object axis: every array of the energy function (the stacked scenes) and the keys
-    # carry a leading object axis; one program plans the chains of every object at once.
-    body = functools.partial(_plan_chunk_body, **static)
-    return jax.vmap(body, in_axes=(0, 0, None, None, None))(
-        keys, fn_dynamic, space, params, threshold
-    )
-
-
-class _Prepared(NamedTuple):
-    fn: Any  # the jitted chunk program
-    args: tuple  # its array arguments after the keys
-    static: dict  # its static arguments
-    chunk_keys: Any  # (start, chunk) -> (placed keys of the chunk, real chains in it)
-    chunk: int
-    axis: int  # the chain axis of keys and results
-
-
-def _prepare(
-    key: jax.Array,
-    energy_fn,
-    space: SearchSpace,
-    n_chains: int,
-    n_steps: int,
-    params: AnnealParams | None = None,
-    chunk_size: int | str | None = None,
-    threshold: float = 15.0,
-    init: str = "default",
-    record_every: int = 0,
-    n_tries: int = 11,
-    tries: str = "async",
-    mesh: Any = None,
-    axis: str = "chains",
-    objects: bool = False,
-    memory_budget: int | None = None,
-    tries_per_turn: int = 1,
-    max_draws: int | None = None,
-) -> _Prepared:
-    """Validation, keys, placement and the chunk choice of :func:`plan` (same arguments)."""
-    if init not in INIT_MODES:
-        raise ValueError(f"plan: init must be one of {INIT_MODES}, got {init!r}")
-    if tries not in TRIES_MODES:
-        raise ValueError(f"plan: tries must be one of {TRIES_MODES}, got {tries!r}")
-    if n_chains < 1 or n_steps < 0 or n_tries < 1:
-        raise ValueError(
-            f"plan: need n_chains >= 1, n_steps >= 0, n_tries >= 1 (got "
-            f"{n_chains}, {n_steps}, {n_tries})"
-        )
-    if max_draws is not None and not (isinstance(max_draws, int) and max_draws >= 0):
-        raise ValueError(f"plan: max_draws must be None or an int >= 0, got {max_draws!r}")
-    if not 1 <= tries_per_turn <= n_tries or (tries != "async" and tries_per_turn != 1):
-        raise ValueError(
-            f"plan: tries_per_turn must be in 1..n_tries ({n_tries}) and 1 unless "
-            f"tries='async', got {tries_per_turn!r} (tries={tries!r})"
-        )
-    params = AnnealParams() if params is None else params
-    if objects:
-        chain_keys = jax.vmap(lambda k: jax.random.split(k, n_chains))(key)  # (O, C)
-    else:
-        chain_keys = jax.random.split(key, n_chains)
-    if isinstance(chunk_size, str) and chunk_size != "auto":
-        raise ValueError(f"plan: chunk_size must be an int, None or 'auto', got {chunk_size!r}")
-    n_dev = 1 if mesh is None else int(mesh.shape[axis])
-    fn_dynamic, fn_static = _partition(energy_fn)
-    threshold = jnp.asarray(threshold, jnp.float32)
-    if mesh is not None:
-        from jax.sharding import NamedSharding, PartitionSpec
-
-        replicated = NamedSharding(mesh, PartitionSpec())
-        space, params, threshold, fn_dynamic = jax.device_put(
-            (space, params, threshold, fn_dynamic), replicated
-        )
-        chain_sharding = NamedSharding(
-            mesh, PartitionSpec(None, axis) if objects else PartitionSpec(axis)
-        )
-    static = dict(
-        fn_static=fn_static,
-        n_steps=int(n_steps),
-        n_tries=int(n_tries),
-        init_mode=init,
-        record_every=int(record_every),
-        tries=tries,
-        tries_per_turn=int(tries_per_turn),
-        max_draws=_max_draws(max_draws, n_steps, n_tries),
-    )
-    ax = 1 if objects else 0  # the chain axis
-    fn = _plan_chunk_objects if objects else _plan_chunk
-
-    def chunk_keys(start, chunk):
-        keys = jax.lax.slice_in_dim(chain_keys, start, min(start + chunk, n_chains), axis=ax)
-        n_real = keys.shape[ax]
-        if n_real < chunk:  # pad with copies of the last key; padded chains are dropped
-            last = jax.lax.slice_in_dim(keys, n_real - 1, n_real, axis=ax)
-            pad = jnp.repeat(last, chunk - n_real, axis=ax)
-            keys = jnp.concatenate([keys, pad], axis=ax)
-        if mesh is not None and jax.process_count() > 1:
-            # a key array cannot be device_put onto other processes' devices: place its raw
-            # data (the same on every process, made from the same key) and re-wrap it.
-            host = np.asarray(jax.random.key_data(keys))
-            data = jax.make_array_from_callback(host.shape, chain_sharding, lambda i, h=host: h[i])
-            keys = jax.random.wrap_key_data(data, impl=jax.random.key_impl(keys))
-        elif mesh is not None:
-            keys = jax.device_put(keys, chain_sharding)
-        return keys, n_real
-
-    if chunk_size == "auto":  # the largest chunk whose compiled program fits the budget
-        from atr_jax import parallel
-
-        if memory_budget is None:
-            first = jax.local_devices()[0]
-            if mesh is not None:  # the mesh's first device of this process
-                me = jax.process_index()
-                first = next(d for d in np.ravel(mesh.devices) if d.process_index == me)
-            memory_budget = parallel.device_memory_budget(first)
-
-        def bytes_at(c):
-            keys = chunk_keys(0, c)[0]
-            lowered = fn.lower(keys, fn_dynamic, space, params, threshold, **static)
-            return parallel.program_bytes(lowered.compile())
-
-        chunk = parallel.choose_chunk(bytes_at, n_chains, memory_budget, n_dev, what="plan")
-    else:
-        chunk = n_chains if chunk_size is None else max(1, min(int(chunk_size), n_chains))
-        chunk = -(-chunk // n_dev) * n_dev  # a multiple of the mesh size
-    return _Prepared(fn, (fn_dynamic, space, params, threshold), static, chunk_keys, chunk, ax)
-
-
-def plan(
-    key: jax.Array,
-    energy_fn,
-    space: SearchSpace,
-    n_chains: int,
-    n_steps: int,
-    params: AnnealParams | None = None,
-    chunk_size: int | str | None = None,
-    threshold: float = 15.0,
-    init: str = "default",
-    record_every: int = 0,
-    n_tries: int = 11,
-    tries: str = "async",
-    mesh: Any = None,
-    axis: str = "chains",
-    objects: bool = False,
-    memory_budget: int | None = None,
-    tries_per_turn: int = 1,
-    max_draws: int | None = None,
-) -> PlanResult:
-    """Run ``n_chains`` independent GraspIt annealing chains of ``n_steps`` iterations each.
-
-    Args:
-      key: typed key; chain ``i`` uses ``jax.random.split(key, n_chains)[i]``, made before
-        chunking, so results do not depend on ``chunk_size``, ``n_chains`` or the mesh.
-      energy_fn: ``x (n,) -> (energy (), legal () bool)`` for one state, closing over the scene.
-        Pass the same object across calls to reuse compilations; a ``jax.tree_util.Partial``
-        has its array leaves traced (a new scene of the same shapes does not recompile).
-      space: :class:`SearchSpace`; params: :class:`AnnealParams` (GraspIt's by default).
-      n_steps: GraspIt's budget: legal iterations per chain (failed ones do not count, as
-        GraspIt's counter does not advance on them); see :func:`graspit_steps` for the
-        reading of GraspIt's "max steps".
-      max_draws: cap on each chain's neighbour draws (None: :func:`default_max_draws`,
-        ``n_tries * n_steps``); a chain stuck in illegal space ends there.
-      chunk_size: chains per jitted call (None: all at once); the last chunk is padded, so one
-        compilation serves every chunk. Memory is bounded by the chunk. ``"auto"``: the
-        largest chunk whose compiled program (XLA's memory analysis, per device) fits
-        ``memory_budget``; raises :class:`atr_jax.parallel.DoesNotFit` before running when
-        one chain per device does not fit.
-      threshold: energy under which a grasp counts as found (GRASPIT.md: 15.00).
-      init: "default" (GraspIt's default state), "random" (uniform within limits per chain)
-        or "random_legal" (uniform, the first legal of several draws).
-      record_every: if > 0, record the best energy every ``record_every`` iterations.
-      n_tries: neighbours drawn per iteration until one is legal (GraspIt: 11).
-      tries: "async" (default: one neighbour per loop turn per chain, see :func:`run_async`),
-        "lazy" (evaluate tries one by one, stop at the first legal) or "batched" (evaluate
-        all ``n_tries`` at once); all give the same results. On the 2-core CPU,
-        1024 chains: lazy is 9x faster when first draws are legal (then the annealer's own
-        cost, 11 neighbours, dominates batched) and ties with batched on a costly energy
-        with 30 % illegal draws (lazy then runs ~6-7 rounds, batched 11 in bigger batches).
-      mesh: optional ``jax.sharding.Mesh``; chains are sharded along its ``axis``.
-      memory_budget: device bytes for ``chunk_size="auto"`` (default:
-        :func:`atr_jax.parallel.device_memory_budget` of the mesh's first device).
-      objects: plan several objects in one program: ``key`` is then a ``(O,)`` batch of keys
-        (object ``o``'s chains use ``split(key[o], n_chains)``, as a per-object call would) and
-        every array leaf of ``energy_fn`` has a leading axis ``O`` (stacked same-shaped scenes).
-        On a GPU this divides the number of sequential loop turns by ``O``.
-      tries_per_turn: with ``tries="async"``, neighbours each chain evaluates per loop turn
-        (1..``n_tries``; the same draws and results for every value, up to float32 rounding
-        of the batched energy). Where a turn's cost hardly grows
-        with the states it evaluates (a GPU with few chains), more tries per turn mean fewer
-        turns: see ``benchmarks/turn_latency.py``.
-
-    Returns:
-      :class:`PlanResult` with leading axis ``n_chains``.
-    """
-    p = _prepare(**locals())  # the first statement: locals() are exactly the arguments
-    outs = []
-    ax = p.axis
-    for start in range(0, n_chains, p.chunk):
-        keys, n_real = p.chunk_keys(start, p.chunk)
-        out = p.fn(keys, *p.args, **p.static)
-        outs.append(
-            jax.tree_util.tree_map(lambda a, n=n_real: jax.lax.slice_in_dim(a, 0, n, axis=ax), out)
-        )
-    res = outs[0]
-    if len(outs) > 1:
-        res = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a, axis=ax), *outs)
-    if mesh is not None and jax.process_count() > 1:
-        # a multi-process mesh: every process gets every chain's results (host-local arrays).
-        from jax.experimental import multihost_utils
-
-        res = jax.tree_util.tree_map(
-            jnp.asarray, multihost_utils.process_allgather(res, tiled=True)
-        )
-    return res
-
-
-def auto_tries_per_turn(mesh: Any = None, n_tries: int = 11) -> int:
-    """The ``tries_per_turn`` that plans fastest on the devices of ``mesh`` (default: JAX's
-    default devices): 1 on a CPU, where a loop turn costs in proportion to the states it
-    evaluates, so extra tries past the first legal one are wasted work; ``n_tries`` elsewhere.
-
-    On one H100 the paper's program (8 objects x 100 chains, 95,000 iterations) is latency-
-    bound: a turn of 800 states costs 0.27 ms, one of 8,800 about 0.5 ms, while the loop with
-    one try per turn runs 6.8 turns per iteration (its slowest chain's draws). Measured design
-    planning: 179 s (1 try per turn), 78 s (4), 68 s (6), 71 s (8), 57 s (11);
-    ``benchmarks/RESULTS.md``.
-    """
-    dev = jax.devices()[0] if mesh is None else np.ravel(mesh.devices)[0]
-    return 1 if dev.platform == "cpu" else int(n_tries)
-
-
-def plan_chunk_size(*args, **kwargs) -> int:
-    """The chunk :func:`plan` would use with the same arguments, without running anything
-    (``chunk_size="auto"`` compiles the program to measure it; the compilation is cached).
-    Raises :class:`atr_jax.parallel.DoesNotFit` where :func:`plan` would."""
-    return _prepare(*args, **kwargs).chunk
-
-
 __all__ = [
+    "K0",
     "N_STATE",
     "POSE_NAMES",
     "AnnealParams",
     "AnnealState",
-    "PlanResult",
-    "auto_tries_per_turn",
+    "ChainSettings",
+    "SearchSpace",
     "default_max_draws",
     "finished",
-    "SearchSpace",
-    "axis_angle_matrix",
     "graspit_steps",
     "ingber_y",
     "init",
@@ -976,8 +624,6 @@ __all__ = [
     "joints",
     "log_temperatures",
     "neighbour",
-    "plan",
-    "plan_chunk_size",
     "run",
     "search_space",
     "step",

@@ -286,15 +286,7 @@ def _run(config, out_dir, *, resume, progress, write_outputs, mesh, log, time_li
     design = hand_lib.paper_hand()
     scenes = [scene_lib.compile_scene(design, o, mjx=False).scene for o in objs]
     eval_cfg = evaluate.EvalConfig(
-        n_chains=config.n_chains,
-        n_steps=config.n_iterations,
-        top_k=config.top_k,
-        chunk_size=config.chunk_size or "auto",
-        memory_budget=config.memory_budget,
-        threshold=config.energy_threshold,
-        init=config.init,
-        solution=config.solution,
-        tries_per_turn=config.tries_per_turn,
+        config.plan_settings(mesh), top_k=config.top_k, solution=config.solution
     )
     # Memory pre-check (compiles the programs; cached for the run): before anything is written.
     eval_cfg = evaluate.check_memory(

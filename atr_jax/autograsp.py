@@ -23,7 +23,7 @@
 
 Collision uses exactly the planner's legality geometry (energy.py: spheres, capsules, palm
 cylinder), so the grasp that autograsp returns is legal by the planner's own check.
-Kernels are for ONE grasp; :func:`autograsp_batch` vmaps.
+Kernels are for ONE grasp; :func:`atr_jax.evaluate.grasp_and_score` vmaps them.
 """
 
 from __future__ import annotations
@@ -278,18 +278,11 @@ def autograsp(
     )
 
 
-def autograsp_batch(scene, wrist_pos, wrist_rot, q, lower, upper, params=None) -> Grasp:
-    """:func:`autograsp` vmapped over a leading grasp axis of ``wrist_pos``, ``wrist_rot``, ``q``."""
-    fn = jax.vmap(autograsp, in_axes=(None, 0, 0, 0, None, None, None))
-    return fn(scene, wrist_pos, wrist_rot, q, lower, upper, params)
-
-
 __all__ = [
     "AutograspParams",
     "Grasp",
     "approach",
     "autograsp",
-    "autograsp_batch",
     "close",
     "contacts",
     "link_clearances",

@@ -13,6 +13,7 @@ import tomllib
 from pathlib import Path
 from typing import get_type_hints
 
+from atr_jax.anneal import K0
 from atr_jax.objects import NAMES as OBJECT_NAMES
 
 PRESET_NAMES = ("smoke", "cpu", "paper")
@@ -65,8 +66,8 @@ class RunConfig:
       tries_per_turn: annealing neighbours each chain evaluates per loop turn, 1..11 (GraspIt's
         tries per iteration); the same results for every value (up to float32 rounding).
         0 = automatic: 1 on a CPU (where a turn costs in proportion to the states it
-        evaluates), 11 on a GPU (where the paper's 800 chains leave it latency-bound: one H100
-        plans a design in 57 s instead of 179 s).
+        evaluates), 11 on a GPU (where the paper's 800 chains leave it latency-bound;
+        benchmarks/RESULTS.md).
       seed: PRNG seed, 0 <= seed < 2**64 (every value its own stream: :func:`prng_key`).
       hold_check: simulate every kept grasp (plus as many planned grasps without force
         closure, for the epsilon-vs-hold table) under gravity in six palm-frame directions
@@ -117,8 +118,25 @@ class RunConfig:
     def n_iterations(self) -> int:
         """Real annealing iterations per chain."""
         if self.step_reading == "graspit":
-            return max(self.n_steps - 30_000, 0)
+            return max(self.n_steps - K0, 0)
         return self.n_steps
+
+    def plan_settings(self, mesh=None):
+        """The planner's :class:`atr_jax.planner.PlanSettings` of this run, with its automatic
+        values resolved: ``tries_per_turn = 0`` for the devices of ``mesh`` (default: JAX's),
+        ``chunk_size = 0`` as ``"auto"``."""
+        from atr_jax import anneal, planner
+
+        tries = self.tries_per_turn or planner.auto_tries_per_turn(mesh)
+        return planner.PlanSettings(
+            n_chains=self.n_chains,
+            chain=anneal.ChainSettings(
+                n_steps=self.n_iterations, init=self.init, tries_per_turn=tries
+            ),
+            threshold=self.energy_threshold,
+            chunk_size=self.chunk_size or "auto",
+            memory_budget=self.memory_budget,
+        )
 
     @property
     def memory_budget(self) -> int | None:

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from atr_jax import anneal, autograsp, energy, quality
+from atr_jax import anneal, autograsp, energy, planner, quality
 
 
 def state_energy(scene, lower, upper, x):
@@ -50,36 +50,40 @@ def energy_fn(scene, lower, upper) -> jax.tree_util.Partial:
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
-    """Static sizes of one evaluation.
+    """Settings of one evaluation: the planner's, and what the grasp stage adds to them.
+
+    It exists because the stages after planning have settings of their own (``top_k``,
+    ``solution``); everything about the chains is the held :class:`PlanSettings`, stated once.
 
     Attributes:
-      n_chains: planned grasps per object (paper: 100).
-      n_steps: annealing iterations per chain (paper preset: 95,000 = GraspIt's 125,000-step
-        counter, which starts at K0 = 30,000; see :func:`atr_jax.anneal.graspit_steps`).
+      plan: :class:`atr_jax.planner.PlanSettings` of the planning stage (``n_chains`` planned
+        grasps per object, paper: 100). Its ``chunk_size`` and ``memory_budget`` also bound
+        the grasp stage: grasps per jitted call (``"auto"``: the largest chunk whose compiled
+        program fits, see :func:`check_memory`).
       top_k: kept grasps per object (paper: 10).
-      chunk_size: chains (and grasps) per jitted call (bounded memory): an int, None = all at
-        once, or "auto" = the largest that fits ``memory_budget`` (XLA's memory analysis of
-        the compiled programs; :class:`atr_jax.parallel.DoesNotFit` before anything runs when
-        even one chain per device does not fit).
-      memory_budget: device bytes for ``chunk_size="auto"`` (None: 90 % of the free memory).
-      threshold: "satisfactory" contact energy (paper: 15.0).
-      init: the chains' initial state: "random_legal" (uniform, first legal of 32 draws),
-        "random" or "default" (GraspIt's).
       solution: which joint values a kept grasp contributes to the utility index: "grasp"
         (after autograsp, default) or "preshape" (the planned state).
-      tries_per_turn: neighbours each chain evaluates per planning loop turn (same results for
-        every value); None or 0 = :func:`atr_jax.anneal.auto_tries_per_turn` of the device.
     """
 
-    n_chains: int = 64
-    n_steps: int = 5000
+    plan: planner.PlanSettings
     top_k: int = 10
-    chunk_size: int | str | None = None
-    memory_budget: int | None = None
-    threshold: float = 15.0
-    init: str = "random_legal"
     solution: str = "grasp"
-    tries_per_turn: int | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.plan, planner.PlanSettings):
+            raise ValueError(f"EvalConfig.plan: must be a PlanSettings, got {self.plan!r}")
+        if not (isinstance(self.top_k, int) and 1 <= self.top_k <= self.plan.n_chains):
+            raise ValueError(
+                f"EvalConfig.top_k: must be an int in 1..n_chains ({self.plan.n_chains}), "
+                f"got {self.top_k!r}"
+            )
+        if self.solution not in ("grasp", "preshape"):
+            raise ValueError(
+                f"EvalConfig.solution: must be 'grasp' or 'preshape', got {self.solution!r}"
+            )
+
+    def replace(self, **changes) -> EvalConfig:
+        return dataclasses.replace(self, **changes)
 
 
 class ObjectResult(NamedTuple):
@@ -96,7 +100,7 @@ class ObjectResult(NamedTuple):
     grasp_wrist (N, 3, 4) closed wrist poses [rot | pos]; n_contacts (N,) int;
     n_draws (N,) int neighbours each chain drew, n_legal (N,) int its legal iterations (the
     budget unless the draw cap ended it), n_iterations (N,) int its iterations, failed ones
-    included (:class:`atr_jax.anneal.PlanResult`);
+    included (:class:`atr_jax.planner.PlanResult`);
     timings: seconds per stage.
     """
 
@@ -140,7 +144,103 @@ def grasp_and_score(scene, x, lower, upper, params: autograsp.AutograspParams, n
         return g, w, m
 
     grasps, w, m = jax.vmap(one)(x)
-    return grasps, quality.epsilon(w, m)
+    return grasps, epsilons(w, m)
+
+
+# ----------------------------------------------------------------------------- epsilon batches
+# The grasp edge of quality.epsilon (one grasp): inside a caller's jit it traces at the caller's
+# shapes. Eager calls pad the wrench count to the next bucket (powers of two and 1.5 x powers of
+# two, at most 33 % padding) and the batch to the next power of two (a larger batch runs in
+# chunks of _MAX_BATCH), so a sweep over shapes compiles a few programs, not one per shape. At
+# most _MAX_LIVE_PROGRAMS compiled variants are kept alive: each maps hundreds of memory
+# regions (CPU) and Linux allows 65,530 per process (README, "Bounded compilations").
+_MIN_K = 8
+_MAX_BATCH = 8192
+_MAX_LIVE_PROGRAMS = 8
+_live_keys: set = set()
+_n_compiles = 0  # distinct (shape bucket, dtype, static options) compiled so far
+
+
+def bucket_k(k: int) -> int:
+    """The padded wrench count for ``k`` wrenches: the smallest of 8, 12, 16, 24, 32, 48, ...
+    (``2^i`` and ``3 * 2^(i-1)``) that is ``>= k``."""
+    b = _MIN_K
+    while b < k:
+        b = b * 3 // 2 if (b & (b - 1)) == 0 else b // 3 * 4
+    return b
+
+
+def bucket_batch(n: int) -> int:
+    """The padded batch for ``n`` sets: the next power of two, at most ``_MAX_BATCH``."""
+    return min(1 << max(n - 1, 0).bit_length(), _MAX_BATCH)
+
+
+def _epsilons(w, m, chunk, options):
+    one = functools.partial(quality.epsilon, **dict(options))
+    if chunk is None:
+        return jax.vmap(one)(w, m)  # the one batch edge of epsilon
+    return jax.lax.map(lambda a: one(*a), (w, m), batch_size=chunk)
+
+
+_epsilons_jit = jax.jit(_epsilons, static_argnames=("chunk", "options"))
+
+
+def epsilon_compilations() -> dict:
+    """Compilation bookkeeping of eager :func:`epsilons` calls: ``compiled`` (distinct variants
+    compiled in this process), ``live`` (kept alive now, at most ``max_live``)."""
+    return dict(compiled=_n_compiles, live=_epsilons_jit._cache_size(), max_live=_MAX_LIVE_PROGRAMS)
+
+
+def _bucketed(w, m, chunk, options):
+    """Eager path: pad ``w (N, K, 6)``, ``m (N, K)`` to the buckets, bound the live programs."""
+    global _n_compiles
+    n, k = w.shape[0], w.shape[1]
+    kb, nb = bucket_k(k), bucket_batch(n)
+    if kb > k:
+        w = jnp.concatenate([w, jnp.zeros((n, kb - k, 6), w.dtype)], axis=1)
+        m = jnp.concatenate([m, jnp.zeros((n, kb - k), bool)], axis=1)
+    key = (nb, kb, jnp.dtype(w.dtype).name, chunk, options)
+    if key not in _live_keys:
+        if len(_live_keys) >= _MAX_LIVE_PROGRAMS:
+            _epsilons_jit.clear_cache()  # frees the programs' code and memory maps
+            _live_keys.clear()
+        _live_keys.add(key)
+        _n_compiles += 1
+    outs = []
+    for s in range(0, max(n, 1), nb):
+        ws, ms = w[s : s + nb], m[s : s + nb]
+        c = ws.shape[0]
+        if c < nb:
+            ws = jnp.concatenate([ws, jnp.zeros((nb - c, kb, 6), w.dtype)])
+            ms = jnp.concatenate([ms, jnp.zeros((nb - c, kb), bool)])
+        outs.append(_epsilons_jit(ws, ms, chunk, options)[:c])
+    return outs[0] if len(outs) == 1 else jnp.concatenate(outs)
+
+
+def epsilons(wrenches: jax.Array, mask: jax.Array, chunk: int | None = None, **options):
+    """:func:`atr_jax.quality.epsilon` of every grasp of a batch: ``wrenches (N, K, 6)``,
+    ``mask (N, K)`` -> ``(N,)``. The one place where epsilon gets its batch axis.
+
+    Inside ``jax.jit`` / ``vmap`` it traces into the caller's program at the given shapes.
+    Called eagerly it is jitted with the wrench count padded to a bucket (:func:`bucket_k`) and
+    the batch to a power of two (chunks of 8,192 beyond), using the mask, so a long-lived
+    process compiles a bounded number of programs, and keeps at most 8 of them alive (see
+    :func:`epsilon_compilations`).
+
+    Args:
+      chunk: static; if set, the batch is processed ``chunk`` grasps at a time (``lax.map``),
+        which keeps the working set in cache on CPU.
+      **options: static options of :func:`atr_jax.quality.epsilon` (``n_starts``, ...).
+    """
+    w, m = jnp.asarray(wrenches), jnp.asarray(mask).astype(bool)
+    if w.ndim != 3 or w.shape[-1] != 6:
+        raise ValueError(f"epsilons: wrenches must have shape (N, K, 6), got {w.shape}")
+    if m.shape != w.shape[:-1]:
+        raise ValueError(f"epsilons: mask must have shape {w.shape[:-1]}, got {m.shape}")
+    options = tuple(sorted(options.items()))
+    if isinstance(w, jax.core.Tracer) or isinstance(m, jax.core.Tracer):
+        return _epsilons(w, m, chunk, options)  # the caller's jit owns the compilation
+    return _bucketed(w, m, chunk, options)
 
 
 def _pad_rows(x, start: int, c: int):
@@ -195,11 +295,12 @@ def _objects_energy_fn(scenes, lower, upper) -> jax.tree_util.Partial:
 
 
 def check_memory(scenes, lower, upper, config: EvalConfig, mesh=None, batch_objects=False):
-    """Resolve ``config.chunk_size="auto"`` to ints before a run starts (compiling the planner
-    and the grasp program; the compilations are cached for the run). Returns ``config`` with
-    ``chunk_size`` an int (or unchanged when it is not "auto"). Raises
+    """Resolve ``config.plan.chunk_size="auto"`` to an int before a run starts (compiling the
+    planner and the grasp program; the compilations are cached for the run). Returns ``config``
+    with that chunk (or unchanged when it is not "auto"). Raises
     :class:`atr_jax.parallel.DoesNotFit` when the run cannot fit the device."""
-    if config.chunk_size != "auto":
+    settings = config.plan
+    if settings.chunk_size != "auto":
         return config
     key = jax.random.key(0)
     if batch_objects:
@@ -207,14 +308,12 @@ def check_memory(scenes, lower, upper, config: EvalConfig, mesh=None, batch_obje
         key = jax.random.split(key, len(scenes))
     else:
         fn = energy_fn(scenes[0], lower, upper)
-    chunk = anneal.plan_chunk_size(
-        key, fn, **_plan_kwargs(config, lower, upper, None, mesh), objects=batch_objects
-    )
-    x = jnp.zeros((config.n_chains, anneal.N_STATE), jnp.float32)
+    chunk = planner.plan_chunk_size(key, fn, _space(lower, upper), settings, mesh)
+    x = jnp.zeros((settings.n_chains, anneal.N_STATE), jnp.float32)
     grasp_chunk = _grasp_chunk(
-        scenes[0], x, lower, upper, autograsp.AutograspParams(), "auto", config.memory_budget
+        scenes[0], x, lower, upper, autograsp.AutograspParams(), "auto", settings.memory_budget
     )
-    return dataclasses.replace(config, chunk_size=min(chunk, grasp_chunk))
+    return config.replace(plan=settings.replace(chunk_size=min(chunk, grasp_chunk)))
 
 
 def rank(energies: np.ndarray, eps: np.ndarray, top_k: int) -> np.ndarray:
@@ -230,35 +329,22 @@ def evaluate_object(
     scene,
     lower: jax.Array,
     upper: jax.Array,
-    config: EvalConfig = EvalConfig(),
+    config: EvalConfig,
+    mesh=None,
+    *,
     anneal_params: anneal.AnnealParams | None = None,
     grasp_params: autograsp.AutograspParams | None = None,
-    mesh=None,
 ) -> ObjectResult:
     """Plan, grasp, score, prune and rank for one object (see the module docstring)."""
     t0 = time.perf_counter()
-    plan = anneal.plan(
-        key,
-        energy_fn(scene, lower, upper),
-        **_plan_kwargs(config, lower, upper, anneal_params, mesh),
-    )
-    jax.block_until_ready(plan.best_x)
-    return _finish(scene, plan, lower, upper, config, grasp_params, time.perf_counter() - t0)
+    fn = energy_fn(scene, lower, upper)
+    res = planner.plan(key, fn, _space(lower, upper), config.plan, mesh, params=anneal_params)
+    jax.block_until_ready(res.best_x)
+    return _finish(scene, res, lower, upper, config, grasp_params, time.perf_counter() - t0)
 
 
-def _plan_kwargs(config: EvalConfig, lower, upper, anneal_params, mesh) -> dict:
-    return dict(
-        space=anneal.search_space(_LimitsView(lower, upper)),
-        n_chains=config.n_chains,
-        n_steps=config.n_steps,
-        params=anneal_params,
-        chunk_size=config.chunk_size,
-        threshold=config.threshold,
-        init=config.init,
-        mesh=mesh,
-        memory_budget=config.memory_budget,
-        tries_per_turn=config.tries_per_turn or anneal.auto_tries_per_turn(mesh),
-    )
+def _space(lower, upper) -> anneal.SearchSpace:
+    return anneal.search_space(_LimitsView(lower, upper))
 
 
 def evaluate_objects(
@@ -266,10 +352,11 @@ def evaluate_objects(
     scenes: list,
     lower: jax.Array,
     upper: jax.Array,
-    config: EvalConfig = EvalConfig(),
+    config: EvalConfig,
+    mesh=None,
+    *,
     anneal_params: anneal.AnnealParams | None = None,
     grasp_params: autograsp.AutograspParams | None = None,
-    mesh=None,
 ) -> list[ObjectResult]:
     """:func:`evaluate_object` for several same-shaped scenes, planned in ONE program (the
     object axis is vmapped: on a GPU one loop turn serves every object's chains). Object ``o``
@@ -277,18 +364,15 @@ def evaluate_objects(
     ``timings["plan"]`` is the shared planning time divided evenly between the objects."""
     n_obj = len(scenes)
     t0 = time.perf_counter()
-    plan = anneal.plan(
-        jnp.stack(keys),
-        _objects_energy_fn(scenes, lower, upper),
-        **_plan_kwargs(config, lower, upper, anneal_params, mesh),
-        objects=True,
-    )
-    jax.block_until_ready(plan.best_x)
+    fn = _objects_energy_fn(scenes, lower, upper)
+    space = _space(lower, upper)
+    res = planner.plan(jnp.stack(keys), fn, space, config.plan, mesh, params=anneal_params)
+    jax.block_until_ready(res.best_x)
     share = (time.perf_counter() - t0) / n_obj
     return [
         _finish(
             sc,
-            jax.tree_util.tree_map(lambda a, o=o: a[o], plan),
+            jax.tree_util.tree_map(lambda a, o=o: a[o], res),
             lower,
             upper,
             config,
@@ -307,7 +391,7 @@ def _finish(
     best_x = plan.best_x
     t1 = time.perf_counter()
     grasps, eps = grasp_in_chunks(
-        scene, best_x, lower, upper, grasp_params, config.chunk_size, config.memory_budget
+        scene, best_x, lower, upper, grasp_params, config.plan.chunk_size, config.plan.memory_budget
     )
     eps = np.asarray(jax.block_until_ready(eps), np.float64)
     t2 = time.perf_counter()
@@ -360,6 +444,11 @@ class _LimitsView(NamedTuple):
 __all__ = [
     "EvalConfig",
     "ObjectResult",
+    "bucket_batch",
+    "bucket_k",
+    "check_memory",
+    "epsilon_compilations",
+    "epsilons",
     "evaluate_object",
     "evaluate_objects",
     "energy_fn",

@@ -1,4 +1,4 @@
-"""Ferrari-Canny epsilon quality of a grasp, exact and batched (GraspIt spec section 4).
+"""Ferrari-Canny epsilon quality of one grasp (GraspIt spec section 4).
 
 The L1 grasp wrench space (GWS) is the convex hull of the friction-pyramid edge wrenches of all
 contacts. Epsilon is the signed distance from the origin to its boundary::
@@ -53,9 +53,6 @@ import numpy as np
 __all__ = [
     "grasp_wrenches",
     "epsilon",
-    "epsilon_compilations",
-    "bucket_k",
-    "bucket_batch",
     "random_wrench_sets",
     "qhull_epsilon",
     "bench_quality",
@@ -175,7 +172,8 @@ def _gj_solve(a: jax.Array, rhs: jax.Array) -> jax.Array:
     rows = jnp.arange(n)
 
     # A rolled loop (not unrolled over k): each unrolled step costs its own compiled kernels,
-    # and every compiled program maps memory regions (a per-process limit, see epsilon()).
+    # and every compiled program maps memory regions (a per-process limit, see
+    # atr_jax.evaluate.epsilons).
     def eliminate(k, aug):
         col = jnp.where(rows >= k, jnp.abs(aug[:, k]), -1.0)
         p = jnp.argmax(col)
@@ -479,77 +477,6 @@ def _epsilon_one(w, mask, n_group, n_starts, n_hops, n_wolfe):
     return eps * scale
 
 
-_STATIC = ("n_group", "n_starts", "n_hops", "n_wolfe", "chunk")
-# Eager calls pad the wrench count to the next bucket (powers of two and 1.5 x powers of two,
-# at most 33 % padding) and the batch to the next power of two (a larger batch runs in chunks
-# of _MAX_BATCH), so a sweep over shapes compiles a few programs, not one per shape. At most
-# _MAX_LIVE_PROGRAMS compiled variants are kept alive: each maps ~540 memory regions (CPU,
-# jaxlib 0.10) and Linux allows 65,530 per process.
-_MIN_K = 8
-_MAX_BATCH = 8192
-_MAX_LIVE_PROGRAMS = 8
-_live_keys: set = set()
-_n_compiles = 0  # distinct (shape bucket, dtype, static options) compiled so far
-
-
-def bucket_k(k: int) -> int:
-    """The padded wrench count for ``k`` wrenches: the smallest of 8, 12, 16, 24, 32, 48, ...
-    (``2^i`` and ``3 * 2^(i-1)``) that is ``>= k``."""
-    b = _MIN_K
-    while b < k:
-        b = b * 3 // 2 if (b & (b - 1)) == 0 else b // 3 * 4
-    return b
-
-
-def bucket_batch(n: int) -> int:
-    """The padded batch for ``n`` sets: the next power of two, at most ``_MAX_BATCH``."""
-    return min(1 << max(n - 1, 0).bit_length(), _MAX_BATCH)
-
-
-def _epsilon_flat(w, m, n_group, n_starts, n_hops, n_wolfe, chunk):
-    one = functools.partial(
-        _epsilon_one, n_group=n_group, n_starts=n_starts, n_hops=n_hops, n_wolfe=n_wolfe
-    )
-    if chunk is None:
-        return jax.vmap(one)(w, m)
-    return jax.lax.map(lambda a: one(*a), (w, m), batch_size=chunk)
-
-
-_epsilon_jit = jax.jit(_epsilon_flat, static_argnames=_STATIC)
-
-
-def epsilon_compilations() -> dict:
-    """Compilation bookkeeping of eager :func:`epsilon` calls: ``compiled`` (distinct variants
-    compiled in this process), ``live`` (kept alive now, at most ``max_live``)."""
-    return dict(compiled=_n_compiles, live=_epsilon_jit._cache_size(), max_live=_MAX_LIVE_PROGRAMS)
-
-
-def _run_bucketed(w, m, static):
-    """Eager path: pad ``w (N, K, 6)``, ``m (N, K)`` to the buckets, bound the live programs."""
-    global _n_compiles
-    n, k = w.shape[0], w.shape[1]
-    kb, nb = bucket_k(k), bucket_batch(n)
-    if kb > k:
-        w = jnp.concatenate([w, jnp.zeros((n, kb - k, 6), w.dtype)], axis=1)
-        m = jnp.concatenate([m, jnp.zeros((n, kb - k), bool)], axis=1)
-    key = (nb, kb, jnp.dtype(w.dtype).name, tuple(sorted(static.items())))
-    if key not in _live_keys:
-        if len(_live_keys) >= _MAX_LIVE_PROGRAMS:
-            _epsilon_jit.clear_cache()  # frees the programs' code and memory maps
-            _live_keys.clear()
-        _live_keys.add(key)
-        _n_compiles += 1
-    outs = []
-    for s in range(0, max(n, 1), nb):
-        ws, ms = w[s : s + nb], m[s : s + nb]
-        c = ws.shape[0]
-        if c < nb:
-            ws = jnp.concatenate([ws, jnp.zeros((nb - c, kb, 6), w.dtype)])
-            ms = jnp.concatenate([ms, jnp.zeros((nb - c, kb), bool)])
-        outs.append(_epsilon_jit(ws, ms, **static)[:c])
-    return outs[0] if len(outs) == 1 else jnp.concatenate(outs)
-
-
 def epsilon(
     wrenches: jax.Array,
     mask: jax.Array,
@@ -558,9 +485,8 @@ def epsilon(
     n_starts: int = 64,
     n_hops: int = 12,
     n_wolfe: int = 40,
-    chunk: int | None = None,
 ) -> jax.Array:
-    """Signed Ferrari-Canny (L1) epsilon of grasp wrench sets.
+    """Signed Ferrari-Canny (L1) epsilon of ONE grasp's wrench set.
 
     ``eps = min_{|u|=1} max_j u . w_j`` over the valid wrenches: the distance from the origin
     to the boundary of their convex hull, negative (minus the distance to the hull) when the
@@ -568,26 +494,21 @@ def epsilon(
     ``eps <= 0``; no valid wrench gives 0. Treat ``eps <= 0`` as no force closure (GraspIt
     returns -1 there).
 
-    Inside ``jax.jit`` / ``vmap`` this traces into the caller's program at the given shapes.
-    Called eagerly it is jitted with the wrench count padded to a bucket (8, 12, 16, 24, 32, 48,
-    64, 96, ...: :func:`bucket_k`) and the flattened batch to a power of two (chunks of 8,192
-    beyond), using the mask, so a long-lived process compiles a bounded number of programs, and
-    keeps at most 8 of them alive (see :func:`epsilon_compilations`).
+    A pure kernel for one grasp: callers add the batch axis
+    (:func:`atr_jax.evaluate.epsilons`, which also bounds the compilations of eager calls).
 
     Args:
-      wrenches: ``(..., K, 6)`` wrenches (e.g. from :func:`grasp_wrenches`).
-      mask: ``(..., K)`` bool, valid wrenches; masked rows are ignored whatever they hold.
+      wrenches: ``(K, 6)`` wrenches (e.g. from :func:`grasp_wrenches`).
+      mask: ``(K,)`` bool, valid wrenches; masked rows are ignored whatever they hold.
       n_group: static; random directions sampled per start (the start is the one of
         smallest support value), ``n_starts * n_group`` in all plus the 12 signed axes.
       n_starts: static number of vertex-hopping starts.
       n_hops: static; at most this many edge hops per start (each stops earlier at a local
         optimum: no neighbouring vertex better).
       n_wolfe: static number of Wolfe iterations (outside case).
-      chunk: static; if set, the batch is processed ``chunk`` grasps at a time
-        (``lax.map``), which keeps the working set in cache on CPU.
 
     Returns:
-      ``(...)`` epsilon, in the wrenches' units.
+      ``()`` epsilon, in the wrenches' units.
 
     Examples:
       >>> import jax.numpy as jnp
@@ -596,21 +517,12 @@ def epsilon(
       0.40825
     """
     wrenches = jnp.asarray(wrenches)
-    mask = jnp.asarray(mask)
-    if wrenches.ndim < 2 or wrenches.shape[-1] != 6:
-        raise ValueError(f"wrenches: expected shape (..., K, 6), got {wrenches.shape}")
+    mask = jnp.asarray(mask).astype(bool)
+    if wrenches.ndim != 2 or wrenches.shape[-1] != 6:
+        raise ValueError(f"wrenches: expected shape (K, 6), got {wrenches.shape}")
     if mask.shape != wrenches.shape[:-1]:
         raise ValueError(f"mask: expected shape {wrenches.shape[:-1]}, got {mask.shape}")
-    lead = wrenches.shape[:-2]
-    k = wrenches.shape[-2]
-    w = wrenches.reshape((-1, k, 6))
-    m = mask.reshape((-1, k)).astype(bool)
-    static = dict(n_group=n_group, n_starts=n_starts, n_hops=n_hops, n_wolfe=n_wolfe, chunk=chunk)
-    if isinstance(w, jax.core.Tracer) or isinstance(m, jax.core.Tracer):
-        out = _epsilon_flat(w, m, **static)  # the caller's jit owns the compilation
-    else:
-        out = _run_bucketed(w, m, static)
-    return out.reshape(lead)
+    return _epsilon_one(wrenches, mask, n_group, n_starts, n_hops, n_wolfe)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -1,4 +1,5 @@
-"""Tests of atr_jax.anneal: GraspIt's simulated annealing (GRASPIT.md Sec. 2) with toy energies."""
+"""Tests of atr_jax.anneal (one chain) and atr_jax.planner (many): GraspIt's simulated annealing
+(GRASPIT.md Sec. 2) with toy energies."""
 
 import math
 
@@ -10,6 +11,7 @@ from scipy import stats
 from scipy.spatial.transform import Rotation
 
 from atr_jax import anneal as A
+from atr_jax import planner as P
 from atr_jax.hand import paper_hand
 
 SPACE = A.search_space(paper_hand())
@@ -57,12 +59,25 @@ def rastrigin(x):
     return jnp.sum(r * r - jnp.cos(2 * math.pi * r) + 1.0), jnp.bool_(True)
 
 
-def _run(key, fn, n_chains=8, n_steps=200, **kw):
-    return A.plan(key, fn, SPACE, n_chains=n_chains, n_steps=n_steps, **kw)
+_PLAN_FIELDS = ("threshold", "chunk_size", "memory_budget")
 
 
-def _assert_same(a: A.PlanResult, b: A.PlanResult, exact=True):
-    for name, x, y in zip(A.PlanResult._fields, a, b, strict=True):
+def _settings(n_chains=8, n_steps=200, **kw):
+    plan_kw = {k: kw.pop(k) for k in _PLAN_FIELDS if k in kw}
+    chain = A.ChainSettings(n_steps=n_steps, **kw)
+    return P.PlanSettings(n_chains=n_chains, chain=chain, **plan_kw)
+
+
+def _run(key, fn, n_chains=8, n_steps=200, mesh=None, **kw):
+    return P.plan(key, fn, SPACE, _settings(n_chains, n_steps, **kw), mesh)
+
+
+# one GraspIt iteration per A.step: all 11 tries in one turn
+ITERATION = A.ChainSettings(n_steps=0, tries_per_turn=11)
+
+
+def _assert_same(a: P.PlanResult, b: P.PlanResult, exact=True):
+    for name, x, y in zip(P.PlanResult._fields, a, b, strict=True):
         if exact:
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=name)
         else:
@@ -80,7 +95,8 @@ def _trajectory(keys, space, params):
         state = A.init(key_init, space, params, "default")
 
         def body(state, t):
-            state = A.step(jax.random.fold_in(key_steps, t), state, forbidden, space, params, 15.0)
+            key_t = jax.random.fold_in(key_steps, t)
+            state = A.step(key_t, state, forbidden, space, params, 15.0, ITERATION)
             return state, (state.x, state.energy, state.k)
 
         return jax.lax.scan(body, state, jnp.arange(400))[1]
@@ -297,14 +313,8 @@ def test_budget_counts_legal_iterations_as_graspit():
     # every failed iteration drew all 11 tries, every legal one 1..11
     draws = np.asarray(res.n_draws)
     assert (draws >= 11 * failed + 150).all() and (draws <= 11 * n_it).all()
-    # the same draws and decisions whatever the tries mode, loop turn width or chunking
-    for kw in (
-        {"tries_per_turn": 11},
-        {"tries_per_turn": 4},
-        {"tries": "lazy"},
-        {"tries": "batched"},
-        {"chunk_size": 3},
-    ):
+    # the same draws and decisions whatever the loop turn width or chunking
+    for kw in ({"tries_per_turn": 11}, {"tries_per_turn": 4}, {"chunk_size": 3}):
         other = _run(jax.random.key(21), BAND, n_chains=8, n_steps=150, **kw)
         for name in ("n_legal", "n_iterations", "n_draws", "k_final", "reached_threshold"):
             np.testing.assert_array_equal(getattr(other, name), getattr(res, name), err_msg=name)
@@ -340,13 +350,66 @@ def test_draw_cap_ends_a_stuck_chain():
 def test_vmap_equals_loop_of_single_chains():
     key = jax.random.key(7)
     res = _run(key, FORBIDDEN)
-    one = jax.jit(lambda k: A.run(k, forbidden, SPACE, A.AnnealParams(), 15.0, n_steps=200)[0])
+    chain = A.ChainSettings(n_steps=200)
+    one = jax.jit(lambda k: A.run(k, forbidden, SPACE, A.AnnealParams(), 15.0, chain)[0])
     for i, k in enumerate(jax.random.split(key, 8)[:3]):
         s = one(k)
         np.testing.assert_allclose(s.best_energy, res.best_energy[i], rtol=1e-5)
         np.testing.assert_allclose(s.best_x, res.best_x[i], rtol=1e-5, atol=1e-6)
         assert int(s.k) == int(res.k_final[i])
         assert int(s.n_accept) == round(float(res.accept_rate[i]) * (int(s.k) - 30000))
+
+
+def _naive_chain(key, fn, n_steps, n_tries=11):
+    """GraspIt's SimAnn loop written out eagerly, one iteration and one try at a time: the
+    independent reference of the planner's loop (turns, tries per turn, vmap, chunks)."""
+    p = A.AnnealParams()
+    nbr, ev = jax.jit(A.neighbour), jax.jit(fn)
+    key_init, key_steps = jax.random.split(key)
+    x = A.initial_state(key_init, SPACE, "default")
+    e_cur = best_e = jnp.float32(jnp.inf)
+    best_x = x
+    k, n_legal, n_accept, t, draws = A.K0, 0, 0, 0, 0
+    while n_legal < n_steps and draws < n_tries * n_steps:
+        key_nbr, key_acc = jax.random.split(jax.random.fold_in(key_steps, t))
+        log_ty, log_th = A.log_temperatures(p, jnp.int32(k))
+        t += 1
+        for j in range(n_tries):
+            x_new = nbr(jax.random.fold_in(key_nbr, j), x, SPACE, log_ty)
+            e_new, ok = ev(x_new)
+            draws += 1
+            if bool(ok) and np.isfinite(float(e_new)):
+                break
+        else:
+            continue  # a failed iteration: k does not advance
+        n_legal += 1
+        k += 1
+        log_u = jnp.log(jax.random.uniform(key_acc, (), dtype=jnp.float32))
+        log_p = p.err_adj * (e_cur - e_new) * jnp.exp(-log_th)
+        if bool(e_new < e_cur) or bool(log_u < log_p):
+            n_accept += 1
+            x, e_cur = x_new, jnp.float32(e_new)
+            if bool(e_new < best_e):
+                best_x, best_e = x_new, jnp.float32(e_new)
+    return dict(
+        k_final=k, n_draws=draws, n_iterations=t, n_legal=n_legal, n_accept=n_accept,
+        best_energy=float(best_e), best_x=np.asarray(best_x), final_energy=float(e_cur),
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("tries_per_turn", [1, 4, 11])
+def test_plan_equals_naive_loop(tries_per_turn):
+    key = jax.random.key(16)
+    res = _run(key, FORBIDDEN, n_chains=3, n_steps=40, tries_per_turn=tries_per_turn)
+    assert (np.asarray(res.n_draws) > np.asarray(res.n_iterations)).all()  # illegal tries
+    for i, k in enumerate(jax.random.split(key, 3)):
+        ref = _naive_chain(k, forbidden, 40)
+        for name in ("k_final", "n_draws", "n_iterations", "n_legal"):
+            assert int(getattr(res, name)[i]) == ref[name], (i, name)
+        assert round(float(res.accept_rate[i]) * ref["n_legal"]) == ref["n_accept"]
+        for name in ("best_energy", "final_energy"):
+            np.testing.assert_allclose(float(getattr(res, name)[i]), ref[name], rtol=1e-5)
+        np.testing.assert_allclose(res.best_x[i], ref["best_x"], rtol=1e-5, atol=1e-6)
 
 
 def test_same_key_same_result_and_chunking():
@@ -376,25 +439,14 @@ def test_sharded_equals_unsharded():
     _assert_same(a, b, exact=False)
 
 
-def test_lazy_equals_batched_tries():
-    key = jax.random.key(11)
-    a = _run(key, FORBIDDEN)
-    b = _run(key, FORBIDDEN, tries="batched")
-    _assert_same(a, b, exact=False)
-
-
 def test_tries_per_turn_gives_identical_results():
     key = jax.random.key(14)
     a = _run(key, FORBIDDEN, n_steps=300)
     assert (np.asarray(a.n_draws) > 300).all()  # illegal draws: several tries per iteration
     for m in (3, 11):  # 3 does not divide n_tries: the last turn of an iteration overshoots
         _assert_same(a, _run(key, FORBIDDEN, n_steps=300, tries_per_turn=m))
-    for bad in (
-        {"tries_per_turn": 0},
-        {"tries_per_turn": 12},
-        {"tries_per_turn": 2, "tries": "lazy"},
-    ):
-        with pytest.raises(ValueError, match="tries_per_turn"):
+    for bad in ({"tries_per_turn": 0}, {"tries_per_turn": 12}, {"tries_per_turn": 1.0}):
+        with pytest.raises(ValueError, match="ChainSettings.tries_per_turn"):
             _run(key, FORBIDDEN, **bad)
 
 
@@ -403,7 +455,10 @@ def test_params_sweep_by_vmap():
     params = params.replace(err_adj=jnp.asarray([1e-6, 1e-3], jnp.float32))
     keys = jax.random.split(jax.random.key(12), 2)
     sweep = jax.jit(
-        jax.vmap(lambda k, p: A.run(k, quadratic, SPACE, p, 15.0, n_steps=100)[0], in_axes=(0, 0))
+        jax.vmap(
+            lambda k, p: A.run(k, quadratic, SPACE, p, 15.0, A.ChainSettings(n_steps=100))[0],
+            in_axes=(0, 0),
+        )
     )
     s = sweep(keys, params)
     assert s.best_energy.shape == (2,)
@@ -469,7 +524,8 @@ def _accepted(keys, e_cur, e_new, k):
         state = A.init(jax.random.key(0), SPACE, A.AnnealParams())._replace(
             energy=jnp.float32(e_cur), k=jnp.int32(k)
         )
-        new = A.step(key, state, lambda x: (e_new, jnp.bool_(True)), SPACE, A.AnnealParams(), 0.0)
+        fn = lambda x: (e_new, jnp.bool_(True))  # noqa: E731
+        new = A.step(key, state, fn, SPACE, A.AnnealParams(), 0.0, ITERATION)
         return new.n_accept == 1
 
     return jax.vmap(one)(keys)

@@ -2,7 +2,7 @@
 
 Each process is this file run as a script (``python tests/test_distributed.py ...``): it joins
 a 2-process cluster on localhost (CPU collectives: gloo, JAX's default), plans on the 4-device
-global mesh and saves what :func:`atr_jax.anneal.plan` returned. Both processes must hold
+global mesh and saves what :func:`atr_jax.planner.plan` returned. Both processes must hold
 every chain's results, equal to each other and to an unsharded single-process plan.
 """
 
@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from atr_jax import anneal, parallel
+from atr_jax import anneal, parallel, planner
 from atr_jax.hand import paper_hand
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,12 +47,13 @@ def _plans(mesh) -> dict:
     """One-object plan in 3 chunks (the last padded) and a 3-object batch, as numpy."""
     space = _space()
     fn = jax.tree_util.Partial(_toy, _centres(1)[0])
-    single = anneal.plan(
-        jax.random.key(0), fn, space, 10, 120, init="random", chunk_size=4, mesh=mesh
+    chain = anneal.ChainSettings(n_steps=120, init="random")
+    single = planner.plan(
+        jax.random.key(0), fn, space, planner.PlanSettings(10, chain, chunk_size=4), mesh
     )
     keys = jax.random.split(jax.random.key(1), 3)
     batched = jax.tree_util.Partial(_toy, _centres(3))
-    multi = anneal.plan(keys, batched, space, 6, 120, init="random", objects=True, mesh=mesh)
+    multi = planner.plan(keys, batched, space, planner.PlanSettings(6, chain), mesh)
     out = {}
     for name, res in (("single", single), ("objects", multi)):
         for f in FIELDS:

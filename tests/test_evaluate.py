@@ -1,17 +1,26 @@
 """evaluate.py: rank() on hand-made arrays, evaluate_object on a tiny run, grasp_and_score
 batched vs one at a time."""
 
-import dataclasses
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from atr_jax import autograsp, evaluate, hand, objects, scene
+from atr_jax import anneal, autograsp, evaluate, hand, objects, planner, scene
 
 OBJECT = "two_liter_bottle"
-CONFIG = evaluate.EvalConfig(n_chains=8, n_steps=300, top_k=3)
+
+
+def _config(n_chains, n_steps, top_k, tries_per_turn=1, chunk_size=None):
+    chain = anneal.ChainSettings(
+        n_steps=n_steps, init="random_legal", tries_per_turn=tries_per_turn
+    )
+    plan = planner.PlanSettings(n_chains=n_chains, chain=chain, chunk_size=chunk_size)
+    return evaluate.EvalConfig(plan, top_k=top_k)
+
+
+CONFIG = _config(8, 300, 3)
 
 
 def test_rank_filters_orders_and_pads():
@@ -122,7 +131,7 @@ def test_objects_in_one_program_equal_per_object_and_memory_check(compiled):
         compiled.scene,
         scene.compile_scene(None, objects.load("aerosol_can"), mjx=False).scene,
     ]
-    cfg = evaluate.EvalConfig(n_chains=4, n_steps=60, top_k=2)
+    cfg = _config(4, 60, 2)
     keys = [jax.random.key(5), jax.random.key(6)]
     batched = evaluate.evaluate_objects(keys, scenes, d.lower, d.upper, cfg)
     for k, sc, b in zip(keys, scenes, batched, strict=True):
@@ -132,22 +141,20 @@ def test_objects_in_one_program_equal_per_object_and_memory_check(compiled):
         )
         np.testing.assert_array_equal(b.steps_to_threshold, single.steps_to_threshold)
     # tries per loop turn change the speed, not the result (CPU default: 1)
-    assert evaluate.anneal.auto_tries_per_turn() == 1
-    eleven = evaluate.evaluate_objects(
-        keys, scenes, d.lower, d.upper, dataclasses.replace(cfg, tries_per_turn=11)
-    )
+    assert planner.auto_tries_per_turn() == 1
+    eleven = evaluate.evaluate_objects(keys, scenes, d.lower, d.upper, _config(4, 60, 2, 11))
     for a, b in zip(batched, eleven, strict=True):
         # the same draws and decisions; the batched energy may round in the last float32 bit
         for name in ("steps_to_threshold", "n_draws", "kept_index"):
             np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
         for name in ("planner_energies", "preshape_x"):
             np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-5, atol=1e-6)
-    auto = evaluate.EvalConfig(n_chains=4, n_steps=60, top_k=2, chunk_size="auto")
+    auto = _config(4, 60, 2, chunk_size="auto")
     for batch_objects in (True, False):
         resolved = evaluate.check_memory(
             scenes, d.lower, d.upper, auto, batch_objects=batch_objects
         )
-        assert resolved.chunk_size == 4  # a few chains fit the CPU at once
+        assert resolved.plan.chunk_size == 4  # a few chains fit the CPU at once
     grasps, eps = evaluate.grasp_in_chunks(
         scenes[0],
         jnp.asarray(batched[0].preshape_x, jnp.float32),

@@ -5,10 +5,22 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from atr_jax import anneal, parallel
+from atr_jax import anneal, parallel, planner
 from atr_jax.hand import paper_hand
 
 SPACE = anneal.search_space(paper_hand())
+
+
+def _plan(key, fn, n_chains, n_steps, mesh=None, tries_per_turn=1, **plan_kw):
+    chain = anneal.ChainSettings(n_steps=n_steps, init="random", tries_per_turn=tries_per_turn)
+    settings = planner.PlanSettings(n_chains=n_chains, chain=chain, **plan_kw)
+    return planner.plan(key, fn, SPACE, settings, mesh)
+
+
+def _chunk_size(key, fn, n_chains, n_steps, mesh=None, **plan_kw):
+    chain = anneal.ChainSettings(n_steps=n_steps, init="random")
+    settings = planner.PlanSettings(n_chains=n_chains, chain=chain, **plan_kw)
+    return planner.plan_chunk_size(key, fn, SPACE, settings, mesh)
 
 
 def _toy(centre, x):
@@ -30,11 +42,11 @@ def _close(a, b):
     np.testing.assert_array_equal(np.asarray(a.k_final), np.asarray(b.k_final))
 
 
-def test_async_equals_lazy_tries():
+def test_one_try_per_turn_equals_whole_iterations():
     fn = jax.tree_util.Partial(_toy, _centres(1)[0])
     key = jax.random.key(0)
-    a = anneal.plan(key, fn, SPACE, 8, 150, init="random", tries="async")
-    b = anneal.plan(key, fn, SPACE, 8, 150, init="random", tries="lazy")
+    a = _plan(key, fn, 8, 150, tries_per_turn=1)
+    b = _plan(key, fn, 8, 150, tries_per_turn=11)
     _close(a, b)
 
 
@@ -42,21 +54,17 @@ def test_object_batch_equals_per_object_and_sharded():
     centres = _centres(3)
     keys = jax.random.split(jax.random.key(1), 3)
     batched_fn = jax.tree_util.Partial(_toy, centres)  # array leaf with a leading object axis
-    res = anneal.plan(keys, batched_fn, SPACE, 8, 120, init="random", objects=True)
+    res = _plan(keys, batched_fn, 8, 120)
     assert res.best_energy.shape == (3, 8)
     for o in range(3):
-        single = anneal.plan(
-            keys[o], jax.tree_util.Partial(_toy, centres[o]), SPACE, 8, 120, init="random"
-        )
+        single = _plan(keys[o], jax.tree_util.Partial(_toy, centres[o]), 8, 120)
         _close(jax.tree_util.tree_map(lambda v, o=o: v[o], res), single)
     mesh = parallel.chain_mesh()
     assert mesh.devices.size == 4
-    sharded = anneal.plan(keys, batched_fn, SPACE, 8, 120, init="random", objects=True, mesh=mesh)
+    sharded = _plan(keys, batched_fn, 8, 120, mesh)
     assert len(sharded.best_energy.sharding.device_set) == 4
     _close(res, sharded)
-    chunked = anneal.plan(
-        keys, batched_fn, SPACE, 8, 120, init="random", objects=True, chunk_size=4
-    )
+    chunked = _plan(keys, batched_fn, 8, 120, chunk_size=4)
     _close(res, chunked)
 
 
@@ -88,46 +96,33 @@ def test_choose_chunk_affine_model():
 def test_auto_chunk_fits_budget_and_matches_unchunked():
     fn = jax.tree_util.Partial(_toy, _centres(1)[0])
     key = jax.random.key(3)
-    full = anneal.plan(key, fn, SPACE, 16, 60, init="random")
+    full = _plan(key, fn, 16, 60)
     # the same program's bytes at 16 and 4 chains, measured as plan measures them
     sizes = {}
     for c in (16, 4):
         sizes[c] = parallel.program_bytes(
-            anneal._plan_chunk.lower(
+            planner._plan_chunk.lower(
                 jax.random.split(key, c),
-                *anneal._partition(fn)[:1],
+                *planner._partition(fn)[:1],
                 SPACE,
                 anneal.AnnealParams(),
                 jnp.float32(15.0),
-                fn_static=anneal._partition(fn)[1],
-                n_steps=60,
-                n_tries=11,
-                init_mode="random",
-                record_every=0,
-                tries="async",
+                fn_static=planner._partition(fn)[1],
+                chain=anneal.ChainSettings(n_steps=60, init="random"),
             ).compile()
         )
     assert sizes[16] > sizes[4] > 0
     budget = (sizes[16] + sizes[4]) // 2
-    chunk = anneal.plan_chunk_size(
-        key, fn, SPACE, 16, 60, init="random", chunk_size="auto", memory_budget=budget
-    )
+    chunk = _chunk_size(key, fn, 16, 60, chunk_size="auto", memory_budget=budget)
     assert 4 <= chunk < 16
-    auto = anneal.plan(
-        key, fn, SPACE, 16, 60, init="random", chunk_size="auto", memory_budget=budget
-    )
+    auto = _plan(key, fn, 16, 60, chunk_size="auto", memory_budget=budget)
     _close(full, auto)
     mesh = parallel.chain_mesh()
-    chunk4 = anneal.plan_chunk_size(
-        key, fn, SPACE, 16, 60, init="random", chunk_size="auto", memory_budget=10**9, mesh=mesh
-    )
+    chunk4 = _chunk_size(key, fn, 16, 60, mesh, chunk_size="auto", memory_budget=10**9)
     assert chunk4 == 16
     # the default budget (this process's first mesh device) holds the toy problem at once
-    assert (
-        anneal.plan_chunk_size(key, fn, SPACE, 16, 60, init="random", chunk_size="auto", mesh=mesh)
-        == 16
-    )
+    assert _chunk_size(key, fn, 16, 60, mesh, chunk_size="auto") == 16
     with pytest.raises(parallel.DoesNotFit, match="more than the budget"):
-        anneal.plan(key, fn, SPACE, 16, 60, init="random", chunk_size="auto", memory_budget=16)
-    with pytest.raises(ValueError, match="chunk_size"):
-        anneal.plan(key, fn, SPACE, 16, 60, chunk_size="big")
+        _plan(key, fn, 16, 60, chunk_size="auto", memory_budget=16)
+    with pytest.raises(ValueError, match="PlanSettings.chunk_size"):
+        _plan(key, fn, 16, 60, chunk_size="big")

@@ -1,10 +1,10 @@
-"""The planner on the real energy: the two-liter bottle (issue 3's CPU check, slow)."""
+"""The planner on the real energy: the two-liter bottle (a CPU check; the long one is slow)."""
 
 import jax
 import numpy as np
 import pytest
 
-from atr_jax import anneal, evaluate, hand, objects, scene
+from atr_jax import anneal, evaluate, hand, objects, planner, scene
 
 
 @pytest.mark.slow
@@ -12,15 +12,9 @@ def test_bottle_64_chains_20k_iterations_reach_threshold():
     design = hand.paper_hand()
     sc = scene.compile_scene(design, objects.load("two_liter_bottle"), mjx=False).scene
     fn = evaluate.energy_fn(sc, design.lower, design.upper)
-    res = anneal.plan(
-        jax.random.key(0),
-        fn,
-        anneal.search_space(design),
-        64,
-        20_000,
-        init="random_legal",
-        record_every=1000,
-    )
+    chain = anneal.ChainSettings(n_steps=20_000, init="random_legal", record_every=1000)
+    settings = planner.PlanSettings(n_chains=64, chain=chain)
+    res = planner.plan(jax.random.key(0), fn, anneal.search_space(design), settings)
     best = np.asarray(res.best_energy)
     trace = np.asarray(res.trace)
     print(f"median best {np.median(best):.2f}, share < 15: {np.mean(best < 15):.2f}")
@@ -35,15 +29,9 @@ def test_bottle_short_plan_improves():
     design = hand.paper_hand()
     sc = scene.compile_scene(design, objects.load("two_liter_bottle"), mjx=False).scene
     fn = evaluate.energy_fn(sc, design.lower, design.upper)
-    res = anneal.plan(
-        jax.random.key(1),
-        fn,
-        anneal.search_space(design),
-        16,
-        400,
-        init="random_legal",
-        record_every=100,
-    )
+    chain = anneal.ChainSettings(n_steps=400, init="random_legal", record_every=100)
+    settings = planner.PlanSettings(n_chains=16, chain=chain)
+    res = planner.plan(jax.random.key(1), fn, anneal.search_space(design), settings)
     trace = np.asarray(res.trace)
     assert np.all(np.isfinite(trace[:, -1]))
     assert np.median(trace[:, -1]) < np.median(trace[:, 0])

@@ -1,7 +1,7 @@
 """Epsilon quality: float64 references (scipy qhull, nnls min-norm point) and properties.
 
-Every epsilon call uses one padded shape, ``(32, 64, 6)``, so the file compiles the kernel
-only a few times.
+Every batched epsilon call (``evaluate.epsilons``, the one batch edge of ``quality.epsilon``)
+uses one padded shape, ``(32, 64, 6)``, so the file compiles the kernel only a few times.
 """
 
 import math
@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from scipy.optimize import nnls
 
+from atr_jax.evaluate import epsilons
 from atr_jax.quality import (
     bench_quality,
     epsilon,
@@ -31,7 +32,7 @@ def _eps(sets):
     for i, (wi, mi) in enumerate(sets):
         w[i, : len(wi)] = np.where(mi[:, None], wi, w[i, : len(wi)])
         m[i, : len(wi)] = mi
-    out = epsilon(jnp.asarray(w, jnp.float32), jnp.asarray(m))
+    out = epsilons(jnp.asarray(w, jnp.float32), jnp.asarray(m))
     return np.asarray(out, np.float64)[: len(sets)]
 
 
@@ -110,10 +111,10 @@ def test_padding_is_inert():
     rng = np.random.default_rng(2)
     w = rng.standard_normal((B, K, 6)).astype(np.float32)
     m = np.arange(K)[None, :] < rng.integers(7, K + 1, B)[:, None]
-    base = epsilon(jnp.asarray(np.where(m[..., None], w, 0.0)), jnp.asarray(m))
+    base = epsilons(jnp.asarray(np.where(m[..., None], w, 0.0)), jnp.asarray(m))
     garbage = np.where(m[..., None], w, rng.standard_normal(w.shape) * 1e6).astype(np.float32)
     garbage[~m & (np.arange(K)[None, :] % 5 == 0)] = np.nan  # NaN rows are masked too
-    out = epsilon(jnp.asarray(garbage), jnp.asarray(m))
+    out = epsilons(jnp.asarray(garbage), jnp.asarray(m))
     np.testing.assert_array_equal(np.asarray(out), np.asarray(base))
 
 
@@ -141,14 +142,17 @@ def test_degenerate_sets_never_positive():
 
 def test_scale_and_batch_shapes_and_loop():
     w, m = random_wrench_sets(jax.random.key(4), B, K, "gauss")
-    eps = epsilon(w, m)
-    np.testing.assert_allclose(epsilon(3.0 * w, m), 3.0 * eps, rtol=1e-5)
-    eps4 = epsilon(w.reshape(4, 8, K, 6), m.reshape(4, 8, K))
-    assert eps4.shape == (4, 8)
-    np.testing.assert_allclose(np.asarray(eps4).ravel(), np.asarray(eps), rtol=1e-6)
+    eps = epsilons(w, m)
+    assert eps.shape == (B,)
+    np.testing.assert_allclose(epsilons(3.0 * w, m), 3.0 * eps, rtol=1e-5)
     # vmap at one edge: batched == one grasp at a time.
-    loop = np.array([float(epsilon(w[i], m[i])) for i in range(3)])
+    one = jax.jit(epsilon)
+    loop = np.array([float(one(w[i], m[i])) for i in range(3)])
     np.testing.assert_allclose(loop, np.asarray(eps)[:3], rtol=1e-6)
+    with pytest.raises(ValueError, match="expected shape"):
+        epsilon(w, m)  # one grasp: (K, 6), (K,)
+    with pytest.raises(ValueError, match="epsilons"):
+        epsilons(w.reshape(4, 8, K, 6), m.reshape(4, 8, K))  # one batch axis: (N, K, 6)
 
 
 def _wrenches_numpy(points, normals, mask, mu, com, rho, n_edges):
@@ -277,7 +281,7 @@ def _twelve_contact_sets(rng, n):
 def _twelve_contact_errors(seed, n):
     w = _twelve_contact_sets(np.random.default_rng(seed), n)
     ref = np.array([qhull_epsilon(wi) for wi in w])
-    eps = np.asarray(epsilon(jnp.asarray(w, jnp.float32), jnp.ones(w.shape[:2], bool)), np.float64)
+    eps = np.asarray(epsilons(jnp.asarray(w, jnp.float32), jnp.ones(w.shape[:2], bool)), np.float64)
     scale = np.linalg.norm(w, axis=2).max(1)
     inside = np.isfinite(ref) & (ref > 1e-3 * scale)
     rel = (eps - ref) / np.abs(ref)
@@ -317,8 +321,8 @@ def _run_sweep(n_calls, k_range, n_range, max_live, timeout):
 
     code = textwrap.dedent(f"""
         import numpy as np, jax.numpy as jnp
-        from atr_jax import quality
-        quality._MAX_LIVE_PROGRAMS = {max_live}
+        from atr_jax import evaluate
+        evaluate._MAX_LIVE_PROGRAMS = {max_live}
         rng = np.random.default_rng(0)
         shapes, maps, live = set(), 0, 0
         cross = np.concatenate([np.eye(6), -np.eye(6)])
@@ -332,11 +336,11 @@ def _run_sweep(n_calls, k_range, n_range, max_live, timeout):
             w[:, :12] = cross
             m = np.zeros((n, k), bool)
             m[:, :12] = True
-            eps = np.asarray(quality.epsilon(jnp.asarray(w), jnp.asarray(m)))
+            eps = np.asarray(evaluate.epsilons(jnp.asarray(w), jnp.asarray(m)))
             assert eps.shape == (n,) and np.allclose(eps, 1 / 6 ** 0.5, rtol=1e-5), eps
             maps = max(maps, sum(1 for _ in open("/proc/self/maps")))
-            live = max(live, quality.epsilon_compilations()["live"])
-        print("RESULT", len(shapes), quality.epsilon_compilations()["compiled"], live, maps)
+            live = max(live, evaluate.epsilon_compilations()["live"])
+        print("RESULT", len(shapes), evaluate.epsilon_compilations()["compiled"], live, maps)
     """)
     env = {**__import__("os").environ, "JAX_PLATFORMS": "cpu"}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

@@ -1,0 +1,369 @@
+"""Many annealing chains: the chain axis, chunks, devices and processes (GRASPIT.md Sec. 2).
+
+:func:`plan` runs ``n_chains`` independent :func:`atr_jax.anneal.run` chains, each from its own
+key, and returns their :class:`PlanResult`. Everything it needs besides the energy, the search
+space and the devices is one frozen :class:`PlanSettings`
+(:meth:`atr_jax.config.RunConfig.plan_settings` builds it from a run's config).
+
+* The chain axis is added in one place (``jax.vmap`` with explicit ``in_axes``), and with
+  several objects the object axis in one more (:func:`plan` with a ``(O,)`` batch of keys).
+* Chains run in chunks of ``chunk_size`` per jitted call (bounded memory; the last chunk is
+  padded, so one compilation serves every chunk); ``chunk_size="auto"`` takes the largest chunk
+  whose compiled program fits the device (:func:`plan_chunk_size`).
+* With a mesh the chains of a chunk are sharded along its ``"chains"`` axis; on a multi-process
+  mesh every process gets every chain's results.
+
+Per-chain keys are made before chunking, so a chain's result depends only on its key, not on
+the chunk, the chain count, the mesh or ``tries_per_turn``.
+
+Example::
+
+    settings = PlanSettings(n_chains=1024, chain=anneal.ChainSettings(n_steps=5000))
+    res = plan(jax.random.key(0), energy_fn, anneal.search_space(paper_hand()), settings)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from atr_jax import anneal, parallel
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanSettings:
+    """Static settings of :func:`plan` (frozen and hashable; validated on creation).
+
+    Attributes:
+      n_chains: chains per object (each one planned grasp).
+      chain: every chain's :class:`atr_jax.anneal.ChainSettings` (budget, tries, init, trace).
+      threshold: energy under which a grasp counts as found (GRASPIT.md: 15.00); each chain
+        records the legal iteration at which its best energy first fell below it. Traced: a
+        new threshold does not recompile.
+      chunk_size: chains per jitted call: None (all at once), an int >= 1, or ``"auto"`` (the
+        largest chunk whose compiled program fits ``memory_budget``; :func:`plan` raises
+        :class:`atr_jax.parallel.DoesNotFit` before running when one chain per device does not
+        fit). Memory is bounded by the chunk; results do not depend on it.
+      memory_budget: device bytes for ``chunk_size="auto"`` (None:
+        :func:`atr_jax.parallel.device_memory_budget` of the mesh's first device).
+    """
+
+    n_chains: int
+    chain: anneal.ChainSettings
+    threshold: float = 15.0
+    chunk_size: int | str | None = None
+    memory_budget: int | None = None
+
+    def __post_init__(self):
+        def is_int(v):
+            return isinstance(v, int) and not isinstance(v, bool)
+
+        checks = (
+            ("n_chains", is_int(self.n_chains) and self.n_chains >= 1, "an int >= 1"),
+            ("chain", isinstance(self.chain, anneal.ChainSettings), "an anneal.ChainSettings"),
+            (
+                "threshold",
+                isinstance(self.threshold, int | float)
+                and not isinstance(self.threshold, bool)
+                and not math.isnan(self.threshold),
+                "a number",
+            ),
+            (
+                "chunk_size",
+                self.chunk_size is None
+                or self.chunk_size == "auto"
+                or (is_int(self.chunk_size) and self.chunk_size >= 1),
+                "None, an int >= 1 or 'auto'",
+            ),
+            (
+                "memory_budget",
+                self.memory_budget is None
+                or (is_int(self.memory_budget) and self.memory_budget > 0),
+                "None or an int > 0 (bytes)",
+            ),
+        )
+        for name, ok, want in checks:
+            if not ok:
+                raise ValueError(
+                    f"PlanSettings.{name}: must be {want}, got {getattr(self, name)!r}"
+                )
+
+    def replace(self, **changes) -> PlanSettings:
+        return dataclasses.replace(self, **changes)
+
+
+class PlanResult(NamedTuple):
+    """Per-chain results of :func:`plan`, leading axis C = n_chains (``(O, C)`` for O objects).
+
+    best_x (C, n), best_energy (C,) (+inf if no legal state was found), final_x (C, n),
+    final_energy (C,), accept_rate (C,) = accepted / legal iterations, legal_rate (C,) =
+    legal / all iterations, steps_to_threshold (C,) int32 (the legal iteration, 1-based, after
+    which best_energy first fell below threshold; ``n_steps``, the budget, where it never
+    did), reached_threshold (C,) bool, k_final (C,) int32 GraspIt counter at the end (K0 +
+    n_legal), trace (C, n_steps // record_every) best energy every record_every legal
+    iterations, n_draws (C,) int32 neighbours drawn (:class:`atr_jax.anneal.AnnealState`; with
+    one try per turn the planning loop of a chunk runs as many turns as the largest
+    ``n_draws`` in it), n_legal (C,) int32 legal iterations (``n_steps`` unless the draw cap
+    ended the chain), n_iterations (C,) int32 iterations run, failed ones included.
+    """
+
+    best_x: jax.Array
+    best_energy: jax.Array
+    final_x: jax.Array
+    final_energy: jax.Array
+    accept_rate: jax.Array
+    legal_rate: jax.Array
+    steps_to_threshold: jax.Array
+    reached_threshold: jax.Array
+    k_final: jax.Array
+    trace: jax.Array
+    n_draws: jax.Array
+    n_legal: jax.Array
+    n_iterations: jax.Array
+
+
+# ----------------------------------------------------------------------------- the programs
+
+_ARRAY = object()  # placeholder for an array leaf in the static half of energy_fn
+
+
+def _partition(fn):
+    """Split a (possibly pytree, e.g. ``jax.tree_util.Partial``) callable into arrays + static."""
+    leaves, treedef = jax.tree_util.tree_flatten(fn)
+    is_arr = [isinstance(leaf, jax.Array | np.ndarray) for leaf in leaves]
+    dynamic = [leaf for leaf, a in zip(leaves, is_arr, strict=True) if a]
+    static = tuple(_ARRAY if a else leaf for leaf, a in zip(leaves, is_arr, strict=True))
+    return dynamic, (treedef, static)
+
+
+def _combine(dynamic, static):
+    treedef, leaves = static
+    it = iter(dynamic)
+    return jax.tree_util.tree_unflatten(treedef, [next(it) if s is _ARRAY else s for s in leaves])
+
+
+_STATIC = ("fn_static", "chain")
+
+
+def _plan_chunk_body(keys, fn_dynamic, space, params, threshold, *, fn_static, chain):
+    energy_fn = _combine(fn_dynamic, fn_static)
+
+    def one(key, space, params, threshold):
+        return anneal.run(key, energy_fn, space, params, threshold, chain)
+
+    # the one place where the chain axis is added.
+    state, trace = jax.vmap(one, in_axes=(0, None, None, None))(keys, space, params, threshold)
+    reached = state.steps_to_threshold >= 0
+    return PlanResult(
+        best_x=state.best_x,
+        best_energy=state.best_energy,
+        final_x=state.x,
+        final_energy=state.energy,
+        accept_rate=state.n_accept.astype(jnp.float32)
+        / jnp.maximum(state.n_legal, 1).astype(jnp.float32),
+        legal_rate=state.n_legal.astype(jnp.float32)
+        / jnp.maximum(state.step, 1).astype(jnp.float32),
+        steps_to_threshold=jnp.where(reached, state.steps_to_threshold, chain.n_steps),
+        reached_threshold=reached,
+        k_final=state.k,
+        trace=trace,
+        n_draws=state.n_draws,
+        n_legal=state.n_legal,
+        n_iterations=state.step,
+    )
+
+
+_plan_chunk = jax.jit(_plan_chunk_body, static_argnames=_STATIC)
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def _plan_chunk_objects(keys, fn_dynamic, space, params, threshold, *, fn_static, chain):
+    # The object axis: every array of the energy function (the stacked scenes) and the keys
+    # carry a leading object axis; one program plans the chains of every object at once.
+    body = functools.partial(_plan_chunk_body, fn_static=fn_static, chain=chain)
+    return jax.vmap(body, in_axes=(0, 0, None, None, None))(
+        keys, fn_dynamic, space, params, threshold
+    )
+
+
+# ----------------------------------------------------------------------------- chunks, devices
+
+
+class _Prepared(NamedTuple):
+    fn: Any  # the jitted chunk program
+    args: tuple  # its array arguments after the keys
+    static: dict  # its static arguments
+    chunk_keys: Any  # (start, chunk) -> (placed keys of the chunk, real chains in it)
+    chunk: int
+    axis: int  # the chain axis of keys and results
+
+
+def _n_objects(key: jax.Array) -> int | None:
+    """None for one typed key (one object), ``O`` for a ``(O,)`` batch of typed keys."""
+    if not jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
+        raise ValueError(f"plan: key must be a typed key (jax.random.key), got dtype {key.dtype}")
+    if key.ndim > 1:
+        raise ValueError(f"plan: key must have shape () or (O,), got {key.shape}")
+    return key.shape[0] if key.ndim == 1 else None
+
+
+def _first_device(mesh):
+    """This process's first device of ``mesh`` (default: its first local device)."""
+    if mesh is None:
+        return jax.local_devices()[0]
+    me = jax.process_index()
+    return next(d for d in np.ravel(mesh.devices) if d.process_index == me)
+
+
+def _prepare(key, energy_fn, space, settings: PlanSettings, mesh, params) -> _Prepared:
+    """Keys, placement and the chunk choice of :func:`plan` (same arguments)."""
+    n_chains = settings.n_chains
+    objects = _n_objects(key) is not None
+    params = anneal.AnnealParams() if params is None else params
+    if objects:
+        chain_keys = jax.vmap(lambda k: jax.random.split(k, n_chains))(key)  # (O, C)
+    else:
+        chain_keys = jax.random.split(key, n_chains)
+    n_dev = 1 if mesh is None else int(mesh.shape[parallel.AXIS])
+    fn_dynamic, fn_static = _partition(energy_fn)
+    threshold = jnp.asarray(settings.threshold, jnp.float32)
+    if mesh is not None:
+        from jax.sharding import NamedSharding, PartitionSpec
+
+        replicated = NamedSharding(mesh, PartitionSpec())
+        space, params, threshold, fn_dynamic = jax.device_put(
+            (space, params, threshold, fn_dynamic), replicated
+        )
+        chain_sharding = NamedSharding(
+            mesh, PartitionSpec(None, parallel.AXIS) if objects else PartitionSpec(parallel.AXIS)
+        )
+    static = dict(fn_static=fn_static, chain=settings.chain)
+    ax = 1 if objects else 0  # the chain axis
+    fn = _plan_chunk_objects if objects else _plan_chunk
+
+    def chunk_keys(start, chunk):
+        keys = jax.lax.slice_in_dim(chain_keys, start, min(start + chunk, n_chains), axis=ax)
+        n_real = keys.shape[ax]
+        if n_real < chunk:  # pad with copies of the last key; padded chains are dropped
+            last = jax.lax.slice_in_dim(keys, n_real - 1, n_real, axis=ax)
+            pad = jnp.repeat(last, chunk - n_real, axis=ax)
+            keys = jnp.concatenate([keys, pad], axis=ax)
+        if mesh is not None and jax.process_count() > 1:
+            # a key array cannot be device_put onto other processes' devices: place its raw
+            # data (the same on every process, made from the same key) and re-wrap it.
+            host = np.asarray(jax.random.key_data(keys))
+            data = jax.make_array_from_callback(host.shape, chain_sharding, lambda i, h=host: h[i])
+            keys = jax.random.wrap_key_data(data, impl=jax.random.key_impl(keys))
+        elif mesh is not None:
+            keys = jax.device_put(keys, chain_sharding)
+        return keys, n_real
+
+    args = (fn_dynamic, space, params, threshold)
+    if settings.chunk_size == "auto":  # the largest chunk whose compiled program fits the budget
+        budget = settings.memory_budget
+        if budget is None:
+            budget = parallel.device_memory_budget(_first_device(mesh))
+
+        def bytes_at(c):
+            lowered = fn.lower(chunk_keys(0, c)[0], *args, **static)
+            return parallel.program_bytes(lowered.compile())
+
+        chunk = parallel.choose_chunk(bytes_at, n_chains, budget, n_dev, what="plan")
+    else:
+        chunk = n_chains if settings.chunk_size is None else min(settings.chunk_size, n_chains)
+        chunk = -(-chunk // n_dev) * n_dev  # a multiple of the mesh size
+    return _Prepared(fn, args, static, chunk_keys, chunk, ax)
+
+
+def plan(
+    key: jax.Array,
+    energy_fn,
+    space: anneal.SearchSpace,
+    settings: PlanSettings,
+    mesh: Any = None,
+    *,
+    params: anneal.AnnealParams | None = None,
+) -> PlanResult:
+    """Run ``settings.n_chains`` independent GraspIt annealing chains (:func:`atr_jax.anneal.run`).
+
+    Args:
+      key: a typed key, or a ``(O,)`` batch of them to plan O objects in ONE program (on a GPU
+        that divides the sequential loop turns by O). Chain ``i`` (of object ``o``) uses
+        ``jax.random.split(key[o], n_chains)[i]``, made before chunking, as a per-object call
+        would. The key's shape alone says how many objects there are, so it cannot disagree
+        with a separate flag.
+      energy_fn: ``x (n,) -> (energy (), legal () bool)`` for one state, closing over the scene;
+        with O objects every array leaf has a leading axis O (stacked same-shaped scenes).
+        Pass the same object across calls to reuse compilations; a ``jax.tree_util.Partial``
+        has its array leaves traced (a new scene of the same shapes does not recompile).
+      space: :class:`atr_jax.anneal.SearchSpace`.
+      settings: :class:`PlanSettings`.
+      mesh: optional ``jax.sharding.Mesh`` (:func:`atr_jax.parallel.chain_mesh`); the chains
+        are sharded along its ``"chains"`` axis.
+      params: :class:`atr_jax.anneal.AnnealParams` (GraspIt's by default), traced.
+
+    Returns:
+      :class:`PlanResult` with leading axis ``n_chains`` (``(O, n_chains)`` for O objects),
+      the same on every process of a multi-process mesh.
+    """
+    p = _prepare(key, energy_fn, space, settings, mesh, params)
+    outs = []
+    ax = p.axis
+    for start in range(0, settings.n_chains, p.chunk):
+        keys, n_real = p.chunk_keys(start, p.chunk)
+        out = p.fn(keys, *p.args, **p.static)
+        outs.append(
+            jax.tree_util.tree_map(lambda a, n=n_real: jax.lax.slice_in_dim(a, 0, n, axis=ax), out)
+        )
+    res = outs[0]
+    if len(outs) > 1:
+        res = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a, axis=ax), *outs)
+    if mesh is not None and jax.process_count() > 1:
+        # a multi-process mesh: every process gets every chain's results (host-local arrays).
+        from jax.experimental import multihost_utils
+
+        res = jax.tree_util.tree_map(
+            jnp.asarray, multihost_utils.process_allgather(res, tiled=True)
+        )
+    return res
+
+
+def plan_chunk_size(
+    key: jax.Array,
+    energy_fn,
+    space: anneal.SearchSpace,
+    settings: PlanSettings,
+    mesh: Any = None,
+    *,
+    params: anneal.AnnealParams | None = None,
+) -> int:
+    """The chunk :func:`plan` would use with the same arguments, without running anything
+    (``chunk_size="auto"`` compiles the program to measure it; the compilation is cached).
+    Raises :class:`atr_jax.parallel.DoesNotFit` where :func:`plan` would."""
+    return _prepare(key, energy_fn, space, settings, mesh, params).chunk
+
+
+def auto_tries_per_turn(mesh: Any = None, n_tries: int = 11) -> int:
+    """The ``tries_per_turn`` that plans fastest on the devices of ``mesh`` (default: JAX's
+    default devices): 1 on a CPU, where a loop turn costs in proportion to the states it
+    evaluates, so tries past the first legal one are wasted work; ``n_tries`` elsewhere, where
+    the paper's program is latency-bound (a turn of 11x the states costs far less than 11
+    turns) and one try per turn would run as many turns per iteration as the slowest chain
+    has draws. Measurements: ``benchmarks/RESULTS.md`` (tries per loop turn)."""
+    dev = jax.devices()[0] if mesh is None else np.ravel(mesh.devices)[0]
+    return 1 if dev.platform == "cpu" else int(n_tries)
+
+
+__all__ = [
+    "PlanResult",
+    "PlanSettings",
+    "auto_tries_per_turn",
+    "plan",
+    "plan_chunk_size",
+]
