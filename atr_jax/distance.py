@@ -27,14 +27,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from atr_jax.kinematics import matmul
+
 GRID_SHAPE = (96, 96, 192)  # nodes; the object's longest extent lies along the last axis
 PADDING = 0.06  # m of free space sampled around the object's bounding box
 FAR = 1e3
-HIGHEST = jax.lax.Precision.HIGHEST  # full float32 on GPUs too (XLA may default to TF32)
-
-
-def _mv(a, v):
-    return jnp.matmul(a, v, precision=HIGHEST)
 
 
 @jax.tree_util.register_dataclass
@@ -85,13 +82,13 @@ def half_spaces(planes, k: int = 1) -> HalfSpaces:
 
 def plane_distance(hs: HalfSpaces, p: jax.Array) -> jax.Array:
     """``()`` signed distance of ``p (3,)`` to the union of the half-spaces."""
-    d = _mv(hs.normal, p) - hs.offset
+    d = matmul(hs.normal, p) - hs.offset
     return jnp.min(jnp.where(hs.valid, d, FAR))
 
 
 def _corners(grid: DistanceGrid, p: jax.Array):
     nx, ny, nz = grid.shape
-    local = _mv(grid.rot, p - grid.origin)
+    local = matmul(grid.rot, p - grid.origin)
     g = local * grid.inv_spacing
     upper = jnp.asarray([nx - 1, ny - 1, nz - 1], p.dtype)
     gc = jnp.clip(g, 0.0, upper)
@@ -137,12 +134,12 @@ def grid_distance_and_normal(grid: DistanceGrid, p: jax.Array) -> tuple[jax.Arra
     if c.shape[1] == 4:  # stored exact normals (world frame), interpolated
         n_world = jnp.stack([_trilinear(f, c[:, k])[0] for k in (1, 2, 3)])
     else:  # gradient of the trilinear interpolant
-        n_world = _mv(grid.rot.T, grad_g * grid.inv_spacing)
+        n_world = matmul(grid.rot.T, grad_g * grid.inv_spacing)
     n_world = n_world / jnp.maximum(jnp.linalg.norm(n_world), 1e-12)
     # Outside the box: step from the clamped point to its closest surface point, then to p.
     off_local = (g - gc) / grid.inv_spacing
     outside = jnp.sum(off_local**2) > 0
-    surface = _mv(grid.rot.T, gc / grid.inv_spacing) + grid.origin - value * n_world
+    surface = matmul(grid.rot.T, gc / grid.inv_spacing) + grid.origin - value * n_world
     v = p - surface
     dv = jnp.linalg.norm(v)
     d = jnp.where(outside, dv, value)
@@ -282,7 +279,7 @@ def to_cells(grid: DistanceGrid, dtype=jnp.float16) -> CellGrid:
 def cell_distance(grid: CellGrid, p: jax.Array) -> jax.Array:
     """``()`` signed distance of ``p (3,)`` from a :class:`CellGrid` (as :func:`grid_distance`)."""
     nx, ny, nz = grid.shape
-    g = _mv(grid.rot, p - grid.origin) * grid.inv_spacing
+    g = matmul(grid.rot, p - grid.origin) * grid.inv_spacing
     upper = jnp.asarray([nx - 1, ny - 1, nz - 1], p.dtype)
     gc = jnp.clip(g, 0.0, upper)
     i0 = jnp.minimum(jnp.floor(gc), upper - 1.0)

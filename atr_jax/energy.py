@@ -117,7 +117,7 @@ def segment_distance(p1, q1, p2, q2) -> jax.Array:
 def palm_distance(scene, palm_pos, palm_rot, points) -> jax.Array:
     """Signed distance ``(P,)`` of points to the palm (a cylinder of the palm's circumradius,
     a conservative stand-in for the polygonal prism)."""
-    local = jnp.matmul(points - palm_pos[None, :], palm_rot, precision=jax.lax.Precision.HIGHEST)
+    local = kinematics.matmul(points - palm_pos[None, :], palm_rot)
     half = 0.5 * scene.palm_thickness
     dr = jnp.linalg.norm(local[:, :2], axis=-1) - scene.palm_radius
     dz = jnp.abs(local[:, 2] + half) - half

@@ -25,8 +25,11 @@ from atr_jax import hand as hand_lib
 HIGHEST = jax.lax.Precision.HIGHEST  # full float32 on GPUs too (XLA may default to TF32)
 
 
-def _mv(a, v):
-    return jnp.matmul(a, v, precision=HIGHEST)
+def matmul(a: jax.Array, b: jax.Array) -> jax.Array:
+    """``a @ b`` in full float32: the one matmul of the kernels (kinematics, distance field,
+    energy, epsilon). On GPUs XLA's default matmul precision may use TF32 (a 10-bit mantissa),
+    which breaks epsilon's exact facet solves and ratio tests and blurs millimetre contacts."""
+    return jnp.matmul(a, b, precision=HIGHEST)
 
 
 def quat_to_mat(q: np.ndarray) -> np.ndarray:
@@ -43,7 +46,7 @@ def axis_angle_matrix(axis: jax.Array, angle: jax.Array) -> jax.Array:
         dtype=angle.dtype,
     )
     eye = jnp.eye(3, dtype=angle.dtype)
-    return eye + jnp.sin(angle) * k + (1.0 - jnp.cos(angle)) * _mv(k, k)
+    return eye + jnp.sin(angle) * k + (1.0 - jnp.cos(angle)) * matmul(k, k)
 
 
 @jax.tree_util.register_dataclass
@@ -152,13 +155,13 @@ def forward(
     xpos, xmat = [wrist_pos], [wrist_rot]
     for b in range(1, kin.n_bodies):
         p = kin.parent[b]
-        pos = xpos[p] + _mv(xmat[p], kin.body_pos[b])
-        mat = _mv(xmat[p], kin.body_rot[b])
+        pos = xpos[p] + matmul(xmat[p], kin.body_pos[b])
+        mat = matmul(xmat[p], kin.body_rot[b])
         dof = kin.joint_dof[b]
         if dof >= 0:
-            anchor = pos + _mv(mat, kin.joint_pos[b])
-            mat = _mv(mat, axis_angle_matrix(kin.joint_axis[b], q[dof]))
-            pos = anchor - _mv(mat, kin.joint_pos[b])
+            anchor = pos + matmul(mat, kin.joint_pos[b])
+            mat = matmul(mat, axis_angle_matrix(kin.joint_axis[b], q[dof]))
+            pos = anchor - matmul(mat, kin.joint_pos[b])
         xpos.append(pos)
         xmat.append(mat)
     return jnp.stack(xpos), jnp.stack(xmat)

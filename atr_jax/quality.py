@@ -29,10 +29,9 @@ Method (all loops have fixed lengths, so the kernel vmaps and jits to one progra
 * The search is multi-start local search (the inradius of a V-polytope is NP-hard in general
   dimension), so exactness is measured, not certified. Every candidate is an upper bound (a
   support value ``h(u)``), so a miss can only overestimate. Each start hops until no
-  neighbouring vertex is better (a verified local optimum) or ``n_hops`` hops. Against float64
-  qhull on 6,000 random sets of 12 contacts (96 wrenches; sphere-like, cylinder and clustered
-  near-degenerate grasps) the largest relative error is 1.1e-5 at the defaults (64 starts);
-  with 32 starts (the default before) 8 of 5,400 sets were overestimated by 1e-4 .. 1.1e-2.
+  neighbouring vertex is better (a verified local optimum) or ``n_hops`` hops. More starts
+  lower the miss rate at proportional cost; the defaults' errors against float64 qhull are in
+  the README's design notes and ``tests/test_quality.py``.
 * Degenerate hulls (rank < 6, fewer than 7 valid wrenches) make P unbounded; the search then
   finds a recession direction and the result is clamped to ``<= 0``. No valid wrench gives 0.
 
@@ -49,6 +48,8 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from atr_jax.kinematics import matmul as _mm
 
 __all__ = [
     "grasp_wrenches",
@@ -67,13 +68,6 @@ _CORRAL = 7
 _WOLFE_GAP = 1e-6
 # Ratio tests treat w . d <= _BLOCK_TOL * |d| as non-blocking (float32 rounding of w . d).
 _BLOCK_TOL = 1e-6
-
-
-def _mm(a: jax.Array, b: jax.Array) -> jax.Array:
-    """``a @ b`` in full float32. On GPUs XLA's default matmul precision may use TF32 (10-bit
-    mantissa), which breaks the exact facet solves and ratio tests here (a GPU run measured
-    relative errors up to 1.0 against qhull before this)."""
-    return jnp.matmul(a, b, precision=jax.lax.Precision.HIGHEST)
 
 
 def _unit_directions(n: int, seed: int = 0) -> np.ndarray:

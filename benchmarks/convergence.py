@@ -16,7 +16,7 @@ import time
 import jax
 import numpy as np
 
-from atr_jax import anneal, evaluate, hand, objects, scene
+from atr_jax import anneal, evaluate, hand, objects, planner, scene
 
 
 def main(argv=None):
@@ -26,7 +26,7 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=20_000)
     p.add_argument("--every", type=int, default=500)
     p.add_argument("--init", default="random_legal")
-    p.add_argument("--k0", type=int, default=30_000)
+    p.add_argument("--k0", type=int, default=anneal.K0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--chunk", type=int, default=0)
     p.add_argument("--out", default=None, help="PNG path for the plot")
@@ -37,20 +37,13 @@ def main(argv=None):
     sc = scene.compile_scene(design, objects.load(args.object), mjx=False).scene
     fn = evaluate.energy_fn(sc, design.lower, design.upper)
     params = anneal.AnnealParams()
-    if args.k0 != 30_000:
+    if args.k0 != anneal.K0:
         params = params.replace(k0=jax.numpy.int32(args.k0))
     t0 = time.perf_counter()
-    res = anneal.plan(
-        jax.random.key(args.seed),
-        fn,
-        anneal.search_space(design),
-        args.chains,
-        args.steps,
-        params=params,
-        init=args.init,
-        record_every=args.every,
-        chunk_size=args.chunk or None,
-    )
+    chain = anneal.ChainSettings(n_steps=args.steps, init=args.init, record_every=args.every)
+    settings = planner.PlanSettings(args.chains, chain, chunk_size=args.chunk or None)
+    space = anneal.search_space(design)
+    res = planner.plan(jax.random.key(args.seed), fn, space, settings, params=params)
     trace = np.asarray(jax.block_until_ready(res.trace))
     dt = time.perf_counter() - t0
     it = (np.arange(trace.shape[1]) + 1) * args.every

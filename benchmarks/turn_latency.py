@@ -5,7 +5,7 @@
 
 The paper preset plans every object's chains in one program (``batch_objects``): one loop turn
 evaluates objects x chains states, and an iteration takes one turn per neighbour drawn until a
-legal one (``tries="async"``), so the loop runs as many turns as the program's chain with the
+legal one (one try per loop turn), so the loop runs as many turns as the program's chain with the
 most draws (``max n_draws``; with ``--tries-per-turn m`` each turn evaluates m neighbours
 per chain, and turns are not counted). With 95,000 iterations per design, turns x the turn's
 latency is a design's planning time. Each (chains, steps) point is timed warm (the second call;
@@ -59,7 +59,7 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from atr_jax import anneal, evaluate, hand, objects, provenance
+    from atr_jax import anneal, evaluate, hand, objects, planner, provenance
     from atr_jax import scene as scene_lib
 
     design = hand.paper_hand()
@@ -79,15 +79,14 @@ def main(argv=None) -> int:
         for steps in steps_list:
 
             def go(seed, steps=steps, chains=chains, per_turn=per_turn):
-                r = anneal.plan(
+                chain = anneal.ChainSettings(
+                    n_steps=steps, init="random_legal", tries_per_turn=per_turn
+                )
+                r = planner.plan(
                     jax.vmap(lambda k: jax.random.fold_in(k, seed))(keys),
                     fn,
                     space,
-                    chains,
-                    steps,
-                    init="random_legal",
-                    objects=True,
-                    tries_per_turn=per_turn,
+                    planner.PlanSettings(chains, chain),
                 )
                 return jax.block_until_ready(r)
 
@@ -128,21 +127,19 @@ def main(argv=None) -> int:
         print(json.dumps(row), flush=True)
         rows.append(row)
     if args.hlo:
-        dyn, static = anneal._partition(fn)
+        dyn, static = planner._partition(fn)
         ck = jax.vmap(lambda k: jax.random.split(k, args.chains[0]))(keys)
-        compiled = anneal._plan_chunk_objects.lower(
+        chain = anneal.ChainSettings(
+            n_steps=steps_list[0], init="random_legal", tries_per_turn=args.tries_per_turn[0]
+        )
+        compiled = planner._plan_chunk_objects.lower(
             ck,
             dyn,
             space,
             anneal.AnnealParams(),
             jnp.float32(15.0),
             fn_static=static,
-            n_steps=steps_list[0],
-            n_tries=11,
-            init_mode="random_legal",
-            record_every=0,
-            tries="async",
-            tries_per_turn=args.tries_per_turn[0],
+            chain=chain,
         ).compile()
         Path(args.hlo).write_text(compiled.as_text())
     if args.out:

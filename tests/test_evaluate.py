@@ -1,7 +1,6 @@
 """evaluate.py: rank() on hand-made arrays, evaluate_object on a tiny run, grasp_and_score
 batched vs one at a time."""
 
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -49,7 +48,7 @@ def result(compiled):
 
 
 def test_evaluate_object(result):
-    r, n, k = result, CONFIG.n_chains, CONFIG.top_k
+    r, n, k = result, CONFIG.plan.n_chains, CONFIG.top_k
     shapes = {
         "energies": (n,), "planner_energies": (n,), "steps_to_threshold": (n,), "epsilon": (n,),
         "force_closure": (n,), "kept_q": (k, 24), "kept_mask": (k,), "kept_index": (k,),
@@ -59,12 +58,12 @@ def test_evaluate_object(result):
     for field, shape in shapes.items():
         assert np.shape(getattr(r, field)) == shape, field
     assert set(r.timings) == {"plan", "grasp", "rank"}
-    # GraspIt's budget: every chain ran CONFIG.n_steps legal iterations (none hit the draw cap)
-    np.testing.assert_array_equal(r.n_legal, CONFIG.n_steps)
+    # GraspIt's budget: every chain ran CONFIG.plan.chain.n_steps legal iterations (none hit the draw cap)
+    np.testing.assert_array_equal(r.n_legal, CONFIG.plan.chain.n_steps)
     assert (r.n_iterations >= r.n_legal).all() and (r.n_draws >= r.n_iterations).all()
     reached = r.reached_threshold
-    assert ((r.steps_to_threshold >= 1) & (r.steps_to_threshold <= CONFIG.n_steps)).all()
-    np.testing.assert_array_equal(r.steps_to_threshold[~reached], CONFIG.n_steps)
+    assert ((r.steps_to_threshold >= 1) & (r.steps_to_threshold <= CONFIG.plan.chain.n_steps)).all()
+    np.testing.assert_array_equal(r.steps_to_threshold[~reached], CONFIG.plan.chain.n_steps)
     found = np.isfinite(r.planner_energies)
     assert found.sum() >= n // 2  # 300 iterations from random legal starts find legal states
     assert np.all(np.isfinite(r.energies[found])) and np.all(np.isinf(r.energies[~found]))
