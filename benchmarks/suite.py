@@ -1,4 +1,4 @@
-"""The whole benchmark suite in one command (issue "scale out", item 4).
+"""The whole benchmark suite in one command.
 
     python benchmarks/suite.py --size cpu --out benchmarks/results/cpu
     python benchmarks/suite.py --size gpu --out benchmarks/results/h100
@@ -7,8 +7,9 @@ Same as ``atr-jax bench suite --size ... --out ...``: energy evaluations/s, anne
 chain-iterations/s, autograsp grasps/s, epsilon against scipy qhull, one whole ATR iteration,
 annealing against the chain count and the device count. Writes ``results.json`` (rows +
 machine info), ``results.md`` (tables with GraspIt's numbers) and PNG plots into ``--out``,
-and prints the tables. Sizes: ``tiny`` (~1-2 min on a 2-core CPU), ``cpu`` (a few minutes),
-``gpu`` (one H100, ~6 min). See :func:`atr_jax.bench.run_suite`.
+and prints the tables. Sizes: ``tiny`` (the test's), ``cpu`` (sized for a 2-core CPU),
+``gpu`` (sized for one H100); a run's wall times are in its ``results.md``. See
+:func:`atr_jax.bench.run_suite`.
 """
 
 from __future__ import annotations
@@ -43,15 +44,14 @@ def main(argv=None) -> int:
         from atr_jax import bench
 
     out = args.out or str(Path(__file__).resolve().parent / "results" / args.size)
-    res = bench.run_suite(
-        args.size,
-        out,
-        stages=args.stages,
+    options = bench.SuiteOptions(
+        stages=args.stages and tuple(args.stages),
         max_chains=args.max_chains,
         devices=args.devices,
         device_mode=args.device_mode,
         object_name=args.object,
     )
+    res = bench.run_suite(args.size, out, options)
     print(f"wrote {', '.join(res['files'])} in {out}/ ({res['wall_s']:.0f} s)", file=sys.stderr)
     return 0
 

@@ -127,20 +127,17 @@ def main(argv=None) -> int:
         print(json.dumps(row), flush=True)
         rows.append(row)
     if args.hlo:
-        dyn, static = planner._partition(fn)
-        ck = jax.vmap(lambda k: jax.random.split(k, args.chains[0]))(keys)
+        # plan's own program, compiled whole (keys and energy function as arguments, so the
+        # scenes are traced, not constants): the loop body's kernels as plan runs them
         chain = anneal.ChainSettings(
             n_steps=steps_list[0], init="random_legal", tries_per_turn=args.tries_per_turn[0]
         )
-        compiled = planner._plan_chunk_objects.lower(
-            ck,
-            dyn,
-            space,
-            anneal.AnnealParams(),
-            jnp.float32(15.0),
-            fn_static=static,
-            chain=chain,
-        ).compile()
+        settings = planner.PlanSettings(args.chains[0], chain)
+
+        def program(k, f):
+            return planner.plan(k, f, space, settings)
+
+        compiled = jax.jit(program).lower(keys, fn).compile()
         Path(args.hlo).write_text(compiled.as_text())
     if args.out:
         Path(args.out).write_text(json.dumps(rows, indent=1))

@@ -97,20 +97,14 @@ def test_auto_chunk_fits_budget_and_matches_unchunked():
     fn = jax.tree_util.Partial(_toy, _centres(1)[0])
     key = jax.random.key(3)
     full = _plan(key, fn, 16, 60)
-    # the same program's bytes at 16 and 4 chains, measured as plan measures them
+    # plan's program at 16 and 4 chains, compiled whole (the key and the energy function as
+    # arguments, as the chunk program takes them), measured as plan measures them
     sizes = {}
+    chain = anneal.ChainSettings(n_steps=60, init="random")
     for c in (16, 4):
-        sizes[c] = parallel.program_bytes(
-            planner._plan_chunk.lower(
-                jax.random.split(key, c),
-                *planner._partition(fn)[:1],
-                SPACE,
-                anneal.AnnealParams(),
-                jnp.float32(15.0),
-                fn_static=planner._partition(fn)[1],
-                chain=anneal.ChainSettings(n_steps=60, init="random"),
-            ).compile()
-        )
+        settings = planner.PlanSettings(n_chains=c, chain=chain)
+        program = jax.jit(lambda k, f, s=settings: planner.plan(k, f, SPACE, s))
+        sizes[c] = parallel.program_bytes(program.lower(key, fn).compile())
     assert sizes[16] > sizes[4] > 0
     budget = (sizes[16] + sizes[4]) // 2
     chunk = _chunk_size(key, fn, 16, 60, chunk_size="auto", memory_budget=budget)
