@@ -1,6 +1,6 @@
 """Devices: a mesh over all local devices with one axis, ``"chains"``.
 
-Chains are independent, so sharding them is embarrassingly parallel: :func:`atr_jax.anneal.plan`
+Chains are independent, so sharding them is embarrassingly parallel: :func:`atr_jax.planner.plan`
 makes every chain's key before sharding (results do not depend on the device count) and places
 each chunk of chains with ``NamedSharding(mesh, P("chains"))``; XLA runs one shard per device.
 Multi-host runs call ``jax.distributed.initialize()`` first (``atr-jax run --distributed``);
@@ -131,7 +131,7 @@ def initialize_distributed(
     ...); else all three are given: ``coordinator`` ``"HOST:PORT"`` (process 0's address),
     ``num_processes`` and this process's ``process_id`` in ``[0, num_processes)``. Bad values
     raise ``ValueError`` naming the ``atr-jax run`` flag. :func:`chain_mesh` then spans every
-    process's devices and :func:`atr_jax.anneal.plan` gathers the results on every process.
+    process's devices and :func:`atr_jax.planner.plan` gathers the results on every process.
     """
     given = {
         "--coordinator": coordinator,

@@ -221,7 +221,7 @@ def _first_device(mesh):
     return next(d for d in np.ravel(mesh.devices) if d.process_index == me)
 
 
-def _prepare(key, energy_fn, space, settings: PlanSettings, mesh, params) -> _Prepared:
+def _prepare(key, energy_fn, space, settings: PlanSettings, mesh, params=None) -> _Prepared:
     """Keys, placement and the chunk choice of :func:`plan` (same arguments)."""
     n_chains = settings.n_chains
     objects = _n_objects(key) is not None
@@ -334,19 +334,12 @@ def plan(
     return res
 
 
-def plan_chunk_size(
-    key: jax.Array,
-    energy_fn,
-    space: anneal.SearchSpace,
-    settings: PlanSettings,
-    mesh: Any = None,
-    *,
-    params: anneal.AnnealParams | None = None,
-) -> int:
-    """The chunk :func:`plan` would use with the same arguments, without running anything
-    (``chunk_size="auto"`` compiles the program to measure it; the compilation is cached).
-    Raises :class:`atr_jax.parallel.DoesNotFit` where :func:`plan` would."""
-    return _prepare(key, energy_fn, space, settings, mesh, params).chunk
+def plan_chunk_size(key: jax.Array, energy_fn, space, settings: PlanSettings, mesh=None) -> int:
+    """The chunk :func:`plan` would use with the same arguments (the annealing parameters do
+    not change it), without running anything (``chunk_size="auto"`` compiles the program to
+    measure it; the compilation is cached). Raises :class:`atr_jax.parallel.DoesNotFit` where
+    :func:`plan` would."""
+    return _prepare(key, energy_fn, space, settings, mesh).chunk
 
 
 def auto_tries_per_turn(mesh: Any = None, n_tries: int = 11) -> int:
