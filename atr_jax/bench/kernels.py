@@ -72,6 +72,14 @@ def bench_energy(batches=(256, 4096, 65536), object_name="two_liter_bottle", min
     return rows
 
 
+def _plan(key, fn, space, n_chains, n_steps):
+    """``n_chains`` chains of ``n_steps`` from random legal starts (:func:`atr_jax.planner.plan`)."""
+    from atr_jax import anneal, planner
+
+    chain = anneal.ChainSettings(n_steps=n_steps, init="random_legal")
+    return planner.plan(key, fn, space, planner.PlanSettings(n_chains, chain))
+
+
 def bench_anneal(batches=(64, 1024), steps=1000, object_name="two_liter_bottle"):
     """GraspIt-schedule annealing iterations per second (all chains together and per chain)."""
     from atr_jax import anneal, evaluate, hand
@@ -82,12 +90,10 @@ def bench_anneal(batches=(64, 1024), steps=1000, object_name="two_liter_bottle")
     rows = []
     for b in batches:
         t0 = time.perf_counter()
-        jax.block_until_ready(
-            anneal.plan(jax.random.key(0), fn, space, b, steps, init="random_legal").best_energy
-        )
+        jax.block_until_ready(_plan(jax.random.key(0), fn, space, b, steps).best_energy)
         first = time.perf_counter() - t0
         t0 = time.perf_counter()
-        res = anneal.plan(jax.random.key(1), fn, space, b, steps, init="random_legal")
+        res = _plan(jax.random.key(1), fn, space, b, steps)
         jax.block_until_ready(res.best_energy)
         dt = time.perf_counter() - t0
         rows.append(
@@ -113,7 +119,7 @@ def bench_autograsp(batches=(64, 512), object_name="two_liter_bottle", steps=300
     sc, design = scene_of(object_name), hand.paper_hand()
     fn = evaluate.energy_fn(sc, design.lower, design.upper)
     space = anneal.search_space(design)
-    plan = anneal.plan(jax.random.key(0), fn, space, max(batches), steps, init="random_legal")
+    plan = _plan(jax.random.key(0), fn, space, max(batches), steps)
     rows = []
     params = autograsp.AutograspParams()
     for b in batches:
@@ -147,9 +153,7 @@ def bench_hold(batches=(16,), object_name="two_liter_bottle", steps=None, c_back
     obj = objects.load(object_name)
     params = hold.HoldParams() if steps is None else hold.HoldParams(shake_steps=int(steps))
     fn = evaluate.energy_fn(sc, design.lower, design.upper)
-    plan = anneal.plan(
-        jax.random.key(0), fn, anneal.search_space(design), max(batches), 50, init="random_legal"
-    )
+    plan = _plan(jax.random.key(0), fn, anneal.search_space(design), max(batches), 50)
     g, _ = evaluate.grasp_and_score(
         sc, plan.best_x, design.lower, design.upper, autograsp.AutograspParams()
     )
@@ -212,7 +216,8 @@ def bench_quality(
     seed: int = 0,
     **eps_kwargs,
 ) -> list[dict]:
-    """Time :func:`atr_jax.quality.epsilon` against scipy's qhull on the same wrench sets.
+    """Time epsilon (:func:`atr_jax.evaluate.epsilons`, the batch of
+    :func:`atr_jax.quality.epsilon`) against scipy's qhull on the same wrench sets.
 
     Compilation is timed apart (``lower().compile()``), execution is the best of ``repeats``
     runs with ``block_until_ready``. qhull runs on the first ``n_qhull`` sets of each batch only (one
@@ -226,18 +231,21 @@ def bench_quality(
       n_qhull: sets per batch timed with qhull (0 to skip).
       repeats: timed executions per batch.
       seed: PRNG seed.
-      **eps_kwargs: static options forwarded to :func:`atr_jax.quality.epsilon`.
+      **eps_kwargs: static options forwarded to :func:`atr_jax.evaluate.epsilons` (``chunk``)
+        and :func:`atr_jax.quality.epsilon`.
 
     Returns:
       One dict per (method, batch): ``name`` ("epsilon" or "qhull"), ``batch``, ``k``,
       ``kind``, ``grasps_per_s``, ``compile_s`` (epsilon), ``max_rel_err_inside`` (epsilon,
       against qhull), ``device``.
     """
+    from atr_jax import evaluate
+
     device = str(jax.devices()[0].device_kind)
     rows = []
     for batch in batch_sizes:
         w, m = quality.random_wrench_sets(jax.random.key(seed), batch, k, kind)
-        fn = jax.jit(functools.partial(quality.epsilon, **eps_kwargs))
+        fn = jax.jit(functools.partial(evaluate.epsilons, **eps_kwargs))
         t0 = time.perf_counter()
         compiled = fn.lower(w, m).compile()
         compile_s = time.perf_counter() - t0

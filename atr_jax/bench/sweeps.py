@@ -38,18 +38,11 @@ class _Anneal:
         self.compiled: set = set()
 
     def plan(self, seed, n, steps, chunk, mesh):
-        from atr_jax import anneal
+        from atr_jax import anneal, planner
 
-        return anneal.plan(
-            jax.random.key(seed),
-            self.fn,
-            self.space,
-            n,
-            steps,
-            chunk_size=chunk,
-            init="default",
-            mesh=mesh,
-        )
+        chain = anneal.ChainSettings(n_steps=steps, init="default")
+        settings = planner.PlanSettings(n, chain, chunk_size=chunk)
+        return planner.plan(jax.random.key(seed), self.fn, self.space, settings, mesh)
 
     def point(self, name, n, steps, chunk, mesh=None, min_seconds=0.5, max_reps=20) -> dict:
         """Time ``n`` chains x ``steps`` iterations (chunks of ``chunk``) after a compile call."""
