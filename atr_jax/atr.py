@@ -71,7 +71,7 @@ def iteration_row(
             "n_kept": int(r.kept_mask.sum()),
             "timings": r.timings,
         }
-        for name, r in zip(config.objects, results, strict=True)
+        for name, r in zip(config.object_names, results, strict=True)
     }
     return {
         "index": index,
@@ -178,6 +178,8 @@ def run(
     run killed in iteration 0) starts the run.
     """
     config = config.validate()
+    for i, o in enumerate(config.objects):  # a mesh that cannot work stops the run here
+        objects.check_entry(o, f"config.objects[{i}]")
     out_dir = Path(out_dir)
     locks: list[fileio.DirLock] = []
     _from_process_0(lambda: locks.append(checkpoint.claim_out_dir(out_dir, resume)))
@@ -221,7 +223,7 @@ def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
         row, use = _measure(i, design, results, setup, config, state["pending_demoted"])
         row["seconds"] = time.perf_counter() - t_iter
         row["device"] = provenance.device_label()  # provenance: a resumed run may change machines
-        kept = checkpoint.record(state, row, results, use, config.objects)
+        kept = checkpoint.record(state, row, results, use, config.object_names)
         energies = np.concatenate([r.energies for r in results])
         stop = atr_step.should_stop(
             energies, setup.params.energy_threshold, setup.params.min_fraction
@@ -261,7 +263,7 @@ class _SetUp(NamedTuple):
 def _set_up(config: RunConfig, mesh) -> _SetUp:
     """Objects, scenes (distance grids) and the evaluation settings; the memory pre-check
     compiles the programs (cached for the run) before anything is written."""
-    objs = [objects.load(n, friction=config.friction or None) for n in config.objects]
+    objs = [objects.load_entry(o, friction=config.friction or None) for o in config.objects]
     design = hand_lib.paper_hand()
     scenes = [scene_lib.compile_scene(design, o, mjx=False).scene for o in objs]
     eval_cfg = evaluate.EvalConfig(
@@ -286,7 +288,8 @@ def _plan_and_rank(key, design, setup: _SetUp, config: RunConfig, opts: _Options
     them (:func:`atr_jax.evaluate.evaluate_object`); one result per object."""
     from tqdm.auto import tqdm
 
-    keys = [jax.random.fold_in(key, objects.NAMES.index(n)) for n in config.objects]
+    # a built-in object's stream is its index in objects.NAMES; a mesh object's is its own
+    keys = [jax.random.fold_in(key, objects.stream_index(o)) for o in config.objects]
     lo, hi, cfg = design.lower, design.upper, setup.eval_config
     if config.batch_objects:
         return evaluate.evaluate_objects(keys, setup.scenes, lo, hi, cfg, mesh=opts.mesh)

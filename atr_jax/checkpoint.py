@@ -147,9 +147,10 @@ def saved_config(d) -> config_lib.RunConfig:
         _need(
             isinstance(d["objects"], list), f"config.objects: expected a list, got {d['objects']!r}"
         )
-        d["objects"] = tuple(d["objects"])
     try:
-        return dataclasses.replace(config_lib.RunConfig(), **d).validate()
+        if "objects" in d:  # names and mesh tables (paths saved absolute)
+            d["objects"] = config_lib.parse_objects(d["objects"])
+        return dataclasses.replace(config_lib.RunConfig(), **d).validate(files=False)
     except ValueError as e:
         raise CheckpointError(str(e)) from None
 
@@ -518,10 +519,10 @@ def verify_state(state, cfg: config_lib.RunConfig, require_energies: bool = True
             )
             per = row["objects"]
             _need(
-                isinstance(per, dict) and list(per) == list(cfg.objects),
+                isinstance(per, dict) and list(per) == list(cfg.object_names),
                 f"{where}.objects: expected the config's objects",
             )
-            for j, name in enumerate(cfg.objects):
+            for j, name in enumerate(cfg.object_names):
                 eo = e[j * cfg.n_chains : (j + 1) * cfg.n_chains]
                 m = per[name]
                 _need(

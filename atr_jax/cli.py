@@ -51,7 +51,7 @@ def _cmd_run(args) -> int:
     if args.seed is not None:
         changes["seed"] = args.seed
     if args.objects:
-        changes["objects"] = tuple(args.objects)
+        changes["objects"] = _object_args(args.objects)
     if args.chunk_size is not None:
         changes["chunk_size"] = args.chunk_size
     if args.memory_budget_gb is not None:
@@ -59,6 +59,10 @@ def _cmd_run(args) -> int:
     if changes:
         cfg = config_lib.from_dict(changes, cfg)
     cfg = cfg.validate()
+    from atr_jax import objects as objects_lib
+
+    for i, o in enumerate(cfg.objects):  # a mesh that cannot work: exit 2 before the set-up
+        objects_lib.check_entry(o, f"config.objects[{i}]")
     if args.time_limit is not None and not (math.isfinite(args.time_limit) and args.time_limit > 0):
         raise UsageError(
             f"--time-limit: must be a finite number > 0 seconds, got {args.time_limit}"
@@ -118,6 +122,34 @@ def _cmd_run(args) -> int:
     )
     print(f"outputs in {out}/ ({report['seconds_total']:.1f} s on {report['device']})")
     return 0
+
+
+def _object_args(values) -> tuple:
+    """``--objects`` values: built-in names, and mesh files (an existing file, or a name with a
+    mesh suffix) as mesh objects with the default mass and friction (one line says so)."""
+    from atr_jax import objects
+
+    out = []
+    for v in values:
+        if v in objects.NAMES:
+            out.append(v)
+            continue
+        path = Path(v)
+        if not (path.is_file() or path.suffix.lower() in objects.MESH_SUFFIXES):
+            raise UsageError(
+                f"--objects: unknown object {v!r}; expected one of {objects.NAMES} or a mesh "
+                f"file ({', '.join(objects.MESH_SUFFIXES)})"
+            )
+        if not path.is_file():
+            raise UsageError(f"--objects: no such mesh file {v!r}")
+        o = objects.MeshObject(name=path.stem, mesh=str(path.absolute()))
+        print(
+            f"atr-jax: --objects {v}: mesh object {o.name!r} with the defaults mass = {o.mass} "
+            f"kg, friction = {o.friction}, scale = {o.scale:g} (set them in a config file's "
+            "objects table)"
+        )
+        out.append(o)
+    return tuple(out)
 
 
 def _cmd_show(args) -> int:
@@ -210,7 +242,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--preset", default="cpu", help="smoke | cpu | paper (default cpu)")
     r.add_argument("--config", default=None, help="TOML (or JSON) file overriding the preset")
     r.add_argument("--seed", type=int, default=None)
-    r.add_argument("--objects", nargs="+", default=None, help="object names (default: all eight)")
+    r.add_argument(
+        "--objects", nargs="+", default=None, help="object names or mesh files (default: all eight)"
+    )
     r.add_argument("--out", default=None, help="output directory (default runs/<preset>-seed<N>)")
     r.add_argument("--resume", action="store_true", help="continue a killed run in --out")
     r.add_argument(

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import get_type_hints
 
 from atr_jax.objects import NAMES as OBJECT_NAMES
+from atr_jax.objects import MeshObject
 
 PRESET_NAMES = ("smoke", "cpu", "paper")
 STEP_READINGS = ("graspit", "iterations")
@@ -41,7 +42,10 @@ class RunConfig:
 
     Attributes:
       preset: the preset this config started from (informational).
-      objects: object names (default: the paper's eight).
+      objects: built-in object names (default: the paper's eight) and :class:`MeshObject`
+        entries (a mesh file with its mass, friction, scale and obstacle meshes; in a config
+        file an inline table, see :func:`parse_objects`), mixed; :attr:`object_names` lists
+        the names.
       n_chains: annealing chains = planned grasps per object (paper: 100); at most
         :data:`MAX_CHAINS` per planning program (with ``batch_objects``: times the objects).
       n_steps: GraspIt's step budget per chain (read by ``step_reading``).
@@ -87,7 +91,7 @@ class RunConfig:
     """
 
     preset: str = "cpu"
-    objects: tuple[str, ...] = OBJECT_NAMES
+    objects: tuple[str | MeshObject, ...] = OBJECT_NAMES
     n_chains: int = 24
     n_steps: int = 3000
     step_reading: str = "iterations"
@@ -121,11 +125,18 @@ class RunConfig:
         return self.n_steps
 
     @property
+    def object_names(self) -> tuple[str, ...]:
+        """The name of every object (built-in names and the mesh objects' ``name``)."""
+        return tuple(o if isinstance(o, str) else o.name for o in self.objects)
+
+    @property
     def memory_budget(self) -> int | None:
         """``memory_budget_gb`` in bytes (None: from the device)."""
         return int(self.memory_budget_gb * (1 << 30)) if self.memory_budget_gb > 0 else None
 
-    def validate(self) -> RunConfig:
+    def validate(self, files: bool = True) -> RunConfig:
+        """Check every field (``ValueError`` naming it); ``files=False`` leaves out whether a
+        mesh object's files exist (a saved run's config, analysed elsewhere)."""
         hints = get_type_hints(RunConfig)
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
@@ -174,13 +185,18 @@ class RunConfig:
                 raise ValueError(f"config.{name}: invalid value {getattr(self, name)!r}")
         if not isinstance(self.objects, tuple) or not self.objects:
             raise ValueError(f"config.objects: expected a non-empty list, got {self.objects!r}")
-        for o in self.objects:
-            if o not in OBJECT_NAMES:
+        for i, o in enumerate(self.objects):
+            if isinstance(o, MeshObject):
+                _check_mesh_object(o, f"config.objects[{i}]", files)
+            elif o not in OBJECT_NAMES:
                 raise ValueError(
-                    f"config.objects: unknown object {o!r}; expected one of {OBJECT_NAMES}"
+                    f"config.objects[{i}]: unknown object {o!r}; expected one of {OBJECT_NAMES} "
+                    "or a table with a mesh file"
                 )
-        if len(set(self.objects)) != len(self.objects):
-            raise ValueError(f"config.objects: duplicate names in {self.objects!r}")
+        names = self.object_names
+        if len(set(names)) != len(names):
+            dup = next(n for n in names if names.count(n) > 1)
+            raise ValueError(f"config.objects: duplicate name {dup!r} in {list(names)!r}")
         per_program = self.n_chains * (len(self.objects) if self.batch_objects else 1)
         if per_program > MAX_CHAINS:
             raise ValueError(
@@ -196,11 +212,81 @@ class RunConfig:
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
-        d["objects"] = list(self.objects)
+        d["objects"] = [o if isinstance(o, str) else o.to_dict() for o in self.objects]
         return d
 
     def replace(self, **changes) -> RunConfig:
         return dataclasses.replace(self, **changes)
+
+
+MESH_KEYS = tuple(f.name for f in dataclasses.fields(MeshObject))
+
+
+def _number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and _finite(v)
+
+
+def _check_mesh_object(o: MeshObject, where: str, files: bool) -> None:
+    """Validate a mesh object's fields (``ValueError``: ``where.field: ...``)."""
+    if not isinstance(o.name, str) or not o.name.strip():
+        raise ValueError(f"{where}.name: expected a non-empty string, got {o.name!r}")
+    if o.name in OBJECT_NAMES:
+        raise ValueError(
+            f"{where}.name: {o.name!r} is a built-in object's name; give the mesh another name"
+        )
+    for field, lowest, strict in (("mass", 0, True), ("friction", 0, False), ("scale", 0, True)):
+        v = getattr(o, field)
+        if not _number(v):
+            raise ValueError(f"{where}.{field}: expected a finite number, got {v!r}")
+        if (strict and not v > lowest) or (not strict and not v >= lowest):
+            raise ValueError(f"{where}.{field}: must be {'>' if strict else '>='} 0, got {v!r}")
+    if not isinstance(o.obstacles, tuple):
+        raise ValueError(f"{where}.obstacles: expected a list of mesh files, got {o.obstacles!r}")
+    paths = [("mesh", o.mesh)] + [(f"obstacles[{j}]", p) for j, p in enumerate(o.obstacles)]
+    for field, path in paths:
+        if not isinstance(path, str) or not path:
+            raise ValueError(f"{where}.{field}: expected a mesh file path, got {path!r}")
+        if files and not Path(path).is_file():
+            raise ValueError(f"{where}.{field}: no such file {path!r}")
+
+
+def parse_objects(v, base_dir: str | Path | None = None) -> tuple[str | MeshObject, ...]:
+    """A config's ``objects`` list: built-in names (strings) and tables
+    ``{name, mesh, mass, friction, scale, obstacles}`` (only ``mesh`` required; ``name``
+    defaults to the mesh file's stem) into names and :class:`MeshObject` entries, with paths
+    made absolute (relative ones against ``base_dir``, default the working directory).
+    :class:`MeshObject` entries pass through. Raises ``ValueError`` naming the entry and key."""
+    if not isinstance(v, list | tuple):
+        raise ValueError(f"config.objects: expected a list of names and tables, got {v!r}")
+    base = Path.cwd() if base_dir is None else Path(base_dir)
+
+    def resolve(path):
+        return str((base / path).absolute()) if isinstance(path, str) and path else path
+
+    out: list[str | MeshObject] = []
+    for i, x in enumerate(v):
+        where = f"config.objects[{i}]"
+        if isinstance(x, str | MeshObject):
+            out.append(x)
+            continue
+        if not isinstance(x, dict):
+            raise ValueError(f"{where}: expected an object name or a table, got {x!r}")
+        for k in x:
+            if k not in MESH_KEYS:
+                raise ValueError(f"{where}.{k}: unknown key (known: {', '.join(MESH_KEYS)})")
+        if "mesh" not in x:
+            raise ValueError(f"{where}.mesh: missing (the object's mesh file)")
+        if not isinstance(x["mesh"], str) or not x["mesh"]:
+            raise ValueError(f"{where}.mesh: expected a mesh file path, got {x['mesh']!r}")
+        obstacles = x.get("obstacles", [])
+        if not isinstance(obstacles, list | tuple):
+            raise ValueError(f"{where}.obstacles: expected a list of mesh files, got {obstacles!r}")
+        d = dict(x)
+        d["mesh"] = resolve(x["mesh"])
+        d["obstacles"] = tuple(resolve(p) for p in obstacles)
+        d.setdefault("name", Path(x["mesh"]).stem)
+        out.append(MeshObject(**d))
+    return tuple(out)
 
 
 # Settings that change speed and memory, not results: a resumed run may change them (e.g. on
@@ -254,8 +340,11 @@ PRESETS: dict[str, RunConfig] = {
 }
 
 
-def from_dict(d: dict, base: RunConfig | None = None) -> RunConfig:
-    """Config from a mapping (e.g. parsed TOML); unknown keys and wrong types are errors."""
+def from_dict(
+    d: dict, base: RunConfig | None = None, base_dir: str | Path | None = None
+) -> RunConfig:
+    """Config from a mapping (e.g. parsed TOML); unknown keys and wrong types are errors.
+    Mesh paths in ``objects`` are relative to ``base_dir`` (default: the working directory)."""
     if not isinstance(d, dict):
         raise ValueError(f"config: expected a table, got {type(d).__name__}")
     if "preset" in d:  # a file's preset chooses the defaults it overrides
@@ -271,9 +360,7 @@ def from_dict(d: dict, base: RunConfig | None = None) -> RunConfig:
         if k not in names:
             raise ValueError(f"config.{k}: unknown key (known: {', '.join(sorted(names))})")
         if k == "objects":
-            if not isinstance(v, list | tuple) or not all(isinstance(x, str) for x in v):
-                raise ValueError(f"config.objects: expected a list of names, got {v!r}")
-            v = tuple(v)
+            v = parse_objects(v, base_dir)
         changes[k] = v
     return dataclasses.replace(base, **changes).validate()
 
@@ -294,22 +381,24 @@ def load(path: str | Path, base: RunConfig | None = None) -> RunConfig:
             d = tomllib.loads(text)
     except (tomllib.TOMLDecodeError, json.JSONDecodeError) as e:
         raise ValueError(f"config: cannot parse {str(path)!r}: {e}") from None
-    return from_dict(d, base)
+    return from_dict(d, base, base_dir=path.parent)
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, list | tuple):
+        return f"[{', '.join(_toml_value(x) for x in v)}]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    return repr(v)
 
 
 def to_toml(config: RunConfig) -> str:
     """TOML text of a config (round-trips through :func:`load`)."""
-    lines = []
-    for k, v in config.to_dict().items():
-        if isinstance(v, str):
-            lines.append(f"{k} = {json.dumps(v)}")
-        elif isinstance(v, list):
-            lines.append(f"{k} = [{', '.join(json.dumps(x) for x in v)}]")
-        elif isinstance(v, bool):
-            lines.append(f"{k} = {'true' if v else 'false'}")
-        else:
-            lines.append(f"{k} = {v!r}")
-    return "\n".join(lines) + "\n"
+    return "".join(f"{k} = {_toml_value(v)}\n" for k, v in config.to_dict().items())
 
 
 def save(config: RunConfig, path: str | Path) -> None:

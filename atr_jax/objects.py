@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import math
 import pathlib
 from collections.abc import Sequence
@@ -473,12 +474,14 @@ def _pt(xy):
     return Point(float(xy[0]), float(xy[1]))
 
 
-def _finish(name, mesh, mass, friction, obstacles_prims, field, pieces, obstacle_field=None):
+def _finish(
+    name, mesh, mass, friction, obstacles_prims, field, pieces, obstacle_field=None, meshes=None
+):
     if not mesh.is_watertight:
         raise ValueError(f"mesh: {name} is not watertight")
     com = np.asarray(mesh.center_mass, np.float64)
     max_radius = float(np.linalg.norm(mesh.vertices - com, axis=1).max())
-    obstacles = [prim_mesh(p) for p in obstacles_prims]
+    obstacles = [prim_mesh(p) for p in obstacles_prims] if meshes is None else list(meshes)
     if obstacle_field is None:
         obstacle_field = sdf.make_field(obstacles_prims)
     return GraspObject(
@@ -598,7 +601,7 @@ def load_mesh(
     mass: float = 0.3,
     friction: float = 1.0,
     com=None,
-    obstacles: Sequence[sdf.Revolve | sdf.Extrude] = (),
+    obstacles: Sequence[sdf.Revolve | sdf.Extrude | trimesh.Trimesh] = (),
     scale: float = 1.0,
     options: MeshOptions = MeshOptions(),
 ) -> GraspObject:
@@ -609,7 +612,10 @@ def load_mesh(
       path_or_mesh: a mesh file trimesh can read, or a ``trimesh.Trimesh``; must be watertight.
       name: defaults to the file stem (or "mesh").
       mass: kg. friction: mu. com: ``(3,)`` m, default the volume centroid.
-      obstacles: analytic obstacle primitives (``sdf.box`` etc.), exact :class:`EdgeField`.
+      obstacles: analytic obstacle primitives (``sdf.box`` etc.: an exact :class:`EdgeField`)
+        or watertight meshes (m; then all of them, primitives meshed, are meshes: the bounded
+        ones make one :class:`~atr_jax.sdf.GridField` of their union, and at most one table-
+        or door-sized one, two sides >= 0.4 m, is a half-space).
       scale: multiply vertices (e.g. 1e-3 for a mesh in mm).
       options: :class:`MeshOptions` (SDF grid, convex decomposition, face limit: default
         :data:`MAX_FACES`).
@@ -621,21 +627,65 @@ def load_mesh(
         (2 m) across after scaling - a hand-sized object in metres; the message suggests
         ``scale=1e-3`` where the numbers read as millimetres.
     """
-    if not (isinstance(scale, (int, float, np.number)) and math.isfinite(scale) and scale > 0):
-        raise ValueError(f"scale: must be a finite number > 0, got {scale!r}")
     if not (isinstance(mass, (int, float, np.number)) and math.isfinite(mass) and mass > 0):
         raise ValueError(f"mass: must be a finite number > 0, got {mass!r}")
     _check_friction(friction)
+    mesh, name = _checked_mesh(path_or_mesh, name, scale, options.max_faces)
+    field = sdf.grid_from_mesh(mesh, resolution=options.resolution, padding=options.padding)
+    pieces = _split_pieces(mesh, options.max_pieces, options.fill_tol)
+    prims = [o for o in obstacles if not isinstance(o, trimesh.Trimesh)]
+    if len(prims) == len(obstacles):
+        obj = _finish(name, mesh, mass, friction, prims, field, pieces)
+    else:  # mesh obstacles: one grid of the bounded ones; a table-sized one is a half-space
+        meshes = [prim_mesh(p) for p in prims]
+        for i, o in enumerate(obstacles):
+            if isinstance(o, trimesh.Trimesh):
+                meshes.append(_checked_mesh(o, f"obstacles[{i}]", 1.0, options.max_faces)[0])
+        obj = _finish(
+            name, mesh, mass, friction, [], field, pieces, _obstacle_grid(meshes, options), meshes
+        )
+    if com is not None:
+        com = np.asarray(com, np.float64).reshape(3)
+        max_radius = float(np.linalg.norm(mesh.vertices - com, axis=1).max())
+        obj = dataclasses.replace(obj, com=com, max_radius=max_radius)
+    return obj
+
+
+def _obstacle_grid(meshes: list[trimesh.Trimesh], options: MeshOptions):
+    """The obstacle field of mesh obstacles: a :class:`~atr_jax.sdf.GridField` of the union of
+    the bounded ones (an all-invalid field when there are none). A table- or door-sized one
+    (two sides >= ``scene.PLANE_MIN_EXTENT``) is left to the scene's single half-space slot."""
+    from atr_jax.scene import PLANE_MIN_EXTENT
+
+    planes = [m for m in meshes if np.sort(m.extents)[1] >= PLANE_MIN_EXTENT]
+    if len(planes) > 1:
+        raise ValueError(
+            f"obstacles: at most one table- or door-sized obstacle (two sides >= "
+            f"{PLANE_MIN_EXTENT} m: a plane), got {len(planes)}"
+        )
+    bounded = [m for m in meshes if np.sort(m.extents)[1] < PLANE_MIN_EXTENT]
+    if not bounded:
+        return sdf.empty_field()
+    both = mesh_union(bounded)
+    return sdf.grid_from_mesh(both, resolution=options.resolution, padding=options.padding)
+
+
+def _checked_mesh(path_or_mesh, name, scale, max_faces) -> tuple[trimesh.Trimesh, str]:
+    """The scaled mesh and its name, after the checks of :func:`load_mesh` (``ValueError``)."""
+    if not (isinstance(scale, (int, float, np.number)) and math.isfinite(scale) and scale > 0):
+        raise ValueError(f"scale: must be a finite number > 0, got {scale!r}")
     if isinstance(path_or_mesh, trimesh.Trimesh):
         mesh = path_or_mesh.copy()
         name = name or "mesh"
     else:
         path = pathlib.Path(path_or_mesh)
-        mesh = trimesh.load(path, force="mesh")
+        try:
+            mesh = trimesh.load(path, force="mesh")
+        except Exception as e:  # noqa: BLE001  (trimesh raises many types for a bad file)
+            raise ValueError(f"path_or_mesh: cannot read mesh {str(path)!r}: {e}") from None
         name = name or path.stem
-    if len(mesh.faces) == 0:
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise ValueError(f"path_or_mesh: mesh {name!r} has no faces")
-    max_faces = options.max_faces
     if max_faces is not None and len(mesh.faces) > max_faces:
         raise ValueError(
             f"path_or_mesh: mesh {name!r} has {len(mesh.faces):,} faces, more than "
@@ -668,11 +718,124 @@ def load_mesh(
         )
     if not mesh.is_watertight:
         raise ValueError(f"path_or_mesh: mesh {name!r} is not watertight")
-    field = sdf.grid_from_mesh(mesh, resolution=options.resolution, padding=options.padding)
-    pieces = _split_pieces(mesh, options.max_pieces, options.fill_tol)
-    obj = _finish(name, mesh, mass, friction, list(obstacles), field, pieces)
-    if com is not None:
-        com = np.asarray(com, np.float64).reshape(3)
-        max_radius = float(np.linalg.norm(mesh.vertices - com, axis=1).max())
-        obj = dataclasses.replace(obj, com=com, max_radius=max_radius)
+    return mesh, name
+
+
+# ----------------------------------------------------------------------------------------------
+# Objects of a run config: built-in names and mesh objects
+
+MESH_SUFFIXES = (".stl", ".obj", ".ply", ".off", ".glb", ".gltf")
+DEFAULT_MASS = 0.3  # kg, a mesh object's mass unless set
+DEFAULT_FRICTION = 1.0  # GraspIt's table, as the built-in objects
+
+
+@dataclasses.dataclass(frozen=True)
+class MeshObject:
+    """A user object of a run config (``objects`` entry given as a table): a mesh file and its
+    physical facts. Paths are absolute once read from a config (relative ones are resolved
+    against the config file's folder, or the working directory).
+
+    Attributes:
+      name: the object's name in reports (default: the mesh file's stem); not a built-in name.
+      mesh: watertight mesh file (any format trimesh reads), in metres x ``scale``.
+      mass: kg. friction: Coulomb friction against the pads. scale: multiplies the vertices
+        (e.g. 0.001 for a file in millimetres; obstacles are scaled alike).
+      obstacles: watertight obstacle mesh files (legality checks only; see :func:`load_mesh`).
+    """
+
+    name: str
+    mesh: str
+    mass: float = DEFAULT_MASS
+    friction: float = DEFAULT_FRICTION
+    scale: float = 1.0
+    obstacles: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["obstacles"] = list(self.obstacles)
+        return d
+
+
+def entry_name(entry: str | MeshObject) -> str:
+    """The object name of a config ``objects`` entry."""
+    return entry if isinstance(entry, str) else entry.name
+
+
+def stream_index(entry: str | MeshObject) -> int:
+    """The number folded into the iteration key for an object's chains (``atr.run``): a built-in
+    object's index in :data:`NAMES` (as in every earlier version), a mesh object's
+    ``len(NAMES) + sha256(name) mod (2**32 - len(NAMES))`` - its own stream, kept when other
+    objects are added to or removed from the run."""
+    if isinstance(entry, str):
+        return NAMES.index(entry)
+    h = int.from_bytes(hashlib.sha256(entry.name.encode()).digest()[:8], "big")
+    return len(NAMES) + h % ((1 << 32) - len(NAMES))
+
+
+def _file_key(path: str) -> tuple:
+    st = pathlib.Path(path).stat()
+    return (str(path), st.st_mtime_ns, st.st_size)
+
+
+@functools.cache
+def _checked_file(key: tuple, scale: float, what: str) -> trimesh.Trimesh:
+    return _checked_mesh(key[0], what, scale, MAX_FACES)[0]
+
+
+def check_entry(entry: str | MeshObject, where: str = "config.objects") -> None:
+    """Check that a config entry can be loaded, before any set-up: a mesh object's mesh and
+    obstacles are read, finite, at most :data:`MAX_FACES` faces, hand-sized and watertight,
+    with at most one table-sized obstacle. Raises ``ValueError`` naming ``where`` and the field
+    (e.g. ``config.objects[1].mesh: mesh 'cup' is not watertight``)."""
+    if isinstance(entry, str):
+        return
+    meshes = []
+    for field, path in [("mesh", entry.mesh)] + [
+        (f"obstacles[{j}]", o) for j, o in enumerate(entry.obstacles)
+    ]:
+        try:
+            meshes.append(_checked_file(_file_key(path), float(entry.scale), path))
+        except OSError as e:
+            raise ValueError(f"{where}.{field}: cannot read {path!r} ({e.strerror or e})") from None
+        except ValueError as e:
+            msg = str(e).split(": ", 1)[-1]
+            raise ValueError(f"{where}.{field}: {msg}") from None
+    from atr_jax.scene import PLANE_MIN_EXTENT
+
+    planes = [m for m in meshes[1:] if np.sort(m.extents)[1] >= PLANE_MIN_EXTENT]
+    if len(planes) > 1:
+        raise ValueError(
+            f"{where}.obstacles: at most one table- or door-sized obstacle (two sides >= "
+            f"{PLANE_MIN_EXTENT} m: a plane), got {len(planes)}"
+        )
+
+
+@functools.cache
+def _load_entry_cached(entry: MeshObject, key: tuple) -> GraspObject:
+    obstacles = []
+    for path in entry.obstacles:
+        m = trimesh.load(path, force="mesh")
+        m.apply_scale(entry.scale)
+        obstacles.append(m)
+    return load_mesh(
+        entry.mesh,
+        name=entry.name,
+        mass=entry.mass,
+        friction=entry.friction,
+        obstacles=obstacles,
+        scale=entry.scale,
+    )
+
+
+def load_entry(entry: str | MeshObject, friction: float | None = None) -> GraspObject:
+    """The :class:`GraspObject` of a config ``objects`` entry (cached): a built-in name through
+    :func:`load`, a :class:`MeshObject` through :func:`load_mesh` (its grid is cached on disk
+    too); ``friction`` overrides the object's own."""
+    if isinstance(entry, str):
+        return load(entry, friction=friction)
+    key = tuple(_file_key(p) for p in (entry.mesh, *entry.obstacles))
+    obj = _load_entry_cached(entry, key)
+    if friction is not None:
+        _check_friction(friction)
+        obj = dataclasses.replace(obj, friction=float(friction))
     return obj

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from atr_jax import analysis, checkpoint, fileio, render
+from atr_jax import config as config_lib
 from atr_jax import report as report_lib
 
 
@@ -26,7 +27,12 @@ def write(report: dict, state: dict, out_dir: Path) -> None:
     render.render_hand(design, path=out_dir / "fig6_final_hand.png")
     grasps = state["grasps"].get(str(final), {})
     if grasps:
-        render.render_grasps(grasps, design, out_dir / "fig7_grasps.png")
+        from atr_jax import objects as objects_lib
+
+        entries = report["config"].get("objects", [])
+        meshes = config_lib.parse_objects([o for o in entries if not isinstance(o, str)])
+        objs = {o.name: objects_lib.load_entry(o) for o in meshes}  # built-ins load by name
+        render.render_grasps(grasps, design, out_dir / "fig7_grasps.png", objects=objs)
     sols = {
         int(k): np.asarray(v, np.float64).reshape(-1, 24) for k, v in state["solutions"].items()
     }

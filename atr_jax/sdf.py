@@ -8,8 +8,9 @@ the object surface and the surface normal. Two field types share one API:
   (2-D coords ``(r, z)``) or extruded (2-D coords ``(x, y)``, ``|z| <= half_thickness``). All
   primitives' edges are stored as one padded edge soup of static size ``(M_MAX, E_MAX)`` so the
   kernels compile once for every built-in object and for their obstacles.
-* :class:`GridField` - a trilinear signed-distance grid for user meshes, built by a brute-force
-  point-to-triangle pass in JAX (:func:`grid_from_mesh`) and cached on disk.
+* :class:`GridField` - a trilinear signed-distance grid for user meshes, built by an exact
+  point-to-triangle pass in JAX, block-culled for large meshes (:func:`grid_from_mesh`), and
+  cached on disk.
 
 Kernels take ONE point ``p: (3,)``; callers ``vmap``. Dispatch between the field types happens
 in Python on the pytree type, so ``jit`` specialises. Units are metres.
@@ -313,11 +314,16 @@ def triangle_table(vertices: np.ndarray, faces: np.ndarray) -> dict[str, jax.Arr
     return {k: jnp.asarray(v, jnp.float32) for k, v in t.items()}
 
 
-def points_vs_triangles(tab: dict[str, jax.Array], pts: jax.Array):
-    """Unsigned distance ``(P,)`` and winding number ``(P,)`` of ``pts: (P, 3)``, brute force."""
+def _dot(u, v):
+    return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+
+
+def _pair_sq_distances(tab: dict[str, jax.Array], pts: jax.Array):
+    """Squared distances ``(P, F)`` of ``pts: (P, 3)`` to every triangle of ``tab`` (and the
+    point-minus-vertex planes ``pa, pb, pc``, for the winding number)."""
     p = [pts[:, i : i + 1] for i in range(3)]  # three (P, 1) columns
     row = lambda key: [tab[key][i][None, :] for i in range(3)]  # noqa: E731  three (1, F)
-    dot = lambda u, v: u[0] * v[0] + u[1] * v[1] + u[2] * v[2]  # noqa: E731
+    dot = _dot
     pa = [p[i] - row("a")[i] for i in range(3)]
     pb = [p[i] - row("b")[i] for i in range(3)]
     pc = [p[i] - row("c")[i] for i in range(3)]
@@ -336,7 +342,14 @@ def points_vs_triangles(tab: dict[str, jax.Array], pts: jax.Array):
         jnp.minimum(seg(pa, ba, tab["iba"]), seg(pb, cb, tab["icb"])), seg(pc, ac, tab["iac"])
     )
     face = dot(pa, row("nor")) ** 2 * tab["inor"][None, :]
-    dist = jnp.sqrt(jnp.min(jnp.where(inside, face, edge), axis=1))
+    return jnp.where(inside, face, edge), (pa, pb, pc)
+
+
+def points_vs_triangles(tab: dict[str, jax.Array], pts: jax.Array):
+    """Unsigned distance ``(P,)`` and winding number ``(P,)`` of ``pts: (P, 3)``, brute force."""
+    dot = _dot
+    d2, (pa, pb, pc) = _pair_sq_distances(tab, pts)
+    dist = jnp.sqrt(jnp.min(d2, axis=1))
     # Generalised winding number (Van Oosterom & Strackee solid angle): a robust inside test for
     # any closed mesh. Vertices relative to the point are -pa, -pb, -pc (hence -det).
     la, lb, lc = (jnp.sqrt(dot(v, v)) for v in (pa, pb, pc))
@@ -396,6 +409,148 @@ def mesh_signed_distance(
     return np.concatenate(out).reshape(-1)[:n]
 
 
+# The block-culled distance pass (:func:`_culled_distance`): grid points in blocks of
+# CULL_BLOCK^3, candidate triangles in work items of CULL_CHUNK, about 2^22 point-triangle pairs
+# per call (one compiled shape). grid_from_mesh uses it from FAST_MIN_FACES faces on.
+CULL_BLOCK = 4
+CULL_CHUNK = 128
+FAST_MIN_FACES = 2048
+# Slack (m) of the candidate test: far above float32 rounding of a distance (~1e-8 m at the
+# 0.1 m scale of a hand-sized object), so the triangle brute force finds closest is kept.
+_CULL_SLACK = 1e-5
+
+
+@jax.jit
+def _centre_distances(tab, pts):
+    return jnp.sqrt(_pair_sq_distances(tab, pts)[0])
+
+
+@jax.jit
+def _work_items(tab, pts, idx):
+    """``(W, Q)`` smallest squared distance of each block's points ``pts: (W, Q, 3)`` to its
+    candidate triangles ``idx: (W, C)`` - the same per-pair arithmetic as the brute force."""
+
+    def one(p, i):
+        sub = {k: (v[:, i] if v.ndim == 2 else v[i]) for k, v in tab.items()}
+        return jnp.min(_pair_sq_distances(sub, p)[0], axis=1)
+
+    return jax.vmap(one)(pts, idx)
+
+
+def _culled_distance(
+    vertices, faces, lo, spacing: float, shape, progress: bool = True
+) -> np.ndarray:
+    """Unsigned distance ``(nx, ny, nz)`` of the grid ``axes`` to a triangle mesh: equal to
+    :func:`mesh_signed_distance` (``signed=False``) value for value, at a fraction of its cost.
+
+    The grid is split into blocks of ``CULL_BLOCK^3`` points. A block of centre ``c`` and
+    radius ``r`` (centre to corner) keeps the triangles ``t`` with ``d(c, t) <= d(c) + 2 r``
+    (plus :data:`_CULL_SLACK`): any point ``p`` of the block has ``d(p) <= d(c) + r`` and
+    ``d(c, t) <= d(p, t) + r``, so the triangle closest to ``p`` is always kept. The exact
+    distances of each block's points to its candidates are then taken in work items of
+    ``CULL_CHUNK`` triangles (padded with a repeated candidate), the same float32 arithmetic
+    per point-triangle pair as the brute force, so the minimum is the same number.
+    """
+    b, chunk = CULL_BLOCK, CULL_CHUNK
+    centre = 0.5 * (vertices.min(0) + vertices.max(0))
+    tab = triangle_table(vertices - centre, faces)
+    n_faces = len(faces)
+    nb = [-(-n // b) for n in shape]
+    # the grid's points exactly as grid_from_mesh makes them (lo + spacing * index), then more
+    ext = [lo[i] + spacing * np.arange(nb[i] * b) for i in range(3)]
+    pts = np.stack(np.meshgrid(*ext, indexing="ij"), -1)  # (nbx*b, nby*b, nbz*b, 3)
+    pts = pts.reshape(nb[0], b, nb[1], b, nb[2], b, 3).transpose(0, 2, 4, 1, 3, 5, 6)
+    pts = (pts.reshape(-1, b**3, 3) - centre).astype(np.float32)  # (blocks, Q, 3)
+    mid = [lo[i] + spacing * (np.arange(nb[i]) * b + 0.5 * (b - 1)) for i in range(3)]
+    centres = np.stack(np.meshgrid(*mid, indexing="ij"), -1).reshape(-1, 3) - centre
+    radius = 0.5 * (b - 1) * spacing * math.sqrt(3.0) * (1.0 + 1e-6)
+    # 1. candidates per block, from the distances of its centre to every triangle
+    n_blocks = len(centres)
+    per = max(1, min(n_blocks, 2**24 // max(n_faces, 1)))
+    padded = np.zeros((-(-n_blocks // per) * per, 3), np.float32)
+    padded[:n_blocks] = centres
+    cand = []
+    for s0 in range(0, len(padded), per):
+        d = np.asarray(_centre_distances(tab, jnp.asarray(padded[s0 : s0 + per])))
+        d = d[: max(0, min(per, n_blocks - s0))]
+        bound = d.min(1, keepdims=True) + 2.0 * radius + _CULL_SLACK
+        cand += [np.flatnonzero(row) for row in d <= bound]
+    # 2. work items: (block, CULL_CHUNK candidates), the last of a block padded
+    items_block, items_idx = [], []
+    for k, c in enumerate(cand):
+        n_items = -(-len(c) // chunk)
+        full = np.full(n_items * chunk, c[0], np.int32)
+        full[: len(c)] = c
+        items_idx.append(full.reshape(n_items, chunk))
+        items_block.append(np.full(n_items, k))
+    items_idx = np.concatenate(items_idx)
+    items_block = np.concatenate(items_block)
+    n_items = len(items_idx)
+    w = max(1, min(n_items, 2**22 // (chunk * b**3)))
+    n_calls = -(-n_items // w)
+    pad = n_calls * w - n_items
+    items_idx = np.concatenate([items_idx, np.repeat(items_idx[:1], pad, 0)])
+    items_block_p = np.concatenate([items_block, np.repeat(items_block[:1], pad)])
+    calls = range(n_calls)
+    if n_calls > 1 and progress:
+        from tqdm.auto import tqdm
+
+        calls = tqdm(calls, desc=f"distance to {n_faces:,} faces", leave=False, disable=None)
+    out = []
+    for i in calls:
+        sl = slice(i * w, (i + 1) * w)
+        out.append(
+            np.asarray(
+                _work_items(tab, jnp.asarray(pts[items_block_p[sl]]), jnp.asarray(items_idx[sl]))
+            )
+        )
+    mins = np.concatenate(out)[:n_items]
+    starts = np.flatnonzero(np.r_[True, items_block[1:] != items_block[:-1]])
+    d2 = np.minimum.reduceat(mins, starts, axis=0)  # (blocks, Q), blocks in order
+    dist = np.asarray(jax.jit(jnp.sqrt)(jnp.asarray(d2, jnp.float32)))
+    dist = dist.reshape(nb[0], nb[1], nb[2], b, b, b).transpose(0, 3, 1, 4, 2, 5)
+    dist = dist.reshape(nb[0] * b, nb[1] * b, nb[2] * b)
+    return dist[: shape[0], : shape[1], : shape[2]]
+
+
+def _inside_by_columns_culled(vertices, faces, axes, jitter) -> np.ndarray:
+    """:func:`_inside_by_columns` (the same float64 arithmetic, the same answer) testing each
+    column only against the triangles whose xy bounding box holds it."""
+    xs, ys, zs = axes
+    cx, cy = xs + jitter[0], ys + jitter[1]
+    tri = vertices[faces]
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    v0, v1 = b[:, :2] - a[:, :2], c[:, :2] - a[:, :2]
+    den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
+    ok = np.abs(den) > 1e-30
+    den = np.where(ok, den, 1.0)
+    tol = 1e-9 * (1.0 + float(np.abs(vertices).max()))
+    i0 = np.searchsorted(cx, tri[:, :, 0].min(1) - tol, "left")
+    i1 = np.searchsorted(cx, tri[:, :, 0].max(1) + tol, "right")
+    j0 = np.searchsorted(cy, tri[:, :, 1].min(1) - tol, "left")
+    j1 = np.searchsorted(cy, tri[:, :, 1].max(1) + tol, "right")
+    ny_t = np.maximum(j1 - j0, 0)
+    cnt = np.where(ok, np.maximum(i1 - i0, 0) * ny_t, 0)
+    t = np.repeat(np.arange(len(faces)), cnt)
+    off = np.arange(len(t)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    ix = i0[t] + off // np.maximum(ny_t[t], 1)
+    iy = j0[t] + off % np.maximum(ny_t[t], 1)
+    v2 = np.stack([cx[ix], cy[iy]], -1) - a[t, :2]
+    v0t, v1t, dent = v0[t], v1[t], den[t]
+    u = (v2[:, 0] * v1t[:, 1] - v1t[:, 0] * v2[:, 1]) / dent
+    v = (v0t[:, 0] * v2[:, 1] - v2[:, 0] * v0t[:, 1]) / dent
+    hit = (u >= 0) & (v >= 0) & (u + v <= 1)
+    at, bt, ct = a[t[hit]], b[t[hit]], c[t[hit]]
+    u, v = u[hit], v[hit]
+    zhit = at[:, 2] + u * (bt[:, 2] - at[:, 2]) + v * (ct[:, 2] - at[:, 2])
+    col = ix[hit] * len(ys) + iy[hit]
+    # a hit below zs[k] counts for every k with zs[k] > zhit: from searchsorted(..., "right") on
+    counts = np.zeros((len(xs) * len(ys), len(zs) + 1), np.int64)
+    np.add.at(counts, (col, np.searchsorted(zs, zhit, "right")), 1)
+    below = np.cumsum(counts, axis=1)[:, : len(zs)]
+    return (below % 2 == 1).reshape(len(xs), len(ys), len(zs))
+
+
 def _inside_by_columns(vertices, faces, axes, jitter) -> np.ndarray:
     """``(nx, ny, nz)`` bool inside test of grid points by ray parity along z columns.
 
@@ -441,6 +596,12 @@ def grid_from_mesh(
         into ``resolution - 1`` steps.
       padding: margin (m) around the bounding box.
       cache: reuse ``<grid_cache_dir()>/<sha256>.npz`` keyed by vertices, faces, spacing, padding.
+
+    From :data:`FAST_MIN_FACES` faces on, the distances come from the block-culled pass
+    (:func:`_culled_distance`: the same values as the brute force :func:`mesh_signed_distance`,
+    tested bit for bit; 25,600 faces at resolution 64 in ~1.3 s instead of ~10.6 s on a 2-core
+    CPU, benchmarks/RESULTS.md); the inside test casts z rays per column against the triangles
+    whose xy box holds the column (the same answer as testing every triangle).
     """
     vertices = np.ascontiguousarray(mesh.vertices, np.float64)
     faces = np.ascontiguousarray(mesh.faces, np.int64)
@@ -461,10 +622,13 @@ def grid_from_mesh(
         values = np.load(path)["values"]
     else:
         axes = [lo[i] + spacing * np.arange(shape[i]) for i in range(3)]
-        pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-        dist = mesh_signed_distance(vertices, faces, pts, signed=False).reshape(shape)
+        if len(faces) >= FAST_MIN_FACES:  # the same values, in seconds instead of minutes
+            dist = _culled_distance(vertices, faces, lo, spacing, shape)
+        else:
+            pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+            dist = mesh_signed_distance(vertices, faces, pts, signed=False).reshape(shape)
         jitter = spacing * np.array([math.pi, math.e]) * 1e-4
-        inside = _inside_by_columns(vertices, faces, axes, jitter)
+        inside = _inside_by_columns_culled(vertices, faces, axes, jitter)
         values = np.where(inside, -dist, dist).astype(np.float32)
         if cache:
             path.parent.mkdir(parents=True, exist_ok=True)

@@ -113,7 +113,7 @@ def test_value_just_out_of_range_rejected_naming_the_field(changes, field):
     with pytest.raises(ValueError) as e:
         cfg.validate()
     msg = str(e.value)
-    assert msg.startswith(f"config.{field}:"), msg
+    assert msg.startswith((f"config.{field}:", f"config.{field}[")), msg
     assert "\n" not in msg
 
 
