@@ -82,7 +82,7 @@ def test_unknown_object_and_preset(tmp_path):
 
 def test_subprocess_exit_code(tmp_path):
     r = _run(["run", "--objects", "teapot", "--out", "o"], tmp_path)
-    assert r.returncode == 2 and "config.objects" in r.stderr
+    assert r.returncode == 2 and "--objects" in r.stderr and "teapot" in r.stderr
     assert not (tmp_path / "o").exists()
 
 
