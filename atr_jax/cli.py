@@ -51,7 +51,7 @@ def _cmd_run(args) -> int:
     if args.seed is not None:
         changes["seed"] = args.seed
     if args.objects:
-        changes["objects"] = _object_args(args.objects)
+        changes["objects"] = object_args(args.objects)
     if args.chunk_size is not None:
         changes["chunk_size"] = args.chunk_size
     if args.memory_budget_gb is not None:
@@ -124,7 +124,7 @@ def _cmd_run(args) -> int:
     return 0
 
 
-def _object_args(values) -> tuple:
+def object_args(values) -> tuple:
     """``--objects`` values: built-in names, and mesh files (an existing file, or a name with a
     mesh suffix) as mesh objects with the default mass and friction (one line says so)."""
     from atr_jax import objects

@@ -51,6 +51,7 @@ SECTIONS = 96  # revolve mesh segments: sagitta 0.04 mm at the bowl's 80.7 mm ri
 PLANE_HALF = (0.3, 0.3, 0.015)  # support plane / door: 0.6 x 0.6 m, 30 mm thick
 PLUG_RISE = 5 * MM  # cavity plugs stand this far above the rim
 MAX_HULL_VERTICES = 64  # MJX maxhullvert
+PLANE_MIN_EXTENT = 0.4  # m: an obstacle this wide in two directions is a table/door plane
 
 # Masses (kg) from OBJECTS.md.
 MASSES = {
@@ -474,14 +475,13 @@ def _pt(xy):
     return Point(float(xy[0]), float(xy[1]))
 
 
-def _finish(
-    name, mesh, mass, friction, obstacles_prims, field, pieces, obstacle_field=None, meshes=None
-):
+def _finish(name, mesh, mass, friction, obstacles_prims, field, pieces, obstacle_field=None):
     if not mesh.is_watertight:
         raise ValueError(f"mesh: {name} is not watertight")
     com = np.asarray(mesh.center_mass, np.float64)
     max_radius = float(np.linalg.norm(mesh.vertices - com, axis=1).max())
-    obstacles = [prim_mesh(p) for p in obstacles_prims] if meshes is None else list(meshes)
+    # primitives are meshed; mesh obstacles (load_mesh) come with their obstacle_field
+    obstacles = [o if isinstance(o, trimesh.Trimesh) else prim_mesh(o) for o in obstacles_prims]
     if obstacle_field is None:
         obstacle_field = sdf.make_field(obstacles_prims)
     return GraspObject(
@@ -642,7 +642,7 @@ def load_mesh(
             if isinstance(o, trimesh.Trimesh):
                 meshes.append(_checked_mesh(o, f"obstacles[{i}]", 1.0, options.max_faces)[0])
         obj = _finish(
-            name, mesh, mass, friction, [], field, pieces, _obstacle_grid(meshes, options), meshes
+            name, mesh, mass, friction, meshes, field, pieces, _obstacle_grid(meshes, options)
         )
     if com is not None:
         com = np.asarray(com, np.float64).reshape(3)
@@ -655,8 +655,6 @@ def _obstacle_grid(meshes: list[trimesh.Trimesh], options: MeshOptions):
     """The obstacle field of mesh obstacles: a :class:`~atr_jax.sdf.GridField` of the union of
     the bounded ones (an all-invalid field when there are none). A table- or door-sized one
     (two sides >= ``scene.PLANE_MIN_EXTENT``) is left to the scene's single half-space slot."""
-    from atr_jax.scene import PLANE_MIN_EXTENT
-
     planes = [m for m in meshes if np.sort(m.extents)[1] >= PLANE_MIN_EXTENT]
     if len(planes) > 1:
         raise ValueError(
@@ -800,8 +798,6 @@ def check_entry(entry: str | MeshObject, where: str = "config.objects") -> None:
         except ValueError as e:
             msg = str(e).split(": ", 1)[-1]
             raise ValueError(f"{where}.{field}: {msg}") from None
-    from atr_jax.scene import PLANE_MIN_EXTENT
-
     planes = [m for m in meshes[1:] if np.sort(m.extents)[1] >= PLANE_MIN_EXTENT]
     if len(planes) > 1:
         raise ValueError(

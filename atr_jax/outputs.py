@@ -32,7 +32,8 @@ def write(report: dict, state: dict, out_dir: Path) -> None:
         entries = report["config"].get("objects", [])
         meshes = config_lib.parse_objects([o for o in entries if not isinstance(o, str)])
         objs = {o.name: objects_lib.load_entry(o) for o in meshes}  # built-ins load by name
-        render.render_grasps(grasps, design, out_dir / "fig7_grasps.png", objects=objs)
+        shown = {n: {**g, "object": objs[n]} if n in objs else g for n, g in grasps.items()}
+        render.render_grasps(shown, design, out_dir / "fig7_grasps.png")
     sols = {
         int(k): np.asarray(v, np.float64).reshape(-1, 24) for k, v in state["solutions"].items()
     }

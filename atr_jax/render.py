@@ -696,15 +696,15 @@ def render_grasps(
     ncols: int = 4,
     panel_inches: float = 3.0,
     dpi: int = 100,
-    objects: Mapping[str, objects_lib.GraspObject] | None = None,
 ) -> Path:
     """One representative grasp per object in a grid (Fig. 7).
 
     Args:
-      grasps: object name -> ``{"q": (24,), "wrist": (3, 4)}`` (lists or arrays, e.g. from JSON).
+      grasps: object name -> ``{"q": (24,), "wrist": (3, 4)}`` (lists or arrays, e.g. from JSON),
+        plus ``"object"``: the :class:`~atr_jax.objects.GraspObject` where the name is not
+        built-in (a run's mesh objects).
       design: the hand design (joint ranges; default the paper hand).
       path: PNG to write.
-      objects: name -> object for names that are not built-in (mesh objects of a run).
     """
     if not grasps:
         raise ValueError("grasps: empty; expected object name -> {'q': [24], 'wrist': [[3x4]]}")
@@ -712,7 +712,7 @@ def render_grasps(
     for name, g in grasps.items():
         if "q" not in g or "wrist" not in g:
             raise ValueError(f"grasps[{name!r}]: needs keys 'q' and 'wrist', got {sorted(g)}")
-        obj = (objects or {}).get(name, name)
+        obj = g.get("object", name)
         panels.append(_grasp_panel(obj, design, geometry, g["wrist"], g["q"], None))
     return _render_panels(panels, path, backend, ncols, panel_inches, dpi)
 

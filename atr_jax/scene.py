@@ -28,6 +28,7 @@ import numpy as np
 
 from atr_jax import distance, kinematics, sdf
 from atr_jax import hand as hand_lib
+from atr_jax.objects import PLANE_MIN_EXTENT  # m: an obstacle this wide twice is a plane
 
 if TYPE_CHECKING:
     from atr_jax.objects import GraspObject
@@ -162,9 +163,6 @@ def object_grids(obj: GraspObject, shape=distance.GRID_SHAPE):
 
         collide = distance.build_grid(both_fn, lo, hi, key=key + ":collide", shape=shape)
     return field, collide
-
-
-PLANE_MIN_EXTENT = 0.4  # m: an obstacle this wide in two directions is a table/door plane
 
 
 def split_obstacles(obj: GraspObject):

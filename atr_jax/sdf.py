@@ -409,7 +409,7 @@ def mesh_signed_distance(
     return np.concatenate(out).reshape(-1)[:n]
 
 
-# The block-culled distance pass (:func:`_culled_distance`): grid points in blocks of
+# The block-culled distance pass (:func:`culled_distance`): grid points in blocks of
 # CULL_BLOCK^3, candidate triangles in work items of CULL_CHUNK, about 2^22 point-triangle pairs
 # per call (one compiled shape). grid_from_mesh uses it from FAST_MIN_FACES faces on.
 CULL_BLOCK = 4
@@ -437,7 +437,7 @@ def _work_items(tab, pts, idx):
     return jax.vmap(one)(pts, idx)
 
 
-def _culled_distance(
+def culled_distance(
     vertices, faces, lo, spacing: float, shape, progress: bool = True
 ) -> np.ndarray:
     """Unsigned distance ``(nx, ny, nz)`` of the grid ``axes`` to a triangle mesh: equal to
@@ -513,8 +513,8 @@ def _culled_distance(
     return dist[: shape[0], : shape[1], : shape[2]]
 
 
-def _inside_by_columns_culled(vertices, faces, axes, jitter) -> np.ndarray:
-    """:func:`_inside_by_columns` (the same float64 arithmetic, the same answer) testing each
+def inside_by_columns_culled(vertices, faces, axes, jitter) -> np.ndarray:
+    """:func:`inside_by_columns` (the same float64 arithmetic, the same answer) testing each
     column only against the triangles whose xy bounding box holds it."""
     xs, ys, zs = axes
     cx, cy = xs + jitter[0], ys + jitter[1]
@@ -551,7 +551,7 @@ def _inside_by_columns_culled(vertices, faces, axes, jitter) -> np.ndarray:
     return (below % 2 == 1).reshape(len(xs), len(ys), len(zs))
 
 
-def _inside_by_columns(vertices, faces, axes, jitter) -> np.ndarray:
+def inside_by_columns(vertices, faces, axes, jitter) -> np.ndarray:
     """``(nx, ny, nz)`` bool inside test of grid points by ray parity along z columns.
 
     Each (x, y) column (shifted by a tiny irrational ``jitter`` so it misses edges and vertices)
@@ -598,7 +598,7 @@ def grid_from_mesh(
       cache: reuse ``<grid_cache_dir()>/<sha256>.npz`` keyed by vertices, faces, spacing, padding.
 
     From :data:`FAST_MIN_FACES` faces on, the distances come from the block-culled pass
-    (:func:`_culled_distance`: the same values as the brute force :func:`mesh_signed_distance`,
+    (:func:`culled_distance`: the same values as the brute force :func:`mesh_signed_distance`,
     tested bit for bit; 25,600 faces at resolution 64 in ~1.3 s instead of ~10.6 s on a 2-core
     CPU, benchmarks/RESULTS.md); the inside test casts z rays per column against the triangles
     whose xy box holds the column (the same answer as testing every triangle).
@@ -623,12 +623,12 @@ def grid_from_mesh(
     else:
         axes = [lo[i] + spacing * np.arange(shape[i]) for i in range(3)]
         if len(faces) >= FAST_MIN_FACES:  # the same values, in seconds instead of minutes
-            dist = _culled_distance(vertices, faces, lo, spacing, shape)
+            dist = culled_distance(vertices, faces, lo, spacing, shape)
         else:
             pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
             dist = mesh_signed_distance(vertices, faces, pts, signed=False).reshape(shape)
         jitter = spacing * np.array([math.pi, math.e]) * 1e-4
-        inside = _inside_by_columns_culled(vertices, faces, axes, jitter)
+        inside = inside_by_columns_culled(vertices, faces, axes, jitter)
         values = np.where(inside, -dist, dist).astype(np.float32)
         if cache:
             path.parent.mkdir(parents=True, exist_ok=True)

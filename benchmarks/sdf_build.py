@@ -58,7 +58,7 @@ def main(argv=None):
             dist = sdf.mesh_signed_distance(v, f, pts, signed=False).reshape(shape)
             t_dist = time.perf_counter() - t
             jitter = spacing * np.array([math.pi, math.e]) * 1e-4
-            inside = sdf._inside_by_columns(v, f, axes, jitter)
+            inside = sdf.inside_by_columns(v, f, axes, jitter)
             t_all = time.perf_counter() - t
             ref = np.where(inside, -dist, dist).astype(np.float32)
             brute = f"{t_all:.1f} ({t_dist:.1f} + {t_all - t_dist:.1f})"

@@ -202,7 +202,7 @@ def test_cli_bad_mesh_exit_2_one_line_nothing_written(files, tmp_path, capsys):
 
 
 def test_cli_mesh_path_prints_the_defaults(files, capsys):
-    got = cli._object_args(["coffee_cup", str(files / "mug.stl")])
+    got = cli.object_args(["coffee_cup", str(files / "mug.stl")])
     assert got == ("coffee_cup", objects.MeshObject("mug", str(files / "mug.stl")))
     line = capsys.readouterr().out.strip()
     assert "mass = 0.3 kg" in line and "friction = 1.0" in line and "\n" not in line
@@ -240,15 +240,15 @@ def test_culled_distance_equals_brute_force():
     lo = v.min(0) - 0.01 + rng.uniform(-1e-3, 1e-3, 3)
     spacing = 0.0071
     shape = (15, 14, 7)  # not multiples of the block size
-    fast = sdf._culled_distance(v, f, lo, spacing, shape)
+    fast = sdf.culled_distance(v, f, lo, spacing, shape)
     axes = [lo[i] + spacing * np.arange(shape[i]) for i in range(3)]
     pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
     brute = sdf.mesh_signed_distance(v, f, pts, signed=False).reshape(shape)
     np.testing.assert_array_equal(fast, brute)
     jitter = spacing * np.array([math.pi, math.e]) * 1e-4
     np.testing.assert_array_equal(
-        sdf._inside_by_columns_culled(v, f, axes, jitter),
-        sdf._inside_by_columns(v, f, axes, jitter),
+        sdf.inside_by_columns_culled(v, f, axes, jitter),
+        sdf.inside_by_columns(v, f, axes, jitter),
     )
     # and against trimesh at random points of the grid box (trilinear grid of the fast path)
     grid = sdf.grid_from_mesh(mesh, resolution=48, cache=False)
