@@ -712,7 +712,9 @@ def render_grasps(
     """One representative grasp per object in a grid (Fig. 7).
 
     Args:
-      grasps: object name -> ``{"q": (24,), "wrist": (3, 4)}`` (lists or arrays, e.g. from JSON).
+      grasps: object name -> ``{"q": (24,), "wrist": (3, 4)}`` (lists or arrays, e.g. from JSON),
+        plus ``"object"``: the :class:`~atr_jax.objects.GraspObject` where the name is not
+        built-in (a run's mesh objects).
       design: the hand design (joint ranges; default the paper hand).
       path: PNG to write.
     """
@@ -722,7 +724,9 @@ def render_grasps(
     for name, g in grasps.items():
         if "q" not in g or "wrist" not in g:
             raise ValueError(f"grasps[{name!r}]: needs keys 'q' and 'wrist', got {sorted(g)}")
-        panels.append(_grasp_panel(Grasp(name, g["wrist"], g["q"]), design, geometry, None))
+        panels.append(
+            _grasp_panel(Grasp(g.get("object", name), g["wrist"], g["q"]), design, geometry, None)
+        )
     return _render_panels(panels, path, backend, ncols, panel_inches, dpi)
 
 
