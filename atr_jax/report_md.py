@@ -77,7 +77,8 @@ def hold_markdown(report) -> str:
     rows = [(r, it) for r, it in rows if it.get("hold") is not None]
     if not rows:
         return ""
-    names = list(report.get("config", {}).get("objects", [])) or sorted(
+    entries = report.get("config", {}).get("objects", [])  # names and mesh-object tables
+    names = [o if isinstance(o, str) else o["name"] for o in entries] or sorted(
         {n for _, it in rows for n in it["hold"]["objects"]}
     )
     lines = [
