@@ -1,4 +1,4 @@
-"""The ``atr-jax`` command line: ``run``, ``show``, ``bench``, ``analyse``, ``assets``.
+"""The ``atr-jax`` command line: ``run``, ``sweep``, ``show``, ``bench``, ``analyse``, ``assets``.
 
 Bad input (unknown config key, wrong type, unknown object, a non-empty output directory
 without ``--resume``, an output folder another run holds or that cannot be written, a bad
@@ -117,6 +117,48 @@ def _cmd_run(args) -> int:
         )
     )
     print(f"outputs in {out}/ ({report['seconds_total']:.1f} s on {report['device']})")
+    return 0
+
+
+def _cmd_sweep(args) -> int:
+    """``atr-jax sweep``: seeds x ``--set`` values, each a whole run (:mod:`atr_jax.sweep`)."""
+    from atr_jax import config as config_lib
+
+    if args.preset not in config_lib.PRESETS:
+        raise UsageError(
+            f"--preset: unknown preset {args.preset!r}; expected one of {config_lib.PRESET_NAMES}"
+        )
+    base = config_lib.PRESETS[args.preset]
+    cfg = config_lib.load(args.config, base) if args.config else base
+    changes = {
+        k: v
+        for k, v in (("chunk_size", args.chunk_size), ("memory_budget_gb", args.memory_budget_gb))
+        if v is not None
+    }
+    if changes:
+        cfg = config_lib.from_dict(changes, cfg)
+    if args.time_limit is not None and not (math.isfinite(args.time_limit) and args.time_limit > 0):
+        raise UsageError(
+            f"--time-limit: must be a finite number > 0 seconds, got {args.time_limit}"
+        )
+    from atr_jax import sweep
+
+    spec = sweep.SweepSpec.parse(cfg, args.seeds, args.set or ())
+    sweep.replicates(spec)  # every replicate's config is checked before anything is written
+    args.out_resolved = Path(args.out)  # for the Ctrl-C line
+    mesh = None
+    if args.shard:
+        from atr_jax import parallel
+
+        mesh = parallel.chain_mesh()
+    options = sweep.SweepOptions(
+        resume=args.resume, progress=not args.quiet, mesh=mesh, time_limit=args.time_limit
+    )
+    res = sweep.run(spec, args.out, options)
+    if res["paused"]:
+        print(f"sweep paused ({len(res['reports'])} replicates done); continue with --resume")
+        return EXIT_PAUSED
+    print(f"{len(res['reports'])} replicates; statistics in {args.out}/sweep.md and sweep.json")
     return 0
 
 
@@ -250,6 +292,33 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--quiet", action="store_true", help="no progress bars")
     r.set_defaults(fn=_cmd_run)
+    w = sub.add_parser(
+        "sweep",
+        help="replicates and sweeps of whole runs: seeds x --set values, statistics over seeds",
+    )
+    w.add_argument("--seeds", required=True, help="e.g. 0-4 or 0,2,5")
+    w.add_argument(
+        "--set",
+        action="append",
+        metavar="NAME=V1,V2",
+        help="sweep a config field over values (repeatable: the Cartesian product)",
+    )
+    w.add_argument("--preset", default="cpu", help="smoke | cpu | paper (default cpu)")
+    w.add_argument("--config", default=None, help="TOML (or JSON) file overriding the preset")
+    w.add_argument("--out", required=True, help="sweep folder (one subfolder per replicate)")
+    w.add_argument("--resume", action="store_true", help="continue a killed sweep in --out")
+    w.add_argument("--chunk-size", type=int, default=None, help="as for run")
+    w.add_argument("--memory-budget-gb", type=float, default=None, help="as for run")
+    w.add_argument("--shard", action="store_true", help="shard chains over all local devices")
+    w.add_argument(
+        "--time-limit",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help=f"pause the sweep at an iteration boundary (exit code {EXIT_PAUSED}; --resume)",
+    )
+    w.add_argument("--quiet", action="store_true", help="no progress bars")
+    w.set_defaults(fn=_cmd_sweep)
     s = sub.add_parser("show", help="render the hand or an object to a PNG")
     s.add_argument("what", help="hand | objects | an object name")
     s.add_argument("--out", required=True, help="PNG path")
@@ -286,8 +355,8 @@ def _interrupted_line(args, argv: list[str]) -> str:
     if status.get("out") is None:
         status["stage"] = "start-up (before the run)"
     done = int(status.get("done") or 0)
-    kept = (
-        f"{out}/checkpoint.json holds iterations 0-{done - 1}"
+    kept = (  # the run's folder (a sweep's replicate folder)
+        f"{status.get('out') or out}/checkpoint.json holds iterations 0-{done - 1}"
         if done
         else "no iteration was complete"
     )
@@ -341,7 +410,7 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
     _set_device_flags(args)
-    undo = _catch_ctrl_c(args, argv) if args.fn is _cmd_run else None
+    undo = _catch_ctrl_c(args, argv) if args.fn in (_cmd_run, _cmd_sweep) else None
     try:
         return args.fn(args)
     except (UsageError, ValueError, OSError) as e:
