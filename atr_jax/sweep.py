@@ -275,7 +275,12 @@ def run(spec: SweepSpec, out_dir, options: SweepOptions = SweepOptions()) -> dic
             names = {r.name for r in reps}
             doc = {**new, "done": [n for n in saved.get("done", []) if n in names]}
         fileio.atomic_json(out_dir / MANIFEST, doc)
-        return _run_replicates(reps, out_dir, doc, options)
+        try:
+            return _run_replicates(reps, out_dir, doc, options)
+        except ValueError:  # e.g. the memory pre-check: a fresh sweep that wrote nothing else
+            if not options.resume and not any((out_dir / r.name).exists() for r in reps):
+                (out_dir / MANIFEST).unlink(missing_ok=True)
+            raise
     finally:
         lock.release()
 
