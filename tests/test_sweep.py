@@ -332,3 +332,17 @@ def test_resume_skips_finished_and_resumes_partial(smoke_sweep, tmp_path, strip_
     other = ["sweep", "--preset", "smoke", "--seeds", "3", "--set", "n_demote=4,2"]
     other += ["--set", "energy_threshold=55"]
     assert cli.main([*other, "--out", str(out), "--quiet", "--resume"]) == 2
+
+
+def test_time_limit_pauses_then_resume_finishes_the_same(smoke_sweep, tmp_path):
+    out = tmp_path / "paused"
+    argv = ["sweep", "--preset", "smoke", "--seeds", "3", "--set", "n_demote=4,2"]
+    argv += ["--out", str(out), "--quiet"]
+    assert cli.main([*argv, "--time-limit", "0.001"]) == cli.EXIT_PAUSED
+    doc = json.loads((out / "sweep.json").read_text())
+    assert doc["paused"] is True and doc["done"] == []
+    assert not (out / "n_demote=2+seed=3").exists()  # the sweep stopped in replicate 1
+    assert cli.main([*argv, "--resume"]) == 0
+    for name in ("n_demote=4+seed=3", "n_demote=2+seed=3"):
+        assert fingerprint(out / name) == fingerprint(smoke_sweep / name), name
+    assert json.loads((out / "sweep.json").read_text())["paused"] is False
