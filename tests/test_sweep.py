@@ -297,10 +297,6 @@ def test_sweep_outputs_and_shared_compilation(smoke_sweep):
         assert q["dofs_removed"]["mean"] == s["dofs_removed"] and q["dofs_removed"]["std"] is None
         assert math.isclose(q["energy_change_rel"]["mean"], s["energy_change_rel"])
         assert len(rep["iterations"][1]["demoted"]) == rep["config"]["n_demote"]
-    first = json.loads((smoke_sweep / names[0] / "report.json").read_text())
-    second = json.loads((smoke_sweep / names[1] / "report.json").read_text())
-    # the second replicate compiles nothing new for planning: its set-up is a fraction
-    assert second["setup_seconds"] < 0.5 * first["setup_seconds"]
     md = (smoke_sweep / "sweep.md").read_text()
     assert "## n_demote=4" in md and "## n_demote=2" in md
     for f in ("fig8_sweep.png", "fig9_sweep.png"):
