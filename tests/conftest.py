@@ -32,6 +32,40 @@ def _strip_timings(obj):
     return obj
 
 
+# a whole report's fields that are not results: its wall times, set-up time and versions
+VOLATILE = TIMING_KEYS | {
+    "seconds_total",
+    "setup_seconds",
+    "wall_seconds_this_process",
+    "jax_version",
+}
+
+
+def _strip(obj):
+    if isinstance(obj, dict):
+        return {k: _strip(v) for k, v in obj.items() if k not in VOLATILE}
+    if isinstance(obj, list):
+        return [_strip(v) for v in obj]
+    return obj
+
+
+def fingerprint(run_dir) -> dict:
+    """Everything a run concluded, from its output folder: its report without wall times and
+    provenance, the kept grasps of every iteration, every planned energy and the solutions."""
+    import json
+    from pathlib import Path
+
+    run_dir = Path(run_dir)
+    report = json.loads((run_dir / "report.json").read_text())
+    state = json.loads((run_dir / "checkpoint.json").read_text())["state"]
+    return {
+        "report": _strip(report),
+        "grasps": json.loads((run_dir / "grasps.json").read_text()),
+        "energies": state["energies"],
+        "solutions": state["solutions"],
+    }
+
+
 @pytest.fixture
 def strip_timings():
     """``strip_timings(obj)``: ``obj`` without its wall-time and device fields (two runs that

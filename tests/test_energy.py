@@ -141,6 +141,7 @@ def test_legality_detects_each_violation(compiled):
     assert not bool(energy.legality(sc, pts, q4, design.lower, design.upper).limits)
 
 
+@pytest.mark.slow  # 35 s; the float64 reference test covers the batched energy quickly
 def test_vmap_equals_loop(compiled):
     design = hand.paper_hand()
     sc = compiled.scene

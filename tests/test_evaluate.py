@@ -124,6 +124,7 @@ def test_grasp_and_score_batch_equals_loop(compiled, result):
         np.testing.assert_allclose(float(eps[0]), result.epsilon[i], atol=1e-4)
 
 
+@pytest.mark.slow  # compiles the object-batched programs (~1.5 min on 2 cores)
 def test_objects_in_one_program_equal_per_object_and_memory_check(compiled):
     d = hand.paper_hand()
     scenes = [

@@ -18,42 +18,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import fingerprint
 
 DATA = Path(__file__).parent / "data"
-# fields of the report that are not results: wall times, the machine, versions
-VOLATILE = {
-    "planning_seconds",
-    "planning_seconds_to_threshold",
-    "seconds",
-    "timings",
-    "device",
-    "provenance",
-    "provenance_calls",
-    "seconds_total",
-    "setup_seconds",
-    "wall_seconds_this_process",
-    "jax_version",
-}
-
-
-def _strip(obj):
-    if isinstance(obj, dict):
-        return {k: _strip(v) for k, v in obj.items() if k not in VOLATILE}
-    if isinstance(obj, list):
-        return [_strip(v) for v in obj]
-    return obj
-
-
-def fingerprint(run_dir: Path) -> dict:
-    """Everything a run concluded, from its output folder (no wall times or provenance)."""
-    report = json.loads((run_dir / "report.json").read_text())
-    state = json.loads((run_dir / "checkpoint.json").read_text())["state"]
-    return {
-        "report": _strip(report),
-        "grasps": json.loads((run_dir / "grasps.json").read_text()),
-        "energies": state["energies"],
-        "solutions": state["solutions"],
-    }
 
 
 def _machine() -> dict:

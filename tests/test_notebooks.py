@@ -39,7 +39,14 @@ def compile_cache(tmp_path_factory):
     return tmp_path_factory.mktemp("jax_compilation_cache")
 
 
-@pytest.mark.parametrize("name", NOTEBOOKS)
+# the sweep notebook takes ~1.5 min more (it runs whole sweeps): slow; the quickstart stays quick
+RUNS = (
+    "01_quickstart.ipynb",
+    pytest.param("02_threshold_sweep.ipynb", marks=pytest.mark.slow),
+)
+
+
+@pytest.mark.parametrize("name", RUNS)
 def test_notebook_runs(name, tmp_path, compile_cache, monkeypatch):
     # declared in the dev extra: a missing one is a failure, not a skip
     import ipykernel  # noqa: F401  (the kernel nbclient starts)

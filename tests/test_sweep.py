@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 import pytest
-from test_identity import fingerprint
+from conftest import fingerprint
 
 from atr_jax import cli, config, hand, paper, sweep
 
