@@ -38,8 +38,12 @@ EXIT_PAUSED = 3  # `atr-jax run --time-limit`: paused at an iteration boundary, 
 EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT), as shells report it
 
 
-def _cmd_run(args) -> int:
+def _config(args, **changes):
+    """The run's config from ``--preset``, ``--config`` and the options shared by ``run`` and
+    ``sweep`` (plus ``changes``), validated, with every mesh object checked and
+    ``--time-limit`` checked: bad input raises before anything is set up or written."""
     from atr_jax import config as config_lib
+    from atr_jax import objects as objects_lib
 
     if args.preset not in config_lib.PRESETS:
         raise UsageError(
@@ -47,26 +51,23 @@ def _cmd_run(args) -> int:
         )
     base = config_lib.PRESETS[args.preset]
     cfg = config_lib.load(args.config, base) if args.config else base
-    changes = {}
-    if args.seed is not None:
-        changes["seed"] = args.seed
-    if args.objects:
-        changes["objects"] = object_args(args.objects)
-    if args.chunk_size is not None:
-        changes["chunk_size"] = args.chunk_size
-    if args.memory_budget_gb is not None:
-        changes["memory_budget_gb"] = args.memory_budget_gb
+    changes.update(chunk_size=args.chunk_size, memory_budget_gb=args.memory_budget_gb)
+    changes = {k: v for k, v in changes.items() if v is not None}
     if changes:
         cfg = config_lib.from_dict(changes, cfg)
     cfg = cfg.validate()
-    from atr_jax import objects as objects_lib
-
     for i, o in enumerate(cfg.objects):  # a mesh that cannot work: exit 2 before the set-up
         objects_lib.check_entry(o, f"config.objects[{i}]")
     if args.time_limit is not None and not (math.isfinite(args.time_limit) and args.time_limit > 0):
         raise UsageError(
             f"--time-limit: must be a finite number > 0 seconds, got {args.time_limit}"
         )
+    return cfg
+
+
+def _cmd_run(args) -> int:
+    objs = object_args(args.objects) if args.objects else None
+    cfg = _config(args, seed=args.seed, objects=objs)
     out = Path(args.out) if args.out else Path("runs") / f"{cfg.preset}-seed{cfg.seed}"
     args.out_resolved = out  # for the Ctrl-C line
     from atr_jax import atr, checkpoint, parallel
@@ -154,25 +155,7 @@ def object_args(values) -> tuple:
 
 def _cmd_sweep(args) -> int:
     """``atr-jax sweep``: seeds x ``--set`` values, each a whole run (:mod:`atr_jax.sweep`)."""
-    from atr_jax import config as config_lib
-
-    if args.preset not in config_lib.PRESETS:
-        raise UsageError(
-            f"--preset: unknown preset {args.preset!r}; expected one of {config_lib.PRESET_NAMES}"
-        )
-    base = config_lib.PRESETS[args.preset]
-    cfg = config_lib.load(args.config, base) if args.config else base
-    changes = {
-        k: v
-        for k, v in (("chunk_size", args.chunk_size), ("memory_budget_gb", args.memory_budget_gb))
-        if v is not None
-    }
-    if changes:
-        cfg = config_lib.from_dict(changes, cfg)
-    if args.time_limit is not None and not (math.isfinite(args.time_limit) and args.time_limit > 0):
-        raise UsageError(
-            f"--time-limit: must be a finite number > 0 seconds, got {args.time_limit}"
-        )
+    cfg = _config(args)
     from atr_jax import sweep
 
     spec = sweep.SweepSpec.parse(cfg, args.seeds, args.set or ())
@@ -268,6 +251,35 @@ def _cmd_assets(args) -> int:
     return 0
 
 
+def _config_options(p: argparse.ArgumentParser, what: str) -> None:
+    """The options ``run`` and ``sweep`` share: the config, devices, time limit, progress."""
+    p.add_argument("--preset", default="cpu", help="smoke | cpu | paper (default cpu)")
+    p.add_argument("--config", default=None, help="TOML (or JSON) file overriding the preset")
+    p.add_argument("--resume", action="store_true", help=f"continue a killed {what} in --out")
+    p.add_argument(
+        "--chunk-size",
+        type=int,
+        default=None,
+        help="chains per device call (default 0 = the largest that fits device memory)",
+    )
+    p.add_argument(
+        "--memory-budget-gb",
+        type=float,
+        default=None,
+        help="device memory the run may use (default: 90%% of what is free)",
+    )
+    p.add_argument("--shard", action="store_true", help="shard chains over all local devices")
+    p.add_argument(
+        "--time-limit",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help=f"pause the {what} at an iteration boundary before this much wall time is spent "
+        f"(checkpointed; exit code {EXIT_PAUSED}; continue with --resume)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="atr-jax", description=__doc__.splitlines()[0])
     p.add_argument(
@@ -281,27 +293,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run the ATR loop (default: the 'cpu' preset)")
-    r.add_argument("--preset", default="cpu", help="smoke | cpu | paper (default cpu)")
-    r.add_argument("--config", default=None, help="TOML (or JSON) file overriding the preset")
+    _config_options(r, "run")
     r.add_argument("--seed", type=int, default=None)
     r.add_argument(
         "--objects", nargs="+", default=None, help="object names or mesh files (default: all eight)"
     )
     r.add_argument("--out", default=None, help="output directory (default runs/<preset>-seed<N>)")
-    r.add_argument("--resume", action="store_true", help="continue a killed run in --out")
-    r.add_argument(
-        "--chunk-size",
-        type=int,
-        default=None,
-        help="chains per device call (default 0 = the largest that fits device memory)",
-    )
-    r.add_argument(
-        "--memory-budget-gb",
-        type=float,
-        default=None,
-        help="device memory the run may use (default: 90%% of what is free)",
-    )
-    r.add_argument("--shard", action="store_true", help="shard chains over all local devices")
     r.add_argument(
         "--distributed",
         action="store_true",
@@ -316,15 +313,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--num-processes", type=int, default=None, help="with --distributed")
     r.add_argument("--process-id", type=int, default=None, help="with --distributed: 0..N-1")
-    r.add_argument(
-        "--time-limit",
-        type=float,
-        default=None,
-        metavar="SECONDS",
-        help="pause at an iteration boundary before this much wall time is spent "
-        f"(checkpointed; exit code {EXIT_PAUSED}; continue with --resume)",
-    )
-    r.add_argument("--quiet", action="store_true", help="no progress bars")
     r.set_defaults(fn=_cmd_run)
     w = sub.add_parser(
         "sweep",
@@ -337,21 +325,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAME=V1,V2",
         help="sweep a config field over values (repeatable: the Cartesian product)",
     )
-    w.add_argument("--preset", default="cpu", help="smoke | cpu | paper (default cpu)")
-    w.add_argument("--config", default=None, help="TOML (or JSON) file overriding the preset")
+    _config_options(w, "sweep")
     w.add_argument("--out", required=True, help="sweep folder (one subfolder per replicate)")
-    w.add_argument("--resume", action="store_true", help="continue a killed sweep in --out")
-    w.add_argument("--chunk-size", type=int, default=None, help="as for run")
-    w.add_argument("--memory-budget-gb", type=float, default=None, help="as for run")
-    w.add_argument("--shard", action="store_true", help="shard chains over all local devices")
-    w.add_argument(
-        "--time-limit",
-        type=float,
-        default=None,
-        metavar="SECONDS",
-        help=f"pause the sweep at an iteration boundary (exit code {EXIT_PAUSED}; --resume)",
-    )
-    w.add_argument("--quiet", action="store_true", help="no progress bars")
     w.set_defaults(fn=_cmd_sweep)
     s = sub.add_parser("show", help="render the hand or an object to a PNG")
     s.add_argument("what", help="hand | objects | an object name")

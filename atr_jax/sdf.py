@@ -513,17 +513,25 @@ def culled_distance(
     return dist[: shape[0], : shape[1], : shape[2]]
 
 
-def inside_by_columns_culled(vertices, faces, axes, jitter) -> np.ndarray:
-    """:func:`inside_by_columns` (the same float64 arithmetic, the same answer) testing each
-    column only against the triangles whose xy bounding box holds it."""
-    xs, ys, zs = axes
-    cx, cy = xs + jitter[0], ys + jitter[1]
+def _xy_triangles(vertices, faces):
+    """Per triangle, for the z-column ray casts: its corners ``(F, 3, 3)``, the xy edge vectors
+    ``b - a`` and ``c - a``, their 2-d cross product (1 where degenerate) and a mask of the
+    triangles that are not degenerate seen along z."""
     tri = vertices[faces]
     a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
     v0, v1 = b[:, :2] - a[:, :2], c[:, :2] - a[:, :2]
     den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
     ok = np.abs(den) > 1e-30
-    den = np.where(ok, den, 1.0)
+    return tri, v0, v1, np.where(ok, den, 1.0), ok
+
+
+def inside_by_columns_culled(vertices, faces, axes, jitter) -> np.ndarray:
+    """:func:`inside_by_columns` (the same float64 arithmetic, the same answer) testing each
+    column only against the triangles whose xy bounding box holds it."""
+    xs, ys, zs = axes
+    cx, cy = xs + jitter[0], ys + jitter[1]
+    tri, v0, v1, den, ok = _xy_triangles(vertices, faces)
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
     tol = 1e-9 * (1.0 + float(np.abs(vertices).max()))
     i0 = np.searchsorted(cx, tri[:, :, 0].min(1) - tol, "left")
     i1 = np.searchsorted(cx, tri[:, :, 0].max(1) + tol, "right")
@@ -559,12 +567,8 @@ def inside_by_columns(vertices, faces, axes, jitter) -> np.ndarray:
     hits lie below it. Cost ``nx * ny * F``, far below the distance pass's ``nx * ny * nz * F``.
     """
     xs, ys, zs = axes
-    tri = vertices[faces]
+    tri, v0, v1, den, ok = _xy_triangles(vertices, faces)
     a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-    v0, v1 = b[:, :2] - a[:, :2], c[:, :2] - a[:, :2]
-    den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
-    ok = np.abs(den) > 1e-30
-    den = np.where(ok, den, 1.0)
     cols = np.stack(np.meshgrid(xs + jitter[0], ys + jitter[1], indexing="ij"), -1).reshape(-1, 2)
     inside = np.zeros((len(cols), len(zs)), bool)
     step = max(1, 2**21 // max(len(faces), 1))

@@ -24,12 +24,17 @@ TIMING_KEYS = {
 }
 
 
-def _strip_timings(obj):
+def _without(obj, keys):
+    """``obj`` (nested dicts and lists) without the dict entries named in ``keys``."""
     if isinstance(obj, dict):
-        return {k: _strip_timings(v) for k, v in obj.items() if k not in TIMING_KEYS}
+        return {k: _without(v, keys) for k, v in obj.items() if k not in keys}
     if isinstance(obj, list):
-        return [_strip_timings(v) for v in obj]
+        return [_without(v, keys) for v in obj]
     return obj
+
+
+def _strip_timings(obj):
+    return _without(obj, TIMING_KEYS)
 
 
 # a whole report's fields that are not results: its wall times, set-up time and versions
@@ -39,14 +44,6 @@ VOLATILE = TIMING_KEYS | {
     "wall_seconds_this_process",
     "jax_version",
 }
-
-
-def _strip(obj):
-    if isinstance(obj, dict):
-        return {k: _strip(v) for k, v in obj.items() if k not in VOLATILE}
-    if isinstance(obj, list):
-        return [_strip(v) for v in obj]
-    return obj
 
 
 def fingerprint(run_dir) -> dict:
@@ -59,7 +56,7 @@ def fingerprint(run_dir) -> dict:
     report = json.loads((run_dir / "report.json").read_text())
     state = json.loads((run_dir / "checkpoint.json").read_text())["state"]
     return {
-        "report": _strip(report),
+        "report": _without(report, VOLATILE),
         "grasps": json.loads((run_dir / "grasps.json").read_text()),
         "energies": state["energies"],
         "solutions": state["solutions"],
