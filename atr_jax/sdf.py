@@ -297,8 +297,8 @@ def grid_cache_dir() -> pathlib.Path:
 def triangle_table(vertices: np.ndarray, faces: np.ndarray) -> dict[str, jax.Array]:
     """Per-triangle constants as structure of arrays: each entry ``(3, F)`` or ``(F,)``.
 
-    Keeping x, y, z in separate ``(P, F)`` planes matters: an array-of-structures ``(P, F, 3)``
-    layout was measured 20x slower on XLA:CPU (MEASURED.md).
+    Keeping x, y, z in separate ``(P, F)`` planes matters: XLA:CPU vectorises each plane, and
+    an array-of-structures ``(P, F, 3)`` layout defeats that (MEASURED.md).
     """
     tri = vertices[faces]  # (F, 3, 3)
     a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
@@ -603,8 +603,8 @@ def grid_from_mesh(
 
     From :data:`FAST_MIN_FACES` faces on, the distances come from the block-culled pass
     (:func:`culled_distance`: the same values as the brute force :func:`mesh_signed_distance`,
-    tested bit for bit; 25,600 faces at resolution 64 in ~1.3 s instead of ~10.6 s on a 2-core
-    CPU, benchmarks/RESULTS.md); the inside test casts z rays per column against the triangles
+    tested bit for bit; it evaluates only the triangles that can be nearest to a block of grid
+    points, a small fraction of a large mesh: timings in benchmarks/RESULTS.md); the inside test casts z rays per column against the triangles
     whose xy box holds the column (the same answer as testing every triangle).
     """
     vertices = np.ascontiguousarray(mesh.vertices, np.float64)

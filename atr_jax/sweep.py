@@ -1,4 +1,4 @@
-"""Replicates and sweeps of whole ATR runs (issue 20): seeds x settings, statistics over seeds.
+"""Replicates and sweeps of whole ATR runs: seeds x settings, statistics over seeds.
 
 One ATR run is one noisy sample: its demotions and stopping point depend on the seed. A sweep
 is the Cartesian product of ``seeds`` and ``--set name=v1,v2`` values over
