@@ -62,7 +62,7 @@ def _concrete(value) -> bool:
 
 def _dof_name(names, index) -> str:
     i = int(index[-1])
-    return f"{names[i]}" if len(names) == N_DOF else str(i)
+    return f"{names[i]}" if i < len(names) else str(i)
 
 
 def _check_finite(field: str, a: np.ndarray, names) -> None:
@@ -89,14 +89,16 @@ def _check_ordered(lo_f: str, hi_f: str, lo: np.ndarray, hi: np.ndarray, names) 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class HandDesign:
-    """Joint ranges of one hand design, all ``(24,)`` arrays in radians, DOF order as above.
+    """Joint ranges of one hand design, all ``(n,)`` arrays in radians (``n = len(names)``:
+    24 in :data:`DOF_NAMES` order for the paper hand; a hand read from MJCF by
+    :func:`atr_jax.mjcf_hand.from_mjcf` has its own joint count and names).
 
     Attributes:
       lower, upper: joint limits; ``lower == upper`` means the DOF is locked (level 1).
       init: the initial (reference) posture; ``lower <= init <= upper``.
       bound_lower, bound_upper: the limits of the starting design (Table I for the paper hand).
         Demotion re-centres ranges but never leaves these bounds.
-      names: DOF names (static metadata, not a leaf).
+      names: DOF names (static metadata, not a leaf); their count is the DOF count.
     """
 
     lower: jax.Array
@@ -111,8 +113,8 @@ class HandDesign:
 
         Only concrete arrays are checked: inside ``jit``/``vmap`` (tracers) and in pytree
         plumbing (placeholder leaves) the constructor runs on other objects, which pass. A
-        leading batch axis (stacked designs, ``(..., 24)``) is allowed; :meth:`validate` also
-        checks ``init`` against the limits and requires ``(24,)``.
+        leading batch axis (stacked designs, ``(..., n)``) is allowed; :meth:`validate` also
+        checks ``init`` against the limits and requires ``(n,)``, ``n = len(names)``.
         """
         values = [getattr(self, f) for f in _ARRAY_FIELDS]
         if not all(_concrete(v) for v in values):
@@ -122,8 +124,10 @@ class HandDesign:
             a = np.asarray(value)
             if not np.issubdtype(a.dtype, np.number):
                 return  # not a design of numbers (e.g. a pytree of specs or flags)
-            if a.ndim < 1 or a.shape[-1] != N_DOF:
-                raise ValueError(f"HandDesign.{field}: expected shape (24,), got {a.shape}")
+            if a.ndim < 1 or a.shape[-1] != len(self.names):
+                raise ValueError(
+                    f"HandDesign.{field}: expected shape ({len(self.names)},), got {a.shape}"
+                )
             arrays[field] = a.astype(np.float64)
         for field, a in arrays.items():
             _check_finite(field, a, self.names)
@@ -132,12 +136,12 @@ class HandDesign:
 
     @property
     def locked(self) -> jax.Array:
-        """``(24,)`` bool: DOFs with zero motion range."""
+        """``(n,)`` bool: DOFs with zero motion range."""
         return self.upper <= self.lower
 
     @property
     def motion_range(self) -> jax.Array:
-        """``(24,)`` motion range in radians."""
+        """``(n,)`` motion range in radians."""
         return self.upper - self.lower
 
     def replace(self, **changes) -> HandDesign:
@@ -145,10 +149,11 @@ class HandDesign:
 
     def validate(self) -> HandDesign:
         """Check shapes and values eagerly (outside jit); raise ``ValueError`` naming the field."""
+        n = len(self.names)
         for field in ("lower", "upper", "init", "bound_lower", "bound_upper"):
             value = np.asarray(getattr(self, field), dtype=np.float64)
-            if value.shape != (N_DOF,):
-                raise ValueError(f"HandDesign.{field}: expected shape (24,), got {value.shape}")
+            if value.shape != (n,):
+                raise ValueError(f"HandDesign.{field}: expected shape ({n},), got {value.shape}")
             bad = ~np.isfinite(value)
             if bad.any():
                 i = int(np.argmax(bad))
@@ -157,7 +162,7 @@ class HandDesign:
                 )
         lo, hi, q0 = (np.asarray(getattr(self, f), np.float64) for f in ("lower", "upper", "init"))
         tol = 1e-6
-        for i in range(N_DOF):
+        for i in range(n):
             if lo[i] > hi[i] + tol:
                 raise ValueError(
                     f"HandDesign.lower[{i}] ({self.names[i]}): {lo[i]} > upper {hi[i]} (inverted limits)"
@@ -166,8 +171,8 @@ class HandDesign:
                 raise ValueError(
                     f"HandDesign.init[{i}] ({self.names[i]}): {q0[i]} outside [{lo[i]}, {hi[i]}]"
                 )
-        if len(self.names) != N_DOF:
-            raise ValueError(f"HandDesign.names: expected 24 names, got {len(self.names)}")
+        if len(set(self.names)) != n:
+            raise ValueError(f"HandDesign.names: not unique: {self.names}")
         return self
 
 
@@ -205,15 +210,26 @@ def paper_hand(dtype=jnp.float32) -> HandDesign:
     return HandDesign(arr(lo), arr(hi), arr(init), arr(lo), arr(hi))
 
 
-def design_from_arrays(lower, upper, init, bound_lower=None, bound_upper=None) -> HandDesign:
-    """Build and validate a design from array-likes (radians)."""
-    base = paper_hand()
+def design_from_arrays(
+    lower, upper, init, bound_lower=None, bound_upper=None, names=None
+) -> HandDesign:
+    """Build and validate a design from array-likes (radians).
+
+    Without ``names`` the design is the paper hand's (24 DOFs, :data:`DOF_NAMES`; missing
+    bounds are Table I's). With ``names`` (any count), missing bounds are ``lower``/``upper``.
+    """
+    if names is None or tuple(names) == DOF_NAMES:
+        base = paper_hand()
+        b_lo, b_hi, names = base.bound_lower, base.bound_upper, DOF_NAMES
+    else:
+        b_lo, b_hi, names = lower, upper, tuple(names)
     d = HandDesign(
         jnp.asarray(lower, jnp.float32),
         jnp.asarray(upper, jnp.float32),
         jnp.asarray(init, jnp.float32),
-        jnp.asarray(base.bound_lower if bound_lower is None else bound_lower, jnp.float32),
-        jnp.asarray(base.bound_upper if bound_upper is None else bound_upper, jnp.float32),
+        jnp.asarray(b_lo if bound_lower is None else bound_lower, jnp.float32),
+        jnp.asarray(b_hi if bound_upper is None else bound_upper, jnp.float32),
+        names=names,
     )
     return d.validate()
 

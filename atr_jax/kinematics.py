@@ -58,7 +58,10 @@ class HandKinematics:
     fixed offset from its parent), ``joint_axis (B, 3)`` and ``joint_pos (B, 3)`` (the hinge of
     each body; zeros for the root), ``site_pos (S, 3)`` and ``site_normal (S, 3)`` (site origin
     and z axis in its body frame). Static fields: ``parent`` (B,), ``joint_dof`` (B,) index
-    into the 24 joint angles or -1, ``site_body`` (S,), names.
+    into the joint angles or -1, ``site_body`` (S,), names; ``joint_slide`` (B,) marks slide
+    joints and ``joint_ref`` (B,) holds MuJoCo's ``qpos0`` of each body's joint (the joint
+    moves by ``q - qpos0``); both are empty for a hand of hinges with zero reference (the
+    paper hand), which skips them.
     """
 
     body_pos: jax.Array
@@ -73,6 +76,8 @@ class HandKinematics:
     body_names: tuple[str, ...] = dataclasses.field(metadata=dict(static=True))
     site_names: tuple[str, ...] = dataclasses.field(metadata=dict(static=True))
     body_id_offset: int = dataclasses.field(default=0, metadata=dict(static=True))
+    joint_slide: tuple[bool, ...] = dataclasses.field(default=(), metadata=dict(static=True))
+    joint_ref: tuple[float, ...] = dataclasses.field(default=(), metadata=dict(static=True))
 
     @property
     def n_bodies(self) -> int:
@@ -82,59 +87,90 @@ class HandKinematics:
         return self.body_names.index(name)
 
 
-def from_model(model: mujoco.MjModel, root: str = "palm", dtype=jnp.float32) -> HandKinematics:
+def from_model(
+    model: mujoco.MjModel,
+    root: str = "palm",
+    dtype=jnp.float32,
+    *,
+    joints: tuple[str, ...] | None = None,
+    sites: tuple[str, ...] | None = None,
+) -> HandKinematics:
     """Read the tables of the subtree at body ``root`` of a compiled model (hand or scene).
 
-    The root's pose is an input of :func:`forward` (the wrist pose), so its own free joint is
-    skipped; every other body must carry at most one hinge. Joint angles are indexed in
-    :data:`atr_jax.hand.DOF_NAMES` order by joint name.
+    The root's pose is an input of :func:`forward` (the wrist pose), so the root's own joints
+    (a free joint, or the hinges of an arm above it) are skipped; every other body of the
+    subtree carries at most one hinge or slide joint, which must be named in ``joints``.
+
+    Args:
+      model: the compiled model.
+      root: the palm body.
+      dtype: float dtype of the tables.
+      joints: the DOF order by joint name (default :data:`atr_jax.hand.DOF_NAMES`); joint
+        ``joints[i]`` is moved by ``q[i]``.
+      sites: the sites to read, in this order (default: every site of the subtree).
     """
     root_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, root)
     if root_id < 0:
         raise ValueError(f"from_model: no body named {root!r}")
+    order = hand_lib.DOF_NAMES if joints is None else tuple(joints)
+    dof_of = {name: i for i, name in enumerate(order)}
     ids = [root_id]
     for b in range(root_id + 1, model.nbody):
         if model.body_parentid[b] in ids:
             ids.append(b)
     local = {b: i for i, b in enumerate(ids)}
-    parent, joint_dof = [], []
+    parent, joint_dof, slide, ref = [], [], [], []
     body_pos, body_rot, joint_axis, joint_pos = [], [], [], []
+    moving = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
     for b in ids:
         parent.append(-1 if b == root_id else local[int(model.body_parentid[b])])
         body_pos.append(model.body_pos[b] if b != root_id else np.zeros(3))
         body_rot.append(quat_to_mat(model.body_quat[b]) if b != root_id else np.eye(3))
-        hinges = [
-            j
-            for j in range(model.body_jntadr[b], model.body_jntadr[b] + model.body_jntnum[b])
-            if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE
-        ]
+        jnts = range(model.body_jntadr[b], model.body_jntadr[b] + model.body_jntnum[b])
+        hinges = [j for j in jnts if int(model.jnt_type[j]) in moving]
         if b == root_id or not hinges:
             joint_dof.append(-1)
             joint_axis.append(np.zeros(3))
             joint_pos.append(np.zeros(3))
+            slide.append(False)
+            ref.append(0.0)
             continue
         if len(hinges) > 1 or model.body_jntnum[b] != 1:
             raise ValueError(f"from_model: body {model.body(b).name!r} has more than one joint")
         j = hinges[0]
-        joint_dof.append(hand_lib.DOF_NAMES.index(model.joint(j).name))
+        name = model.joint(j).name
+        if name not in dof_of:
+            raise ValueError(f"from_model: joint {name!r} is not in the DOF list")
+        joint_dof.append(dof_of[name])
         joint_axis.append(model.jnt_axis[j])
         joint_pos.append(model.jnt_pos[j])
-    sites = [s for s in range(model.nsite) if model.site_bodyid[s] in local]
-    site_rot = [quat_to_mat(model.site_quat[s]) for s in sites]
-    arr = lambda x: jnp.asarray(np.asarray(x, np.float64), dtype)  # noqa: E731
+        slide.append(bool(model.jnt_type[j] == mujoco.mjtJoint.mjJNT_SLIDE))
+        ref.append(float(model.qpos0[model.jnt_qposadr[j]]))
+    if sites is None:
+        site_ids = [s for s in range(model.nsite) if model.site_bodyid[s] in local]
+    else:
+        site_ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, n) for n in sites]
+        for n, s in zip(sites, site_ids, strict=True):
+            if s < 0 or model.site_bodyid[s] not in local:
+                raise ValueError(f"from_model: no site {n!r} in the subtree of {root!r}")
+    site_rot = [quat_to_mat(model.site_quat[s]) for s in site_ids]
+    arr = lambda x: jnp.asarray(np.asarray(x, np.float64).reshape(-1, 3), dtype)  # noqa: E731
+    plain = not any(slide) and not any(ref)  # the paper hand's fast path
     return HandKinematics(
         body_pos=arr(body_pos),
-        body_rot=arr(body_rot),
+        body_rot=jnp.asarray(np.asarray(body_rot, np.float64), dtype),
         joint_axis=arr(joint_axis),
         joint_pos=arr(joint_pos),
-        site_pos=arr([model.site_pos[s] for s in sites]),
+        site_pos=arr([model.site_pos[s] for s in site_ids]),
         site_normal=arr([r[:, 2] for r in site_rot]),
         parent=tuple(parent),
         joint_dof=tuple(joint_dof),
-        site_body=tuple(local[int(model.site_bodyid[s])] for s in sites),
+        site_body=tuple(local[int(model.site_bodyid[s])] for s in site_ids),
         body_names=tuple(model.body(b).name for b in ids),
-        site_names=tuple(model.site(s).name for s in sites),
+        site_names=tuple(model.site(s).name for s in site_ids),
         body_id_offset=root_id,
+        joint_slide=() if plain else tuple(slide),
+        joint_ref=() if plain else tuple(ref),
     )
 
 
@@ -147,7 +183,7 @@ def forward(
       kin: tables from :func:`from_model`.
       wrist_pos: ``(3,)`` palm origin in the object frame (metres).
       wrist_rot: ``(3, 3)`` palm orientation (columns = palm axes in the object frame).
-      q: ``(24,)`` joint angles (radians), DOF order.
+      q: ``(n,)`` joint angles (radians; metres for slide joints), DOF order.
 
     Returns:
       ``xpos (B, 3)`` and ``xmat (B, 3, 3)``, MuJoCo's ``xpos``/``xmat`` for the subtree.
@@ -158,7 +194,15 @@ def forward(
         pos = xpos[p] + matmul(xmat[p], kin.body_pos[b])
         mat = matmul(xmat[p], kin.body_rot[b])
         dof = kin.joint_dof[b]
-        if dof >= 0:
+        if dof >= 0 and kin.joint_ref:  # general joints (hands read from MJCF)
+            angle = q[dof] - kin.joint_ref[b] if kin.joint_ref[b] else q[dof]
+            if kin.joint_slide[b]:
+                pos = pos + matmul(mat, kin.joint_axis[b]) * angle
+            else:
+                anchor = pos + matmul(mat, kin.joint_pos[b])
+                mat = matmul(mat, axis_angle_matrix(kin.joint_axis[b], angle))
+                pos = anchor - matmul(mat, kin.joint_pos[b])
+        elif dof >= 0:
             anchor = pos + matmul(mat, kin.joint_pos[b])
             mat = matmul(mat, axis_angle_matrix(kin.joint_axis[b], q[dof]))
             pos = anchor - matmul(mat, kin.joint_pos[b])
