@@ -117,6 +117,40 @@ class HandSpec:
         object.__setattr__(self, "approach", approach)
 
 
+_TABLE_KEYS = ("mjcf", "palm", "contacts", "approach", "close", "keyframe", "sag")
+
+
+def spec_from_table(table: Mapping, base_dir: str | Path = ".") -> HandSpec:
+    """The :class:`HandSpec` of a config file's ``[hand]`` table (``tomllib`` output);
+    ``mjcf`` is relative to ``base_dir`` (the config file's folder). Unknown keys, wrong types
+    and a missing ``mjcf`` are ``ValueError`` naming the field (``hand.<key>: ...``)."""
+    if not isinstance(table, Mapping):
+        raise ValueError(f"hand: expected a table, got {type(table).__name__}")
+    for key in table:
+        if key not in _TABLE_KEYS:
+            raise ValueError(f"hand.{key}: unknown key (known: {', '.join(_TABLE_KEYS)})")
+    if "mjcf" not in table:
+        raise ValueError("hand.mjcf: missing (the hand's MJCF file)")
+    types = {
+        "mjcf": str,
+        "palm": str,
+        "contacts": str,
+        "keyframe": str,
+        "approach": list,
+        "close": Mapping,
+        "sag": float | int,
+    }
+    for key, value in table.items():
+        if not isinstance(value, types[key]) or isinstance(value, bool):
+            raise ValueError(f"hand.{key}: wrong type {type(value).__name__} ({value!r})")
+    for glob, v in table.get("close", {}).items():
+        if not isinstance(v, float | int) or isinstance(v, bool):
+            raise ValueError(f"hand.close: {glob!r} = {v!r} is not a number")
+    kw = dict(table)
+    kw["mjcf"] = Path(base_dir) / table["mjcf"]
+    return HandSpec(**kw)
+
+
 @dataclasses.dataclass(frozen=True)
 class Spheres:
     """Legality spheres: ``body (P,)`` indices into the kinematic bodies, ``pos (P, 3)``
@@ -725,4 +759,12 @@ def from_mjcf(spec: HandSpec | str | Path, **fields) -> MjcfHand:
     )
 
 
-__all__ = ["DEFAULT_SAG", "HandSpec", "MjcfHand", "Spheres", "check", "from_mjcf"]
+__all__ = [
+    "DEFAULT_SAG",
+    "HandSpec",
+    "MjcfHand",
+    "Spheres",
+    "check",
+    "from_mjcf",
+    "spec_from_table",
+]

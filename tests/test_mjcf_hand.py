@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import re
+import tomllib
 from pathlib import Path
 
 import jax
@@ -167,6 +168,49 @@ def test_missing_file_and_unlimited_tendon(tmp_path):
         '</worldbody><tendon><fixed name="t"><joint joint="f0_prox" coef="1"/></fixed></tendon>',
     )
     assert len(mjcf_hand.check(_broken(tmp_path, *free), close=CLOSE).names) == 6
+
+
+def test_hand_table_of_a_config_file(tmp_path):
+    text = """
+[hand]
+mjcf = "gripper.xml"
+palm = "palm"
+contacts = "contact_f*"
+approach = [0, 0, 2]
+close = { "*_prox" = 1.0, "*_dist" = 0.5 }
+"""
+    spec = mjcf_hand.spec_from_table(tomllib.loads(text)["hand"], GRIPPER.parent)
+    assert spec.mjcf == GRIPPER and spec.close == (("*_prox", 1.0), ("*_dist", 0.5))
+    design = mjcf_hand.check(spec)
+    assert len(design.names) == 6
+    for table, message in [
+        ({"mjcf": "g.xml", "plam": "x"}, "hand.plam: unknown key"),
+        ({"palm": "palm"}, "hand.mjcf: missing"),
+        ({"mjcf": "g.xml", "approach": "up"}, "hand.approach: wrong type str"),
+        ({"mjcf": "g.xml", "close": {"*": "fast"}}, "hand.close: '*' = 'fast' is not a number"),
+    ]:
+        with pytest.raises(ValueError, match="^" + re.escape(message)):
+            mjcf_hand.spec_from_table(table, tmp_path)
+
+
+def test_slide_joints_and_joint_refs_follow_mujoco(tmp_path):
+    """qpos0 != 0 (a hinge's ``ref``) and a slide joint: the tables move each joint by
+    ``q - qpos0`` along or about its axis, as MuJoCo does."""
+    path = _broken(
+        tmp_path,
+        '<joint name="f2_dist" type="hinge" axis="0 -1 0" range="0 1.5"/>',
+        '<joint name="f2_dist" type="slide" axis="0.3 0 1" range="-0.01 0.02" ref="0.005"/>',
+    )
+    text = path.read_text().replace(
+        '<joint name="f0_prox" type="hinge" axis="0 -1 0" range="-0.3 1.4"/>',
+        '<joint name="f0_prox" type="hinge" axis="0 -1 0" range="-0.3 1.4" ref="0.4"/>',
+    )
+    path.write_text(text.replace("0.2 0.3  0.2 0.3  0.2 0.3", "0.2 0.3  0.2 0.3  0.2 0.01"))
+    design = mjcf_hand.check(path, close=CLOSE)
+    np.testing.assert_allclose(np.asarray(design.init)[[0, 5]], [0.4, 0.005], atol=1e-7)
+    model = mujoco.MjModel.from_xml_path(str(path))
+    sites = tuple(model.site(s).name for s in range(model.nsite))
+    _check_fk(model, "palm", design.names, sites)
 
 
 def _fk_errors(model, palm, joints, sites, dtype, n=16, seed=0):
