@@ -563,23 +563,63 @@ def _greedy(cand, rad, samples, uncovered, reach):
     return chosen
 
 
+def _undominated(lo, hi, step, depth):
+    """Grid points (spacing <= ``step`` over ``[lo, hi]``) and their depths, less those whose
+    maximal inscribed sphere lies inside a grid neighbour's (``d' - d >= |offset|``): they
+    can never reach a surface sample that the neighbour does not."""
+    axes = [
+        np.linspace(a, b, max(2, math.ceil((b - a) / step) + 1))
+        for a, b in zip(lo, hi, strict=True)
+    ]
+    pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+    d = depth(pts.reshape(-1, 3)).reshape(pts.shape[:3])
+    h = np.array([a[1] - a[0] for a in axes])
+    pad = np.pad(d, 1, constant_values=-np.inf)
+    dominated = np.zeros(d.shape, bool)
+    n = d.shape
+    for o in np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3):
+        if not o.any():
+            continue
+        nb = pad[1 + o[0] : 1 + o[0] + n[0], 1 + o[1] : 1 + o[1] + n[1], 1 + o[2] : 1 + o[2] + n[2]]
+        dominated |= nb - d >= np.linalg.norm(o * h) * (1 - 1e-9)
+    keep = ~dominated
+    return pts[keep], d[keep]
+
+
+def _lattice_near(points, lo, hi, step, radius):
+    """Points of the lattice ``lo + step * k`` inside ``[lo, hi]`` in the cells (of side
+    ``radius``) that hold one of ``points`` or touch such a cell."""
+    cell = np.unique(np.floor((points - lo) / radius).astype(np.int64), axis=0)
+    shifts = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    cell = np.unique((cell[:, None] + shifts[None]).reshape(-1, 3), axis=0)
+    n = max(1, math.ceil(radius / step))
+    local = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    k = np.unique(
+        np.floor(((cell[:, None] * radius) + local[None] * step) / step)
+        .astype(np.int64)
+        .reshape(-1, 3),
+        axis=0,
+    )
+    p = lo + k * step
+    return p[np.all((p >= lo - 1e-12) & (p <= hi + 1e-12), axis=1)]
+
+
 def _cover(depth, samples, lo, hi, sag):
     """Cover the surface ``samples`` by maximal inscribed spheres (radius = the centre's
     depth) on a grid, greedily, until every sample is within ``_REACH * sag`` of the union.
     Round 1 uses centres of depth >= 0.9 sag on a grid of spacing sag (enough at a box's
     edges and corners); samples left uncovered (sharper edges of a mesh) get up to three more
-    rounds of candidates near them, each of a third of the depth and spacing."""
-    from scipy.spatial import cKDTree
-
+    rounds of candidates near them (:func:`_lattice_near`), each of a third of the depth and
+    spacing."""
     inradius = float(np.max(depth(_grid(lo, hi, 0.1 * float(np.min(hi - lo))))))
     r_min = min(0.9 * sag, 0.95 * inradius)
     step = max(min(sag, inradius), 1e-5)
     reach = _REACH * sag
     uncovered = np.ones(len(samples), bool)
     pos, rad = [], []
-    cand = _grid(lo, hi, step)
-    for _ in range(4):
-        d = depth(cand)
+    cand, d = _undominated(lo, hi, step, depth)
+    for k in range(4):
+        d = d if k == 0 else depth(cand)
         keep = d >= r_min
         cand, d = cand[keep], d[keep]
         if len(cand):
@@ -589,28 +629,32 @@ def _cover(depth, samples, lo, hi, sag):
         if not uncovered.any():
             break
         r_min, step = r_min / 3.0, step / 3.0
-        cand = _grid(lo, hi, step)
-        near, _ = cKDTree(samples[uncovered]).query(cand, distance_upper_bound=2 * sag + step)
-        cand = cand[np.isfinite(near)]
+        cand = _lattice_near(samples[uncovered], lo, hi, step, r_min + reach + step)
     if not pos or not sum(len(r) for r in rad):
         d = depth(_grid(lo, hi, step))
         return _grid(lo, hi, step)[np.argmax(d)][None], np.array([max(float(d.max()), 1e-6)])
     return np.concatenate(pos), np.concatenate(rad)
 
 
-def _gap(samples, pos, rad):
-    """``(N,)`` distance of each sample to the union of spheres (0 inside), exact: the
-    ``k`` nearest centres decide unless a farther sphere (radius <= max) could be closer."""
+def _max_gap(samples, pos, rad) -> float:
+    """The largest distance of a sample to the union of spheres (exact): upper bounds from
+    the 16 nearest centres first, then exact distances in decreasing order of the bound
+    until no remaining bound can beat the largest exact value."""
     from scipy.spatial import cKDTree
 
     k = min(16, len(rad))
     dist, idx = cKDTree(pos).query(samples, k=k)
     dist, idx = dist.reshape(len(samples), k), idx.reshape(len(samples), k)
-    gap = np.min(dist - rad[idx], axis=1)
-    unsure = np.nonzero(gap > dist[:, -1] - rad.max())[0] if k < len(rad) else []
-    for i in unsure:
-        gap[i] = np.min(np.linalg.norm(pos - samples[i], axis=1) - rad)
-    return np.maximum(gap, 0.0)
+    bound = np.min(dist - rad[idx], axis=1)
+    order = np.argsort(-bound)
+    best = 0.0
+    for c in range(0, len(order), 2048):
+        rows = order[c : c + 2048]
+        if bound[rows[0]] <= best:
+            break
+        full = np.linalg.norm(samples[rows, None] - pos[None], axis=-1) - rad[None]
+        best = max(best, float(full.min(axis=1).max()))
+    return best
 
 
 def _geom_spheres(model, g: int, sag: float):
@@ -639,7 +683,7 @@ def _geom_spheres(model, g: int, sag: float):
         kind = _GT(t).name.removeprefix("mjGEOM_").lower()
         raise ValueError(f"hand.mjcf: geom {name!r} is a {kind} (not supported in a hand)")
     pos, rad = _cover(depth, samples, lo, hi, sag)
-    return pos, rad, float(np.max(_gap(samples, pos, rad))) + delta
+    return pos, rad, _max_gap(samples, pos, rad) + delta
 
 
 def _spheres(model, bodies: list[int], sag: float):
