@@ -219,7 +219,7 @@ def _fk_errors(model, palm, joints, sites, dtype, n=16, seed=0):
     rng = np.random.default_rng(seed)
     data = mujoco.MjData(model)
     kin = kinematics.from_model(model, palm, dtype, joints=joints, sites=sites)
-    fk = jax.jit(kinematics.forward)
+    fk = kinematics.forward  # eager: compiling costs more than a few postures
     adr = [
         model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, j)] for j in joints
     ]
