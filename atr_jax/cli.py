@@ -184,12 +184,17 @@ def _cmd_show(args) -> int:
     if args.what == "hand":
         render.render_hand(path=out, backend=args.backend)
     elif args.what == "objects":
-        render.render_objects_grid(out)
+        render.render_objects_grid(out, backend=args.backend)
     elif args.what in objects.NAMES:
         render.render_object(args.what, out, backend=args.backend)
+    elif Path(args.what).is_file():  # a mesh file, as `run --objects` takes it
+        (entry,) = object_args([args.what])
+        objects.check_entry(entry, "show")
+        render.render_object(objects.load_entry(entry), out, backend=args.backend)
     else:
         raise UsageError(
-            f"show: unknown target {args.what!r}; expected 'hand', 'objects' or one of {objects.NAMES}"
+            f"show: unknown target {args.what!r}; expected 'hand', 'objects', a mesh file or one "
+            f"of {objects.NAMES}"
         )
     print(out)
     return 0
@@ -329,7 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--out", required=True, help="sweep folder (one subfolder per replicate)")
     w.set_defaults(fn=_cmd_sweep)
     s = sub.add_parser("show", help="render the hand or an object to a PNG")
-    s.add_argument("what", help="hand | objects | an object name")
+    s.add_argument("what", help="hand | objects | an object name | a mesh file")
     s.add_argument("--out", required=True, help="PNG path")
     s.add_argument("--backend", default="auto", choices=("auto", "mujoco", "matplotlib"))
     s.set_defaults(fn=_cmd_show)

@@ -339,3 +339,17 @@ def test_folder_of_a_run_killed_in_iteration_0_starts_the_run(tmp_path):
         r = _run([*args, "--resume"] if resume else args, tmp_path)
         assert r.returncode == 0, r.stderr[-2000:]
         assert (out / "report.json").is_file() and (out / "checkpoint.json").is_file()
+
+
+def test_show_draws_a_mesh_file_and_refuses_an_unknown_target(tmp_path, monkeypatch):
+    import trimesh
+
+    monkeypatch.setenv("ATR_JAX_CACHE", str(tmp_path / "cache"))
+    mesh = tmp_path / "block.stl"
+    trimesh.creation.box((0.06, 0.04, 0.08)).export(mesh)
+    out = tmp_path / "block.png"
+    args = ["show", str(mesh), "--out", str(out), "--backend", "matplotlib"]
+    assert cli.main(args) == 0
+    assert out.stat().st_size > 5_000
+    assert cli.main(["show", "teapot", "--out", str(tmp_path / "t.png")]) == 2
+    assert not (tmp_path / "t.png").exists()
