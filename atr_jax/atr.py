@@ -200,7 +200,7 @@ def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
     saved = _from_process_0(lambda: checkpoint.resume_state(out_dir, config, opts.resume, opts.log))
     STATUS.update(stage="set-up (objects, distance grids, compiling the programs)")
     setup = _set_up(config, opts.mesh)
-    state = saved or checkpoint.new_state(setup.design)
+    state = saved or checkpoint.new_state(setup.design, objects.file_digests(config.objects))
     state = checkpoint.begin_call(state, time.perf_counter() - t_start)
     if primary and saved is None:
         out_dir.mkdir(parents=True, exist_ok=True)

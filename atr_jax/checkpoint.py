@@ -195,9 +195,11 @@ def verify(doc, require_hash: bool = True) -> None:
 # time and provenance of every call that ran (a resumed run may change machines or code).
 
 
-def new_state(design) -> dict:
-    """The state before iteration 0, planning with ``design``."""
+def new_state(design, mesh_sha256: dict | None = None) -> dict:
+    """The state before iteration 0, planning with ``design``; ``mesh_sha256``: the digests of
+    the run's mesh files (:func:`atr_jax.objects.file_digests`), checked on resume."""
     return {
+        "mesh_sha256": dict(mesh_sha256 or {}),
         "rows": [],
         "solutions": {},
         "energies": {},
@@ -368,6 +370,23 @@ def claim_out_dir(out_dir: Path, resume: bool) -> fileio.DirLock:
     return lock
 
 
+def check_mesh_files(state: dict, cfg: config_lib.RunConfig) -> None:
+    """Raise ``ValueError`` naming the file when a mesh file of ``cfg``'s objects differs from
+    the one the run started with (its digest in ``state``; states written before digests were
+    recorded are not checked)."""
+    from atr_jax import objects
+
+    recorded = state.get("mesh_sha256")
+    if recorded is None:
+        return
+    for path, digest in objects.file_digests(cfg.objects).items():
+        if recorded.get(path, digest) != digest:
+            raise ValueError(
+                f"resume: mesh file {path!r} changed since the run started (sha256 "
+                f"{digest[:12]}... != recorded {recorded[path][:12]}...); start a new run"
+            )
+
+
 def resume_state(out_dir: Path, cfg: config_lib.RunConfig, resume: bool, log=print) -> dict | None:
     """The verified state of ``out_dir``'s checkpoint when resuming (None: start the run).
     Raises :class:`CheckpointError` for a bad checkpoint and ``ValueError`` for one written
@@ -384,6 +403,7 @@ def resume_state(out_dir: Path, cfg: config_lib.RunConfig, resume: bool, log=pri
         raise ValueError(
             "resume: the checkpoint was written with a different config (" + "; ".join(diff) + ")"
         )
+    check_mesh_files(saved["state"], cfg)
     log(f"resuming after iteration {len(saved['state']['rows']) - 1}")
     return saved["state"]
 

@@ -770,6 +770,13 @@ def stream_index(entry: str | MeshObject) -> int:
     return len(NAMES) + h % ((1 << 32) - len(NAMES))
 
 
+def file_digests(entries) -> dict[str, str]:
+    """SHA-256 (hex) of every mesh and obstacle file of the :class:`MeshObject` entries in
+    ``entries``, by path (a run records them, so that a resume notices a changed file)."""
+    paths = [p for e in entries if isinstance(e, MeshObject) for p in (e.mesh, *e.obstacles)]
+    return {p: hashlib.sha256(pathlib.Path(p).read_bytes()).hexdigest() for p in paths}
+
+
 def _file_key(path: str) -> tuple:
     st = pathlib.Path(path).stat()
     return (str(path), st.st_mtime_ns, st.st_size)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from atr_jax import checkpoint, cli, config, objects, sdf
+from atr_jax import checkpoint, cli, config, hand, objects, sdf
 
 
 @pytest.fixture(autouse=True)
@@ -272,3 +272,18 @@ def test_large_mesh_grid_is_fast_and_exact_on_random_points():
     pts = np.asarray(grid.origin, np.float64) + float(grid.spacing) * np.stack(idx, -1)
     ref = -trimesh.proximity.signed_distance(mesh, pts)
     np.testing.assert_allclose(values[idx], ref, atol=2e-5)
+
+
+def test_resume_notices_a_changed_mesh_file(files):
+    """A run records its mesh files' digests; a resume whose mesh differs is refused, naming
+    the file (a same-named file with other content would plan another object)."""
+    cfg = config.from_dict({"objects": ["two_liter_bottle", {"mesh": str(files / "block.stl")}]})
+    digests = objects.file_digests(cfg.objects)
+    path = str(files / "block.stl")
+    assert list(digests) == [path] and len(digests[path]) == 64
+    state = checkpoint.new_state(hand.paper_hand(), digests)
+    checkpoint.check_mesh_files(state, cfg)  # unchanged: accepted
+    trimesh.creation.box((0.03, 0.03, 0.031)).export(files / "block.stl")
+    with pytest.raises(ValueError, match=r"resume: mesh file .*block\.stl' changed"):
+        checkpoint.check_mesh_files(state, cfg)
+    checkpoint.check_mesh_files({}, cfg)  # a state from before digests: not checked
