@@ -178,8 +178,7 @@ def run(
     run killed in iteration 0) starts the run.
     """
     config = config.validate()
-    for i, o in enumerate(config.objects):  # a mesh that cannot work stops the run here
-        objects.check_entry(o, f"config.objects[{i}]")
+    objects.check_entries(config.objects)  # a mesh that cannot work stops the run here
     out_dir = Path(out_dir)
     locks: list[fileio.DirLock] = []
     _from_process_0(lambda: locks.append(checkpoint.claim_out_dir(out_dir, resume)))

@@ -56,8 +56,7 @@ def _config(args, **changes):
     if changes:
         cfg = config_lib.from_dict(changes, cfg)
     cfg = cfg.validate()
-    for i, o in enumerate(cfg.objects):  # a mesh that cannot work: exit 2 before the set-up
-        objects_lib.check_entry(o, f"config.objects[{i}]")
+    objects_lib.check_entries(cfg.objects)  # a mesh that cannot work: exit 2 before set-up
     if args.time_limit is not None and not (math.isfinite(args.time_limit) and args.time_limit > 0):
         raise UsageError(
             f"--time-limit: must be a finite number > 0 seconds, got {args.time_limit}"

@@ -813,6 +813,13 @@ def check_entry(entry: str | MeshObject, where: str = "config.objects") -> None:
         )
 
 
+def check_entries(entries, where: str = "config.objects") -> None:
+    """:func:`check_entry` of every entry of a config's ``objects``, each named
+    ``where[i]``: a run's meshes are checked before anything is set up or written."""
+    for i, entry in enumerate(entries):
+        check_entry(entry, f"{where}[{i}]")
+
+
 @functools.cache
 def _load_entry_cached(entry: MeshObject, key: tuple) -> GraspObject:
     obstacles = []
