@@ -277,6 +277,11 @@ class Protocol(NamedTuple):
     obj_body: int
 
 
+def protocol(hm: HoldModel, params: HoldParams) -> Protocol:
+    """The :class:`Protocol` of ``params``' steps on ``hm``'s object."""
+    return Protocol(params.settle_steps, params.shake_steps, hm.obj_qadr, hm.obj_body)
+
+
 def _simulate_one(m, qpos, ctrl, forces, limits, protocol: Protocol):
     """One grasp: ``(6,)`` directions vmapped over one scan of settle + shake steps."""
     from mujoco import mjx
@@ -337,6 +342,7 @@ def simulator(hm: HoldModel, params: HoldParams = HoldParams()):
     forces = jnp.asarray(hm.mass * GRAVITY * DIRECTIONS, jnp.float32)
     limits = jnp.asarray([params.max_displacement, math.radians(params.max_rotation_deg)])
     limits = limits.astype(jnp.float32)
+    proto = protocol(hm, params)
 
     def run(qpos, ctrl):
         return simulate(
@@ -345,7 +351,7 @@ def simulator(hm: HoldModel, params: HoldParams = HoldParams()):
             jnp.asarray(ctrl, jnp.float32),
             forces,
             limits,
-            protocol=Protocol(params.settle_steps, params.shake_steps, hm.obj_qadr, hm.obj_body),
+            protocol=proto,
         )
 
     return run
@@ -524,11 +530,12 @@ def check_design(design, objs, results, config) -> tuple[dict, list[np.ndarray]]
     return summary, kept_holds
 
 
-@functools.partial(jax.jit, static_argnames=("n_steps", "obj_qadr", "obj_body", "settle_steps"))
-def _trajectory(m, qpos, ctrl, force, *, n_steps, settle_steps, obj_qadr, obj_body):
+@functools.partial(jax.jit, static_argnames=("protocol",))
+def _trajectory(m, qpos, ctrl, force, *, protocol: Protocol):
     from mujoco import mjx
 
-    a = obj_qadr
+    a, obj_body, settle_steps = protocol.obj_qadr, protocol.obj_body, protocol.settle_steps
+    n_steps = protocol.settle_steps + protocol.shake_steps
 
     def one(qpos, ctrl):
         d0 = mjx.forward(m, mjx.make_data(m).replace(qpos=qpos, ctrl=ctrl))
@@ -559,10 +566,7 @@ def trajectory(hm: HoldModel, qpos, ctrl, params: HoldParams = HoldParams(), dir
         jnp.asarray(qpos, jnp.float32),
         jnp.asarray(ctrl, jnp.float32),
         force,
-        n_steps=params.settle_steps + params.shake_steps,
-        settle_steps=params.settle_steps,
-        obj_qadr=hm.obj_qadr,
-        obj_body=hm.obj_body,
+        protocol=protocol(hm, params),
     )
     return np.asarray(pos, np.float64), np.asarray(quat, np.float64)
 
