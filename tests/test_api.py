@@ -35,7 +35,7 @@ def test_module_exports_exist(name):
         assert hasattr(mod, n), f"{name}.__all__ names {n!r}, which it does not define"
 
 
-def _n_params(fn: ast.FunctionDef | ast.AsyncFunctionDef) -> int:
+def _n_params(fn: ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda) -> int:
     a = fn.args
     names = [x.arg for x in (*a.posonlyargs, *a.args, *a.kwonlyargs)]
     n = len(names) + (a.vararg is not None) + (a.kwarg is not None)
@@ -43,12 +43,14 @@ def _n_params(fn: ast.FunctionDef | ast.AsyncFunctionDef) -> int:
 
 
 def too_many_params(source: str, limit: int = MAX_PARAMS) -> list[str]:
-    """``name (count)`` of every function in ``source`` that takes more than ``limit``
-    parameters (positional, keyword-only, ``*args``, ``**kwargs``; not ``self``/``cls``)."""
+    """``name (count)`` of every function (and lambda) in ``source`` that takes more than
+    ``limit`` parameters (positional, keyword-only, ``*args``, ``**kwargs``; not
+    ``self``/``cls``)."""
+    kinds = ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda
     return [
-        f"{n.name} ({_n_params(n)}, line {n.lineno})"
+        f"{getattr(n, 'name', '<lambda>')} ({_n_params(n)}, line {n.lineno})"
         for n in ast.walk(ast.parse(source))
-        if isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef) and _n_params(n) > limit
+        if isinstance(n, kinds) and _n_params(n) > limit
     ]
 
 

@@ -4,17 +4,14 @@
   lazy import hides a cycle from Python at start-up but not from a reader.
 * The benchmarks stand outside the library: only ``atr_jax/cli.py`` and ``atr_jax/bench/``
   import ``atr_jax.bench``, and no ``atr_jax`` module imports the ``benchmarks/`` scripts.
-* No function of ``atr_jax/bench/`` takes more than 8 parameters.
+* (The parameter count of every function, bench included: ``tests/test_api.py``.)
 """
 
 import ast
 import pathlib
 
-import pytest
-
 PACKAGE = pathlib.Path(__file__).resolve().parents[1] / "atr_jax"
 BENCH_IMPORTERS = ("atr_jax.cli", "atr_jax.bench")  # the CLI, and the subpackage itself
-MAX_PARAMETERS = 8
 
 
 def _modules(package: pathlib.Path) -> dict[str, pathlib.Path]:
@@ -122,13 +119,3 @@ def test_no_import_cycle():
 
 def test_only_the_cli_imports_the_benchmarks():
     assert bench_importers(import_graph()) == []
-
-
-@pytest.mark.parametrize("path", sorted((PACKAGE / "bench").glob("*.py")), ids=lambda p: p.name)
-def test_bench_functions_take_at_most_8_parameters(path):
-    for node in ast.walk(ast.parse(path.read_text())):
-        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda):
-            a = node.args
-            n = len(a.posonlyargs + a.args + a.kwonlyargs) + bool(a.vararg) + bool(a.kwarg)
-            n -= bool(a.args) and a.args[0].arg in ("self", "cls")
-            assert n <= MAX_PARAMETERS, f"{path.name}:{node.lineno} takes {n} parameters"
