@@ -437,6 +437,9 @@ def _work_items(tab, pts, idx):
     return jax.vmap(one)(pts, idx)
 
 
+_sqrt = jax.jit(jnp.sqrt)  # the brute force's float32 square root, compiled once
+
+
 def culled_distance(
     vertices, faces, lo, spacing: float, shape, progress: bool = True
 ) -> np.ndarray:
@@ -507,7 +510,7 @@ def culled_distance(
     mins = np.concatenate(out)[:n_items]
     starts = np.flatnonzero(np.r_[True, items_block[1:] != items_block[:-1]])
     d2 = np.minimum.reduceat(mins, starts, axis=0)  # (blocks, Q), blocks in order
-    dist = np.asarray(jax.jit(jnp.sqrt)(jnp.asarray(d2, jnp.float32)))
+    dist = np.asarray(_sqrt(jnp.asarray(d2, jnp.float32)))
     dist = dist.reshape(nb[0], nb[1], nb[2], b, b, b).transpose(0, 3, 1, 4, 2, 5)
     dist = dist.reshape(nb[0] * b, nb[1] * b, nb[2] * b)
     return dist[: shape[0], : shape[1], : shape[2]]
