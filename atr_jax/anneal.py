@@ -42,10 +42,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from atr_jax import kinematics
-from atr_jax.hand import N_DOF, HandDesign
+from atr_jax.hand import HandDesign
 
 N_POSE = 6
-N_STATE = N_POSE + N_DOF  # 30
 POSE_NAMES: tuple[str, ...] = ("Tx", "Ty", "Tz", "theta", "phi", "alpha")
 INIT_MODES = ("default", "random", "random_legal")
 N_INIT_DRAWS = 32  # candidates drawn by init="random_legal"
@@ -144,7 +143,7 @@ def search_space(design: HandDesign, translation_scale: float = 1.0) -> SearchSp
         upper=jnp.concatenate([_f32(pose_hi), hi_j]),
         max_jump=jnp.concatenate([_f32(pose_mj), 0.5 * (hi_j - lo_j)]),
         circular=jnp.concatenate(
-            [jnp.asarray([False, False, False, False, True, False]), jnp.zeros(N_DOF, bool)]
+            [jnp.asarray([False, False, False, False, True, False]), jnp.zeros(lo_j.shape, bool)]
         ),
         default=jnp.concatenate([_f32(pose_x0), lo_j]),
     )
@@ -609,7 +608,6 @@ def run(
 
 __all__ = [
     "K0",
-    "N_STATE",
     "POSE_NAMES",
     "AnnealParams",
     "AnnealState",

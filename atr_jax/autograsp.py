@@ -1,23 +1,25 @@
 """GraspIt's autograsp as a fixed-length JAX rollout over the scene's distance field
 (paper Sec. IV-A; ../shared/spec/GRASPIT.md section 3).
 
-1. **Approach.** The hand translates along its palm normal until its first contact (gap
+1. **Approach.** The hand translates along its approach direction (the paper hand: the palm
+   normal) until its first contact (gap
    <= ``gap_tol`` = 0.1 mm) with the object or an obstacle. Sphere tracing on the distance field
    replaces GraspIt's 10 mm steps with bisection: each step moves by the current clearance
    (capped at ``approach_step``), which can never penetrate, so the gap ends in
    [0, gap_tol]; a preshape already in collision first backs off along -normal (at most
    ``approach_max``). If nothing is met within ``approach_max`` the hand goes back to its preshape
    (GraspIt's approachToContact fails and the fingers close from where the hand was).
-2. **Close.** Only flexion DOFs move, each toward its upper limit, distal joints at
-   ``distal_ratio`` (50 %) of the proximal velocity. A finger is parametrised by its closing time
-   ``t`` (radians of proximal travel). Each iteration either *marches* (advancing ``t`` by the
+2. **Close.** Only the hand's closing joints move (the paper hand: the flexion DOFs), each at
+   its closing velocity (:mod:`atr_jax.hand_model`; the paper hand: proximal 1, distal 0.5)
+   toward the limit on its side. A finger (a child subtree of the palm) is parametrised by its
+   closing time ``t`` (the paper hand: radians of proximal travel). Each iteration either *marches* (advancing ``t`` by the
    larger of a provably safe step, clearance / lever arm, and ``march_step``) or, once a step has
    made a moving link collide, *bisects* the bracket until it is shorter than ``t_tol`` (so the
-   link stops within 0.1 mm of the surface). When the proximal link touches, the proximal joint
-   stops and the distal keeps going; when the distal link touches, both stop (GraspIt: all
-   joints from the touching link back to the base stop). Links also stop on finger-finger and
-   distal-palm collision. Locked / demoted DOFs only move inside their (possibly zero) range.
-3. **Contacts.** One fixed slot per finger link and four on the palm, valid when the closest
+   link stops within 0.1 mm of the surface). When a link touches, the joints that move it stop
+   and the others keep going (GraspIt: all joints from the touching link back to the base
+   stop): the paper hand's proximal link stops its proximal joint, its distal link both.
+   Links also stop on self-collision (the paper hand: finger-finger and distal-palm). Locked / demoted DOFs only move inside their (possibly zero) range.
+3. **Contacts.** One fixed slot per link and four on the palm, valid when the closest
    legality sphere is within ``contact_tol`` (0.2 mm) of the *object* (obstacles give no
    contacts): position on the object surface, inward object normal, friction.
 
@@ -35,12 +37,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from atr_jax import distance, energy
-from atr_jax import hand as hand_lib
+from atr_jax import distance, energy, hand_model
 
-N_PALM_SLOTS = 4
-N_LINK_SLOTS = 8
-N_SLOTS = N_LINK_SLOTS + N_PALM_SLOTS
+N_PALM_SLOTS = hand_model.N_PALM_SECTORS  # palm contact slots; a hand has one per link too
 
 
 @jax.tree_util.register_dataclass
@@ -63,11 +62,12 @@ class AutograspParams:
 class Grasp(NamedTuple):
     """Result of one autograsp (leading batch axes when vmapped).
 
-    wrist_pos (3,), wrist_rot (3, 3), q (24,): the closed grasp; approached () bool: the
-    approach met something; contact_pos (12, 3), contact_normal (12, 3) inward object normals,
-    contact_valid (12,) bool (slots: 8 links in finger order proximal/distal, then 4 palm
-    sectors); link_clearance (9,): final clearance of the 8 links and the palm (m);
-    finger_done (4,) bool: the finger stopped before ``close_iters`` ran out.
+    wrist_pos (3,), wrist_rot (3, 3), q (n,): the closed grasp; approached () bool: the
+    approach met something; contact_pos (L + 4, 3), contact_normal (L + 4, 3) inward object
+    normals, contact_valid (L + 4,) bool (slots: the hand's L links in its layout's order - the
+    paper hand: 8, proximal/distal per finger - then 4 palm sectors); link_clearance (L + 1,):
+    final clearance of the links and the palm (m); finger_done (F,) bool: the finger stopped
+    before ``close_iters`` ran out.
     """
 
     wrist_pos: jax.Array
@@ -81,48 +81,79 @@ class Grasp(NamedTuple):
     finger_done: jax.Array
 
 
+def _onehot(index, n: int) -> np.ndarray:
+    """Static ``(len(index), n)`` one-hot rows (an index of -1 gives a zero row)."""
+    idx = np.asarray(index, np.int64).reshape(-1)
+    out = np.zeros((len(idx), n), np.float32)
+    rows = np.nonzero(idx >= 0)[0]
+    out[rows, idx[rows]] = 1.0
+    return out
+
+
 def _sphere_groups(scene) -> tuple[np.ndarray, np.ndarray]:
-    """Static one-hot ``(P, 8)`` link membership and ``(P, 4)`` palm-sector membership."""
-    body = np.asarray(scene.sphere_body)
-    caps = np.asarray(scene.capsule_body)
-    link = (body[:, None] == caps[None, :]).astype(np.float32)
-    sector = np.asarray(scene.palm_sector)
-    palm = sector >= 0
-    palm_groups = np.zeros((len(body), N_PALM_SLOTS), np.float32)
-    palm_groups[np.nonzero(palm)[0], sector[palm]] = 1.0
-    return link, palm_groups
+    """Static one-hot ``(P, L)`` link membership and ``(P, 4)`` palm-sector membership."""
+    link = _onehot(scene.sphere_link, scene.n_links)
+    return link, _onehot(scene.palm_sector, N_PALM_SLOTS)
 
 
 def _group_min(values: jax.Array, groups: np.ndarray) -> jax.Array:
-    """Min of ``values (P,)`` within each column of a one-hot ``(P, G)`` mask -> ``(G,)``."""
+    """Min of ``values (P,)`` within each column of a one-hot ``(P, G)`` mask -> ``(G,)``
+    (``inf`` for an empty column)."""
+    if groups.shape[0] == 0:
+        return jnp.full((groups.shape[1],), jnp.inf, values.dtype)
     return jnp.min(jnp.where(groups > 0, values[:, None], jnp.inf), axis=0)
 
 
+def _group_any(values: jax.Array, groups: np.ndarray) -> jax.Array:
+    """Any of ``values (P,)`` within each column of a static ``(P, G)`` mask -> ``(G,)``."""
+    if groups.shape[0] == 0:
+        return jnp.zeros((groups.shape[1],), bool)
+    return jnp.any((groups > 0) & values[:, None], axis=0)
+
+
 def link_clearances(scene, pts: energy.HandPoints) -> jax.Array:
-    """``(8,)`` clearance of each finger link: against object + obstacles, the other fingers'
-    links, and (distal links) the palm. Negative means collision."""
+    """``(L,)`` clearance of each link: against object + obstacles, the links and palm parts
+    it may not touch (the scene's capsule pairs), and (the paper hand's distal links) the palm
+    cylinder. Negative means collision."""
     link, _ = _sphere_groups(scene)
     sd = jax.vmap(energy.collide_distance, in_axes=(None, 0))(scene, pts.sphere_pos)
     world = _group_min(sd - scene.sphere_radius, link)
-    i, j = np.asarray(scene.capsule_pairs).T
-    seg = jax.vmap(energy.segment_distance)(
-        pts.capsule_a[i], pts.capsule_b[i], pts.capsule_a[j], pts.capsule_b[j]
-    )
-    gap = seg - scene.capsule_radius[i] - scene.capsule_radius[j]
-    pair_onehot = np.zeros((len(i), N_LINK_SLOTS), np.float32)
-    pair_onehot[np.arange(len(i)), i] = 1.0
-    pair_onehot[np.arange(len(i)), j] = 1.0
-    fingers = _group_min(gap, pair_onehot)
-    distal = np.asarray(scene.distal_spheres)
-    pd = energy.palm_distance(scene, pts.palm_pos, pts.palm_rot, pts.sphere_pos[distal])
-    palm = _group_min(pd - scene.sphere_radius[distal], link[distal])
-    return jnp.minimum(jnp.minimum(world, fingers), palm)
+    clear = world
+    if scene.capsule_pairs:
+        i, j = np.asarray(scene.capsule_pairs).T
+        seg = jax.vmap(energy.segment_distance)(
+            pts.capsule_a[i], pts.capsule_b[i], pts.capsule_a[j], pts.capsule_b[j]
+        )
+        gap = seg - scene.capsule_radius[i] - scene.capsule_radius[j]
+        cap_link = np.asarray(scene.capsule_link)
+        pair_onehot = np.maximum(
+            _onehot(cap_link[i], scene.n_links), _onehot(cap_link[j], scene.n_links)
+        )
+        clear = jnp.minimum(clear, _group_min(gap, pair_onehot))
+    if scene.distal_spheres:
+        distal = np.asarray(scene.distal_spheres)
+        pd = energy.palm_distance(scene, pts.palm_pos, pts.palm_rot, pts.sphere_pos[distal])
+        clear = jnp.minimum(clear, _group_min(pd - scene.sphere_radius[distal], link[distal]))
+    return clear
+
+
+def approach_direction(scene, wrist_rot: jax.Array) -> jax.Array:
+    """``(3,)`` the approach direction in the object frame (the palm frame's
+    ``scene.approach``; exact for an axis direction such as the paper hand's +z)."""
+    out = None
+    for k, a in enumerate(scene.approach):
+        if a == 0.0:
+            continue
+        term = wrist_rot[:, k] if a == 1.0 else a * wrist_rot[:, k]
+        out = term if out is None else out + term
+    return out
 
 
 def approach(scene, wrist_pos, wrist_rot, q, params: AutograspParams):
-    """Translate along the palm normal to first contact. Returns ``(wrist_pos, approached)``."""
+    """Translate along the approach direction to first contact. Returns ``(wrist_pos,
+    approached)``."""
     pts = energy.hand_points(scene, wrist_pos, wrist_rot, q)
-    normal = wrist_rot[:, 2]
+    normal = approach_direction(scene, wrist_rot)
 
     def clearance(s):
         centres = pts.sphere_pos + s * normal[None, :]
@@ -146,85 +177,89 @@ def approach(scene, wrist_pos, wrist_rot, q, params: AutograspParams):
 
 
 class _CloseState(NamedTuple):
-    t: jax.Array  # (4,) accepted closing time per finger
-    hi: jax.Array  # (4,) bracket end (inf: marching)
-    hit_prox: jax.Array  # (4,) bool: the proximal link collided at hi
-    hit_dist: jax.Array  # (4,) bool
-    p_stop: jax.Array  # (4,) time at which the proximal joint stopped (inf: moving)
-    d_stop: jax.Array  # (4,)
-    clear: jax.Array  # (4,) min clearance of the finger's moving links at t
+    t: jax.Array  # (F,) accepted closing time per finger
+    hi: jax.Array  # (F,) bracket end (inf: marching)
+    hit: jax.Array  # (L,) bool: the link collided at its finger's hi
+    stop: jax.Array  # (J,) time at which each closing joint stopped (inf: moving)
+    clear: jax.Array  # (F,) min clearance of the finger's moving links at t
 
 
 def close(scene, wrist_pos, wrist_rot, q0, lower, upper, params: AutograspParams):
-    """Close the flexion DOFs (see the module docstring). Returns ``(q, finger_done)``."""
-    prox = np.asarray(hand_lib.PROXIMAL_FLEXION)
-    dist = np.asarray(hand_lib.DISTAL_FLEXION)
-    v_p = jnp.ones((4,), q0.dtype)
-    v_d = params.distal_ratio * v_p
-    qp0, qd0 = q0[prox], q0[dist]
-    # Time each joint reaches its upper limit (a locked joint: 0).
-    t_lim_p = jnp.maximum(upper[prox] - qp0, 0.0) / v_p
-    t_lim_d = jnp.maximum(upper[dist] - qd0, 0.0) / jnp.maximum(v_d, 1e-9)
-    # Largest speed of any link point per unit t: proximal lever + distal lever * ratio.
-    g = scene.capsule_b[0::2, 0] + scene.capsule_b[1::2, 0] + scene.capsule_radius[0::2]
-    lever = g + (scene.capsule_b[1::2, 0] + scene.capsule_radius[1::2]) * params.distal_ratio
+    """Close the closing joints (see the module docstring). Returns ``(q, finger_done)``."""
+    cj = np.asarray(scene.closing, np.int64)  # closing joints (DOF indices)
+    n_f, n_l = scene.n_fingers, scene.n_links
+    joint_f = _onehot(scene.closing_finger, n_f)  # (J, F)
+    link_f = _onehot(scene.link_finger, n_f)  # (L, F)
+    moves = np.asarray(scene.link_joints, bool).reshape(n_l, len(cj))  # (L, J)
+    jf = np.maximum(np.asarray(scene.closing_finger, np.int64), 0)
+    lf = np.asarray(scene.link_finger, np.int64)
+    v = scene.close_velocity
+    q_c = q0[cj]
+    # Time each joint reaches its limit in its closing direction (a locked joint: 0).
+    room = jnp.where(v > 0, upper[cj] - q_c, q_c - lower[cj])
+    t_lim = jnp.maximum(room, 0.0) / jnp.maximum(jnp.abs(v), 1e-9)
+    lever = jnp.maximum(scene.finger_lever, 1e-9)
     t_tol = params.gap_tol / lever
 
-    def angles(t, p_stop, d_stop):
-        tp = jnp.minimum(jnp.minimum(t, p_stop), t_lim_p)
-        td = jnp.minimum(jnp.minimum(t, d_stop), t_lim_d)
-        return q0.at[prox].set(qp0 + v_p * tp).at[dist].set(qd0 + v_d * td)
+    def per_joint(x):  # (F,) -> (J,)
+        return x[jf]
+
+    def angles(t, stop):
+        tj = jnp.minimum(jnp.minimum(per_joint(t), stop), t_lim)
+        return q0.at[cj].set(q_c + v * tj)
+
+    def joint_end(stop):
+        return jnp.minimum(stop, t_lim)
 
     def finished(s):
-        return (s.t >= jnp.minimum(s.p_stop, t_lim_p)) & (s.t >= jnp.minimum(s.d_stop, t_lim_d))
+        done_j = per_joint(s.t) >= joint_end(s.stop)
+        return ~_group_any(~done_j, joint_f)
 
     def evaluate(q):
         pts = energy.hand_points(scene, wrist_pos, wrist_rot, q)
-        c = link_clearances(scene, pts)
-        return c[0::2], c[1::2]  # (4,) proximal, (4,) distal
+        return link_clearances(scene, pts)
 
     def body(s: _CloseState, _):
         done = finished(s) | (s.t >= params.t_max)
-        t_end = jnp.minimum(
-            jnp.maximum(jnp.minimum(s.p_stop, t_lim_p), jnp.minimum(s.d_stop, t_lim_d)),
-            params.t_max,
-        )
+        end_j = jnp.where(joint_f > 0, joint_end(s.stop)[:, None], -jnp.inf)
+        t_end = jnp.minimum(jnp.max(end_j, axis=0, initial=-jnp.inf), params.t_max)
         safe = jnp.maximum(s.clear, 0.0) / lever
         march = jnp.minimum(s.t + jnp.maximum(safe, params.march_step), t_end)
         bracket = jnp.isfinite(s.hi)
         cand = jnp.where(done, s.t, jnp.where(bracket, 0.5 * (s.t + s.hi), march))
-        c_prox, c_dist = evaluate(angles(cand, s.p_stop, s.d_stop))
-        prox_moves = s.t < jnp.minimum(s.p_stop, t_lim_p)
-        dist_moves = prox_moves | (s.t < jnp.minimum(s.d_stop, t_lim_d))
-        hit_p = prox_moves & (c_prox < 0)
-        hit_d = dist_moves & (c_dist < 0)
-        hit = (hit_p | hit_d) & ~done
+        c = evaluate(angles(cand, s.stop))  # (L,)
+        joint_moves = per_joint(s.t) < joint_end(s.stop)  # (J,)
+        link_moves = jnp.any(moves & joint_moves[None, :], axis=1)  # (L,)
+        hit_l = link_moves & (c < 0)
+        hit = _group_any(hit_l, link_f) & ~done  # (F,)
         t = jnp.where(hit | done, s.t, cand)
         hi = jnp.where(hit, cand, s.hi)
-        hit_prox = jnp.where(hit, hit_p, s.hit_prox)
-        hit_dist = jnp.where(hit, hit_d, s.hit_dist)
+        hit_link = jnp.where(hit[lf], hit_l, s.hit)
         clear = jnp.where(
-            hit | done,
-            s.clear,
-            jnp.minimum(
-                jnp.where(prox_moves, c_prox, jnp.inf), jnp.where(dist_moves, c_dist, jnp.inf)
-            ),
+            hit | done, s.clear, _group_min(jnp.where(link_moves, c, jnp.inf), link_f)
         )
-        # Resolve a bracket that is short enough: stop the touching link's joints at t.
+        # Resolve a bracket that is short enough: stop the joints that move a touching link
+        # (GraspIt: every joint from the touching link back to the base), at t.
         resolve = jnp.isfinite(hi) & (hi - t <= t_tol)
-        p_stop = jnp.where(resolve & (hit_prox | hit_dist), jnp.minimum(s.p_stop, t), s.p_stop)
-        d_stop = jnp.where(resolve & hit_dist, jnp.minimum(s.d_stop, t), s.d_stop)
+        touched = jnp.any(moves & hit_link[:, None], axis=0)  # (J,)
+        stop = jnp.where(
+            per_joint(resolve) & touched, jnp.minimum(s.stop, per_joint(t)), s.stop
+        )
         hi = jnp.where(resolve, jnp.inf, hi)
         # Keep ``clear`` (the clearance at t of the links that were moving, a lower bound for
         # those still moving): resetting it to inf made the next march jump straight to t_end.
-        return _CloseState(t, hi, hit_prox, hit_dist, p_stop, d_stop, clear), None
+        return _CloseState(t, hi, hit_link, stop, clear), None
 
-    inf = jnp.full((4,), jnp.inf, q0.dtype)
-    zero = jnp.zeros((4,), q0.dtype)
-    c_prox, c_dist = evaluate(q0)
-    s0 = _CloseState(zero, inf, zero > 0, zero > 0, inf, inf, jnp.minimum(c_prox, c_dist))
+    zero = jnp.zeros((n_f,), q0.dtype)
+    s0 = _CloseState(
+        zero,
+        jnp.full((n_f,), jnp.inf, q0.dtype),
+        jnp.zeros((n_l,), bool),
+        jnp.full((len(cj),), jnp.inf, q0.dtype),
+        _group_min(evaluate(q0), link_f),
+    )
     s, _ = jax.lax.scan(body, s0, None, length=params.close_iters)
-    return angles(s.t, s.p_stop, s.d_stop), finished(s) | (s.t >= params.t_max)
+    return angles(s.t, s.stop), finished(s) | (s.t >= params.t_max)
 
 
 def contacts(scene, pts: energy.HandPoints, params: AutograspParams):

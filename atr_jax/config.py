@@ -7,13 +7,17 @@ Every field is validated eagerly (before anything is traced); a bad value raises
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import tomllib
 from pathlib import Path
 from typing import get_type_hints
 
+from atr_jax import mjcf_hand
 from atr_jax.anneal import K0
+from atr_jax.hand import N_DOF as PAPER_N_DOF
+from atr_jax.mjcf_hand import HandSpec
 from atr_jax.objects import NAMES as OBJECT_NAMES
 from atr_jax.objects import MeshObject
 
@@ -47,6 +51,10 @@ class RunConfig:
         entries (a mesh file with its mass, friction, scale and obstacle meshes; in a config
         file an inline table, see :func:`parse_objects`), mixed; :attr:`object_names` lists
         the names.
+      hand: the hand to design: ``None`` = the paper's 24-DOF hand, else a
+        :class:`~atr_jax.mjcf_hand.HandSpec` (an MJCF file plus its palm, contact sites,
+        approach and closing velocities; a config file's ``[hand]`` table, see
+        :func:`atr_jax.mjcf_hand.spec_from_table`).
       n_chains: annealing chains = planned grasps per object (paper: 100); at most
         :data:`MAX_CHAINS` per planning program (with ``batch_objects``: times the objects).
       n_steps: GraspIt's step budget per chain (read by ``step_reading``).
@@ -93,6 +101,7 @@ class RunConfig:
 
     preset: str = "cpu"
     objects: tuple[str | MeshObject, ...] = OBJECT_NAMES
+    hand: HandSpec | None = None
     n_chains: int = 24
     n_steps: int = 3000
     step_reading: str = "iterations"
@@ -171,6 +180,7 @@ class RunConfig:
             v = getattr(self, f.name)
             if hints[f.name] is float and not _finite(v):
                 raise ValueError(f"config.{f.name}: must be a finite number, got {v!r}")
+        n_dof = self._n_dof(files)
         if self.seed >= SEED_LIMIT:
             raise ValueError(f"config.seed: must be below 2**64, got {self.seed}")
         checks = [
@@ -183,9 +193,9 @@ class RunConfig:
             ("memory_budget_gb", self.memory_budget_gb >= 0),
             ("energy_threshold", self.energy_threshold > 0),
             ("min_fraction", 0 <= self.min_fraction <= 1),
-            ("n_demote", 1 <= self.n_demote <= 24),
+            ("n_demote", 1 <= self.n_demote <= n_dof),
             ("utility_variant", self.utility_variant in ("range", "spread")),
-            ("max_iterations", 0 <= self.max_iterations <= 24),
+            ("max_iterations", 0 <= self.max_iterations <= n_dof),
             ("init", self.init in ("random_legal", "random", "default")),
             ("solution", self.solution in ("grasp", "preshape")),
             ("friction", self.friction >= 0),
@@ -228,9 +238,30 @@ class RunConfig:
             )
         return self
 
+    def _n_dof(self, files: bool) -> int:
+        """The hand's DOF count (checking a hand file when ``files``; without, at most 24
+        bounds nothing a saved run did not already pass)."""
+        if self.hand is None:
+            return PAPER_N_DOF
+        if not isinstance(self.hand, HandSpec):
+            raise ValueError(f"config.hand: expected a [hand] table, got {self.hand!r}")
+        if not files:
+            return 1 << 30
+        return len(_checked_hand(self.hand).names)
+
+    def hand_design(self):
+        """The original design of the run's hand (:class:`~atr_jax.hand.HandDesign`; its
+        ``names`` are the DOF names): the paper hand's Table I, or the MJCF's ranges."""
+        if self.hand is None:
+            from atr_jax.hand import paper_hand
+
+            return paper_hand()
+        return _checked_hand(self.hand)
+
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["objects"] = [o if isinstance(o, str) else o.to_dict() for o in self.objects]
+        d["hand"] = None if self.hand is None else hand_dict(self.hand)
         return d
 
     def replace(self, **changes) -> RunConfig:
@@ -238,6 +269,41 @@ class RunConfig:
 
 
 MESH_KEYS = tuple(f.name for f in dataclasses.fields(MeshObject))
+
+
+def hand_dict(spec: HandSpec) -> dict:
+    """A :class:`HandSpec` as the ``[hand]`` table that :func:`parse_hand` reads back."""
+    d = {
+        "mjcf": str(spec.mjcf),
+        "palm": spec.palm,
+        "contacts": spec.contacts,
+        "approach": list(spec.approach),
+        "close": dict(spec.close),
+        "keyframe": spec.keyframe,
+        "sag": spec.sag,
+    }
+    return {k: v for k, v in d.items() if v is not None}
+
+
+def parse_hand(v, base_dir: str | Path | None = None) -> HandSpec | None:
+    """A config's ``hand``: ``None``, a :class:`HandSpec`, or a ``[hand]`` table (its ``mjcf``
+    relative to ``base_dir``, default the working directory, made absolute)."""
+    if v is None or isinstance(v, HandSpec):
+        return v
+    base = (Path.cwd() if base_dir is None else Path(base_dir)).absolute()
+    return mjcf_hand.spec_from_table(v, base)
+
+
+def _checked_hand(spec: HandSpec):
+    """:func:`atr_jax.mjcf_hand.check` of ``spec``, once per file version."""
+    path = Path(spec.mjcf)
+    return _check_once(spec, path.stat().st_mtime_ns if path.is_file() else 0)
+
+
+@functools.lru_cache(maxsize=16)
+def _check_once(spec: HandSpec, mtime_ns: int):
+    del mtime_ns  # part of the cache key
+    return mjcf_hand.check(spec)
 
 
 def _number(v) -> bool:
@@ -379,6 +445,8 @@ def from_dict(
             raise ValueError(f"config.{k}: unknown key (known: {', '.join(sorted(names))})")
         if k == "objects":
             v = parse_objects(v, base_dir)
+        elif k == "hand":
+            v = parse_hand(v, base_dir)
         changes[k] = v
     return dataclasses.replace(base, **changes).validate()
 
@@ -410,13 +478,20 @@ def _toml_value(v) -> str:
     if isinstance(v, list | tuple):
         return f"[{', '.join(_toml_value(x) for x in v)}]"
     if isinstance(v, dict):
-        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + " }"
     return repr(v)
 
 
+def _toml_key(k: str) -> str:
+    return k if k and all(c.isalnum() or c in "_-" for c in k) else json.dumps(k)
+
+
 def to_toml(config: RunConfig) -> str:
-    """TOML text of a config (round-trips through :func:`load`)."""
-    return "".join(f"{k} = {_toml_value(v)}\n" for k, v in config.to_dict().items())
+    """TOML text of a config (round-trips through :func:`load`; ``hand = None``, the paper
+    hand, is left out)."""
+    return "".join(
+        f"{k} = {_toml_value(v)}\n" for k, v in config.to_dict().items() if v is not None
+    )
 
 
 def save(config: RunConfig, path: str | Path) -> None:

@@ -309,7 +309,7 @@ def check_memory(scenes, lower, upper, config: EvalConfig, mesh=None, batch_obje
     else:
         fn = energy_fn(scenes[0], lower, upper)
     chunk = planner.plan_chunk_size(key, fn, _space(lower, upper), settings, mesh)
-    x = jnp.zeros((settings.n_chains, anneal.N_STATE), jnp.float32)
+    x = jnp.zeros((settings.n_chains, anneal.N_POSE + lower.shape[-1]), jnp.float32)
     grasp_chunk = _grasp_chunk(
         scenes[0], x, lower, upper, autograsp.AutograspParams(), "auto", settings.memory_budget
     )

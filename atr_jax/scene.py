@@ -19,7 +19,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
-import itertools
 from typing import TYPE_CHECKING
 
 import jax
@@ -27,12 +26,17 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from atr_jax import distance, kinematics, sdf
+from atr_jax import distance, hand_model, kinematics, sdf
 from atr_jax import hand as hand_lib
+from atr_jax.hand_model import HandModel
 from atr_jax.objects import PLANE_MIN_EXTENT  # m: an obstacle this wide twice is a plane
 
 if TYPE_CHECKING:
     from atr_jax.objects import GraspObject
+
+
+def _static():
+    return dataclasses.field(metadata=dict(static=True))
 
 
 @jax.tree_util.register_dataclass
@@ -48,9 +52,20 @@ class Scene:
       exact_field: the object's exact field (:mod:`atr_jax.sdf`), for re-scoring planned grasps.
       sphere_pos, sphere_radius: ``(P, 3)`` body-local centres and ``(P,)`` radii of the
         legality spheres; ``sphere_body`` their body indices (static).
-      capsule_a, capsule_b, capsule_radius: ``(8, 3)``, ``(8, 3)``, ``(8,)`` finger-link capsules.
-      palm_radius, palm_thickness: palm prism size (for the distal-link/palm test).
+      capsule_a, capsule_b, capsule_radius: ``(C, 3)``, ``(C, 3)``, ``(C,)`` self-collision
+        capsules (the paper hand: its 8 finger links); ``capsule_body`` their bodies and
+        ``capsule_pairs`` the pairs tested (static).
+      palm_radius, palm_thickness: the paper hand's palm cylinder (distal-link/palm test of
+        ``distal_spheres``; unused by MJCF hands).
       com: ``(3,)`` object centre of mass; friction, max_radius: scalars (m).
+      close_velocity: ``(J,)`` autograsp's closing velocity of each closing joint
+        (``closing``: their DOF indices, static; ``closing_finger`` their fingers).
+      finger_lever: ``(F,)`` point-speed bound per unit closing time of each finger (m).
+      sphere_link, capsule_link: link (contact slot) of each sphere / capsule, -1 on the palm;
+      link_finger: finger of each link; link_joints: ``(L, J)`` bools, closing joint ``j``
+        moves link ``l``; palm_sector: palm contact slot of each sphere (-1 off the palm);
+      approach: autograsp's approach direction in the palm frame (static).
+      See :mod:`atr_jax.hand_model`.
     """
 
     kin: kinematics.HandKinematics
@@ -68,11 +83,28 @@ class Scene:
     com: jax.Array
     friction: jax.Array
     max_radius: jax.Array
-    sphere_body: tuple[int, ...] = dataclasses.field(metadata=dict(static=True))
-    capsule_body: tuple[int, ...] = dataclasses.field(metadata=dict(static=True))
-    capsule_pairs: tuple[tuple[int, int], ...] = dataclasses.field(metadata=dict(static=True))
-    distal_spheres: tuple[int, ...] = dataclasses.field(metadata=dict(static=True))
-    palm_sector: tuple[int, ...] = dataclasses.field(metadata=dict(static=True))
+    close_velocity: jax.Array
+    finger_lever: jax.Array
+    sphere_body: tuple[int, ...] = _static()
+    capsule_body: tuple[int, ...] = _static()
+    capsule_pairs: tuple[tuple[int, int], ...] = _static()
+    distal_spheres: tuple[int, ...] = _static()
+    palm_sector: tuple[int, ...] = _static()
+    sphere_link: tuple[int, ...] = _static()
+    capsule_link: tuple[int, ...] = _static()
+    link_finger: tuple[int, ...] = _static()
+    link_joints: tuple[tuple[bool, ...], ...] = _static()
+    closing: tuple[int, ...] = _static()
+    closing_finger: tuple[int, ...] = _static()
+    approach: tuple[float, float, float] = _static()
+
+    @property
+    def n_links(self) -> int:
+        return len(self.link_finger)
+
+    @property
+    def n_fingers(self) -> int:
+        return self.finger_lever.shape[-1]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -185,67 +217,64 @@ def split_obstacles(obj: GraspObject):
     return planes, bounded
 
 
-def make_scene(model: mujoco.MjModel, obj: GraspObject, geometry: hand_lib.HandGeometry) -> Scene:
-    """Build the :class:`Scene` pytree from a compiled model holding the hand."""
-    kin = kinematics.from_model(model)
+def make_scene(model: mujoco.MjModel, obj: GraspObject, hand: HandModel) -> Scene:
+    """Build the :class:`Scene` pytree from a compiled model holding ``hand``."""
+    kin = kinematics.from_model(model, hand.palm, joints=hand.dof_names, sites=hand.sites)
     field, collide = object_grids(obj)
-    layout = hand_lib.collision_layout(geometry)
+    lay = hand.layout
     body = {name: i for i, name in enumerate(kin.body_names)}
-    fingers = layout.capsule_finger
-    pairs = tuple(
-        (i, j)
-        for i, j in itertools.combinations(range(len(fingers)), 2)
-        if fingers[i] != fingers[j]
-    )
+    link = {name: k for k, name in enumerate(lay.links)}
+    closing = tuple(int(k) for k in np.nonzero(hand.close_velocity)[0])
     f32 = lambda x: jnp.asarray(np.asarray(x, np.float64), jnp.float32)  # noqa: E731
+    a = [float(x) for x in hand.approach]
     return Scene(
         kin=kin,
         field=field,
         collide_field=distance.to_cells(collide),
         planes=distance.half_spaces(split_obstacles(obj)[0]),
         exact_field=obj.field,
-        sphere_pos=f32(layout.sphere_pos),
-        sphere_radius=f32(layout.sphere_radius),
-        capsule_a=f32(layout.capsule_a),
-        capsule_b=f32(layout.capsule_b),
-        capsule_radius=f32(layout.capsule_radius),
-        palm_radius=f32(geometry.palm_radius),
-        palm_thickness=f32(geometry.palm_thickness),
+        sphere_pos=f32(lay.sphere_pos),
+        sphere_radius=f32(lay.sphere_radius),
+        capsule_a=f32(lay.capsule_a),
+        capsule_b=f32(lay.capsule_b),
+        capsule_radius=f32(lay.capsule_radius),
+        palm_radius=f32(lay.palm_radius),
+        palm_thickness=f32(lay.palm_thickness),
         com=f32(obj.com),
         friction=f32(obj.friction),
         max_radius=f32(obj.max_radius),
-        sphere_body=tuple(body[b] for b in layout.sphere_body),
-        capsule_body=tuple(body[b] for b in layout.capsule_body),
-        capsule_pairs=pairs,
-        distal_spheres=layout.distal_spheres,
-        palm_sector=_palm_sectors(layout),
-    )
-
-
-def _palm_sectors(layout: hand_lib.CollisionLayout, n_sectors: int = 4) -> tuple[int, ...]:
-    """Palm contact sector (quadrant about the palm centre) of each sphere; -1 off the palm."""
-    pos = layout.sphere_pos
-    ang = np.arctan2(pos[:, 1], pos[:, 0]) + np.pi
-    sector = np.floor(ang / (2 * np.pi / n_sectors)).astype(int) % n_sectors
-    return tuple(
-        int(s) if b == "palm" else -1 for s, b in zip(sector, layout.sphere_body, strict=True)
+        close_velocity=f32(hand.close_velocity[list(closing)]),
+        finger_lever=jnp.asarray(np.asarray(lay.lever), jnp.float32),
+        sphere_body=tuple(body[b] for b in lay.sphere_body),
+        capsule_body=tuple(body[b] for b in lay.capsule_body),
+        capsule_pairs=tuple(lay.capsule_pairs),
+        distal_spheres=tuple(lay.distal_spheres),
+        palm_sector=tuple(lay.palm_sector),
+        sphere_link=tuple(link.get(b, -1) for b in lay.sphere_body),
+        capsule_link=tuple(link.get(b, -1) for b in lay.capsule_body),
+        link_finger=tuple(lay.link_finger),
+        link_joints=tuple(tuple(bool(lay.link_joints[li, k]) for k in closing) for li in range(len(lay.links))),
+        closing=closing,
+        closing_finger=tuple(int(lay.joint_finger[k]) for k in closing),
+        approach=tuple(a),
     )
 
 
 def compile_scene(
     design: hand_lib.HandDesign | None,
     obj: GraspObject,
-    geometry: hand_lib.HandGeometry | None = None,
+    hand: HandModel | None = None,
 ) -> CompiledScene:
-    """Compile hand + object + obstacles (MuJoCo) and the kernel pytree. ``design`` sets the
-    joint limits in the MuJoCo model (the kernels take limits as arguments, so one scene serves
-    every design of an ATR run)."""
-    design = hand_lib.paper_hand() if design is None else design
-    geometry = hand_lib.HandGeometry() if geometry is None else geometry
-    spec = hand_lib.build_hand_spec(design, geometry, name=f"atr_hand_{obj.name}")
+    """Compile hand + object + obstacles (MuJoCo) and the kernel pytree. ``hand`` is the
+    :class:`~atr_jax.hand_model.HandModel` (default: the paper's hand); ``design`` sets the
+    joint limits in the MuJoCo model (default: the hand's own; the kernels take limits as
+    arguments, so one scene serves every design of an ATR run)."""
+    hand = hand_model.paper() if hand is None else hand
+    design = hand.design if design is None else design
+    spec = hand.spec(design, name=f"atr_hand_{obj.name}")
     add_object(spec, obj)
     model = spec.compile()
-    return CompiledScene(model, make_scene(model, obj, geometry), obj)
+    return CompiledScene(model, make_scene(model, obj, hand), obj)
 
 
 def stack_scenes(scenes: list[Scene]) -> Scene:

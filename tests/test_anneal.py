@@ -17,7 +17,7 @@ from atr_jax.hand import paper_hand
 SPACE = A.search_space(paper_hand())
 CENTRE = 0.5 * (SPACE.lower + SPACE.upper)
 SCALE = jnp.maximum(SPACE.upper - SPACE.lower, 1e-6)
-N = A.N_STATE
+N = A.N_POSE + 24  # the paper hand's state size
 
 
 def quadratic(x):
