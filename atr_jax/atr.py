@@ -24,7 +24,16 @@ from typing import Any, NamedTuple
 import jax
 import numpy as np
 
-from atr_jax import atr_step, checkpoint, evaluate, fileio, objects, outputs, provenance
+from atr_jax import (
+    atr_step,
+    checkpoint,
+    evaluate,
+    fileio,
+    hand_model,
+    objects,
+    outputs,
+    provenance,
+)
 from atr_jax import config as config_lib
 from atr_jax import hand as hand_lib
 from atr_jax import scene as scene_lib
@@ -199,7 +208,7 @@ def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
     saved = _from_process_0(lambda: checkpoint.resume_state(out_dir, config, opts.resume, opts.log))
     STATUS.update(stage="set-up (objects, distance grids, compiling the programs)")
     setup = _set_up(config, opts.mesh)
-    state = saved or checkpoint.new_state(setup.design, objects.file_digests(config.objects))
+    state = saved or checkpoint.new_state(setup.design, checkpoint.run_digests(config))
     state = checkpoint.begin_call(state, time.perf_counter() - t_start)
     if primary and saved is None:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -208,7 +217,7 @@ def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
             {"config": config.to_dict(), "provenance": state["provenance"][-1]},
         )
     key = config_lib.prng_key(config.seed)
-    design = checkpoint.state_design(state)
+    design = checkpoint.state_design(state, setup.design.names)
     bar = _progress_bar(config, state, opts.progress)
     paused, done_here = False, 0  # iterations completed by this call
     while state["stopped_because"] is None:
@@ -252,7 +261,8 @@ def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
 
 
 class _SetUp(NamedTuple):
-    design: hand_lib.HandDesign  # the original hand (Table I)
+    hand: hand_model.HandModel  # the hand being designed
+    design: hand_lib.HandDesign  # its original design (the paper hand: Table I)
     objects: list  # GraspObject per config object
     scenes: list  # their compiled scenes
     eval_config: evaluate.EvalConfig
@@ -263,15 +273,16 @@ def _set_up(config: RunConfig, mesh) -> _SetUp:
     """Objects, scenes (distance grids) and the evaluation settings; the memory pre-check
     compiles the programs (cached for the run) before anything is written."""
     objs = [objects.load_entry(o, friction=config.friction or None) for o in config.objects]
-    design = hand_lib.paper_hand()
-    scenes = [scene_lib.compile_scene(design, o).scene for o in objs]
+    hand = hand_model.load(config.hand)
+    design = hand.design
+    scenes = [scene_lib.compile_scene(design, o, hand).scene for o in objs]
     eval_cfg = evaluate.EvalConfig(
         config.plan_settings(mesh), top_k=config.top_k, solution=config.solution
     )
     eval_cfg = evaluate.check_memory(
         scenes, design.lower, design.upper, eval_cfg, mesh, config.batch_objects
     )
-    return _SetUp(design, objs, scenes, eval_cfg, checkpoint.demotion_params(config))
+    return _SetUp(hand, design, objs, scenes, eval_cfg, checkpoint.demotion_params(config))
 
 
 def _plan_and_rank(key, design, setup: _SetUp, config: RunConfig, opts: _Options) -> list:
@@ -297,7 +308,9 @@ def _measure(i, design, results, setup: _SetUp, config: RunConfig, demoted) -> t
     if config.hold_check:  # physics check of the kept grasps (atr_jax.hold)
         from atr_jax import hold
 
-        row["hold"], holds = hold.check_design(design, setup.objects, results, config)
+        row["hold"], holds = hold.check_design(
+            design, setup.objects, results, config, hand=setup.hand
+        )
         if config.hold_prune:
             use = [m & h for m, h in zip(use, holds, strict=True)]
     return row, use
@@ -362,8 +375,11 @@ def build_report(config: RunConfig, state: dict) -> dict:
         state["stopped_because"]
         or f"interrupted after iteration {len(state['rows']) - 1} (partial)"
     )
+    hand = hand_model.load(config.hand).describe()
     return {
         "config": config.to_dict(),
+        "dof_names": hand["dof_names"],
+        "hand": hand,
         "iterations": state["rows"],
         "minimum_complexity_iteration": int(state["min_complexity"] or 0),
         "stopped_because": stopped

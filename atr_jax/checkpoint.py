@@ -116,11 +116,11 @@ def _vec(x, where: str, n: int = 24) -> np.ndarray:
     return np.asarray(x, np.float32)
 
 
-def _matrix(x, where: str) -> np.ndarray:
+def _matrix(x, where: str, n: int = 24) -> np.ndarray:
     _need(isinstance(x, list), f"{where}: expected a list of joint vectors")
     for j, r in enumerate(x):
-        _vec(r, f"{where}[{j}]")
-    return np.asarray(x, np.float32).reshape(-1, 24)
+        _vec(r, f"{where}[{j}]", n)
+    return np.asarray(x, np.float32).reshape(-1, n)
 
 
 def _close(a, b) -> bool:
@@ -197,7 +197,7 @@ def verify(doc, require_hash: bool = True) -> None:
 
 def new_state(design, mesh_sha256: dict | None = None) -> dict:
     """The state before iteration 0, planning with ``design``; ``mesh_sha256``: the digests of
-    the run's mesh files (:func:`atr_jax.objects.file_digests`), checked on resume."""
+    the run's mesh and hand files (:func:`run_digests`), checked on resume."""
     return {
         "mesh_sha256": dict(mesh_sha256 or {}),
         "rows": [],
@@ -217,11 +217,13 @@ def design_dict(d) -> dict:
     return {k: np.asarray(getattr(d, k), np.float64).tolist() for k in _DESIGN_KEYS}
 
 
-def state_design(state: dict):
-    """The design the state's next iteration plans with."""
+def state_design(state: dict, names: tuple[str, ...] | None = None):
+    """The design the state's next iteration plans with (``names``: the hand's DOF names,
+    default the paper hand's)."""
     from atr_jax import hand as hand_lib
 
-    return hand_lib.design_from_arrays(*(state["design"][k] for k in _DESIGN_KEYS))
+    arrays = (state["design"][k] for k in _DESIGN_KEYS)
+    return hand_lib.design_from_arrays(*arrays, **({"names": names} if names else {}))
 
 
 def begin_call(state: dict, setup_seconds: float) -> dict:
@@ -371,18 +373,16 @@ def claim_out_dir(out_dir: Path, resume: bool) -> fileio.DirLock:
 
 
 def check_mesh_files(state: dict, cfg: config_lib.RunConfig) -> None:
-    """Raise ``ValueError`` naming the file when a mesh file of ``cfg``'s objects differs from
-    the one the run started with (its digest in ``state``; states written before digests were
-    recorded are not checked)."""
-    from atr_jax import objects
-
+    """Raise ``ValueError`` naming the file when a mesh file of ``cfg``'s objects or its hand's
+    MJCF file differs from the one the run started with (its digest in ``state``; states
+    written before digests were recorded are not checked)."""
     recorded = state.get("mesh_sha256")
     if recorded is None:
         return
-    for path, digest in objects.file_digests(cfg.objects).items():
+    for path, digest in run_digests(cfg).items():
         if recorded.get(path, digest) != digest:
             raise ValueError(
-                f"resume: mesh file {path!r} changed since the run started (sha256 "
+                f"resume: file {path!r} changed since the run started (sha256 "
                 f"{digest[:12]}... != recorded {recorded[path][:12]}...); start a new run"
             )
 
@@ -408,11 +408,34 @@ def resume_state(out_dir: Path, cfg: config_lib.RunConfig, resume: bool, log=pri
     return saved["state"]
 
 
-def design_at(row: dict):
-    """The design of a report row (its limits and initial posture; Table I's bounds)."""
+def design_at(row: dict, base=None):
+    """The design of a report row (its limits and initial posture) with the bounds and names
+    of ``base``, the hand's original design (default: the paper hand, Table I)."""
     from atr_jax import hand as hand_lib
 
-    return hand_lib.design_from_arrays(row["lower"], row["upper"], row["init"])
+    if base is None:
+        return hand_lib.design_from_arrays(row["lower"], row["upper"], row["init"])
+    return hand_lib.design_from_arrays(
+        row["lower"],
+        row["upper"],
+        row["init"],
+        bound_lower=base.bound_lower,
+        bound_upper=base.bound_upper,
+        names=base.names,
+    )
+
+
+def run_digests(cfg: config_lib.RunConfig) -> dict[str, str]:
+    """SHA-256 of every file a run reads besides the code: the mesh objects' files
+    (:func:`atr_jax.objects.file_digests`) and the hand's MJCF file (its ``<include>``s and
+    mesh assets are not hashed)."""
+    from atr_jax import objects
+
+    digests = objects.file_digests(cfg.objects)
+    if cfg.hand is not None:
+        path = str(cfg.hand.mjcf)
+        digests[path] = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    return digests
 
 
 def finite_mean(x: np.ndarray) -> float:
@@ -424,7 +447,6 @@ def finite_mean(x: np.ndarray) -> float:
 def verify_state(state, cfg: config_lib.RunConfig, require_energies: bool = True) -> None:
     """Schema and history checks of a checkpoint's ``state`` against its config ``cfg``."""
     from atr_jax import atr_step
-    from atr_jax import hand as hand_lib
 
     _need(isinstance(state, dict), f"state: expected an object, got {type(state).__name__}")
     for k, types in (
@@ -446,13 +468,15 @@ def verify_state(state, cfg: config_lib.RunConfig, require_energies: bool = True
     energies = state.get("energies")
     if require_energies or energies is not None:
         _need(isinstance(energies, dict), "state: missing key 'energies'")
+    n_dof = len(cfg.hand_design().names)
     for k in _DESIGN_KEYS:
-        _vec(state["design"].get(k), f"state.design.{k}")
+        _vec(state["design"].get(k), f"state.design.{k}", n_dof)
     _need(
-        all(isinstance(i, int) and 0 <= i < 24 for i in state["pending_demoted"]),
-        "state.pending_demoted: expected DOF indices 0..23",
+        all(isinstance(i, int) and 0 <= i < n_dof for i in state["pending_demoted"]),
+        f"state.pending_demoted: expected DOF indices 0..{n_dof - 1}",
     )
-    base = hand_lib.paper_hand()
+    base = cfg.hand_design()
+    n_dof = len(base.names)
     for k in ("bound_lower", "bound_upper"):
         _need(
             _close(state["design"][k], getattr(base, k)),
@@ -489,7 +513,7 @@ def verify_state(state, cfg: config_lib.RunConfig, require_energies: bool = True
             _need(k in row, f"{where}: missing key {k!r}")
         _need(row["index"] == i, f"{where}.index: expected {i}, got {row['index']!r}")
         for k in ("lower", "upper", "init"):
-            got = _vec(row[k], f"{where}.{k}")
+            got = _vec(row[k], f"{where}.{k}", n_dof)
             _need(
                 _close(got, getattr(expected, k)),
                 f"{where}.{k}: not the design "
@@ -503,7 +527,7 @@ def verify_state(state, cfg: config_lib.RunConfig, require_energies: bool = True
             if i
             else f"{where}.demoted: expected [], got {row['demoted']!r}",
         )
-        design = design_at(row)
+        design = design_at(row, base)
         rng = np.asarray(design.motion_range, np.float64)
         _need(
             row["levels"] == np.asarray(atr_step.levels(design, params)).astype(int).tolist(),
@@ -555,7 +579,7 @@ def verify_state(state, cfg: config_lib.RunConfig, require_energies: bool = True
                     and _same_number(m["mean_energy"], finite_mean(eo)),
                     f"{where}.objects.{name}: metrics do not match its energies",
                 )
-        sol = _matrix(state["solutions"].get(str(i)), f"state.solutions[{i}]")
+        sol = _matrix(state["solutions"].get(str(i)), f"state.solutions[{i}]", n_dof)
         _need(len(sol) <= n_pool, f"state.solutions[{i}]: {len(sol)} rows, more than {n_pool}")
         n_kept = sum(m.get("n_kept", -1) for m in row["objects"].values() if isinstance(m, dict))
         _need(

@@ -291,13 +291,20 @@ def parse_hand(v, base_dir: str | Path | None = None) -> HandSpec | None:
     if v is None or isinstance(v, HandSpec):
         return v
     base = (Path.cwd() if base_dir is None else Path(base_dir)).absolute()
-    return mjcf_hand.spec_from_table(v, base)
+    try:
+        return mjcf_hand.spec_from_table(v, base)
+    except ValueError as e:
+        raise ValueError(f"config.{e}") from None
 
 
 def _checked_hand(spec: HandSpec):
-    """:func:`atr_jax.mjcf_hand.check` of ``spec``, once per file version."""
+    """:func:`atr_jax.mjcf_hand.check` of ``spec``, once per file version (its errors as
+    ``config.hand.<field>: ...``)."""
     path = Path(spec.mjcf)
-    return _check_once(spec, path.stat().st_mtime_ns if path.is_file() else 0)
+    try:
+        return _check_once(spec, path.stat().st_mtime_ns if path.is_file() else 0)
+    except ValueError as e:
+        raise ValueError(f"config.{e}") from None
 
 
 @functools.lru_cache(maxsize=16)

@@ -141,12 +141,12 @@ def legality(scene, points: HandPoints, q, lower, upper) -> Legality:
     """Legality of one configuration (see the module docstring)."""
     sd = jax.vmap(collide_distance, in_axes=(None, 0))(scene, points.sphere_pos)
     penetration_ok = jnp.all(sd >= scene.sphere_radius)
-    i, j = np.asarray(scene.capsule_pairs).T
+    i, j = np.asarray(scene.capsule_pairs, np.int64).reshape(-1, 2).T
     seg = jax.vmap(segment_distance)(
         points.capsule_a[i], points.capsule_b[i], points.capsule_a[j], points.capsule_b[j]
     )
     fingers_ok = jnp.all(seg >= scene.capsule_radius[i] + scene.capsule_radius[j])
-    distal = np.asarray(scene.distal_spheres)
+    distal = np.asarray(scene.distal_spheres, np.int64)
     pd = palm_distance(scene, points.palm_pos, points.palm_rot, points.sphere_pos[distal])
     palm_ok = jnp.all(pd >= scene.sphere_radius[distal])
     limits_ok = jnp.all((q >= lower - LIMIT_TOL) & (q <= upper + LIMIT_TOL))

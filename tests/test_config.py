@@ -73,6 +73,7 @@ BAD = [
     ({"hold_max_rotation_deg": 180.0 + 1e-9}, "hold_max_rotation_deg"),
     ({"hold_prune": True, "hold_check": False}, "hold_prune"),
     ({"hold_backend": "gpu"}, "hold_backend"),
+    ({"hand": "gripper.xml"}, "hand"),  # a path, not a [hand] table
 ]
 
 # The boundary values, just inside: accepted.
