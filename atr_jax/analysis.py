@@ -28,6 +28,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from atr_jax import table3
 from atr_jax.atr_step import RANGE_TOL, levels_from_range
 from atr_jax.fileio import atomic_png, atomic_write
 from atr_jax.hand import DOF_NAMES
@@ -666,8 +667,11 @@ def write_analysis(
 
     Args:
       report: ATR report dict, ``{"iterations": [{"index", "levels", "lower", "upper",
-        "init", ...}], "minimum_complexity_iteration", ...}`` (ranges in radians).
-      solutions_by_iteration: iteration index (int or str) -> ``(n, 24)`` kept grasps.
+        "init", ...}], "minimum_complexity_iteration", "dof_names", ...}`` (ranges in
+        radians; the DOF names, :func:`atr_jax.table3.dof_names`, name the DOFs in every
+        table and figure: the paper hand's without ``dof_names``).
+      solutions_by_iteration: iteration index (int or str) -> ``(n, d)`` kept grasps (``d``
+        DOFs: 24 for the paper hand).
       out_dir: output folder (created).
       thresholds: the :class:`CouplingThresholds` of :func:`coupling_suggestions`.
 
@@ -696,16 +700,24 @@ def write_analysis(
     def out(name):
         return os.path.join(out_dir, name)
 
+    names = table3.dof_names(report)
+    for label, i in designs.items():
+        width = np.shape(sols[i])[-1] if np.ndim(sols[i]) == 2 else None
+        if width != len(names):
+            raise ValueError(
+                f"write_analysis: solutions of the {label} design (iteration {i}) have shape "
+                f"{np.shape(sols[i])}, expected (n, {len(names)}) for the report's DOFs"
+            )
     analysis = {"original_iteration": original, "final_iteration": final, "designs": {}}
     results, coupling_md = {}, ["# Joint coupling suggestions (Sec. VI-A, Fig. 11)", ""]
     for label, i in designs.items():
         active = _active_of(by_index[i])
-        res = pca(sols[i], active)
-        coup = coupling_suggestions(sols[i], active, thresholds, pca_result=res)
+        res = pca(sols[i], active, names=names)
+        coup = coupling_suggestions(sols[i], active, thresholds, pca_result=res, names=names)
         results[label] = res
         coupling_md.append(format_suggestions(coup, title=f"{label} design (iteration {i})"))
         it = by_index[i]
-        rows = compliance_table(it["lower"], it["upper"])
+        rows = compliance_table(it["lower"], it["upper"], names)
         analysis["designs"][label] = {
             "iteration": i,
             "pca": res.to_dict(),
@@ -737,7 +749,7 @@ def write_analysis(
         i = int(it["index"])
         tag = " (original)" if i == original else ""
         tag += " (final, minimum complexity)" if i == final else ""
-        rows = compliance_table(it["lower"], it["upper"])
+        rows = compliance_table(it["lower"], it["upper"], names)
         compliance_md.append(compliance_markdown(rows, title=f"Iteration {i}{tag}"))
     written["compliance.md"] = _write_text(out("compliance.md"), "\n".join(compliance_md))
     written["analysis.json"] = _write_text(

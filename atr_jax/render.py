@@ -2,8 +2,9 @@
 objects with their obstacles; Fig. 7 - one grasp per object).
 
 Every picture is drawn from one MuJoCo model (:func:`render_model`: the hand of
-:func:`~atr_jax.hand.build_hand_spec`, plus the object's exact mesh and its obstacles as visual
-geoms) after ``mj_kinematics``. Two back ends draw it:
+:func:`~atr_jax.hand.build_hand_spec`, or of any hand as
+:meth:`atr_jax.hand_model.HandModel.spec`, plus the object's exact mesh and its obstacles as
+visual geoms) after ``mj_kinematics``. Two back ends draw it:
 
 * ``"mujoco"`` - MuJoCo's offscreen OpenGL renderer (:class:`mujoco.Renderer`). Needs a GL back
   end, e.g. ``MUJOCO_GL=egl`` on a GPU machine (set before ``mujoco`` is imported);
@@ -11,7 +12,15 @@ geoms) after ``mj_kinematics``. Two back ends draw it:
   ``geom_xpos``, ``geom_xmat``, the model's mesh vertices and faces) as one depth-sorted,
   Lambert-shaded polygon collection. Needs nothing beyond the pip install.
 
-``backend="auto"`` takes MuJoCo when :func:`gl_available` and matplotlib otherwise. Every function
+``backend="auto"`` takes MuJoCo when :func:`gl_available` and matplotlib otherwise.
+
+**Any hand** (issue 18): where a function takes ``geometry``, it takes the paper hand's
+:class:`~atr_jax.hand.HandGeometry` or a :class:`~atr_jax.hand_model.HandModel` (a user's MJCF
+hand, or :func:`atr_jax.hand_model.paper`); joint vectors are then that hand's ``n`` DOFs in
+its DOF order, placed into the model's ``qpos`` by joint name. The paper hand's "open" and
+"closed" postures move its flexion DOFs (:data:`atr_jax.hand.FLEXION`); an MJCF hand's move
+the joints autograsp closes (``close_velocity != 0``): to the limit the closing velocity
+points at ("closed") or away from ("open"). Every function
 writes a PNG atomically (temporary file + ``os.replace``) and returns its path. matplotlib is
 imported lazily and only through :class:`matplotlib.figure.Figure` (no pyplot global state).
 """
@@ -30,6 +39,7 @@ import mujoco
 import numpy as np
 
 from atr_jax import hand as hand_lib
+from atr_jax import hand_model as hand_model_lib
 from atr_jax import objects as objects_lib
 from atr_jax.fileio import atomic_png
 from atr_jax.scene import PLANE_MIN_EXTENT  # obstacles this wide are table/door planes
@@ -162,19 +172,39 @@ def _add_object_visual(spec: mujoco.MjSpec, obj: objects_lib.GraspObject) -> Non
         )
 
 
+Geometry = hand_lib.HandGeometry | hand_model_lib.HandModel | None  # see the module docstring
+
+
+def _hand_of(geometry: Geometry) -> hand_model_lib.HandModel | None:
+    """The :class:`HandModel` behind ``geometry`` (``None``: the paper hand's own path)."""
+    return geometry if isinstance(geometry, hand_model_lib.HandModel) else None
+
+
+def _default_design(design, geometry: Geometry) -> hand_lib.HandDesign:
+    h = _hand_of(geometry)
+    if design is not None:
+        return design
+    return hand_lib.paper_hand() if h is None else h.design
+
+
 def render_model(
     design: hand_lib.HandDesign | None = None,
-    geometry: hand_lib.HandGeometry | None = None,
+    geometry: Geometry = None,
     obj: objects_lib.GraspObject | None = None,
     *,
     with_hand: bool = True,
     width: int = 800,
     height: int = 800,
 ) -> mujoco.MjModel:
-    """The model both back ends draw: the hand (free wrist, ``qpos = [pos, quat wxyz, q]``) and,
-    with ``obj``, the object mesh and its obstacles (world frame = object frame)."""
-    if with_hand:
-        spec = hand_lib.build_hand_spec(design, geometry, name="atr_render")
+    """The model both back ends draw: the hand (a free joint ``wrist`` on the palm; the paper
+    hand's ``qpos = [pos, quat wxyz, q]``) and, with ``obj``, the object mesh and its
+    obstacles (world frame = object frame). ``geometry``: see the module docstring."""
+    h = _hand_of(geometry)
+    if with_hand and h is not None and not h.is_paper:
+        spec = h.spec(_default_design(design, geometry), free_wrist=True, name="atr_render")
+    elif with_hand:
+        g = geometry if h is None else h.geometry
+        spec = hand_lib.build_hand_spec(design, g, name="atr_render")
     else:
         spec = mujoco.MjSpec()
         spec.modelname = "atr_render"
@@ -208,14 +238,14 @@ def posed_data(model: mujoco.MjModel, qpos: np.ndarray | None) -> mujoco.MjData:
 
 
 def wrist_qpos(wrist, q) -> np.ndarray:
-    """``(31,)`` qpos ``[pos, quat wxyz, q]`` from a ``(3, 4)`` wrist pose ``[rot | pos]`` (object
-    frame) and ``q: (24,)``."""
+    """``(7 + n,)`` ``[pos, quat wxyz, q]`` from a ``(3, 4)`` wrist pose ``[rot | pos]`` (object
+    frame) and ``q: (n,)`` (the paper hand: ``(31,)``, its model's qpos)."""
     wrist = np.asarray(wrist, np.float64)
     q = np.asarray(q, np.float64)
     if wrist.shape != (3, 4):
         raise ValueError(f"wrist: expected shape (3, 4) [rot | pos], got {wrist.shape}")
-    if q.shape != (hand_lib.N_DOF,):
-        raise ValueError(f"q: expected shape ({hand_lib.N_DOF},), got {q.shape}")
+    if q.ndim != 1 or not len(q):
+        raise ValueError(f"q: expected a joint vector of shape (n,), got {q.shape}")
     rot = wrist[:, :3]
     if not np.all(np.isfinite(wrist)) or np.abs(rot.T @ rot - np.eye(3)).max() > 1e-3:
         raise ValueError("wrist: the rotation part wrist[:, :3] is not orthonormal (or not finite)")
@@ -224,25 +254,52 @@ def wrist_qpos(wrist, q) -> np.ndarray:
     return np.concatenate([wrist[:, 3], quat, q])
 
 
-def pose_joints(design: hand_lib.HandDesign, pose) -> np.ndarray:
-    """``(24,)`` joint values of a posture of ``design``: ``"initial"`` (``design.init``),
-    ``"open"`` / ``"closed"`` (flexion DOFs at their lower / upper limits, the others at init),
-    or an explicit ``(24,)`` vector (checked and returned as float64)."""
+def pose_joints(design: hand_lib.HandDesign, pose, hand: Geometry = None) -> np.ndarray:
+    """``(n,)`` joint values of a posture of ``design``: ``"initial"`` (``design.init``),
+    ``"open"`` / ``"closed"`` (the paper hand's flexion DOFs at their lower / upper limits;
+    an MJCF ``hand``'s closing joints at the limit away from / towards their closing velocity;
+    the others at init), or an explicit ``(n,)`` vector (checked and returned as float64)."""
     init = np.asarray(design.init, np.float64)
+    n = init.shape[0]
     if not isinstance(pose, str):
         q = np.asarray(pose, np.float64)
         if q.shape != init.shape:
-            raise ValueError(f"poses: an explicit pose must have shape (24,), got {q.shape}")
+            raise ValueError(f"poses: an explicit pose must have shape ({n},), got {q.shape}")
         return q
     if pose not in POSES:
-        raise ValueError(f"poses: expected one of {POSES} or a (24,) array, got {pose!r}")
+        raise ValueError(f"poses: expected one of {POSES} or a ({n},) array, got {pose!r}")
     q = init.copy()
-    flex = np.asarray(hand_lib.FLEXION)
-    if pose == "open":
-        q[flex] = np.asarray(design.lower, np.float64)[flex]
-    elif pose == "closed":
-        q[flex] = np.asarray(design.upper, np.float64)[flex]
+    lo, hi = np.asarray(design.lower, np.float64), np.asarray(design.upper, np.float64)
+    h = _hand_of(hand)
+    if h is None or h.is_paper:
+        flex = np.asarray(hand_lib.FLEXION)
+        if pose == "open":
+            q[flex] = lo[flex]
+        elif pose == "closed":
+            q[flex] = hi[flex]
+        return q
+    v = np.asarray(h.close_velocity, np.float64)
+    if v.shape != init.shape:
+        raise ValueError(f"design: {n} DOFs, the hand {h.name!r} has {v.shape[0]}")
+    if pose == "closed":
+        q = np.where(v > 0, hi, np.where(v < 0, lo, q))
+    elif pose == "open":
+        q = np.where(v > 0, lo, np.where(v < 0, hi, q))
     return q
+
+
+def _model_qpos(model: mujoco.MjModel, names, root_and_q: np.ndarray) -> np.ndarray:
+    """``model``'s qpos from ``[pos, quat wxyz, q]`` (the free joint ``wrist`` and the DOFs
+    ``names``, placed by joint name; other joints at ``qpos0``)."""
+    v = np.asarray(root_and_q, np.float64)
+    ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n) for n in ("wrist", *names)]
+    if min(ids) < 0 or len(v) != 7 + len(names):
+        raise ValueError(f"qpos: {len(v)} values do not fit the wrist and {len(names)} joints")
+    qpos = np.array(model.qpos0, np.float64)
+    adr = model.jnt_qposadr[ids[0]]
+    qpos[adr : adr + 7] = v[:7]
+    qpos[model.jnt_qposadr[ids[1:]]] = v[7:]
+    return qpos
 
 
 # ---------------------------------------------------------------------------------------------
@@ -587,7 +644,7 @@ def _render_panels(
 
 def render_hand(
     design: hand_lib.HandDesign | None = None,
-    geometry: hand_lib.HandGeometry | None = None,
+    geometry: Geometry = None,
     poses: Sequence = POSES,
     path="hand.png",
     backend: str = "auto",
@@ -600,23 +657,25 @@ def render_hand(
     normal +z.
 
     Args:
-      design: joint ranges (default :func:`~atr_jax.hand.paper_hand`).
-      geometry: dimensions (default :class:`~atr_jax.hand.HandGeometry`).
+      design: joint ranges (default :func:`~atr_jax.hand.paper_hand`, or the MJCF hand's own).
+      geometry: dimensions (default :class:`~atr_jax.hand.HandGeometry`), or the hand (a
+        :class:`~atr_jax.hand_model.HandModel`; see the module docstring).
       poses: each ``"initial"`` (``design.init``), ``"open"`` (flexion DOFs at their lower
         limits, the others at init), ``"closed"`` (flexion DOFs at their upper limits) or a
-        ``(24,)`` joint vector.
+        ``(n,)`` joint vector (:func:`pose_joints`).
       path: PNG to write.
       backend: ``"auto"``, ``"mujoco"`` or ``"matplotlib"``.
 
     Returns:
       ``path`` as a :class:`~pathlib.Path`.
     """
-    design = (hand_lib.paper_hand() if design is None else design).validate()
+    design = _default_design(design, geometry).validate()
     model = render_model(design, geometry)
     panels = []
     for k, pose in enumerate(poses):
-        q = pose_joints(design, pose)
+        q = pose_joints(design, pose, geometry)
         qpos = np.concatenate([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], q])
+        qpos = _model_qpos(model, design.names, qpos)
         title = _POSE_TITLES[pose] if isinstance(pose, str) else f"pose {k}"
         panels.append(_Panel(model, qpos, view, title))
     return _render_panels(panels, path, backend, len(panels), panel_inches, dpi, shared_bounds=True)
@@ -661,7 +720,8 @@ def render_objects_grid(
 class Grasp:
     """One grasp to draw: the object (a name in :data:`~atr_jax.objects.NAMES` or a
     :class:`~atr_jax.objects.GraspObject`), the wrist pose ``wrist: (3, 4)`` ``[rot | pos]`` in
-    the object frame and the joint values ``q: (24,)`` (lists or arrays)."""
+    the object frame and the joint values ``q: (n,)`` (lists or arrays; 24 for the paper
+    hand)."""
 
     obj: str | objects_lib.GraspObject
     wrist: object
@@ -670,14 +730,18 @@ class Grasp:
 
 def _grasp_panel(grasp: Grasp, design, geometry, view: View | None) -> _Panel:
     obj = _as_object(grasp.obj)
-    qpos = wrist_qpos(grasp.wrist, grasp.q)
+    design = _default_design(design, geometry)
+    q = np.asarray(grasp.q, np.float64)
+    if q.shape != (len(design.names),):
+        raise ValueError(f"q: expected shape ({len(design.names)},), got {q.shape}")
+    qpos = wrist_qpos(grasp.wrist, q)
     if view is None:
         # Look from 55 degrees beside the wrist's side of the object so hand and object both show.
         d = qpos[:2] - np.asarray(obj.com, np.float64)[:2]
         azim = math.degrees(math.atan2(d[1], d[0])) - 55.0 if np.linalg.norm(d) > 1e-6 else -60.0
         view = View(25.0, azim)
     model = render_model(design, geometry, obj)
-    return _Panel(model, qpos, view, obj.name.replace("_", " "))
+    return _Panel(model, _model_qpos(model, design.names, qpos), view, obj.name.replace("_", " "))
 
 
 def render_grasp(
@@ -686,14 +750,15 @@ def render_grasp(
     path,
     backend: str = "auto",
     *,
-    geometry: hand_lib.HandGeometry | None = None,
+    geometry: Geometry = None,
     view: View | None = None,
     panel_inches: float = 4.0,
     dpi: int = 100,
 ) -> Path:
     """One :class:`Grasp`: the hand at ``grasp.q`` with the wrist at ``grasp.wrist`` (``qpos =
     [pos, quat wxyz of rot, q]``), with the object and its obstacles. ``view`` defaults to a
-    camera 55 degrees beside the wrist's side of the object."""
+    camera 55 degrees beside the wrist's side of the object. ``geometry``: the paper hand's
+    dimensions or a :class:`~atr_jax.hand_model.HandModel` (see the module docstring)."""
     panel = _grasp_panel(grasp, design, geometry, view)
     return _render_panels([panel], path, backend, 1, panel_inches, dpi)
 
@@ -704,7 +769,7 @@ def render_grasps(
     path,
     backend: str = "auto",
     *,
-    geometry: hand_lib.HandGeometry | None = None,
+    geometry: Geometry = None,
     ncols: int = 4,
     panel_inches: float = 3.0,
     dpi: int = 100,
@@ -712,14 +777,15 @@ def render_grasps(
     """One representative grasp per object in a grid (Fig. 7).
 
     Args:
-      grasps: object name -> ``{"q": (24,), "wrist": (3, 4)}`` (lists or arrays, e.g. from JSON),
-        plus ``"object"``: the :class:`~atr_jax.objects.GraspObject` where the name is not
-        built-in (a run's mesh objects).
-      design: the hand design (joint ranges; default the paper hand).
+      grasps: object name -> ``{"q": (n,), "wrist": (3, 4)}`` (lists or arrays, e.g. from
+        JSON), plus ``"object"``: the :class:`~atr_jax.objects.GraspObject` where the name is
+        not built-in (a run's mesh objects).
+      design: the hand design (joint ranges; default the paper hand, or the MJCF hand's own).
       path: PNG to write.
+      geometry: the paper hand's dimensions or a :class:`~atr_jax.hand_model.HandModel`.
     """
     if not grasps:
-        raise ValueError("grasps: empty; expected object name -> {'q': [24], 'wrist': [[3x4]]}")
+        raise ValueError("grasps: empty; expected object name -> {'q': [n], 'wrist': [[3x4]]}")
     panels = []
     for name, g in grasps.items():
         if "q" not in g or "wrist" not in g:

@@ -1,13 +1,15 @@
 """The report of an ATR run: its schema, :func:`validate_report`, and :func:`write_all`, which
 turns a report into its files (Hammond et al., Sec. V, Table III, Figs. 8-9).
 
-The loop writes the report dict and never imports this module. A report has this schema (DOF
-order as :data:`hand.DOF_NAMES`, angles in radians)::
+The loop writes the report dict and never imports this module. A report has this schema
+(``n`` DOFs in the order of ``dof_names``, angles in radians)::
 
-    {"config": {...},
+    {"config": {...},                           # config["hand"]: None = the paper hand
+     "dof_names": [n str],                      # optional: default hand.DOF_NAMES (n = 24)
+     "hand": {"name", "mjcf", "dof_names", "groups", "max_sag_m"},   # optional
      "iterations": [{"index": int,              # 0 = "Original", then 1, 2, ...
-                     "levels": [24 ints 1..4],  # Table III levels of design i
-                     "lower": [24], "upper": [24], "init": [24],
+                     "levels": [n ints 1..4],   # Table III levels of design i
+                     "lower": [n], "upper": [n], "init": [n],
                      "aggregate_range_rad": float, "active_dofs": int,
                      "mean_energy": float, "quality_fraction": float,
                      "planning_seconds": float,
@@ -19,6 +21,11 @@ order as :data:`hand.DOF_NAMES`, angles in radians)::
      "device": str, "jax_version": str, "seconds_total": float}
 
 Row ``i`` describes design ``i`` and its evaluation; ``demoted`` is empty for the Original.
+``dof_names`` and ``hand`` (:meth:`atr_jax.hand_model.HandModel.describe`: the hand's name, its
+MJCF file or ``None`` for the paper hand, DOF names, finger groups and sag) are written since
+issue 18 (any MJCF hand); a report without them is the paper hand's (24 DOFs,
+:data:`hand.DOF_NAMES`). ``config["hand"]`` is the run's ``[hand]`` table
+(:func:`atr_jax.config.parse_hand` reads it back; :func:`hand_of` builds the hand).
 Optional (written by :func:`atr_jax.atr.run`, shown in ``report.md`` where present): a row's
 ``"seconds"`` (the whole iteration), ``"device"`` (where it ran),
 ``"draws_per_iteration": {"mean": float, "max": float}`` (annealing neighbours drawn per
@@ -45,8 +52,8 @@ Outputs of :func:`write_all` (each written atomically: temp file in the same fol
 ``os.replace``): ``report.json``; Table III as ``table3.csv``, ``table3.md`` and
 ``table3_heatmap.png`` (:mod:`atr_jax.table3`, demoted cells marked); ``fig8_planning.png`` and
 ``fig9_energy_quality.png`` (:mod:`atr_jax.figures`); ``report.md`` (:mod:`atr_jax.report_md`);
-and ``hand_iter{NN}.xml`` (:mod:`atr_jax.mjcf`). ``atr-jax analyse DIR`` rebuilds them from a
-run.
+and ``hand_iter{NN}.xml`` (:mod:`atr_jax.mjcf`: the paper hand's MJCF, or the user's MJCF
+with the design's ranges). ``atr-jax analyse DIR`` rebuilds them from a run.
 """
 
 from __future__ import annotations
@@ -54,15 +61,17 @@ from __future__ import annotations
 import json
 import math
 import numbers
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from atr_jax import figures, hand, mjcf, report_md, table3
+from atr_jax import config as config_lib
+from atr_jax import figures, hand, hand_model, mjcf, report_md, table3
 from atr_jax.fileio import atomic_write, json_default
 
-N_DOF = hand.N_DOF
+N_DOF = hand.N_DOF  # the paper hand's; a report's own count is len(table3.dof_names(report))
 LIMIT_TOL = 1e-6  # radians; as HandDesign.validate (float32 limits that round past each other)
 
 _TOP_KEYS = (
@@ -143,8 +152,9 @@ def _check_real(x, where: str, lo=None, hi=None, finite: bool = True) -> float:
     return v
 
 
-def _check_iteration(it, i: int) -> None:
+def _check_iteration(it, i: int, names: tuple[str, ...]) -> None:
     w = f"report.iterations[{i}]"
+    n_dof = len(names)
     if not isinstance(it, Mapping):
         raise ValueError(f"{w}: expected a dict, got {type(it).__name__}")
     for key in _ITER_KEYS:
@@ -153,21 +163,21 @@ def _check_iteration(it, i: int) -> None:
     index = _check_int(it["index"], f"{w}.index", 0)
     if index != i:
         raise ValueError(f"{w}.index: expected {i} (rows in iteration order), got {index}")
-    for k, lv in enumerate(_as_list(it["levels"], f"{w}.levels", N_DOF)):
+    for k, lv in enumerate(_as_list(it["levels"], f"{w}.levels", n_dof)):
         _check_int(lv, f"{w}.levels[{k}]", 1, 4)
     arrays = {}
     for key in ("lower", "upper", "init"):
-        vals = _as_list(it[key], f"{w}.{key}", N_DOF)
+        vals = _as_list(it[key], f"{w}.{key}", n_dof)
         arrays[key] = [_check_real(v, f"{w}.{key}[{k}]") for k, v in enumerate(vals)]
-    for k in range(N_DOF):
+    for k in range(n_dof):
         lo, hi, q0 = arrays["lower"][k], arrays["upper"][k], arrays["init"][k]
-        name = hand.DOF_NAMES[k]
+        name = names[k]
         if lo > hi + LIMIT_TOL:
             raise ValueError(f"{w}.lower[{k}] ({name}): {lo} > upper {hi} (inverted limits)")
         if not lo - LIMIT_TOL <= q0 <= hi + LIMIT_TOL:
             raise ValueError(f"{w}.init[{k}] ({name}): {q0} outside [{lo}, {hi}]")
     _check_real(it["aggregate_range_rad"], f"{w}.aggregate_range_rad", lo=0.0)
-    _check_int(it["active_dofs"], f"{w}.active_dofs", 0, N_DOF)
+    _check_int(it["active_dofs"], f"{w}.active_dofs", 0, n_dof)
     # NaN/inf allowed: an iteration whose grasps all failed has no finite mean energy.
     _check_real(it["mean_energy"], f"{w}.mean_energy", finite=False)
     _check_real(it["quality_fraction"], f"{w}.quality_fraction", 0.0, 1.0)
@@ -178,7 +188,7 @@ def _check_iteration(it, i: int) -> None:
     _check_int(it["n_force_closure"], f"{w}.n_force_closure", 0, n_planned)
     demoted = _as_list(it["demoted"], f"{w}.demoted")
     for k, d in enumerate(demoted):
-        _check_int(d, f"{w}.demoted[{k}]", 0, N_DOF - 1)
+        _check_int(d, f"{w}.demoted[{k}]", 0, n_dof - 1)
     if len(set(int(d) for d in demoted)) != len(demoted):
         raise ValueError(f"{w}.demoted: repeated DOF index in {list(demoted)}")
     if i == 0 and demoted:
@@ -238,11 +248,84 @@ def _check_hold(hold, w: str) -> None:
         _check_int(hold["epsilon_vs_hold"][key], f"{w}.epsilon_vs_hold.{key}", 0)
 
 
+def _check_dof_names(report) -> tuple[str, ...]:
+    """The report's DOF names (``dof_names``; the paper hand's without it), checked, and its
+    optional ``hand`` entry against them."""
+    h = report.get("hand")
+    if h is not None and not isinstance(h, Mapping):
+        raise ValueError(f"report.hand: expected a dict, got {type(h).__name__}")
+    field, raw = "report.dof_names", report.get("dof_names")
+    if raw is None and h is not None:  # as table3.dof_names: the hand's names stand in
+        field, raw = "report.hand.dof_names", h.get("dof_names")
+    if raw is None:
+        names = hand.DOF_NAMES
+    else:
+        names = _as_list(raw, field)
+        if not names:
+            raise ValueError(f"{field}: expected at least one DOF name, got none")
+        for k, name in enumerate(names):
+            if not isinstance(name, str) or not name:
+                raise ValueError(f"{field}[{k}]: expected a non-empty str, got {name!r}")
+        if len(set(names)) != len(names):
+            dup = sorted({n for n in names if names.count(n) > 1})
+            raise ValueError(f"{field}: repeated name(s) {', '.join(dup)}")
+        names = tuple(names)
+    if h is None:
+        return names
+    w = "report.hand"
+    if h.get("mjcf") is not None and not isinstance(h["mjcf"], str):
+        raise ValueError(f"{w}.mjcf: expected a str or null, got {h['mjcf']!r}")
+    if (
+        h.get("dof_names") is not None
+        and tuple(_as_list(h["dof_names"], f"{w}.dof_names")) != names
+    ):
+        raise ValueError(
+            f"{w}.dof_names: {list(h['dof_names'])} differ from report.dof_names {list(names)}"
+        )
+    seen: list[int] = []
+    groups = _as_list(h.get("groups") or [], f"{w}.groups")
+    for g, group in enumerate(groups):
+        if not isinstance(group, Sequence) or isinstance(group, str) or len(group) != 2:
+            raise ValueError(f"{w}.groups[{g}]: expected [label, [DOF indices]], got {group!r}")
+        if not isinstance(group[0], str):
+            raise ValueError(f"{w}.groups[{g}][0]: expected a str label, got {group[0]!r}")
+        for j, k in enumerate(_as_list(group[1], f"{w}.groups[{g}][1]")):
+            seen.append(_check_int(k, f"{w}.groups[{g}][1][{j}]", 0, len(names) - 1))
+    if groups and sorted(seen) != list(range(len(names))):
+        raise ValueError(
+            f"{w}.groups: expected every DOF index 0..{len(names) - 1} once, got {seen}"
+        )
+    return names
+
+
+def hand_of(report, geometry: hand.HandGeometry | None = None) -> hand_model.HandModel:
+    """The :class:`~atr_jax.hand_model.HandModel` of a run: the user's MJCF hand of
+    ``report["config"]["hand"]`` (read again from its file), or the paper hand
+    (``geometry``, default the paper's dimensions) where the report has none.
+
+    Raises:
+      ValueError: the hand cannot be read (e.g. its MJCF file moved), naming the field.
+    """
+    table = (report.get("config") or {}).get("hand")
+    if table is None:
+        return hand_model.paper(geometry)
+    h = hand_model.load(config_lib.parse_hand(table))
+    names = table3.dof_names(report)
+    if h.dof_names != names:
+        raise ValueError(
+            f"report.config.hand: {str(h.source.spec.mjcf) if h.source else 'the hand'} has DOFs "
+            f"{list(h.dof_names)}, the report {list(names)} (the MJCF file changed since the run?)"
+        )
+    return h
+
+
 def validate_report(report) -> None:
     """Check a report dict against the schema in the module docstring.
 
     Extra keys are allowed (forward compatibility). Python/numpy ints and floats and
     list/tuple/1-D array fields are all accepted.
+
+    The DOF count is that of ``report["dof_names"]`` (24, the paper hand's, without it).
 
     Raises:
       ValueError: naming the first bad field, e.g.
@@ -255,11 +338,12 @@ def validate_report(report) -> None:
             raise ValueError(f"report.{key}: missing")
     if not isinstance(report["config"], Mapping):
         raise ValueError(f"report.config: expected a dict, got {type(report['config']).__name__}")
+    names = _check_dof_names(report)
     iterations = _as_list(report["iterations"], "report.iterations")
     if not iterations:
         raise ValueError("report.iterations: expected at least the Original design, got none")
     for i, it in enumerate(iterations):
-        _check_iteration(it, i)
+        _check_iteration(it, i, names)
     _check_int(
         report["minimum_complexity_iteration"],
         "report.minimum_complexity_iteration",
@@ -274,11 +358,27 @@ def validate_report(report) -> None:
         _check_real(report["setup_seconds"], "report.setup_seconds", lo=0.0)
 
 
-def write_all(report, out_dir, geometry: hand.HandGeometry | None = None) -> dict[str, Path]:
+def write_all(
+    report,
+    out_dir,
+    geometry: hand.HandGeometry | None = None,
+    hand: hand_model.HandModel | None = None,
+    *,
+    hand_mjcf: bool = True,
+) -> dict[str, Path]:
     """Validate ``report`` and write every artefact into ``out_dir`` (created if needed).
 
     ``report.json`` is written *first*, before validation, so a schema error never loses a
     run's results; everything else is written only for a valid report.
+
+    Args:
+      report: the report (see the module docstring).
+      out_dir: the folder.
+      geometry: the paper hand's dimensions (default the paper's).
+      hand: the run's hand (default :func:`hand_of` the report: the paper hand, or the user's
+        MJCF read again; where that fails, e.g. the file moved, the ``hand_iterNN.xml`` files
+        are skipped with a warning and the rest is written).
+      hand_mjcf: write the ``hand_iterNN.xml`` files.
 
     Returns:
       ``{file name: path}`` of everything written.
@@ -294,11 +394,18 @@ def write_all(report, out_dir, geometry: hand.HandGeometry | None = None) -> dic
     paths["fig8_planning.png"] = figures.plot_fig8(report, out / "fig8_planning.png")
     paths["fig9_energy_quality.png"] = figures.plot_fig9(report, out / "fig9_energy_quality.png")
     paths["table3_heatmap.png"] = table3.plot_heatmap(report, out / "table3_heatmap.png")
-    for it in report["iterations"]:
-        name = f"hand_iter{int(it['index']):02d}.xml"
-        paths[name] = mjcf.write_hand(it, out / name, geometry, name=name[:-4])
+    if hand_mjcf and hand is None and (report.get("config") or {}).get("hand") is not None:
+        try:
+            hand = hand_of(report, geometry)
+        except (ValueError, OSError) as e:
+            warnings.warn(f"hand_iterNN.xml not written: {e}", stacklevel=2)
+            hand_mjcf = False
+    if hand_mjcf:
+        for it in report["iterations"]:
+            name = f"hand_iter{int(it['index']):02d}.xml"
+            paths[name] = mjcf.write_hand(it, out / name, geometry, name=name[:-4], hand=hand)
     paths["report.md"] = report_md.write(report, out)
     return paths
 
 
-__all__ = ["LIMIT_TOL", "validate_report", "write_all"]
+__all__ = ["LIMIT_TOL", "hand_of", "validate_report", "write_all"]

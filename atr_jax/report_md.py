@@ -1,6 +1,7 @@
-"""``report.md`` of an ATR run: the run header and provenance, the paper-vs-this-run table,
-Table III (this run's and the paper's), the per-iteration metrics, the physics check, the wall
-time per stage, links to the figures and hand models, and the config."""
+"""``report.md`` of an ATR run: the run header (with the hand, for an MJCF hand) and
+provenance, the paper-vs-this-run table, Table III (this run's and, for the paper hand, the
+paper's), the per-iteration metrics, the physics check, the wall time per stage, links to the
+figures and hand models, and the config."""
 
 from __future__ import annotations
 
@@ -156,6 +157,24 @@ def metrics_markdown(report) -> str:
     return "\n".join(metrics)
 
 
+def hand_markdown(report) -> str:
+    """The run header's hand line ("" for the paper hand, so its report.md is as before):
+    the hand's name, DOF count and MJCF file."""
+    if table3.layout(report).is_paper:
+        return ""
+    h = report.get("hand") or {}
+    n = len(table3.dof_names(report))
+    where = f", `{h['mjcf']}`" if h.get("mjcf") else ""
+    return f"- hand: {h.get('name') or 'MJCF hand'} ({n} DOFs{where})\n"
+
+
+def _paper_table3(report) -> str:
+    """The paper's Table III section (the paper hand only: another hand's DOFs differ)."""
+    if not table3.layout(report).is_paper:
+        return ""
+    return f"## Table III - paper\n\n{paper.table3_markdown()}\n"
+
+
 def write(report, out_dir) -> Path:
     """Write ``report.md``: run header, paper-vs-this-run table, Table III (this run and the
     paper's), per-iteration metrics, figure links and the config."""
@@ -173,7 +192,7 @@ def write(report, out_dir) -> Path:
 
 - device: {report["device"]}
 - jax: {report["jax_version"]}
-- total time: {float(report["seconds_total"]):.1f} s (the iterations){setup}
+{hand_markdown(report)}- total time: {float(report["seconds_total"]):.1f} s (the iterations){setup}
 - stopped because: {report["stopped_because"]}
 {prov_md}
 ## Paper (Hammond et al., Sec. V) vs this run
@@ -184,10 +203,7 @@ Changes compare the Original design with the minimum-complexity design.
 ## Table III - this run
 
 {table3.markdown(report)}
-## Table III - paper
-
-{paper.table3_markdown()}
-## Per-iteration metrics
+{_paper_table3(report)}## Per-iteration metrics
 
 Planning time as the paper measures it: the legal iterations until a chain's best energy
 first fell below the threshold (the budget where it never did), at the object's measured
@@ -229,6 +245,7 @@ memory check); the small ones (ranking, demotion) in the first iteration of each
 
 __all__ = [
     "STAGES",
+    "hand_markdown",
     "hold_markdown",
     "metrics_markdown",
     "stage_seconds",

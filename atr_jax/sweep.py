@@ -33,7 +33,7 @@ from typing import Any, NamedTuple, get_type_hints
 
 import numpy as np
 
-from atr_jax import atr, fileio, hand, paper
+from atr_jax import atr, fileio, hand, paper, table3
 from atr_jax import config as config_lib
 from atr_jax.config import RunConfig
 
@@ -389,12 +389,27 @@ def spread(values) -> dict:
     }
 
 
+def _dof_names(reports: list[dict]) -> tuple[str, ...]:
+    """The DOF names the ``reports`` share (:func:`atr_jax.table3.dof_names`; the paper hand's
+    for none); ``ValueError`` where two reports name different DOFs."""
+    names = [table3.dof_names(r) for r in reports]
+    for k, other in enumerate(names[1:], 1):
+        if other != names[0]:
+            raise ValueError(
+                f"sweep: report {k} has DOFs {list(other)}, report 0 {list(names[0])} "
+                "(one settings combination plans one hand)"
+            )
+    return names[0] if names else hand.DOF_NAMES
+
+
 def demotion_frequency(reports: list[dict]) -> dict:
-    """Per DOF (``hand.DOF_NAMES``), the share of ``reports`` that demote it in iteration 1,
-    in iteration 2 (0 where a run has no such iteration) and that lock it (Table III level 1)
-    in the minimum-complexity design; ``n`` reports."""
+    """Per DOF (the reports' ``dof_names``; :data:`hand.DOF_NAMES` for reports without), the
+    share of ``reports`` that demote it in iteration 1, in iteration 2 (0 where a run has no
+    such iteration) and that lock it (Table III level 1) in the minimum-complexity design;
+    ``n`` reports."""
     n = len(reports)
-    it1, it2, locked = np.zeros(hand.N_DOF), np.zeros(hand.N_DOF), np.zeros(hand.N_DOF)
+    names = _dof_names(reports)
+    it1, it2, locked = np.zeros(len(names)), np.zeros(len(names)), np.zeros(len(names))
     for rep in reports:
         its = rep["iterations"]
         for counts, i in ((it1, 1), (it2, 2)):
@@ -404,7 +419,7 @@ def demotion_frequency(reports: list[dict]) -> dict:
         locked += levels == 1
     share = (lambda c: (c / n).tolist()) if n else (lambda c: c.tolist())
     return {
-        "dofs": list(hand.DOF_NAMES),
+        "dofs": list(names),
         "n": n,
         "iteration_1": share(it1),
         "iteration_2": share(it2),
@@ -417,11 +432,12 @@ def combination_statistics(reports: list[dict]) -> dict:
     :data:`QUANTITIES` entry of :func:`atr_jax.paper.summary` as :func:`spread`, the first
     demoted DOF sets with their counts, and :func:`demotion_frequency`."""
     summaries = [paper.summary(r) for r in reports]
+    names = _dof_names(reports)
     first: dict[str, int] = {}
     for r in reports:
         its = r["iterations"]
         dofs = its[1]["demoted"] if len(its) > 1 else []
-        key = ", ".join(hand.DOF_NAMES[i] for i in sorted(dofs)) or "none"
+        key = ", ".join(names[i] for i in sorted(dofs)) or "none"
         first[key] = first.get(key, 0) + 1
     return {
         "n_seeds": len(reports),
