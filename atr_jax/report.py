@@ -308,7 +308,7 @@ def hand_of(report, geometry: hand.HandGeometry | None = None) -> hand_model.Han
     """
     table = (report.get("config") or {}).get("hand")
     if table is None:
-        return hand_model.paper(geometry)
+        return hand_model.paper() if geometry is None else hand_model.paper(geometry)
     h = hand_model.load(config_lib.parse_hand(table))
     names = table3.dof_names(report)
     if h.dof_names != names:

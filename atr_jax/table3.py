@@ -94,11 +94,8 @@ def layout(report) -> Table3Layout:
     groups = tuple((str(label), tuple(int(k) for k in idx)) for label, idx in raw)
     if sorted(k for _, idx in groups for k in idx) != list(range(n)):
         groups = (("joints", tuple(range(n))),)
-    legend = (
-        "Columns: the hand's joints, grouped by finger ("
-        + "; ".join(f"{label}: {len(idx)}" for label, idx in groups)
-        + f" of {n} DOFs). {LEVEL_LEGEND}"
-    )
+    fingers = "; ".join(f"{label}: {len(idx)}" for label, idx in groups)
+    legend = f"Columns: the hand's {n} DOFs by finger ({fingers}). {LEVEL_LEGEND}"
     return Table3Layout(names, groups, names, legend, False)
 
 
