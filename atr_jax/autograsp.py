@@ -242,9 +242,7 @@ def close(scene, wrist_pos, wrist_rot, q0, lower, upper, params: AutograspParams
         # (GraspIt: every joint from the touching link back to the base), at t.
         resolve = jnp.isfinite(hi) & (hi - t <= t_tol)
         touched = jnp.any(moves & hit_link[:, None], axis=0)  # (J,)
-        stop = jnp.where(
-            per_joint(resolve) & touched, jnp.minimum(s.stop, per_joint(t)), s.stop
-        )
+        stop = jnp.where(per_joint(resolve) & touched, jnp.minimum(s.stop, per_joint(t)), s.stop)
         hi = jnp.where(resolve, jnp.inf, hi)
         # Keep ``clear`` (the clearance at t of the links that were moving, a lower bound for
         # those still moving): resetting it to inf made the next march jump straight to t_end.

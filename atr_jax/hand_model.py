@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 import warnings
 from pathlib import Path
 
@@ -320,7 +319,8 @@ def _build(mh: mjcf_lib.MjcfHand) -> HandModel:
             link_joints[li, k] = jb in chain
     lever = np.zeros(len(finger_tops))
     for li, b in enumerate(with_geom):
-        arm = _link_lever(mh, parent, joint_body, b, link_joints[li], cap_body, cap_a, cap_b, cap_r)
+        caps = (cap_body, cap_a, cap_b, cap_r)
+        arm = _link_lever(mh, (parent, joint_body), b, link_joints[li], caps)
         lever[finger[top[b]]] = max(lever[finger[top[b]]], arm)
     sph = mh.spheres
     palm_sector = _sectors(sph.pos, mh.approach, sph.body == 0)
@@ -376,8 +376,11 @@ def _ancestors(parent: list[int], b: int) -> list[int]:
     return out
 
 
-def _link_lever(mh, parent, joint_body, b, moved_by, cap_body, cap_a, cap_b, cap_r) -> float:
-    """Point-speed bound of link ``b`` per unit closing time (see the module docstring)."""
+def _link_lever(mh, tree, b, moved_by, caps) -> float:
+    """Point-speed bound of link ``b`` per unit closing time (see the module docstring);
+    ``tree``: ``(parent, joint_body)`` kinematic indices; ``caps``: the self-collision
+    primitives ``(body, a, b, radius)``."""
+    (parent, joint_body), (cap_body, cap_a, cap_b, cap_r) = tree, caps
     model, bodies = mh.model, [int(x) for x in mh.body_ids]
     name = mh.body_names[b]
     sel = mh.spheres.body == b
@@ -401,7 +404,9 @@ def _link_lever(mh, parent, joint_body, b, moved_by, cap_body, cap_a, cap_b, cap
             x = parent[x]
         if chain:
             first = chain[-1]  # the child of the joint's body on the way to b
-            arm = float(np.linalg.norm(model.body_pos[bodies[first]] - model.jnt_pos[mh.joint_ids[k]]))
+            arm = float(
+                np.linalg.norm(model.body_pos[bodies[first]] - model.jnt_pos[mh.joint_ids[k]])
+            )
             arm += sum(float(np.linalg.norm(model.body_pos[bodies[c]])) for c in chain[:-1])
         else:
             arm = float(np.linalg.norm(model.jnt_pos[mh.joint_ids[k]]))
@@ -484,7 +489,9 @@ def _standalone(mh: mjcf_lib.MjcfHand, design, free_wrist: bool, name: str | Non
         model = spec.compile()
     qpos = np.array(model.qpos0, np.float64)
     for k, jname in enumerate(design.names):
-        qpos[model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, jname)]] = init[k]
+        qpos[model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, jname)]] = init[
+            k
+        ]
     spec.add_key(name="init", qpos=qpos.tolist())
     return spec
 

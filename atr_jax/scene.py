@@ -254,7 +254,9 @@ def make_scene(model: mujoco.MjModel, obj: GraspObject, hand: HandModel) -> Scen
         sphere_link=tuple(link.get(b, -1) for b in lay.sphere_body),
         capsule_link=tuple(link.get(b, -1) for b in lay.capsule_body),
         link_finger=tuple(lay.link_finger),
-        link_joints=tuple(tuple(bool(lay.link_joints[li, k]) for k in closing) for li in range(len(lay.links))),
+        link_joints=tuple(
+            tuple(bool(lay.link_joints[li, k]) for k in closing) for li in range(len(lay.links))
+        ),
         closing=closing,
         closing_finger=tuple(int(lay.joint_finger[k]) for k in closing),
         approach=tuple(a),

@@ -71,7 +71,9 @@ def test_gripper_layout_links_fingers_groups(gripper):
     np.testing.assert_array_equal(lay.link_joints[:3, :2], [[0, 0], [1, 0], [1, 1]])
     assert not lay.link_joints[:3, 2:].any()
     assert lay.distal_spheres == () and lay.capsule_pairs
-    bodies = {b for p in lay.capsule_pairs for b in (lay.capsule_body[p[0]], lay.capsule_body[p[1]])}
+    bodies = {
+        b for p in lay.capsule_pairs for b in (lay.capsule_body[p[0]], lay.capsule_body[p[1]])
+    }
     assert "palm" in bodies  # the palm is tested against the fingers it may touch
     for i, j in lay.capsule_pairs:  # never a body against itself or its welded knuckle
         a, b = lay.capsule_body[i], lay.capsule_body[j]
@@ -103,7 +105,11 @@ def test_gripper_self_collision_primitives_lie_inside_their_geoms(gripper):
         u = rng.normal(size=(24, 3))
         u /= np.linalg.norm(u, axis=1, keepdims=True)
         t = rng.uniform(0, 1, (24, 1))
-        local = lay.capsule_a[k] + t * (lay.capsule_b[k] - lay.capsule_a[k]) + 0.999 * lay.capsule_radius[k] * u
+        local = (
+            lay.capsule_a[k]
+            + t * (lay.capsule_b[k] - lay.capsule_a[k])
+            + 0.999 * lay.capsule_radius[k] * u
+        )
         for x in local:
             data.mocap_pos[0] = xpos + xmat @ x
             mujoco.mj_kinematics(model, data)
@@ -127,8 +133,13 @@ def test_gripper_lever_bounds_the_speed_of_every_link_point(gripper):
     model = gripper.spec().compile()
     data = mujoco.MjData(model)
     lay, rng, dt = gripper.layout, np.random.default_rng(1), 1e-4
-    adr = [model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in gripper.dof_names]
-    body_id = {n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in set(lay.sphere_body)}
+    adr = [
+        model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)]
+        for n in gripper.dof_names
+    ]
+    body_id = {
+        n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in set(lay.sphere_body)
+    }
     finger_of = dict(zip(lay.links, lay.link_finger, strict=True))
 
     def points(q):
@@ -158,7 +169,9 @@ def test_gripper_spec_has_the_design_ranges_free_wrist_and_init(gripper):
     lower = np.asarray(d.lower, np.float64).copy()
     upper = np.asarray(d.upper, np.float64).copy()
     lower[1] = upper[1] = 0.7  # lock f0_dist
-    design = hand.design_from_arrays(lower, upper, np.clip(d.init, lower, upper), d.bound_lower, d.bound_upper, d.names)
+    design = hand.design_from_arrays(
+        lower, upper, np.clip(d.init, lower, upper), d.bound_lower, d.bound_upper, d.names
+    )
     model = gripper.spec(design).compile()
     assert model.nq == 7 + 6 and model.nu == 0
     assert model.jnt_type[0] == mujoco.mjtJoint.mjJNT_FREE
@@ -166,7 +179,9 @@ def test_gripper_spec_has_the_design_ranges_free_wrist_and_init(gripper):
         j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)
         lo, hi = model.jnt_range[j]
         if k == 1:
-            np.testing.assert_allclose([lo, hi], [0.7 - hand.LOCK_EPS, 0.7 + hand.LOCK_EPS], atol=1e-12)
+            np.testing.assert_allclose(
+                [lo, hi], [0.7 - hand.LOCK_EPS, 0.7 + hand.LOCK_EPS], atol=1e-12
+            )
         else:
             np.testing.assert_allclose([lo, hi], [lower[k], upper[k]], atol=1e-7)
     key = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, "init")
@@ -193,7 +208,12 @@ def test_gripper_autograsp_closes_onto_the_object_without_entering_it(gripper):
     pos = com + np.array([0.12, 0.0, 0.0])
     q0 = np.asarray(d.lower, np.float32)  # fingers spread open: the can fits between them
     g = jax.jit(autograsp.autograsp)(
-        sc, jnp.asarray(pos, jnp.float32), jnp.asarray(rot, jnp.float32), jnp.asarray(q0), d.lower, d.upper
+        sc,
+        jnp.asarray(pos, jnp.float32),
+        jnp.asarray(rot, jnp.float32),
+        jnp.asarray(q0),
+        d.lower,
+        d.upper,
     )
     assert bool(g.approached)
     assert np.all(np.asarray(g.finger_done))
@@ -212,7 +232,10 @@ def test_gripper_autograsp_closes_onto_the_object_without_entering_it(gripper):
     mujoco.mj_kinematics(model, data)
     pieces = [i for i in range(model.ngeom) if model.geom(i).name.startswith("object_piece")]
     hand_geoms = [int(x) for x in gripper.source.geom_ids]
-    hand_geoms = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, gripper.source.model.geom(x).name) for x in hand_geoms]
+    hand_geoms = [
+        mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, gripper.source.model.geom(x).name)
+        for x in hand_geoms
+    ]
     deepest = min(
         mujoco.mj_geomDistance(model, data, a, b, 1.0, None) for a in hand_geoms for b in pieces
     )
