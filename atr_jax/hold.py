@@ -1,16 +1,22 @@
 """Physics check of grasps in MJX: does the closed hand hold the object under gravity?
 
-For each grasp (a closed posture ``q (24,)`` and the palm's pose in the object frame, as
-:mod:`atr_jax.autograsp` returns them) :func:`check` simulates, in MJX:
+For each grasp (a closed posture ``q (n,)`` of the hand's ``n`` DOFs and the palm's pose in
+the object frame, as :mod:`atr_jax.autograsp` returns them) :func:`check` simulates, in MJX:
 
-* the **hand** of the design being evaluated, built by the same MjSpec path as the hand MJCF
-  the ATR loop writes (:func:`atr_jax.hand.build_hand_spec`), with the palm welded to the world
-  (the world frame *is* the palm frame) and the design's ranges as joint limits; a locked DOF
-  keeps its ``+-LOCK_EPS`` range, as in ``hand_iterNN.xml``, so it is fixed at its value (the
-  joint structure, hence the compiled program, is then the same for every design: only the
-  ranges, traced model leaves, change). Every DOF has a position actuator (gain ``kp``)
-  holding the grasp posture; the free flexion DOFs' targets are ``squeeze`` radians further
-  closed, as GraspIt's autograsp would keep pushing;
+* the **hand** (a :class:`~atr_jax.hand_model.HandModel`: the paper's 24-DOF hand by default,
+  or a user's MJCF hand) of the design being evaluated, built by the same MjSpec path as the
+  hand MJCF the ATR loop writes (:meth:`HandModel.spec <atr_jax.hand_model.HandModel.spec>`),
+  with the palm welded to the world (the world frame *is* the palm frame) and the design's
+  ranges as joint limits; a locked DOF keeps its ``+-LOCK_EPS`` range, as in
+  ``hand_iterNN.xml``, so it is fixed at its value (the joint structure, hence the compiled
+  program, is then the same for every design: only the ranges, traced model leaves, change).
+  Every DOF of ``hand.dof_names`` has a position actuator (gain ``kp``; a user MJCF's own
+  actuators are gone) holding the grasp posture; the free closing DOFs' targets (those with
+  ``hand.close_velocity != 0``: the paper hand's flexion DOFs) are ``squeeze`` radians further
+  closed, in the sign of their closing velocity, as GraspIt's autograsp would keep pushing. A
+  slide joint's actuator is the hinge's seen at a lever arm ``slide_arm``: gain
+  ``kp / slide_arm**2``, damping ``damping / slide_arm**2``, squeeze ``squeeze * slide_arm``
+  metres;
 * the **object** as a free body with its mass, centre of mass, inertia (uniform density over
   its envelope, scaled to its mass) and friction, its convex pieces as collision geometry
   (obstacles off).
@@ -43,7 +49,22 @@ compile its step for every object, and on a CPU it also steps slower per core th
 
 Solver settings (:class:`HoldParams`): Newton, 4 iterations, 4 line-search iterations,
 pyramidal friction cones, ``condim`` 3, 2 ms steps, no gravity on the hand (the palm is
-welded; the actuators hold the fingers).
+welded; the actuators hold the fingers). They are the protocol's, whatever the hand: every
+other MuJoCo option is its default (a user MJCF's ``<option>`` block is not used), and the
+hand's collision geoms get the object's friction and MuJoCo's default contact parameters
+(``solref``, ``solimp``, no ``margin``/``gap``, priority 0), as the paper hand has them.
+
+**MJCF hands in MJX.** MJX has no cylinder-mesh or ellipsoid-mesh collision (the object's
+pieces are meshes), so a collision cylinder or ellipsoid of the hand is replaced, in the hold
+model of both backends (one model: C stays the reference of MJX), by a convex mesh inscribed
+in it (:data:`CYLINDER_SEGMENTS` facets around a cylinder: its sides at most
+``1 - cos(pi / 20)`` = 1.2 % of the radius inside, its caps exact; an ellipsoid by
+:data:`ELLIPSOID_SEGMENTS` meridians and :data:`ELLIPSOID_RINGS` latitude bands: at most
+``1 - cos(pi / 12)**2`` = 6.7 % of its semi-axes inside); the original geom stays for its mass
+and inertia, without collisions. Any other hand geom that MJX cannot collide with a mesh (an SDF
+geom, say) makes the MJX backend raise a ``ValueError`` naming it (use ``hold_backend = "c"``);
+MuJoCo C takes every geom. Hand meshes are collided as their convex hulls in both backends,
+at a cost in MJX that grows with their vertex count.
 """
 
 from __future__ import annotations
@@ -59,6 +80,7 @@ import mujoco
 import numpy as np
 
 from atr_jax import hand as hand_lib
+from atr_jax import hand_model as hand_model_lib
 from atr_jax import scene as scene_lib
 
 DIRECTIONS = np.array(
@@ -67,6 +89,21 @@ DIRECTIONS = np.array(
 DIRECTION_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")
 GRAVITY = 9.81
 BACKENDS = ("mjx", "c")
+CYLINDER_SEGMENTS = 20  # facets around a meshed cylinder (MJX: faces of <= 20 vertices)
+ELLIPSOID_SEGMENTS = 12  # facets around a meshed ellipsoid ...
+ELLIPSOID_RINGS = 6  # ... and its latitude bands: 12 x 5 + 2 = 62 vertices (<= 64, as objects)
+_MJX_MESH_PARTNERS = frozenset(  # hand geom types MJX collides with a mesh (collision_driver)
+    int(t)
+    for t in (
+        mujoco.mjtGeom.mjGEOM_PLANE,
+        mujoco.mjtGeom.mjGEOM_HFIELD,
+        mujoco.mjtGeom.mjGEOM_SPHERE,
+        mujoco.mjtGeom.mjGEOM_CAPSULE,
+        mujoco.mjtGeom.mjGEOM_BOX,
+        mujoco.mjtGeom.mjGEOM_MESH,
+    )
+)
+_MESHED = (mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_ELLIPSOID)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,6 +119,9 @@ class HoldParams:
       max_rotation_deg: largest object rotation from the settled pose that still holds (deg).
       squeeze: extra closing of the flexion DOFs' actuator targets (rad).
       kp: position-actuator gain (N m / rad); joint damping ``damping`` (N m s / rad).
+      slide_arm: a slide joint's actuator is a hinge's at this lever arm (m): gain
+        ``kp / slide_arm**2`` (N / m), damping ``damping / slide_arm**2``, squeeze
+        ``squeeze * slide_arm`` (m). 5 cm: a paper-hand finger's proximal link.
       iterations, ls_iterations: constraint solver (Newton) and line-search iterations.
       condim: contact dimensionality (3: sliding friction; 4 adds torsional friction).
     """
@@ -94,6 +134,7 @@ class HoldParams:
     squeeze: float = 0.15
     kp: float = 2.0
     damping: float = 0.1
+    slide_arm: float = 0.05
     iterations: int = 4
     ls_iterations: int = 4
     condim: int = 3
@@ -112,6 +153,7 @@ class HoldParams:
             "squeeze": self.squeeze >= 0,
             "kp": self.kp > 0,
             "damping": self.damping >= 0,
+            "slide_arm": self.slide_arm > 0,
             "iterations": isinstance(self.iterations, int) and self.iterations >= 1,
             "ls_iterations": isinstance(self.ls_iterations, int) and self.ls_iterations >= 1,
             "condim": self.condim in (1, 3, 4, 6),
@@ -127,10 +169,11 @@ class HoldModel(NamedTuple):
     """A compiled hold-check model of one design and one object.
 
     ``model``: the MuJoCo model (float64, the reference); ``spec``: its MjSpec; ``hand_qadr``:
-    the ``(24,)`` qpos addresses of the DOFs (in DOF and actuator order);
-    ``obj_qadr``: the object's free-joint qpos address; ``obj_body``: its body id; ``mass``: its mass (kg); ``target_offset``: ``(24,)`` added to
-    the grasp posture to get the actuator targets; ``lower``, ``upper``: ``(24,)`` the design's
-    limits (a grasp posture is clipped to them).
+    the ``(n,)`` qpos addresses of the hand's DOFs (in DOF and actuator order);
+    ``obj_qadr``: the object's free-joint qpos address; ``obj_body``: its body id; ``mass``:
+    its mass (kg); ``target_offset``: ``(n,)`` added to the grasp posture to get the actuator
+    targets; ``lower``, ``upper``: ``(n,)`` the design's limits (a grasp posture is clipped to
+    them).
     """
 
     model: mujoco.MjModel
@@ -144,11 +187,91 @@ class HoldModel(NamedTuple):
     upper: np.ndarray
 
 
-def hold_spec(design, obj, geometry=None, params: HoldParams = HoldParams()) -> mujoco.MjSpec:
-    """The MjSpec of the hold check (see the module docstring)."""
-    params = params.validate()
+def _resolve_hand(hand, geometry) -> hand_model_lib.HandModel:
+    """``hand``, or the paper hand (of ``geometry``) when ``hand`` is ``None``."""
+    if hand is None:
+        return hand_model_lib.paper(geometry)
+    if not isinstance(hand, hand_model_lib.HandModel):
+        raise ValueError(f"hand: expected a hand_model.HandModel, got {type(hand).__name__}")
+    if geometry is not None and geometry != hand.geometry:
+        raise ValueError("geometry: pass the hand hand_model.paper(geometry), not both")
+    return hand
+
+
+def _check_design(design, hand: hand_model_lib.HandModel):
     design = design.validate()
-    spec = hand_lib.build_hand_spec(design, geometry, free_wrist=False, name=f"hold_{obj.name}")
+    if tuple(design.names) != tuple(hand.dof_names):
+        raise ValueError(
+            f"design: its {len(design.names)} DOFs {tuple(design.names)[:3]}... are not the "
+            f"hand {hand.name!r}'s {hand.n_dof} DOFs {tuple(hand.dof_names)[:3]}..."
+        )
+    return design
+
+
+def _is_slide(spec: mujoco.MjSpec, name: str) -> bool:
+    return spec.joint(name).type == mujoco.mjtJoint.mjJNT_SLIDE
+
+
+def _mesh_vertices(kind, size) -> np.ndarray:
+    """Vertices (geom frame) of the convex mesh inscribed in a cylinder or an ellipsoid."""
+    if kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
+        r, h = float(size[0]), float(size[1])
+        phi = 2 * np.pi * np.arange(CYLINDER_SEGMENTS) / CYLINDER_SEGMENTS
+        ring = np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1)
+        return np.concatenate(
+            [np.c_[ring, np.full(len(ring), -h)], np.c_[ring, np.full(len(ring), h)]]
+        )
+    phi = 2 * np.pi * np.arange(ELLIPSOID_SEGMENTS) / ELLIPSOID_SEGMENTS
+    lat = np.pi * (np.arange(1, ELLIPSOID_RINGS) / ELLIPSOID_RINGS - 0.5)
+    c, p = np.meshgrid(lat, phi, indexing="ij")
+    unit = np.stack([np.cos(c) * np.cos(p), np.cos(c) * np.sin(p), np.sin(c)], -1).reshape(-1, 3)
+    unit = np.concatenate([unit, [[0.0, 0.0, -1.0], [0.0, 0.0, 1.0]]])
+    return unit * np.asarray(size[:3], np.float64)
+
+
+def _mesh_unsupported_geoms(spec: mujoco.MjSpec) -> None:
+    """Replace every collision cylinder and ellipsoid of the hand by an inscribed convex mesh
+    with the same contact settings (MJX has no cylinder-mesh or ellipsoid-mesh collision; see
+    the module docstring); the original stays for its mass and inertia, collision off."""
+    meshed = [g for g in spec.geoms if (g.contype or g.conaffinity) and g.type in _MESHED]
+    if not meshed:
+        return
+    model = spec.compile()  # the geoms' sizes and body-frame poses (fromto, defaults resolved)
+    for k, geom in enumerate(meshed):
+        view = model.bind(geom)
+        name = f"hold_hull{k}" + (f"/{geom.name}" if geom.name else "")
+        verts = _mesh_vertices(geom.type, np.asarray(view.size, np.float64))
+        spec.add_mesh(name=name, uservert=verts.ravel().tolist())
+        geom.parent.add_geom(
+            name=name,
+            type=mujoco.mjtGeom.mjGEOM_MESH,
+            meshname=name,
+            pos=np.asarray(view.pos, np.float64).tolist(),
+            quat=np.asarray(view.quat, np.float64).tolist(),
+            mass=0.0,  # the original geom keeps the body's mass and inertia
+            contype=geom.contype,
+            conaffinity=geom.conaffinity,
+            condim=geom.condim,
+            group=3,
+            rgba=[0.0, 0.0, 0.0, 0.0],
+        )
+        geom.contype, geom.conaffinity = 0, 0
+
+
+def hold_spec(
+    design, obj, geometry=None, params: HoldParams = HoldParams(), *, hand=None
+) -> mujoco.MjSpec:
+    """The MjSpec of the hold check (see the module docstring). ``hand``: the
+    :class:`~atr_jax.hand_model.HandModel` of ``design`` (default: the paper hand of
+    ``geometry``)."""
+    params = params.validate()
+    hand = _resolve_hand(hand, geometry)
+    design = _check_design(design, hand)
+    spec = hand.spec(design, free_wrist=False, name=f"hold_{obj.name}")
+    defaults = mujoco.MjSpec().option
+    for key in dir(defaults):  # the protocol's options, not a user MJCF's <option>
+        if not key.startswith("_") and not callable(getattr(defaults, key)):
+            setattr(spec.option, key, getattr(defaults, key))
     spec.option.timestep = params.timestep
     spec.option.iterations = params.iterations
     spec.option.ls_iterations = params.ls_iterations
@@ -159,18 +282,23 @@ def hold_spec(design, obj, geometry=None, params: HoldParams = HoldParams()) -> 
         # the "init" keyframe holds design.init: a static MJX field, so it would make every
         # design compile its own program (the grasp posture sets the state instead)
         spec.delete(key)
-    for name in hand_lib.DOF_NAMES:
+    for name in hand.dof_names:
         # locked DOFs keep their +-LOCK_EPS range (as in hand_iterNN.xml) and an actuator
         # holding their value; the joint structure (and the compiled program) is the same for
         # every design, only the ranges (traced model leaves) change
-        spec.joint(name).damping = [params.damping, 0.0, 0.0]
+        scale = params.slide_arm**-2 if _is_slide(spec, name) else 1.0
+        spec.joint(name).damping = [params.damping * scale, 0.0, 0.0]
         act = spec.add_actuator(name=f"act/{name}", target=name)
         act.trntype = mujoco.mjtTrn.mjTRN_JOINT
-        act.set_to_position(kp=params.kp)
+        act.set_to_position(kp=params.kp * scale)
+    _mesh_unsupported_geoms(spec)
+    contact = mujoco.MjSpec().worldbody.add_geom()  # MuJoCo's default contact parameters
     for geom in spec.geoms:
         if geom.contype:  # hand geoms
             geom.condim = params.condim
             geom.friction = [obj.friction, 0.005, 0.0001]
+            geom.solref, geom.solimp = contact.solref, contact.solimp
+            geom.margin, geom.gap, geom.priority = contact.margin, contact.gap, contact.priority
     body = spec.worldbody.add_body(name="object")
     body.add_freejoint(name="object")
     body.explicitinertial = True
@@ -195,18 +323,22 @@ def _inertia(obj) -> list[float]:
     ]  # fmt: skip
 
 
-def hold_model(design, obj, geometry=None, params: HoldParams = HoldParams()) -> HoldModel:
+def hold_model(
+    design, obj, geometry=None, params: HoldParams = HoldParams(), *, hand=None
+) -> HoldModel:
     """Compile :func:`hold_spec` and index it (see :class:`HoldModel`)."""
     params = params.validate()
-    spec = hold_spec(design, obj, geometry, params)
+    hand = _resolve_hand(hand, geometry)
+    spec = hold_spec(design, obj, params=params, hand=hand)
     model = spec.compile()
     qadr, offset = [], []
-    flexion = set(hand_lib.FLEXION)
     locked = np.asarray(design.locked)
-    for k, name in enumerate(hand_lib.DOF_NAMES):
+    for k, name in enumerate(hand.dof_names):
         j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
         qadr.append(int(model.jnt_qposadr[j]))
-        offset.append(params.squeeze if k in flexion and not locked[k] else 0.0)
+        squeeze = params.squeeze * (params.slide_arm if _is_slide(spec, name) else 1.0)
+        v = float(hand.close_velocity[k])
+        offset.append(math.copysign(squeeze, v) if v != 0 and not locked[k] else 0.0)
     jo = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "object")
     return HoldModel(
         model=model,
@@ -224,13 +356,15 @@ def hold_model(design, obj, geometry=None, params: HoldParams = HoldParams()) ->
 def initial_state(hm: HoldModel, q, wrist) -> tuple[np.ndarray, np.ndarray]:
     """``(qpos (nq,), ctrl (nu,))`` of grasps, float64 numpy; batched over leading axes.
 
-    ``q (..., 24)``: closed joint values; ``wrist (..., 3, 4)``: the palm's pose in the object
-    frame ``[rot | pos]``. The object is placed at the inverse pose in the palm (world) frame.
+    ``q (..., n)``: closed joint values of the hand's ``n`` DOFs; ``wrist (..., 3, 4)``: the
+    palm's pose in the object frame ``[rot | pos]``. The object is placed at the inverse pose
+    in the palm (world) frame; joints of the model that are not DOFs stay at ``qpos0``.
     """
     q = np.asarray(q, np.float64)
     wrist = np.asarray(wrist, np.float64)
-    if q.shape[-1:] != (24,):
-        raise ValueError(f"q: expected shape (..., 24), got {q.shape}")
+    n = len(hm.hand_qadr)
+    if q.shape[-1:] != (n,):
+        raise ValueError(f"q: expected shape (..., {n}) (the hand's {n} DOFs), got {q.shape}")
     if wrist.shape[-2:] != (3, 4) or wrist.shape[:-2] != q.shape[:-1]:
         raise ValueError(f"wrist: expected shape {q.shape[:-1] + (3, 4)}, got {wrist.shape}")
     q = np.clip(q, hm.lower, hm.upper)  # (float32 rounding of a locked DOF's value)
@@ -241,7 +375,7 @@ def initial_state(hm: HoldModel, q, wrist) -> tuple[np.ndarray, np.ndarray]:
     for idx in np.ndindex(rot_o.shape[:-2]):
         mujoco.mju_mat2Quat(quat[idx], np.ascontiguousarray(rot_o[idx]).ravel())
     batch = q.shape[:-1]
-    qpos = np.zeros(batch + (hm.model.nq,))
+    qpos = np.broadcast_to(np.asarray(hm.model.qpos0, np.float64), batch + (hm.model.nq,)).copy()
     qpos[..., hm.hand_qadr] = q
     qpos[..., hm.obj_qadr : hm.obj_qadr + 3] = pos_o
     qpos[..., hm.obj_qadr + 3 : hm.obj_qadr + 7] = quat
@@ -332,13 +466,36 @@ def simulate(m, qpos, ctrl, forces, limits, *, protocol: Protocol):
         return jax.vmap(fn, in_axes=(None, 0, 0, None, None))(m, qpos, ctrl, forces, limits)
 
 
+def mjx_model(hm: HoldModel):
+    """``hm``'s MJX model (``impl="jax"``). Raises ``ValueError`` naming the first hand geom
+    that MJX cannot collide with the object's mesh pieces (see the module docstring), and
+    for anything else of the model that MJX does not implement, with the way out: the
+    MuJoCo C backend (``hold_backend = "c"``)."""
+    from mujoco import mjx
+
+    m = hm.model
+    hint = 'run the hold check on MuJoCo C instead (hold_backend = "c", backend="c")'
+    for g in range(m.ngeom):
+        if m.geom_bodyid[g] == hm.obj_body or not (m.geom_contype[g] or m.geom_conaffinity[g]):
+            continue
+        if int(m.geom_type[g]) not in _MJX_MESH_PARTNERS:
+            name = m.geom(g).name or f"#{g} of body {m.body(int(m.geom_bodyid[g])).name!r}"
+            kind = mujoco.mjtGeom(int(m.geom_type[g])).name.removeprefix("mjGEOM_").lower()
+            raise ValueError(
+                f"hold: hand geom {name!r} is a {kind}, which MJX cannot collide with the "
+                f"object's mesh pieces; {hint}"
+            )
+    try:
+        return mjx.put_model(m, impl="jax")
+    except NotImplementedError as e:
+        raise ValueError(f"hold: MJX cannot simulate {hm.spec.modelname!r}: {e}; {hint}") from e
+
+
 def simulator(hm: HoldModel, params: HoldParams = HoldParams()):
     """``(qpos (B, nq), ctrl (B, nu)) -> HoldResult`` for one compiled :class:`HoldModel`
     (float32 on the device; the program is shared by every model of the same structure)."""
-    from mujoco import mjx
-
     params = params.validate()
-    m = mjx.put_model(hm.model, impl="jax")
+    m = mjx_model(hm)
     forces = jnp.asarray(hm.mass * GRAVITY * DIRECTIONS, jnp.float32)
     limits = jnp.asarray([params.max_displacement, math.radians(params.max_rotation_deg)])
     limits = limits.astype(jnp.float32)
@@ -364,11 +521,13 @@ def check(
     wrist,
     *,
     params: HoldParams = HoldParams(),
-    geometry=None,
+    hand=None,
     chunk_size: int = 64,
     backend: str = "mjx",
 ) -> dict:
-    """Hold check of grasps ``q (N, 24)``, ``wrist (N, 3, 4)`` on ``design`` and ``obj``.
+    """Hold check of grasps ``q (N, n)``, ``wrist (N, 3, 4)`` on ``design`` of ``hand`` (a
+    :class:`~atr_jax.hand_model.HandModel` with ``n`` DOFs; default: the paper hand) and
+    ``obj``.
 
     Returns numpy arrays ``{"holds": (N,) bool, "displacement": (N, 6), "rotation": (N, 6),
     "settle_displacement": (N,), "finite": (N,)}``. ``N = 0`` returns empty arrays without
@@ -383,8 +542,17 @@ def check(
         raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
     if not isinstance(chunk_size, int) or chunk_size < 1:
         raise ValueError(f"chunk_size: expected a positive integer, got {chunk_size!r}")
-    q = np.asarray(q, np.float64).reshape(-1, 24)
-    wrist = np.asarray(wrist, np.float64).reshape(-1, 3, 4)
+    hand = _resolve_hand(hand, None)
+    q = np.asarray(q, np.float64)
+    if q.ndim < 1 or q.shape[-1] != hand.n_dof:
+        raise ValueError(
+            f"q: expected shape (N, {hand.n_dof}) (the hand's {hand.n_dof} DOFs), got {q.shape}"
+        )
+    q = q.reshape(-1, hand.n_dof)
+    wrist = np.asarray(wrist, np.float64)
+    if wrist.shape[-2:] != (3, 4):
+        raise ValueError(f"wrist: expected shape (N, 3, 4), got {wrist.shape}")
+    wrist = wrist.reshape(-1, 3, 4)
     n = q.shape[0]
     if wrist.shape[0] != n:
         raise ValueError(f"wrist: expected {n} poses, got {wrist.shape[0]}")
@@ -396,7 +564,7 @@ def check(
             "settle_displacement": np.zeros(0),
             "finite": np.zeros(0, bool),
         }
-    hm = hold_model(design, obj, geometry, params)
+    hm = hold_model(design, obj, params=params, hand=hand)
     qpos, ctrl = initial_state(hm, q, wrist)
     if backend == "c":
         return _check_c(hm, qpos, ctrl, params)
@@ -465,8 +633,9 @@ def params_from_config(config) -> HoldParams:
     ).validate()
 
 
-def check_design(design, objs, results, config) -> tuple[dict, list[np.ndarray]]:
-    """Hold check of one design's evaluation (:func:`atr_jax.atr.run`).
+def check_design(design, objs, results, config, *, hand=None) -> tuple[dict, list[np.ndarray]]:
+    """Hold check of one design's evaluation (:func:`atr_jax.atr.run`) of ``hand`` (a
+    :class:`~atr_jax.hand_model.HandModel`; default: the paper hand).
 
     Per object it simulates the kept grasps and, for the epsilon-vs-hold table, up to as many
     planned grasps without force closure (lowest energy first), padded to ``2 * top_k`` rows
@@ -478,6 +647,7 @@ def check_design(design, objs, results, config) -> tuple[dict, list[np.ndarray]]
 
     params = params_from_config(config)
     backend = resolve_backend(config.hold_backend)
+    hand = _resolve_hand(hand, None)
     t0 = time.perf_counter()
     per_object, kept_holds = {}, []
     table = {"fc_holds": 0, "fc_fails": 0, "no_fc_holds": 0, "no_fc_fails": 0}
@@ -497,6 +667,7 @@ def check_design(design, objs, results, config) -> tuple[dict, list[np.ndarray]]
             r.grasp_q[run],
             r.grasp_wrist[run],
             params=params,
+            hand=hand,
             chunk_size=2 * config.top_k,
             backend=backend,
         )
@@ -557,12 +728,10 @@ def trajectory(hm: HoldModel, qpos, ctrl, params: HoldParams = HoldParams(), dir
     """MJX object trajectory of grasps ``qpos (B, nq)``, ``ctrl (B, nu)`` under gravity
     direction ``direction`` after settling, as :func:`reference` computes it: numpy
     ``(positions (B, T, 3), quaternions (B, T, 4))``, ``T = settle_steps + shake_steps``."""
-    from mujoco import mjx
-
     params = params.validate()
     force = jnp.asarray(hm.mass * GRAVITY * DIRECTIONS[direction], jnp.float32)
     pos, quat = _trajectory(
-        mjx.put_model(hm.model, impl="jax"),
+        mjx_model(hm),
         jnp.asarray(qpos, jnp.float32),
         jnp.asarray(ctrl, jnp.float32),
         force,
