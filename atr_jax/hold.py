@@ -79,7 +79,6 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from atr_jax import hand as hand_lib
 from atr_jax import hand_model as hand_model_lib
 from atr_jax import scene as scene_lib
 
@@ -237,17 +236,17 @@ def _mesh_unsupported_geoms(spec: mujoco.MjSpec) -> None:
     if not meshed:
         return
     model = spec.compile()  # the geoms' sizes and body-frame poses (fromto, defaults resolved)
-    for k, geom in enumerate(meshed):
-        view = model.bind(geom)
+    ids = [model.bind(geom).id for geom in meshed]  # (before the spec changes)
+    for k, (geom, g) in enumerate(zip(meshed, ids, strict=True)):
         name = f"hold_hull{k}" + (f"/{geom.name}" if geom.name else "")
-        verts = _mesh_vertices(geom.type, np.asarray(view.size, np.float64))
+        verts = _mesh_vertices(geom.type, np.asarray(model.geom_size[g], np.float64))
         spec.add_mesh(name=name, uservert=verts.ravel().tolist())
         geom.parent.add_geom(
             name=name,
             type=mujoco.mjtGeom.mjGEOM_MESH,
             meshname=name,
-            pos=np.asarray(view.pos, np.float64).tolist(),
-            quat=np.asarray(view.quat, np.float64).tolist(),
+            pos=np.asarray(model.geom_pos[g], np.float64).tolist(),
+            quat=np.asarray(model.geom_quat[g], np.float64).tolist(),
             mass=0.0,  # the original geom keeps the body's mass and inertia
             contype=geom.contype,
             conaffinity=geom.conaffinity,
