@@ -193,7 +193,9 @@ def _resolve_hand(hand, geometry) -> hand_model_lib.HandModel:
     if not isinstance(hand, hand_model_lib.HandModel):
         raise ValueError(f"hand: expected a hand_model.HandModel, got {type(hand).__name__}")
     if geometry is not None and geometry != hand.geometry:
-        raise ValueError("geometry: pass the hand hand_model.paper(geometry), not both")
+        raise ValueError(
+            "geometry: not the hand's; pass either hand=hand_model.paper(geometry) or geometry"
+        )
     return hand
 
 
