@@ -437,6 +437,28 @@ def _absolute_dirs(spec: mujoco.MjSpec, folder: Path) -> None:
         setattr(spec, attr, str((folder / d).resolve()) if d else str(folder.resolve()))
 
 
+@functools.lru_cache(maxsize=8)
+def _palm_subtree_xml(path: str, palm: str, mtime_ns: int) -> str:
+    """The MJCF text of the palm's subtree copied off an arm into a fresh spec (once per
+    file version: MuJoCo prints a warning for every such copy)."""
+    del mtime_ns  # part of the cache key
+    src = mujoco.MjSpec.from_file(path)
+    _absolute_dirs(src, Path(path).parent)
+    spec = mujoco.MjSpec()
+    spec.meshdir, spec.texturedir = src.meshdir, src.texturedir
+    spec.compiler.degree = src.compiler.degree
+    for key in dir(src.option):
+        if not key.startswith("_"):
+            try:
+                setattr(spec.option, key, getattr(src.option, key))
+            except (AttributeError, TypeError):
+                pass
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        spec.worldbody.add_frame().attach_body(src.body(palm), "", "")
+        return spec.to_xml()
+
+
 def _standalone(mh: mjcf_lib.MjcfHand, design, free_wrist: bool, name: str | None):
     path = Path(mh.spec.mjcf)
     src = mujoco.MjSpec.from_file(str(path))
@@ -447,20 +469,10 @@ def _standalone(mh: mjcf_lib.MjcfHand, design, free_wrist: bool, name: str | Non
         for body in list(spec.worldbody.bodies):
             if body.name != mh.palm:
                 spec.delete(body)
-        palm = spec.body(mh.palm)
-    else:  # the palm sits on an arm: copy its subtree into a fresh spec
-        spec = mujoco.MjSpec()
-        spec.meshdir, spec.texturedir = src.meshdir, src.texturedir
-        spec.compiler.degree = src.compiler.degree
-        for key in dir(src.option):
-            if not key.startswith("_"):
-                try:
-                    setattr(spec.option, key, getattr(src.option, key))
-                except (AttributeError, TypeError):
-                    pass
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            palm = spec.worldbody.add_frame().attach_body(palm, "", "")
+    else:  # the palm sits on an arm: its subtree in a fresh spec, read back from XML
+        xml = _palm_subtree_xml(str(path), mh.palm, path.stat().st_mtime_ns)
+        spec = mujoco.MjSpec.from_string(xml)
+    palm = spec.body(mh.palm)
     for j in list(palm.joints):
         spec.delete(j)
     for kind in ("actuators", "sensors", "keys", "equalities"):

@@ -21,6 +21,19 @@ import pytest
 from conftest import fingerprint
 
 DATA = Path(__file__).parent / "data"
+# Report keys added after the records were made (issue 18: any hand); for the paper hand they
+# must say so, and the rest of the report must be the record's.
+ADDED = ("dof_names", "hand")
+ADDED_CONFIG = ("hand",)
+
+
+def _split_added(report: dict) -> tuple[dict, dict]:
+    report = dict(report)
+    added = {k: report.pop(k) for k in ADDED if k in report}
+    config = dict(report["config"])
+    added.update({f"config.{k}": config.pop(k) for k in ADDED_CONFIG if k in config})
+    report["config"] = config
+    return report, added
 
 
 def _machine() -> dict:
@@ -41,7 +54,14 @@ def _check(preset: str, tmp_path: Path) -> None:
     if want["recorded_on"] != _machine():
         pytest.skip(f"record made on {want['recorded_on']}, this machine is {_machine()}")
     got = _run(preset, tmp_path / "run")
-    for part in ("report", "grasps", "energies", "solutions"):
+    from atr_jax import hand
+
+    report, added = _split_added(got["report"])
+    assert added["dof_names"] == list(hand.DOF_NAMES)
+    assert added["hand"]["mjcf"] is None and added["hand"]["name"] == "paper"
+    assert added["config.hand"] is None
+    assert report == _split_added(want["results"]["report"])[0], f"{preset}: report changed"
+    for part in ("grasps", "energies", "solutions"):
         assert got[part] == want["results"][part], f"{preset}: {part} changed"
 
 
