@@ -228,23 +228,8 @@ def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
         STATUS.update(stage=f"iteration {i}", done=i)
         t_iter = time.perf_counter()
         results = _plan_and_rank(jax.random.fold_in(key, i), design, setup, config, opts)
-        row, use = _measure(i, design, results, setup, config, state["pending_demoted"])
-        row["seconds"] = time.perf_counter() - t_iter
-        row["device"] = provenance.device_label()  # provenance: a resumed run may change machines
-        kept = checkpoint.record(state, row, results, use, config.object_names)
-        energies = np.concatenate([r.energies for r in results])
-        stop = atr_step.should_stop(
-            energies, setup.params.energy_threshold, setup.params.min_fraction
-        )
-        if not bool(stop):
-            state["min_complexity"] = i
-        state["stopped_because"] = checkpoint.stop_reason(not stop, row, len(kept), design, config)
-        if state["stopped_because"] is None:
-            design, state["pending_demoted"] = checkpoint.next_design(
-                design, kept, config, setup.params
-            )
-            state["design"] = checkpoint.design_dict(design)
-        state["seconds"] += row["seconds"]
+        design = _advance(state, design, results, setup, config, time.perf_counter() - t_iter)
+        row = state["rows"][-1]
         state = _from_process_0(lambda state=state: state)  # the same state on every process
         if primary:
             checkpoint.save(out_dir / checkpoint.CHECKPOINT, config, state)
@@ -260,6 +245,32 @@ def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
     return _finish(config, state, out_dir, opts, paused, t_start)
 
 
+def _advance(state: dict, design, results, setup: _SetUp, config: RunConfig, seconds: float):
+    """Everything an iteration does after planning (``results``: one per object; ``seconds``
+    spent on them): measure (:func:`_measure`), record the row into ``state``, apply the
+    stopping rule and, unless it stops, demote. Returns the design of the next iteration
+    (``design`` itself when the run stops). One replicate's step of a batched sweep too
+    (:mod:`atr_jax.replicates`)."""
+    i = len(state["rows"])
+    t_measure = time.perf_counter()
+    row, use = _measure(i, design, results, setup, config, state["pending_demoted"])
+    row["seconds"] = seconds + time.perf_counter() - t_measure
+    row["device"] = provenance.device_label()  # provenance: a resumed run may change machines
+    kept = checkpoint.record(state, row, results, use, config.object_names)
+    energies = np.concatenate([r.energies for r in results])
+    stop = atr_step.should_stop(energies, setup.params.energy_threshold, setup.params.min_fraction)
+    if not bool(stop):
+        state["min_complexity"] = i
+    state["stopped_because"] = checkpoint.stop_reason(not stop, row, len(kept), design, config)
+    if state["stopped_because"] is None:
+        design, state["pending_demoted"] = checkpoint.next_design(
+            design, kept, config, setup.params
+        )
+        state["design"] = checkpoint.design_dict(design)
+    state["seconds"] += row["seconds"]
+    return design
+
+
 class _SetUp(NamedTuple):
     hand: hand_model.HandModel  # the hand being designed
     design: hand_lib.HandDesign  # its original design (the paper hand: Table I)
@@ -272,10 +283,8 @@ class _SetUp(NamedTuple):
 def _set_up(config: RunConfig, mesh) -> _SetUp:
     """Objects, scenes (distance grids) and the evaluation settings; the memory pre-check
     compiles the programs (cached for the run) before anything is written."""
-    objs = [objects.load_entry(o, friction=config.friction or None) for o in config.objects]
-    hand = hand_model.load(config.hand)
+    hand, objs, scenes = _scenes(config)
     design = hand.design
-    scenes = [scene_lib.compile_scene(design, o, hand).scene for o in objs]
     eval_cfg = evaluate.EvalConfig(
         config.plan_settings(mesh), top_k=config.top_k, solution=config.solution
     )
@@ -283,6 +292,13 @@ def _set_up(config: RunConfig, mesh) -> _SetUp:
         scenes, design.lower, design.upper, eval_cfg, mesh, config.batch_objects
     )
     return _SetUp(hand, design, objs, scenes, eval_cfg, checkpoint.demotion_params(config))
+
+
+def _scenes(config: RunConfig) -> tuple:
+    """The hand, the objects and their compiled scenes (distance grids) of ``config``."""
+    objs = [objects.load_entry(o, friction=config.friction or None) for o in config.objects]
+    hand = hand_model.load(config.hand)
+    return hand, objs, [scene_lib.compile_scene(hand.design, o, hand).scene for o in objs]
 
 
 def _plan_and_rank(key, design, setup: _SetUp, config: RunConfig, opts: _Options) -> list:

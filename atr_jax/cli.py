@@ -166,7 +166,11 @@ def _cmd_sweep(args) -> int:
 
         mesh = parallel.chain_mesh()
     options = sweep.SweepOptions(
-        resume=args.resume, progress=not args.quiet, mesh=mesh, time_limit=args.time_limit
+        resume=args.resume,
+        progress=not args.quiet,
+        mesh=mesh,
+        time_limit=args.time_limit,
+        batched=not args.sequential,
     )
     res = sweep.run(spec, args.out, options)
     if res["paused"]:
@@ -331,6 +335,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _config_options(w, "sweep")
     w.add_argument("--out", required=True, help="sweep folder (one subfolder per replicate)")
+    w.add_argument(
+        "--sequential",
+        action="store_true",
+        help="run the replicates one after another (default: one batched ATR loop where the "
+        "replicates share the planning program's settings)",
+    )
     w.set_defaults(fn=_cmd_sweep)
     s = sub.add_parser("show", help="render the hand or an object to a PNG")
     s.add_argument("what", help="hand | objects | an object name | a mesh file")

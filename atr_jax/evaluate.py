@@ -294,21 +294,45 @@ def _objects_energy_fn(scenes, lower, upper) -> jax.tree_util.Partial:
     )
 
 
+def _entries_energy_fn(scenes, lowers, uppers) -> jax.tree_util.Partial:
+    """:func:`energy_fn` over entries, each with its own scene and limits (a leading entry axis
+    everywhere: the scenes stacked, ``lowers``/``uppers`` ``(E, n_dof)``)."""
+    from atr_jax import scene as scene_lib
+
+    return energy_fn(scene_lib.stack_scenes(scenes), jnp.asarray(lowers), jnp.asarray(uppers))
+
+
+def _entry_spaces(lowers, uppers) -> anneal.SearchSpace:
+    """Every entry's search space, stacked (each field ``(E, n)``)."""
+    spaces = [_space(lo, hi) for lo, hi in zip(lowers, uppers, strict=True)]
+    return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *spaces)
+
+
 def check_memory(scenes, lower, upper, config: EvalConfig, mesh=None, batch_objects=False):
     """Resolve ``config.plan.chunk_size="auto"`` to an int before a run starts (compiling the
     planner and the grasp program; the compilations are cached for the run). Returns ``config``
     with that chunk (or unchanged when it is not "auto"). Raises
-    :class:`atr_jax.parallel.DoesNotFit` when the run cannot fit the device."""
+    :class:`atr_jax.parallel.DoesNotFit` when the run cannot fit the device.
+
+    With ``batch_objects`` and ``lower``/``upper`` of shape ``(E, n_dof)`` the program is that of
+    :func:`evaluate_entries` over the E entries (``scenes``: one per entry)."""
     settings = config.plan
     if settings.chunk_size != "auto":
         return config
     key = jax.random.key(0)
-    if batch_objects:
+    space = None
+    if batch_objects and jnp.ndim(lower) == 2:  # entries: per-entry limits
+        fn = _entries_energy_fn(scenes, lower, upper)
+        space = _entry_spaces(lower, upper)
+        lower, upper = jnp.asarray(lower)[0], jnp.asarray(upper)[0]
+        key = jax.random.split(key, len(scenes))
+    elif batch_objects:
         fn = _objects_energy_fn(scenes, lower, upper)
         key = jax.random.split(key, len(scenes))
     else:
         fn = energy_fn(scenes[0], lower, upper)
-    chunk = planner.plan_chunk_size(key, fn, _space(lower, upper), settings, mesh)
+    space = _space(lower, upper) if space is None else space
+    chunk = planner.plan_chunk_size(key, fn, space, settings, mesh)
     x = jnp.zeros((settings.n_chains, anneal.N_POSE + lower.shape[-1]), jnp.float32)
     grasp_chunk = _grasp_chunk(
         scenes[0], x, lower, upper, autograsp.AutograspParams(), "auto", settings.memory_budget
@@ -383,6 +407,66 @@ def evaluate_objects(
     ]
 
 
+def evaluate_entries(
+    keys: list,
+    scenes: list,
+    lowers: list,
+    uppers: list,
+    configs: list,
+    mesh=None,
+    *,
+    anneal_params: anneal.AnnealParams | None = None,
+    grasp_params: autograsp.AutograspParams | None = None,
+) -> list[ObjectResult | None]:
+    """:func:`evaluate_object` for E *entries*, each with its own key, scene, joint limits and
+    :class:`EvalConfig`, planned in ONE program (a vmapped entry axis, as
+    :func:`evaluate_objects`' object axis, with per-entry search spaces and thresholds): e.g.
+    the (replicate, object) pairs of a batched sweep, each replicate with its own design.
+
+    Entry ``e`` gets the chains and the result of ``evaluate_object(keys[e], scenes[e],
+    lowers[e], uppers[e], configs[e])``. The configs may differ only in ``plan.threshold`` and
+    ``solution``. ``configs[e] = None`` masks the entry: it is planned (it keeps its slot, so the
+    program's shapes and compilation stay) with the first config's threshold, its chains are
+    not closed or scored, and its result is None. Each result's ``timings["plan"]`` is the
+    shared planning time divided evenly between the entries."""
+    live = [c for c in configs if c is not None]
+    if not live:
+        raise ValueError("evaluate_entries: every entry is masked")
+    base = live[0]
+    for c in live:
+        if c.plan.replace(threshold=base.plan.threshold) != base.plan:
+            raise ValueError("evaluate_entries: the entries' plan settings differ beyond threshold")
+    thresholds = [base.plan.threshold if c is None else c.plan.threshold for c in configs]
+    t0 = time.perf_counter()
+    fn = _entries_energy_fn(scenes, lowers, uppers)
+    space = _entry_spaces(lowers, uppers)
+    res = planner.plan(
+        jnp.stack(keys),
+        fn,
+        space,
+        base.plan,
+        mesh,
+        params=anneal_params,
+        thresholds=jnp.asarray(thresholds, jnp.float32),
+    )
+    jax.block_until_ready(res.best_x)
+    share = (time.perf_counter() - t0) / len(scenes)
+    return [
+        None
+        if c is None
+        else _finish(
+            sc,
+            jax.tree_util.tree_map(lambda a, e=e: a[e], res),
+            jnp.asarray(lowers[e]),
+            jnp.asarray(uppers[e]),
+            c,
+            grasp_params,
+            share,
+        )
+        for e, (sc, c) in enumerate(zip(scenes, configs, strict=True))
+    ]
+
+
 def _finish(
     scene, plan, lower, upper, config: EvalConfig, grasp_params, plan_seconds: float
 ) -> ObjectResult:
@@ -451,6 +535,7 @@ __all__ = [
     "epsilons",
     "evaluate_object",
     "evaluate_objects",
+    "evaluate_entries",
     "energy_fn",
     "grasp_and_score",
     "rank",

@@ -192,6 +192,14 @@ def _plan_chunk_objects(keys, fn_dynamic, space, params, threshold, *, fn_static
     )
 
 
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def _plan_chunk_entries(keys, fn_dynamic, space, params, threshold, *, fn_static, chain):
+    # The entry axis: as the object axis, and each entry has its own search space (its
+    # design's joint limits) and threshold, e.g. (replicate, object) pairs of a batched sweep.
+    body = functools.partial(_plan_chunk_body, fn_static=fn_static, chain=chain)
+    return jax.vmap(body, in_axes=(0, 0, 0, None, 0))(keys, fn_dynamic, space, params, threshold)
+
+
 # ----------------------------------------------------------------------------- chunks, devices
 
 
@@ -221,10 +229,24 @@ def _first_device(mesh):
     return next(d for d in np.ravel(mesh.devices) if d.process_index == me)
 
 
-def _prepare(key, energy_fn, space, settings: PlanSettings, mesh, params=None) -> _Prepared:
+def _entry_threshold(key, space, settings: PlanSettings, thresholds):
+    """The ``(O,)`` thresholds of the entry mode (per-entry spaces), else None."""
+    n_obj = _n_objects(key)
+    if n_obj is None or jnp.ndim(space.lower) != 2:
+        if thresholds is not None:
+            raise ValueError("plan: thresholds are per entry: they need (O,) keys and spaces")
+        return None
+    if space.lower.shape[0] != n_obj:
+        raise ValueError(f"plan: {space.lower.shape[0]} search spaces for {n_obj} keys")
+    t = settings.threshold if thresholds is None else thresholds
+    return jnp.broadcast_to(jnp.asarray(t, jnp.float32), (n_obj,))
+
+
+def _prepare(key, energy_fn, space, settings: PlanSettings, mesh, params=None, thresholds=None):
     """Keys, placement and the chunk choice of :func:`plan` (same arguments)."""
     n_chains = settings.n_chains
     objects = _n_objects(key) is not None
+    entry_threshold = _entry_threshold(key, space, settings, thresholds)
     params = anneal.AnnealParams() if params is None else params
     if objects:
         chain_keys = jax.vmap(lambda k: jax.random.split(k, n_chains))(key)  # (O, C)
@@ -233,6 +255,8 @@ def _prepare(key, energy_fn, space, settings: PlanSettings, mesh, params=None) -
     n_dev = 1 if mesh is None else int(mesh.shape[parallel.AXIS])
     fn_dynamic, fn_static = _partition(energy_fn)
     threshold = jnp.asarray(settings.threshold, jnp.float32)
+    if entry_threshold is not None:
+        threshold = entry_threshold
     if mesh is not None:
         from jax.sharding import NamedSharding, PartitionSpec
 
@@ -246,6 +270,8 @@ def _prepare(key, energy_fn, space, settings: PlanSettings, mesh, params=None) -
     static = dict(fn_static=fn_static, chain=settings.chain)
     ax = 1 if objects else 0  # the chain axis
     fn = _plan_chunk_objects if objects else _plan_chunk
+    if entry_threshold is not None:
+        fn = _plan_chunk_entries
 
     def chunk_keys(start, chunk):
         keys = jax.lax.slice_in_dim(chain_keys, start, min(start + chunk, n_chains), axis=ax)
@@ -289,6 +315,7 @@ def plan(
     mesh: Any = None,
     *,
     params: anneal.AnnealParams | None = None,
+    thresholds: jax.Array | None = None,
 ) -> PlanResult:
     """Run ``settings.n_chains`` independent GraspIt annealing chains (:func:`atr_jax.anneal.run`).
 
@@ -307,12 +334,16 @@ def plan(
       mesh: optional ``jax.sharding.Mesh`` (:func:`atr_jax.parallel.chain_mesh`); the chains
         are sharded along its ``"chains"`` axis.
       params: :class:`atr_jax.anneal.AnnealParams` (GraspIt's by default), traced.
+      thresholds: with ``(O,)`` keys and a per-entry ``space`` (every field ``(O, n)``: each
+        entry its own joint limits, e.g. the (replicate, object) pairs of a batched sweep),
+        each entry's threshold ``(O,)`` (default: ``settings.threshold`` for all). Entry ``o``
+        gets the chains of a one-object call with its key, space and threshold.
 
     Returns:
       :class:`PlanResult` with leading axis ``n_chains`` (``(O, n_chains)`` for O objects),
       the same on every process of a multi-process mesh.
     """
-    p = _prepare(key, energy_fn, space, settings, mesh, params)
+    p = _prepare(key, energy_fn, space, settings, mesh, params, thresholds)
     outs = []
     ax = p.axis
     for start in range(0, settings.n_chains, p.chunk):

@@ -202,7 +202,7 @@ def manifest(spec: SweepSpec, reps: list[Replicate]) -> dict:
             for r in reps
         ],
         "done": [],
-        "execution": "sequential (one process; the replicates share the compiled programs)",
+        "execution": SEQUENTIAL,
     }
 
 
@@ -250,6 +250,9 @@ class SweepOptions:
     mesh: Any = None
     log: Callable = print
     time_limit: float | None = None
+    # one batched ATR loop over the replicates (atr_jax.replicates) where it applies
+    # (replicates.batch_reason), else one after another
+    batched: bool = True
 
 
 def run(spec: SweepSpec, out_dir, options: SweepOptions = SweepOptions()) -> dict:
@@ -285,14 +288,59 @@ def run(spec: SweepSpec, out_dir, options: SweepOptions = SweepOptions()) -> dic
         lock.release()
 
 
+SEQUENTIAL = "sequential (one process; the replicates share the compiled programs)"
+BATCHED = (
+    "batched (one ATR loop: each iteration plans every replicate x object x chain in one "
+    "program; atr_jax.replicates)"
+)
+
+
+def _finished(reps: list[Replicate], out_dir: Path, doc: dict) -> dict[str, dict]:
+    """The reports of the replicates that the manifest lists as done (with their report)."""
+    return {
+        r.name: json.loads((out_dir / r.name / "report.json").read_text())
+        for r in reps
+        if r.name in doc["done"] and (out_dir / r.name / "report.json").is_file()
+    }
+
+
+def _run_batched(reps: list[Replicate], out_dir: Path, doc: dict, options, reports) -> bool:
+    """The unfinished replicates as one batched loop (:func:`atr_jax.replicates.run`); the
+    manifest is updated as each finishes. Returns whether the sweep paused."""
+    from atr_jax import replicates
+
+    def on_done(name, report):
+        reports[name] = json.loads((out_dir / name / "report.json").read_text())
+        doc["done"] = [r.name for r in reps if r.name in reports]
+        fileio.atomic_json(out_dir / MANIFEST, doc)
+
+    pending = [r for r in reps if r.name not in reports]
+    return replicates.run(pending, out_dir, options, on_done)["paused"]
+
+
+def _batch_reason(reps: list[Replicate], options, reports) -> str | None:
+    """Why the unfinished replicates run one after another (None: as one batched loop)."""
+    from atr_jax import replicates
+
+    if not options.batched:
+        return "batched=False"
+    pending = [r.config for r in reps if r.name not in reports]
+    return replicates.batch_reason(pending) if pending else None
+
+
 def _run_replicates(reps: list[Replicate], out_dir: Path, doc: dict, options) -> dict:
     t0 = time.perf_counter()
-    reports: dict[str, dict] = {}
+    reports: dict[str, dict] = _finished(reps, out_dir, doc)
     paused = False
-    for k, rep in enumerate(reps):
+    reason = _batch_reason(reps, options, reports)
+    doc["execution"] = SEQUENTIAL if reason else BATCHED
+    if reason is None and len(reports) < len(reps):
+        paused = _run_batched(reps, out_dir, doc, options, reports)
+    elif reason is not None and options.batched:
+        options.log(f"the replicates run one after another: {reason}")
+    for k, rep in enumerate(reps if reason else []):
         sub = out_dir / rep.name
-        if rep.name in doc["done"] and (sub / "report.json").is_file():
-            reports[rep.name] = json.loads((sub / "report.json").read_text())
+        if rep.name in reports:
             continue
         left = None
         if options.time_limit is not None:
