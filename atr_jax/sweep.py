@@ -5,12 +5,15 @@ is the Cartesian product of ``seeds`` and ``--set name=v1,v2`` values over
 :class:`~atr_jax.config.RunConfig` fields; each combination is a *replicate*, a complete
 ``atr-jax run`` into its own subfolder of the sweep folder (:func:`run`).
 
-The replicates run one after another in one process through :func:`atr_jax.atr.run`. Every
-replicate has the same array shapes (``objects``, ``n_chains``, ... are not sweepable), so the
-programs compiled by the first replicate serve all the others: seeds and the energy threshold
-are traced values, ``n_demote`` and ``utility_variant`` only re-trace the small demotion
-step. Replicate (seed s, settings x) therefore gives exactly the report of ``atr-jax run
---seed s`` with settings x alone.
+By default the replicates run as ONE batched ATR loop (:mod:`atr_jax.replicates`): each
+iteration plans every replicate x object x chain in one program, and each replicate records,
+demotes and stops on its own. Where that cannot apply (:func:`atr_jax.replicates.batch_reason`:
+the replicates differ in a setting of the planning program, such as ``n_chains``, or a
+multi-process run) or with ``SweepOptions(batched=False)`` (``--sequential``) they run one
+after another in one process through :func:`atr_jax.atr.run`, sharing the compiled programs
+(seeds and the energy threshold are traced values, ``n_demote`` and ``utility_variant`` only
+re-trace the small demotion step). Either way replicate (seed s, settings x) gives exactly the
+report of ``atr-jax run --seed s`` with settings x alone.
 
 The sweep folder holds ``sweep.json`` (the manifest of the replicates, written first, then the
 finished ones and the statistics), ``sweep.md`` (each paper-comparison quantity as mean, std,
@@ -256,13 +259,14 @@ class SweepOptions:
 
 
 def run(spec: SweepSpec, out_dir, options: SweepOptions = SweepOptions()) -> dict:
-    """Run every replicate of ``spec`` into ``out_dir/<replicate name>`` (one process, one after
-    another, sharing the compiled programs), then write ``sweep.json``, ``sweep.md`` and the
-    banded figures. Returns ``{"manifest", "reports", "statistics", "paused"}``.
+    """Run every replicate of ``spec`` into ``out_dir/<replicate name>`` (one batched ATR loop,
+    or with ``options.batched`` False or where it cannot apply one after another sharing the
+    compiled programs; see the module docstring), then write ``sweep.json``, ``sweep.md`` and
+    the banded figures. Returns ``{"manifest", "reports", "statistics", "paused"}``.
 
     Everything is checked before anything is written (bad settings raise ``ValueError``). The
-    sweep folder is locked while it runs; each replicate folder is owned by its
-    :func:`atr_jax.atr.run`. With ``options.resume`` a finished replicate is skipped and a
+    sweep folder is locked while it runs; each replicate folder is locked by the loop that
+    runs it. With ``options.resume`` a finished replicate is skipped and a
     partial one resumed from its checkpoint; the manifest must be of the same sweep. With
     ``options.time_limit`` the sweep pauses (``paused`` True, resumable) at the first
     iteration boundary past the limit."""
