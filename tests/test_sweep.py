@@ -275,7 +275,8 @@ def test_replicate_equals_the_single_run(smoke_sweep, tmp_path):
         cli.main(["run", "--config", str(toml), "--seed", "3", "--out", str(single), "--quiet"])
         == 0
     )
-    rep = smoke_sweep / "n_demote=2+seed=3"
+    rep = smoke_sweep / "n_demote=2+seed=3"  # the batched loop's replicate
+    assert json.loads((smoke_sweep / "sweep.json").read_text())["execution"].startswith("batched")
     got, want = fingerprint(rep), fingerprint(single)
     for part in ("report", "grasps", "energies", "solutions"):
         assert got[part] == want[part], part
@@ -330,10 +331,31 @@ def test_resume_skips_finished_and_resumes_partial(smoke_sweep, tmp_path, strip_
     assert cli.main([*other, "--out", str(out), "--quiet", "--resume"]) == 2
 
 
-def test_time_limit_pauses_then_resume_finishes_the_same(smoke_sweep, tmp_path):
+def test_batched_time_limit_pauses_every_replicate_then_resume_finishes_the_same(
+    smoke_sweep, tmp_path
+):
+    """The batched loop (the default) pauses at an iteration boundary: every replicate has
+    the checkpoint of iteration 0 and no final outputs; --resume ends with the same results."""
     out = tmp_path / "paused"
     argv = ["sweep", "--preset", "smoke", "--seeds", "3", "--set", "n_demote=4,2"]
     argv += ["--out", str(out), "--quiet"]
+    assert cli.main([*argv, "--time-limit", "0.001"]) == cli.EXIT_PAUSED
+    doc = json.loads((out / "sweep.json").read_text())
+    assert doc["paused"] is True and doc["done"] == [] and doc["execution"].startswith("batched")
+    for name in ("n_demote=4+seed=3", "n_demote=2+seed=3"):
+        state = json.loads((out / name / "checkpoint.json").read_text())["state"]
+        assert len(state["rows"]) == 1 and not (out / name / "report.json").exists(), name
+    assert cli.main([*argv, "--resume"]) == 0
+    for name in ("n_demote=4+seed=3", "n_demote=2+seed=3"):
+        assert fingerprint(out / name) == fingerprint(smoke_sweep / name), name
+
+
+def test_time_limit_pauses_then_resume_finishes_the_same(smoke_sweep, tmp_path):
+    """The replicates one after another (--sequential) pause in replicate 1; resumed, they end
+    with the results of the batched sweep."""
+    out = tmp_path / "paused"
+    argv = ["sweep", "--preset", "smoke", "--seeds", "3", "--set", "n_demote=4,2"]
+    argv += ["--out", str(out), "--quiet", "--sequential"]
     assert cli.main([*argv, "--time-limit", "0.001"]) == cli.EXIT_PAUSED
     doc = json.loads((out / "sweep.json").read_text())
     assert doc["paused"] is True and doc["done"] == []
