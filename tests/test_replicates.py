@@ -16,7 +16,7 @@ from conftest import fingerprint
 from atr_jax import atr, config, evaluate, hand, objects, replicates, scene, sweep
 
 # smoke, with two demotion steps, so that the replicates stop at different iterations; no hold
-# check (at 98760da atr._measure passes hold.check_design a hand it does not take yet)
+# check, for time (tests/test_sweep.py runs the batched loop with it)
 BASE = config.PRESETS["smoke"].replace(max_iterations=2, hold_check=False)
 
 
