@@ -5,12 +5,15 @@ is the Cartesian product of ``seeds`` and ``--set name=v1,v2`` values over
 :class:`~atr_jax.config.RunConfig` fields; each combination is a *replicate*, a complete
 ``atr-jax run`` into its own subfolder of the sweep folder (:func:`run`).
 
-The replicates run one after another in one process through :func:`atr_jax.atr.run`. Every
-replicate has the same array shapes (``objects``, ``n_chains``, ... are not sweepable), so the
-programs compiled by the first replicate serve all the others: seeds and the energy threshold
-are traced values, ``n_demote`` and ``utility_variant`` only re-trace the small demotion
-step. Replicate (seed s, settings x) therefore gives exactly the report of ``atr-jax run
---seed s`` with settings x alone.
+By default the replicates run as ONE batched ATR loop (:mod:`atr_jax.replicates`): each
+iteration plans every replicate x object x chain in one program, and each replicate records,
+demotes and stops on its own. Where that cannot apply (:func:`atr_jax.replicates.batch_reason`:
+the replicates differ in a setting of the planning program, such as ``n_chains``, or a
+multi-process run) or with ``SweepOptions(batched=False)`` (``--sequential``) they run one
+after another in one process through :func:`atr_jax.atr.run`, sharing the compiled programs
+(seeds and the energy threshold are traced values, ``n_demote`` and ``utility_variant`` only
+re-trace the small demotion step). Either way replicate (seed s, settings x) gives exactly the
+report of ``atr-jax run --seed s`` with settings x alone.
 
 The sweep folder holds ``sweep.json`` (the manifest of the replicates, written first, then the
 finished ones and the statistics), ``sweep.md`` (each paper-comparison quantity as mean, std,
@@ -202,7 +205,7 @@ def manifest(spec: SweepSpec, reps: list[Replicate]) -> dict:
             for r in reps
         ],
         "done": [],
-        "execution": "sequential (one process; the replicates share the compiled programs)",
+        "execution": SEQUENTIAL,
     }
 
 
@@ -250,16 +253,20 @@ class SweepOptions:
     mesh: Any = None
     log: Callable = print
     time_limit: float | None = None
+    # one batched ATR loop over the replicates (atr_jax.replicates) where it applies
+    # (replicates.batch_reason), else one after another
+    batched: bool = True
 
 
 def run(spec: SweepSpec, out_dir, options: SweepOptions = SweepOptions()) -> dict:
-    """Run every replicate of ``spec`` into ``out_dir/<replicate name>`` (one process, one after
-    another, sharing the compiled programs), then write ``sweep.json``, ``sweep.md`` and the
-    banded figures. Returns ``{"manifest", "reports", "statistics", "paused"}``.
+    """Run every replicate of ``spec`` into ``out_dir/<replicate name>`` (one batched ATR loop,
+    or with ``options.batched`` False or where it cannot apply one after another sharing the
+    compiled programs; see the module docstring), then write ``sweep.json``, ``sweep.md`` and
+    the banded figures. Returns ``{"manifest", "reports", "statistics", "paused"}``.
 
     Everything is checked before anything is written (bad settings raise ``ValueError``). The
-    sweep folder is locked while it runs; each replicate folder is owned by its
-    :func:`atr_jax.atr.run`. With ``options.resume`` a finished replicate is skipped and a
+    sweep folder is locked while it runs; each replicate folder is locked by the loop that
+    runs it. With ``options.resume`` a finished replicate is skipped and a
     partial one resumed from its checkpoint; the manifest must be of the same sweep. With
     ``options.time_limit`` the sweep pauses (``paused`` True, resumable) at the first
     iteration boundary past the limit."""
@@ -285,14 +292,59 @@ def run(spec: SweepSpec, out_dir, options: SweepOptions = SweepOptions()) -> dic
         lock.release()
 
 
+SEQUENTIAL = "sequential (one process; the replicates share the compiled programs)"
+BATCHED = (
+    "batched (one ATR loop: each iteration plans every replicate x object x chain in one "
+    "program; atr_jax.replicates)"
+)
+
+
+def _finished(reps: list[Replicate], out_dir: Path, doc: dict) -> dict[str, dict]:
+    """The reports of the replicates that the manifest lists as done (with their report)."""
+    return {
+        r.name: json.loads((out_dir / r.name / "report.json").read_text())
+        for r in reps
+        if r.name in doc["done"] and (out_dir / r.name / "report.json").is_file()
+    }
+
+
+def _run_batched(reps: list[Replicate], out_dir: Path, doc: dict, options, reports) -> bool:
+    """The unfinished replicates as one batched loop (:func:`atr_jax.replicates.run`); the
+    manifest is updated as each finishes. Returns whether the sweep paused."""
+    from atr_jax import replicates
+
+    def on_done(name, report):
+        reports[name] = json.loads((out_dir / name / "report.json").read_text())
+        doc["done"] = [r.name for r in reps if r.name in reports]
+        fileio.atomic_json(out_dir / MANIFEST, doc)
+
+    pending = [r for r in reps if r.name not in reports]
+    return replicates.run(pending, out_dir, options, on_done)["paused"]
+
+
+def _batch_reason(reps: list[Replicate], options, reports) -> str | None:
+    """Why the unfinished replicates run one after another (None: as one batched loop)."""
+    from atr_jax import replicates
+
+    if not options.batched:
+        return "batched=False"
+    pending = [r.config for r in reps if r.name not in reports]
+    return replicates.batch_reason(pending) if pending else None
+
+
 def _run_replicates(reps: list[Replicate], out_dir: Path, doc: dict, options) -> dict:
     t0 = time.perf_counter()
-    reports: dict[str, dict] = {}
+    reports: dict[str, dict] = _finished(reps, out_dir, doc)
     paused = False
-    for k, rep in enumerate(reps):
+    reason = _batch_reason(reps, options, reports)
+    doc["execution"] = SEQUENTIAL if reason else BATCHED
+    if reason is None and len(reports) < len(reps):
+        paused = _run_batched(reps, out_dir, doc, options, reports)
+    elif reason is not None and options.batched:
+        options.log(f"the replicates run one after another: {reason}")
+    for k, rep in enumerate(reps if reason else []):
         sub = out_dir / rep.name
-        if rep.name in doc["done"] and (sub / "report.json").is_file():
-            reports[rep.name] = json.loads((sub / "report.json").read_text())
+        if rep.name in reports:
             continue
         left = None
         if options.time_limit is not None:
