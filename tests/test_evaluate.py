@@ -69,7 +69,7 @@ def test_evaluate_object(result):
     assert np.all(np.isfinite(r.energies[found])) and np.all(np.isinf(r.energies[~found]))
     assert np.all(r.epsilon[~found] == -1.0)
     np.testing.assert_array_equal(r.force_closure, r.epsilon > 0)
-    assert np.all((r.n_contacts >= 0) & (r.n_contacts <= autograsp.N_SLOTS))
+    assert np.all((r.n_contacts >= 0) & (r.n_contacts <= 8 + autograsp.N_PALM_SLOTS))  # 8 links
     # The planner's grid energies agree with the exact re-scoring.
     np.testing.assert_allclose(r.planner_energies[found], r.energies[found], rtol=3e-2)
     # Closed grasps: only flexion moved from the planned state; wrists are proper rotations.
