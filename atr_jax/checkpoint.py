@@ -150,6 +150,8 @@ def saved_config(d) -> config_lib.RunConfig:
     try:
         if "objects" in d:  # names and mesh tables (paths saved absolute)
             d["objects"] = config_lib.parse_objects(d["objects"])
+        if "hand" in d:  # None (the paper hand) or the [hand] table (mjcf saved absolute)
+            d["hand"] = config_lib.parse_hand(d["hand"])
         return dataclasses.replace(config_lib.RunConfig(), **d).validate(files=False)
     except ValueError as e:
         raise CheckpointError(str(e)) from None
