@@ -27,7 +27,7 @@ def _small(tmp_path: Path, source: Path, extra: str, **hand_edits) -> Path:
     head = "\n".join(
         line
         for line in head.splitlines()
-        if not line.split("=")[0].strip() in ("n_chains", "n_steps", "max_iterations", "top_k")
+        if line.split("=")[0].strip() not in ("n_chains", "n_steps", "max_iterations", "top_k")
     )
     head = head.replace('"../meshes/', f'"{(ROOT / "examples" / "meshes").as_posix()}/')
     table = table.replace('mjcf = "', f'mjcf = "{source.parent.as_posix()}/')
