@@ -381,10 +381,12 @@ def check_mesh_files(state: dict, cfg: config_lib.RunConfig) -> None:
     recorded = state.get("mesh_sha256")
     if recorded is None:
         return
+    hand_file = None if cfg.hand is None else str(cfg.hand.mjcf)
     for path, digest in run_digests(cfg).items():
         if recorded.get(path, digest) != digest:
+            what = "hand file" if path == hand_file else "mesh file"
             raise ValueError(
-                f"resume: file {path!r} changed since the run started (sha256 "
+                f"resume: {what} {path!r} changed since the run started (sha256 "
                 f"{digest[:12]}... != recorded {recorded[path][:12]}...); start a new run"
             )
 
