@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from atr_jax import checkpoint, cli, config, hand, report
+from atr_jax import cli, config, hand, report
 
 ROOT = Path(__file__).resolve().parents[1]
 GRIPPER_TOML = ROOT / "examples" / "gripper" / "gripper.toml"
