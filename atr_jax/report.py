@@ -408,4 +408,59 @@ def write_all(
     return paths
 
 
-__all__ = ["LIMIT_TOL", "hand_of", "validate_report", "write_all"]
+# A report's fields that are not results: wall times and the machine a row ran on (provenance),
+# and of the whole report also its set-up time and versions. Two runs that conclude the same
+# differ only in these (tests/test_identity.py, benchmarks/batched_sweep.py).
+TIMING_KEYS = frozenset(
+    {
+        "planning_seconds",
+        "planning_seconds_to_threshold",
+        "seconds",
+        "timings",
+        "device",
+        "provenance",
+        "provenance_calls",
+    }
+)
+VOLATILE_KEYS = TIMING_KEYS | {
+    "seconds_total",
+    "setup_seconds",
+    "wall_seconds_this_process",
+    "jax_version",
+}
+
+
+def without_keys(obj, keys):
+    """``obj`` (nested dicts and lists) without the dict entries named in ``keys``."""
+    if isinstance(obj, dict):
+        return {k: without_keys(v, keys) for k, v in obj.items() if k not in keys}
+    if isinstance(obj, list):
+        return [without_keys(v, keys) for v in obj]
+    return obj
+
+
+def run_results(run_dir) -> dict:
+    """Everything a finished run concluded, from its output folder: its report without
+    :data:`VOLATILE_KEYS`, the kept grasps of every iteration, every planned energy and the
+    kept solutions (compare two runs for reproducibility: equal dicts, equal conclusions)."""
+    run_dir = Path(run_dir)
+    report = json.loads((run_dir / "report.json").read_text())
+    state = json.loads((run_dir / "checkpoint.json").read_text())["state"]
+    return {
+        "report": without_keys(report, VOLATILE_KEYS),
+        "grasps": json.loads((run_dir / "grasps.json").read_text()),
+        "energies": state["energies"],
+        "solutions": state["solutions"],
+    }
+
+
+__all__ = [
+    "LIMIT_TOL",
+    "TIMING_KEYS",
+    "VOLATILE_KEYS",
+    "hand_of",
+    "run_results",
+    "validate_report",
+    "without_keys",
+    "write_all",
+]

@@ -22,37 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-TIMING = {
-    "planning_seconds",
-    "planning_seconds_to_threshold",
-    "seconds",
-    "timings",
-    "device",
-    "provenance",
-    "provenance_calls",
-    "seconds_total",
-    "setup_seconds",
-    "wall_seconds_this_process",
-    "jax_version",
-}
-
-
-def _strip(obj):
-    if isinstance(obj, dict):
-        return {k: _strip(v) for k, v in obj.items() if k not in TIMING}
-    if isinstance(obj, list):
-        return [_strip(v) for v in obj]
-    return obj
-
-
-def _results(run_dir: Path) -> dict:
-    state = json.loads((run_dir / "checkpoint.json").read_text())["state"]
-    return {
-        "report": _strip(json.loads((run_dir / "report.json").read_text())),
-        "grasps": json.loads((run_dir / "grasps.json").read_text()),
-        "energies": state["energies"],
-        "solutions": state["solutions"],
-    }
+from atr_jax import report
 
 
 def _timed(argv: list[str]) -> float:
@@ -94,7 +64,10 @@ def main(argv=None) -> int:
         "single": _timed(["run", *common, "--seed", str(first), "--out", str(out / "single")]),
     }
     names = json.loads((out / "batched" / "sweep.json").read_text())["done"]
-    same = all(_results(out / "batched" / n) == _results(out / "sequential" / n) for n in names)
+    same = all(
+        report.run_results(out / "batched" / n) == report.run_results(out / "sequential" / n)
+        for n in names
+    )
     rows = {}
     for mode in ("batched", "sequential"):
         parts = [_report_seconds(out / mode / n) for n in names]

@@ -12,55 +12,32 @@ jax.config.update("jax_num_cpu_devices", 4)
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
 
-# wall times, and the machine a row ran on (provenance, not a result)
-TIMING_KEYS = {
-    "planning_seconds",
-    "planning_seconds_to_threshold",
-    "seconds",
-    "timings",
-    "device",
-    "provenance",
-    "provenance_calls",
-}
-
-
-def _without(obj, keys):
-    """``obj`` (nested dicts and lists) without the dict entries named in ``keys``."""
-    if isinstance(obj, dict):
-        return {k: _without(v, keys) for k, v in obj.items() if k not in keys}
-    if isinstance(obj, list):
-        return [_without(v, keys) for v in obj]
-    return obj
-
-
 def _strip_timings(obj):
-    return _without(obj, TIMING_KEYS)
+    from atr_jax import report
+
+    return report.without_keys(obj, report.TIMING_KEYS)
 
 
-# a whole report's fields that are not results: its wall times, set-up time and versions
-VOLATILE = TIMING_KEYS | {
-    "seconds_total",
-    "setup_seconds",
-    "wall_seconds_this_process",
-    "jax_version",
-}
+PROBE = 1e-4  # m: radius of the probe sphere of probe_model
+
+
+def probe_model(path):
+    """``(model, probe geom id)``: the MJCF at ``path`` plus a mocap probe sphere of radius
+    :data:`PROBE` that collides with nothing (for ``mujoco.mj_geomDistance`` queries)."""
+    import mujoco
+
+    spec = mujoco.MjSpec.from_file(str(path))
+    body = spec.worldbody.add_body(name="probe", mocap=True)
+    body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[PROBE, 0, 0], contype=0, conaffinity=0)
+    model = spec.compile()
+    return model, model.ngeom - 1
 
 
 def fingerprint(run_dir) -> dict:
-    """Everything a run concluded, from its output folder: its report without wall times and
-    provenance, the kept grasps of every iteration, every planned energy and the solutions."""
-    import json
-    from pathlib import Path
+    """Everything a run concluded (:func:`atr_jax.report.run_results`)."""
+    from atr_jax import report
 
-    run_dir = Path(run_dir)
-    report = json.loads((run_dir / "report.json").read_text())
-    state = json.loads((run_dir / "checkpoint.json").read_text())["state"]
-    return {
-        "report": _without(report, VOLATILE),
-        "grasps": json.loads((run_dir / "grasps.json").read_text()),
-        "energies": state["energies"],
-        "solutions": state["solutions"],
-    }
+    return report.run_results(run_dir)
 
 
 @pytest.fixture

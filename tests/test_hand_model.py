@@ -13,13 +13,13 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from conftest import PROBE, probe_model
 
 from atr_jax import autograsp, energy, hand, hand_model, mjcf_hand, objects, scene
 
 ROOT = Path(__file__).resolve().parents[1]
 GRIPPER = ROOT / "examples" / "gripper" / "gripper.xml"
 CLOSE = {"*_prox": 1.0, "*_dist": 0.5}
-PROBE = 1e-4  # m: radius of the probe sphere geom
 
 
 @pytest.fixture(scope="module")
@@ -80,19 +80,11 @@ def test_gripper_layout_links_fingers_groups(gripper):
         assert a != b and {a, b} != {"palm", "f0_base"}
 
 
-def _probe_model(path):
-    spec = mujoco.MjSpec.from_file(str(path))
-    body = spec.worldbody.add_body(name="probe", mocap=True)
-    body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[PROBE, 0, 0], contype=0, conaffinity=0)
-    model = spec.compile()
-    return model, model.ngeom - 1
-
-
 def test_gripper_self_collision_primitives_lie_inside_their_geoms(gripper):
     """Every self-collision primitive (segment-swept sphere) is inside the union of its
     body's collision geoms (MuJoCo's signed distance <= 0 on its surface samples), so a
     primitive overlap is always a true geom overlap: no false self-collision."""
-    model, probe = _probe_model(GRIPPER)
+    model, probe = probe_model(GRIPPER)
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
     lay, rng = gripper.layout, np.random.default_rng(0)

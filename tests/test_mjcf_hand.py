@@ -13,13 +13,13 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from conftest import PROBE, probe_model
 
 from atr_jax import hand, kinematics, mjcf, mjcf_hand
 
 ROOT = Path(__file__).resolve().parents[1]
 GRIPPER = ROOT / "examples" / "gripper" / "gripper.xml"
 CLOSE = {"*_prox": 1.0, "*_dist": 0.5}
-PROBE = 1e-4  # m: radius of the probe sphere geom
 
 
 def _shadow_make():
@@ -299,14 +299,6 @@ def test_shadow_hand_reads(shadow_xml):
     assert len(design.names) == 24 and design.names[:2] == ("rh_WRJ2", "rh_WRJ1")
 
 
-def _probe_model(path):
-    spec = mujoco.MjSpec.from_file(str(path))
-    body = spec.worldbody.add_body(name="probe", mocap=True)
-    body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[PROBE, 0, 0], contype=0, conaffinity=0)
-    model = spec.compile()
-    return model, model.ngeom - 1
-
-
 def _random_posture(model, data, rng):
     for j in range(model.njnt):
         a = model.jnt_qposadr[j]
@@ -327,7 +319,7 @@ def check_spheres_against_mujoco(h, path, n_postures, n_points, seed=0):
     """Distances of probe points to the sphere union and sphere-sphere distances of the
     self-collision pairs lie within ``[d_true - tol, d_true + sag]`` of MuJoCo's distances to
     (between) the true collision geoms. Returns the largest excess over d_true seen."""
-    model, probe = _probe_model(path)
+    model, probe = probe_model(path)
     data = mujoco.MjData(model)
     rng = np.random.default_rng(seed)
     tol = 2e-5
