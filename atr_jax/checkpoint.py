@@ -472,15 +472,14 @@ def verify_state(state, cfg: config_lib.RunConfig, require_energies: bool = True
     energies = state.get("energies")
     if require_energies or energies is not None:
         _need(isinstance(energies, dict), "state: missing key 'energies'")
-    n_dof = len(cfg.hand_design().names)
+    base = cfg.hand_design()  # the original design (the paper hand: Table I)
+    n_dof = len(base.names)
     for k in _DESIGN_KEYS:
         _vec(state["design"].get(k), f"state.design.{k}", n_dof)
     _need(
         all(isinstance(i, int) and 0 <= i < n_dof for i in state["pending_demoted"]),
         f"state.pending_demoted: expected DOF indices 0..{n_dof - 1}",
     )
-    base = cfg.hand_design()
-    n_dof = len(base.names)
     for k in ("bound_lower", "bound_upper"):
         _need(
             _close(state["design"][k], getattr(base, k)),

@@ -239,8 +239,9 @@ class RunConfig:
         return self
 
     def _n_dof(self, files: bool) -> int:
-        """The hand's DOF count (checking a hand file when ``files``; without, at most 24
-        bounds nothing a saved run did not already pass)."""
+        """The hand's DOF count, which bounds ``n_demote`` and ``max_iterations``. An MJCF
+        hand's file is read only when ``files``; without (a saved run's config, analysed
+        elsewhere) the count is not known and bounds nothing."""
         if self.hand is None:
             return PAPER_N_DOF
         if not isinstance(self.hand, HandSpec):

@@ -209,9 +209,8 @@ def paper(geometry: hand_lib.HandGeometry | None = None) -> HandModel:
     cb, r = cl.capsule_b[:, 0].astype(np.float32), cl.capsule_radius.astype(np.float32)
     prox_arm = cb[0::2] + cb[1::2] + r[0::2]
     lever = prox_arm + (cb[1::2] + r[1::2]) * np.float32(PAPER_DISTAL_VELOCITY)
-    pos = cl.sphere_pos
-    ang = np.arctan2(pos[:, 1], pos[:, 0]) + np.pi
-    sector = np.floor(ang / (2 * np.pi / N_PALM_SECTORS)).astype(int) % N_PALM_SECTORS
+    approach = np.array([0.0, 0.0, 1.0])
+    on_palm = np.array([b == "palm" for b in cl.sphere_body])
     layout = Layout(
         sphere_body=cl.sphere_body,
         sphere_pos=cl.sphere_pos,
@@ -229,9 +228,7 @@ def paper(geometry: hand_lib.HandGeometry | None = None) -> HandModel:
         joint_finger=tuple(k // 6 for k in range(n)),
         link_joints=link_joints,
         lever=lever,
-        palm_sector=tuple(
-            int(s) if b == "palm" else -1 for s, b in zip(sector, cl.sphere_body, strict=True)
-        ),
+        palm_sector=_sectors(cl.sphere_pos, approach, on_palm),
         max_sag=float(cl.max_sag),
     )
     labels = ("LEFT", "MIDDLE", "RIGHT", "OPPOSING")
@@ -241,7 +238,7 @@ def paper(geometry: hand_lib.HandGeometry | None = None) -> HandModel:
         palm="palm",
         sites=None,
         close_velocity=vel,
-        approach=np.array([0.0, 0.0, 1.0]),
+        approach=approach,
         layout=layout,
         groups=tuple((lab, tuple(range(6 * f, 6 * f + 6))) for f, lab in enumerate(labels)),
         geometry=g,
@@ -318,8 +315,8 @@ def _build(mh: mjcf_lib.MjcfHand) -> HandModel:
         for k, jb in enumerate(joint_body):
             link_joints[li, k] = jb in chain
     lever = np.zeros(len(finger_tops))
+    caps = (cap_body, cap_a, cap_b, cap_r)
     for li, b in enumerate(with_geom):
-        caps = (cap_body, cap_a, cap_b, cap_r)
         arm = _link_lever(mh, (parent, joint_body), b, link_joints[li], caps)
         lever[finger[top[b]]] = max(lever[finger[top[b]]], arm)
     sph = mh.spheres
@@ -385,8 +382,8 @@ def _link_lever(mh, tree, b, moved_by, caps) -> float:
     name = mh.body_names[b]
     sel = mh.spheres.body == b
     reach = np.linalg.norm(mh.spheres.pos[sel], axis=1) + mh.spheres.radius[sel]
-    caps = [k for k, n in enumerate(cap_body) if n == name]
-    ends = [np.linalg.norm(p) + cap_r[k] for k in caps for p in (cap_a[k], cap_b[k])]
+    own = [k for k, n in enumerate(cap_body) if n == name]
+    ends = [np.linalg.norm(p) + cap_r[k] for k in own for p in (cap_a[k], cap_b[k])]
     extent = float(max([*reach.tolist(), *ends, 0.0]))
     total = 0.0
     for k in np.nonzero(moved_by)[0]:
@@ -431,10 +428,41 @@ def _sectors(pos: np.ndarray, approach: np.ndarray, on_palm: np.ndarray) -> tupl
 # --------------------------------------------------------------------------------------------
 
 
-def _absolute_dirs(spec: mujoco.MjSpec, folder: Path) -> None:
+def absolute_asset_dirs(spec: mujoco.MjSpec, folder: Path) -> None:
+    """Make ``spec``'s ``meshdir`` and ``texturedir`` absolute (they are relative to the MJCF
+    file's ``folder``), so that its XML loads from anywhere."""
     for attr in ("meshdir", "texturedir"):
         d = getattr(spec, attr)
         setattr(spec, attr, str((folder / d).resolve()) if d else str(folder.resolve()))
+
+
+def set_ranges(spec: mujoco.MjSpec, names, lower, upper) -> None:
+    """Set the range of each joint of ``names`` to ``[lower, upper]`` (radians or metres,
+    float64; a locked DOF, ``upper - lower < 2 LOCK_EPS``, gets ``+-LOCK_EPS`` about its
+    midpoint) and make it limited. Hinge ranges are written in the spec's own angle unit (an
+    MJCF in degrees keeps degrees). Raises ``ValueError`` naming a joint the spec lacks."""
+    scale = 180.0 / np.pi if spec.compiler.degree else 1.0
+    lo, hi = np.asarray(lower, np.float64), np.asarray(upper, np.float64)
+    for k, jname in enumerate(names):
+        a, b = float(lo[k]), float(hi[k])
+        if b - a < 2 * hand_lib.LOCK_EPS:
+            mid = 0.5 * (a + b)
+            a, b = mid - hand_lib.LOCK_EPS, mid + hand_lib.LOCK_EPS
+        joint = spec.joint(jname)
+        if joint is None:
+            raise ValueError(f"hand.mjcf: joint {jname!r} is not in the MJCF any more")
+        s = scale if joint.type == mujoco.mjtJoint.mjJNT_HINGE else 1.0
+        joint.range = [a * s, b * s]
+        joint.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+
+
+def init_qpos(model: mujoco.MjModel, names, values) -> np.ndarray:
+    """``model.qpos0`` with the joints of ``names`` at ``values`` (a keyframe's qpos)."""
+    qpos = np.array(model.qpos0, np.float64)
+    for k, jname in enumerate(names):
+        j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, jname)
+        qpos[model.jnt_qposadr[j]] = float(values[k])
+    return qpos
 
 
 @functools.lru_cache(maxsize=8)
@@ -443,7 +471,7 @@ def _palm_subtree_xml(path: str, palm: str, mtime_ns: int) -> str:
     file version: MuJoCo prints a warning for every such copy)."""
     del mtime_ns  # part of the cache key
     src = mujoco.MjSpec.from_file(path)
-    _absolute_dirs(src, Path(path).parent)
+    absolute_asset_dirs(src, Path(path).parent)
     spec = mujoco.MjSpec()
     spec.meshdir, spec.texturedir = src.meshdir, src.texturedir
     spec.compiler.degree = src.compiler.degree
@@ -462,7 +490,7 @@ def _palm_subtree_xml(path: str, palm: str, mtime_ns: int) -> str:
 def _standalone(mh: mjcf_lib.MjcfHand, design, free_wrist: bool, name: str | None):
     path = Path(mh.spec.mjcf)
     src = mujoco.MjSpec.from_file(str(path))
-    _absolute_dirs(src, path.parent)
+    absolute_asset_dirs(src, path.parent)
     palm = src.body(mh.palm)
     if palm.parent.name == src.worldbody.name or palm.parent == src.worldbody:
         spec = src
@@ -483,27 +511,12 @@ def _standalone(mh: mjcf_lib.MjcfHand, design, free_wrist: bool, name: str | Non
         palm.add_freejoint(name="wrist")
     if name:
         spec.modelname = name
-    lo, hi = np.asarray(design.lower, np.float64), np.asarray(design.upper, np.float64)
-    for k, jname in enumerate(design.names):
-        a, b = float(lo[k]), float(hi[k])
-        if b - a < 2 * hand_lib.LOCK_EPS:
-            mid = 0.5 * (a + b)
-            a, b = mid - hand_lib.LOCK_EPS, mid + hand_lib.LOCK_EPS
-        joint = spec.joint(jname)
-        joint.range = [a, b]
-        joint.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+    set_ranges(spec, design.names, design.lower, design.upper)
     for geom in _subtree_geoms(palm):
         if geom.contype or geom.conaffinity:
             geom.contype, geom.conaffinity = hand_lib.HAND_CONTYPE, hand_lib.HAND_CONAFFINITY
-    init = np.asarray(design.init, np.float64)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        model = spec.compile()
-    qpos = np.array(model.qpos0, np.float64)
-    for k, jname in enumerate(design.names):
-        qpos[model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, jname)]] = init[
-            k
-        ]
+    model = spec.compile()
+    qpos = init_qpos(model, design.names, np.asarray(design.init, np.float64))
     spec.add_key(name="init", qpos=qpos.tolist())
     return spec
 
@@ -520,7 +533,10 @@ __all__ = [
     "Layout",
     "N_PALM_SECTORS",
     "SELF_SAG_FACTOR",
+    "absolute_asset_dirs",
     "from_spec",
+    "init_qpos",
     "load",
     "paper",
+    "set_ranges",
 ]

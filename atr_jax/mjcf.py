@@ -86,25 +86,18 @@ def _user_xml(design_arrays, h: hand_model.HandModel) -> str:
     lo, hi, q0 = _arrays(design_arrays, len(names))
     path = Path(h.source.spec.mjcf).absolute()
     spec = mujoco.MjSpec.from_file(str(path))
-    for attr in ("meshdir", "texturedir"):  # relative to the file's folder: made absolute
-        setattr(spec, attr, str((path.parent / getattr(spec, attr)).resolve()))
-    scale = 180.0 / np.pi if spec.compiler.degree else 1.0  # the spec holds the file's units
-    for k, jname in enumerate(names):
-        joint = spec.joint(jname)
-        if joint is None:
-            raise ValueError(f"hand.mjcf: joint {jname!r} is not in {str(path)!r} any more")
-        s = scale if joint.type == mujoco.mjtJoint.mjJNT_HINGE else 1.0
-        joint.range = [lo[k] * s, hi[k] * s]
-        joint.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+    hand_model.absolute_asset_dirs(spec, path.parent)
+    try:
+        hand_model.set_ranges(spec, names, lo, hi)
+    except ValueError as e:
+        raise ValueError(f"{e} ({str(path)!r})") from None
     for key in list(spec.keys):
         if key.name == INIT_KEY:
             spec.delete(key)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model = spec.compile()
-    qpos = np.array(model.qpos0, np.float64)
-    for k, jname in enumerate(names):
-        qpos[model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, jname)]] = q0[k]
+    qpos = hand_model.init_qpos(model, names, q0)
     spec.add_key(name=INIT_KEY, qpos=qpos.tolist())
     root = ET.fromstring(spec.to_xml())
     index = {n: k for k, n in enumerate(names)}

@@ -21,7 +21,6 @@ import numpy as np
 
 from atr_jax import analysis, checkpoint, fileio, render, table3
 from atr_jax import config as config_lib
-from atr_jax import hand as hand_lib
 from atr_jax import report as report_lib
 
 
@@ -35,21 +34,6 @@ def _hand(report: dict):
         return None
 
 
-def _design(row: dict, h) -> hand_lib.HandDesign:
-    """The design of a report row for hand ``h`` (the paper hand's Table I bounds; an MJCF
-    hand's original ranges)."""
-    if h.is_paper:
-        return checkpoint.design_at(row)
-    return hand_lib.design_from_arrays(
-        row["lower"],
-        row["upper"],
-        row["init"],
-        h.design.bound_lower,
-        h.design.bound_upper,
-        names=h.dof_names,
-    )
-
-
 def write(report: dict, state: dict, out_dir: Path) -> None:
     """Report files (Table III, figures, MJCF, report.md/json), the design analysis (PCA,
     coupling, compliance) and pictures of the minimum-complexity hand (Fig. 6: initial, fully
@@ -60,7 +44,7 @@ def write(report: dict, state: dict, out_dir: Path) -> None:
     n_dof = len(table3.dof_names(report))
     grasps = state["grasps"].get(str(final), {})
     if h is not None:
-        design = _design(report["iterations"][final], h)
+        design = checkpoint.design_at(report["iterations"][final], h.design)
         geometry = None if h.is_paper else h  # the paper hand: exactly as before issue 18
         render.render_hand(design, geometry, path=out_dir / "fig6_final_hand.png")
         if grasps:

@@ -224,9 +224,7 @@ def render_model(
         width=64,
         height=64,
     )
-    with warnings.catch_warnings():  # a palm on an arm: HandModel.spec copied its subtree
-        warnings.filterwarnings("ignore", "Attaching a spec with an empty prefix")
-        return spec.compile()
+    return spec.compile()
 
 
 def posed_data(model: mujoco.MjModel, qpos: np.ndarray | None) -> mujoco.MjData:

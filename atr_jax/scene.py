@@ -19,7 +19,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
-import warnings
 from typing import TYPE_CHECKING
 
 import jax
@@ -276,9 +275,7 @@ def compile_scene(
     design = hand.design if design is None else design
     spec = hand.spec(design, name=f"atr_hand_{obj.name}")
     add_object(spec, obj)
-    with warnings.catch_warnings():  # a palm copied off an arm: MuJoCo's attach warning
-        warnings.simplefilter("ignore", UserWarning)
-        model = spec.compile()
+    model = spec.compile()
     return CompiledScene(model, make_scene(model, obj, hand), obj)
 
 

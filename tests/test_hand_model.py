@@ -237,3 +237,24 @@ def test_gripper_autograsp_closes_onto_the_object_without_entering_it(gripper):
         sc, energy.hand_points(sc, g.wrist_pos, g.wrist_rot, g.q), g.q, d.lower, d.upper
     )
     assert bool(legal.self_collision) and bool(legal.limits)
+
+
+def test_an_mjcf_in_degrees_gets_the_designs_ranges(tmp_path):
+    """``spec()`` writes hinge ranges in the file's own angle unit (MJCF's default is
+    degrees), so the compiled model has the design's ranges in radians."""
+    text = GRIPPER.read_text().replace('angle="radian"', 'angle="degree"')
+    for rad in ("-0.3 1.4", "0 1.5"):
+        deg = " ".join(repr(float(np.degrees(float(x)))) for x in rad.split())
+        text = text.replace(f'range="{rad}"', f'range="{deg}"')
+    text = text.replace('euler="0 0 2.0943951"', 'euler="0 0 120"')
+    text = text.replace('euler="0 0 -2.0943951"', 'euler="0 0 -120"')
+    path = tmp_path / "gripper_deg.xml"
+    path.write_text(text.replace('file="', f'file="{GRIPPER.parent}/'))
+    h = hand_model.from_spec(mjcf_hand.HandSpec(path, close=CLOSE, sag=0.004))
+    np.testing.assert_allclose(np.asarray(h.design.upper), [1.4, 1.5] * 3, atol=1e-6)
+    model = h.spec().compile()
+    for k, n in enumerate(h.dof_names):
+        j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)
+        np.testing.assert_allclose(
+            model.jnt_range[j], [h.design.lower[k], h.design.upper[k]], atol=1e-6
+        )
