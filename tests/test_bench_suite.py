@@ -145,8 +145,13 @@ def test_one_real_stage_and_a_failing_stage(tmp_path, monkeypatch):
         progress=None,
         print_table=False,
     )
-    (row,) = res["sections"]["energy"]
-    assert row["evals_per_s"] > 0 and math.isfinite(row["evals_per_s"]) and row["compile_s"] > 0
+    rows = {r["kernel"]: r for r in res["sections"]["energy"]}
+    assert set(rows) == {"xla", "native-full", "native"}  # side by side, same states
+    for row in rows.values():
+        assert row.get("error") or (
+            row["evals_per_s"] > 0 and math.isfinite(row["evals_per_s"]) and row["compile_s"] > 0
+        )
+    assert rows["native"].get("error") or rows["native"]["legal_mismatches"] == 0
     (err,) = res["sections"]["autograsp"]
     assert "MemoryError: pretend out of memory" in err["error"]
     _, md = _check_files(tmp_path, ("energy", "autograsp"))

@@ -45,22 +45,64 @@ def _states(design, n: int, seed: int = 0):
     return jax.vmap(lambda k: anneal.initial_state(k, space, "random"))(keys)
 
 
-def bench_energy(batches=(256, 4096, 65536), object_name="two_liter_bottle", min_seconds=1.0):
-    """Contact energy + legality evaluations per second."""
-    from atr_jax import evaluate, hand
+ENERGY_KERNELS = ("xla", "native-full", "native")
+
+
+def _energy_kernel(kernel: str):
+    """``state_energy(scene, lower, upper, x)`` of a kernel name: ``xla`` (the JAX kernel),
+    ``native-full`` (the native kernel computing every state's energy, XLA's work) or
+    ``native`` (tests in order of cost, the energy of legal states only: the planner's use)."""
+    from atr_jax import evaluate, native
+
+    if kernel == "xla":
+        return evaluate.state_energy
+    if kernel == "native-full":
+        return functools.partial(native.state_energy, always=True)
+    if kernel == "native":
+        return native.state_energy
+    raise ValueError(f"bench: kernel must be one of {ENERGY_KERNELS}, got {kernel!r}")
+
+
+def _kernels(kernels) -> tuple[list[str], list[dict]]:
+    """The kernels that can run here, and an error row for each native one that cannot."""
+    from atr_jax import native
+
+    why = None if all(k == "xla" for k in kernels) else native.why_unavailable()
+    ok = [k for k in kernels if k == "xla" or why is None]
+    skipped = [
+        {"name": "energy", "kernel": k, "error": why, "device": provenance.device_name()}
+        for k in kernels
+        if k not in ok
+    ]
+    return ok, skipped
+
+
+def bench_energy(
+    batches=(256, 4096, 65536),
+    object_name="two_liter_bottle",
+    min_seconds=1.0,
+    kernels=ENERGY_KERNELS,
+):
+    """Contact energy + legality evaluations per second of each kernel on the same random
+    states (the paper hand), with the native kernels' agreement with XLA's (legality
+    mismatches, largest relative energy difference)."""
+    from atr_jax import hand
 
     sc, design = scene_of(object_name), hand.paper_hand()
-    fn = jax.jit(jax.vmap(evaluate.state_energy, in_axes=(None, None, None, 0)))
-    rows = []
+    run_kernels, rows = _kernels(kernels)
     for b in batches:
         x = _states(design, b)
-        t0 = time.perf_counter()
-        compiled = fn.lower(sc, design.lower, design.upper, x).compile()
-        compile_s = time.perf_counter() - t0
-        dt = _time(compiled, (sc, design.lower, design.upper, x), min_seconds)
-        rows.append(
-            {
+        ref = None
+        for k in run_kernels:
+            fn = jax.jit(jax.vmap(_energy_kernel(k), in_axes=(None, None, None, 0)))
+            t0 = time.perf_counter()
+            compiled = fn.lower(sc, design.lower, design.upper, x).compile()
+            compile_s = time.perf_counter() - t0
+            args = (sc, design.lower, design.upper, x)
+            dt = _time(compiled, args, min_seconds)
+            row = {
                 "name": "energy",
+                "kernel": k,
                 "batch": b,
                 "evals_per_s": b / dt,
                 "seconds": dt,
@@ -68,7 +110,16 @@ def bench_energy(batches=(256, 4096, 65536), object_name="two_liter_bottle", min
                 "device": provenance.device_name(),
                 "object": object_name,
             }
-        )
+            e, legal = (np.asarray(a) for a in compiled(*args))
+            if k == "xla":
+                ref = (e, legal)
+                row["legal_share"] = float(legal.mean())
+            elif ref is not None:
+                row["legal_mismatches"] = int((legal != ref[1]).sum())
+                both = ref[1] & legal
+                rel = np.abs(e[both] - ref[0][both]) / np.maximum(np.abs(ref[0][both]), 1.0)
+                row["max_rel_energy_diff"] = float(rel.max()) if rel.size else 0.0
+            rows.append(row)
     return rows
 
 
@@ -80,35 +131,45 @@ def _plan(key, fn, space, n_chains, n_steps):
     return planner.plan(key, fn, space, planner.PlanSettings(n_chains, chain))
 
 
-def bench_anneal(batches=(64, 1024), steps=1000, object_name="two_liter_bottle"):
-    """GraspIt-schedule annealing iterations per second (all chains together and per chain)."""
-    from atr_jax import anneal, evaluate, hand
+def bench_anneal(
+    batches=(64, 1024), steps=1000, object_name="two_liter_bottle", kernels=("xla", "native")
+):
+    """GraspIt-schedule annealing iterations per second (all chains together and per chain),
+    with each energy kernel (``xla``: :func:`atr_jax.evaluate.energy_fn`, ``native``:
+    :func:`atr_jax.native.energy_fn`; the same chains, so the same draws where they agree)."""
+    from atr_jax import anneal, evaluate, hand, native
 
     sc, design = scene_of(object_name), hand.paper_hand()
-    fn = evaluate.energy_fn(sc, design.lower, design.upper)
     space = anneal.search_space(design)
-    rows = []
+    run_kernels, rows = _kernels(kernels)
+    for r in rows:
+        r["name"] = "anneal"
     for b in batches:
-        t0 = time.perf_counter()
-        jax.block_until_ready(_plan(jax.random.key(0), fn, space, b, steps).best_energy)
-        first = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        res = _plan(jax.random.key(1), fn, space, b, steps)
-        jax.block_until_ready(res.best_energy)
-        dt = time.perf_counter() - t0
-        rows.append(
-            {
-                "name": "anneal",
-                "batch": b,
-                "steps": steps,
-                "iterations_per_s": b * steps / dt,
-                "legal_rate": float(np.mean(np.asarray(res.legal_rate))),
-                "seconds": dt,
-                "compile_s": max(first - dt, 0.0),
-                "device": provenance.device_name(),
-                "median_best_energy": float(np.median(np.asarray(res.best_energy))),
-            }
-        )
+        for k in run_kernels:
+            make = evaluate.energy_fn if k == "xla" else native.energy_fn
+            fn = make(sc, design.lower, design.upper)
+            t0 = time.perf_counter()
+            jax.block_until_ready(_plan(jax.random.key(0), fn, space, b, steps).best_energy)
+            first = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            res = _plan(jax.random.key(1), fn, space, b, steps)
+            jax.block_until_ready(res.best_energy)
+            dt = time.perf_counter() - t0
+            rows.append(
+                {
+                    "name": "anneal",
+                    "kernel": k,
+                    "batch": b,
+                    "steps": steps,
+                    "iterations_per_s": b * steps / dt,
+                    "legal_rate": float(np.mean(np.asarray(res.legal_rate))),
+                    "seconds": dt,
+                    "compile_s": max(first - dt, 0.0),
+                    "device": provenance.device_name(),
+                    "median_best_energy": float(np.median(np.asarray(res.best_energy))),
+                    "mean_draws": float(np.mean(np.asarray(res.n_draws))),
+                }
+            )
     return rows
 
 

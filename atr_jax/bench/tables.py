@@ -11,12 +11,17 @@ def format_table(rows) -> str:
     """A plain-text table of benchmark rows."""
     cols = [
         "name",
+        "kernel",
         "batch",
         "evals_per_s",
         "iterations_per_s",
         "grasps_per_s",
         "compile_s",
+        "legal_mismatches",
+        "max_rel_energy_diff",
+        "median_best_energy",
         "device",
+        "error",
     ]
     cols = [c for c in cols if any(c in r for r in rows)]
 
@@ -97,6 +102,7 @@ _SUITE_TABLES = (
         "## Contact energy + legality (evaluations/s)",
         None,
         [
+            ("kernel", "kernel", "str"),
             ("batch", "batch", "g"),
             ("evals_per_s", "evals/s", "g"),
             ("seconds", "s per call", "g"),
@@ -110,6 +116,7 @@ _SUITE_TABLES = (
         '## Annealing (GraspIt schedule, `init="random_legal"`)',
         None,
         [
+            ("kernel", "kernel", "str"),
             ("batch", "chains", "g"),
             ("steps", "steps", "g"),
             ("iterations_per_s", "chain-iterations/s", "g"),

@@ -1,0 +1,440 @@
+// One planner state's contact energy and legality, as one C++ function shared by the CPU
+// handler (cpu.cc) and the CUDA kernel (cuda.cu): the same arithmetic as
+// atr_jax.energy.energy_and_legality over atr_jax.evaluate.state_energy's state layout
+// (wrist position relative to the object's centre of mass, GraspIt's rotation variables, the
+// joint angles). The Python side (atr_jax/native.py) packs the scene's small tables into one
+// float blob and one int blob in the order of `Layout` below; the two grids travel as their
+// own buffers. Tests: tests/test_native.py against the JAX kernels on 1e5 states.
+#pragma once
+
+#include <cmath>
+#include <cstdint>
+
+#if defined(__CUDACC__)
+#define ATR_HD __host__ __device__ __forceinline__
+#else
+#define ATR_HD inline
+#endif
+
+namespace atr {
+
+constexpr float kMM = 1000.0f;       // energy.MM
+constexpr float kAlign = 50.0f;      // energy.ALIGN_WEIGHT
+constexpr float kLimitTol = 1e-5f;   // energy.LIMIT_TOL
+constexpr float kFar = 1e3f;         // distance.FAR
+constexpr int kPose = 6;             // anneal.N_POSE
+constexpr int kMaxBodies = 64;       // frames kept on the stack per state
+
+// Sizes of a scene (the FFI attributes), and where each table starts in the blobs.
+struct Sizes {
+  int64_t n_bodies, n_sites, n_spheres, n_capsules, n_pairs, n_distal, n_planes, n_dof;
+  int64_t fx, fy, fz, f_channels;  // the energy grid's shape and channels (1 or 4)
+  int64_t cx, cy, cz;              // the penetration grid's node shape
+  int64_t general;                 // 1: joints with slide/reference (MJCF hands)
+};
+
+constexpr int kNumSizes = 16;  // the fields of Sizes, in order (native.py's SIZE_NAMES)
+
+ATR_HD bool sizes_from(const int64_t* v, int64_t n, Sizes* s) {
+  if (n != kNumSizes) return false;
+  int64_t* dst[kNumSizes] = {&s->n_bodies, &s->n_sites, &s->n_spheres, &s->n_capsules,
+                             &s->n_pairs,  &s->n_distal, &s->n_planes, &s->n_dof,
+                             &s->fx,       &s->fy,       &s->fz,       &s->f_channels,
+                             &s->cx,       &s->cy,       &s->cz,       &s->general};
+  for (int k = 0; k < kNumSizes; ++k) *dst[k] = v[k];
+  return true;
+}
+
+struct Layout {  // offsets into the float blob (f) and the int blob (i)
+  int64_t body_pos, body_rot, joint_axis, joint_pos, joint_ref, site_pos, site_normal;
+  int64_t field_rot, field_origin, field_inv, cell_rot, cell_origin, cell_inv;
+  int64_t plane_normal, plane_offset, plane_valid, sphere_pos, sphere_radius;
+  int64_t cap_a, cap_b, cap_radius, palm_radius, palm_thickness, com, lower, upper, n_float;
+  int64_t parent, joint_dof, joint_slide, site_body, sphere_body, capsule_body, pairs, distal,
+      n_int;
+};
+
+ATR_HD Layout layout(const Sizes& s) {
+  Layout l{};
+  int64_t o = 0;
+  l.body_pos = o; o += 3 * s.n_bodies;
+  l.body_rot = o; o += 9 * s.n_bodies;
+  l.joint_axis = o; o += 3 * s.n_bodies;
+  l.joint_pos = o; o += 3 * s.n_bodies;
+  l.joint_ref = o; o += s.n_bodies;
+  l.site_pos = o; o += 3 * s.n_sites;
+  l.site_normal = o; o += 3 * s.n_sites;
+  l.field_rot = o; o += 9;
+  l.field_origin = o; o += 3;
+  l.field_inv = o; o += 3;
+  l.cell_rot = o; o += 9;
+  l.cell_origin = o; o += 3;
+  l.cell_inv = o; o += 3;
+  l.plane_normal = o; o += 3 * s.n_planes;
+  l.plane_offset = o; o += s.n_planes;
+  l.plane_valid = o; o += s.n_planes;
+  l.sphere_pos = o; o += 3 * s.n_spheres;
+  l.sphere_radius = o; o += s.n_spheres;
+  l.cap_a = o; o += 3 * s.n_capsules;
+  l.cap_b = o; o += 3 * s.n_capsules;
+  l.cap_radius = o; o += s.n_capsules;
+  l.palm_radius = o; o += 1;
+  l.palm_thickness = o; o += 1;
+  l.com = o; o += 3;
+  l.lower = o; o += s.n_dof;
+  l.upper = o; o += s.n_dof;
+  l.n_float = o;
+  o = 0;
+  l.parent = o; o += s.n_bodies;
+  l.joint_dof = o; o += s.n_bodies;
+  l.joint_slide = o; o += s.n_bodies;
+  l.site_body = o; o += s.n_sites;
+  l.sphere_body = o; o += s.n_spheres;
+  l.capsule_body = o; o += s.n_capsules;
+  l.pairs = o; o += 2 * s.n_pairs;
+  l.distal = o; o += s.n_distal;
+  l.n_int = o;
+  return l;
+}
+
+// ------------------------------------------------------------------ small vector algebra
+
+struct V3 { float x, y, z; };
+struct M3 { float m[9]; };  // row-major
+
+ATR_HD V3 v3(const float* p) { return {p[0], p[1], p[2]}; }
+ATR_HD V3 add(V3 a, V3 b) { return {a.x + b.x, a.y + b.y, a.z + b.z}; }
+ATR_HD V3 sub(V3 a, V3 b) { return {a.x - b.x, a.y - b.y, a.z - b.z}; }
+ATR_HD V3 scale(V3 a, float s) { return {a.x * s, a.y * s, a.z * s}; }
+ATR_HD V3 mul(V3 a, V3 b) { return {a.x * b.x, a.y * b.y, a.z * b.z}; }
+ATR_HD float dot(V3 a, V3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+ATR_HD float norm(V3 a) { return sqrtf(dot(a, a)); }
+
+ATR_HD M3 m3(const float* p) {
+  M3 r;
+  for (int i = 0; i < 9; ++i) r.m[i] = p[i];
+  return r;
+}
+ATR_HD V3 mv(const M3& a, V3 v) {  // a @ v
+  return {a.m[0] * v.x + a.m[1] * v.y + a.m[2] * v.z,
+          a.m[3] * v.x + a.m[4] * v.y + a.m[5] * v.z,
+          a.m[6] * v.x + a.m[7] * v.y + a.m[8] * v.z};
+}
+ATR_HD V3 mtv(const M3& a, V3 v) {  // a.T @ v
+  return {a.m[0] * v.x + a.m[3] * v.y + a.m[6] * v.z,
+          a.m[1] * v.x + a.m[4] * v.y + a.m[7] * v.z,
+          a.m[2] * v.x + a.m[5] * v.y + a.m[8] * v.z};
+}
+ATR_HD M3 mm(const M3& a, const M3& b) {  // a @ b
+  M3 r;
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j)
+      r.m[3 * i + j] = a.m[3 * i] * b.m[j] + a.m[3 * i + 1] * b.m[3 + j] + a.m[3 * i + 2] * b.m[6 + j];
+  return r;
+}
+
+// Rodrigues, as kinematics.axis_angle_matrix: I + sin(a) K + (1 - cos a) K K.
+ATR_HD M3 axis_angle(V3 k, float angle) {
+  float s = sinf(angle), c = 1.0f - cosf(angle);
+  float K[9] = {0.0f, -k.z, k.y, k.z, 0.0f, -k.x, -k.y, k.x, 0.0f};
+  M3 r;
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) {
+      float kk = K[3 * i] * K[j] + K[3 * i + 1] * K[3 + j] + K[3 * i + 2] * K[6 + j];
+      r.m[3 * i + j] = (i == j ? 1.0f : 0.0f) + s * K[3 * i + j] + c * kk;
+    }
+  return r;
+}
+
+ATR_HD float clampf(float v, float lo, float hi) { return fminf(fmaxf(v, lo), hi); }
+
+ATR_HD float half_to_float(uint16_t h) {  // IEEE binary16 -> float32 (exact)
+  uint32_t sign = (uint32_t)(h & 0x8000u) << 16, exp = (h >> 10) & 0x1fu, man = h & 0x3ffu;
+  uint32_t bits;
+  if (exp == 0) {
+    if (man == 0) {
+      bits = sign;
+    } else {  // subnormal: renormalise
+      int e = -1;
+      do { ++e; man <<= 1; } while ((man & 0x400u) == 0);
+      bits = sign | ((uint32_t)(127 - 15 - e) << 23) | ((man & 0x3ffu) << 13);
+    }
+  } else if (exp == 31) {
+    bits = sign | 0x7f800000u | (man << 13);
+  } else {
+    bits = sign | ((exp + 127 - 15) << 23) | (man << 13);
+  }
+  union { uint32_t u; float f; } cvt;
+  cvt.u = bits;
+  return cvt.f;
+}
+
+// distance._trilinear on 8 corners c (order dx dy dz = 000 001 010 011 100 101 110 111).
+ATR_HD float trilinear(V3 f, const float* c, V3* grad) {
+  float c00 = c[0] + f.z * (c[1] - c[0]);
+  float c01 = c[2] + f.z * (c[3] - c[2]);
+  float c10 = c[4] + f.z * (c[5] - c[4]);
+  float c11 = c[6] + f.z * (c[7] - c[6]);
+  float c0 = c00 + f.y * (c01 - c00);
+  float c1 = c10 + f.y * (c11 - c10);
+  if (grad) {
+    float d0 = (c[1] - c[0]) + f.y * ((c[3] - c[2]) - (c[1] - c[0]));
+    float d1 = (c[5] - c[4]) + f.y * ((c[7] - c[6]) - (c[5] - c[4]));
+    *grad = {c1 - c0, (c01 - c00) + f.x * ((c11 - c10) - (c01 - c00)), d0 + f.x * (d1 - d0)};
+  }
+  return c0 + f.x * (c1 - c0);
+}
+
+// Grid coordinates: g, its clamp gc into the node box, the cell's lower node i0 and fraction.
+struct Cell { V3 g, gc, f; int ix, iy, iz; };
+
+ATR_HD Cell cell_of(const M3& rot, V3 origin, V3 inv, V3 p, int64_t nx, int64_t ny, int64_t nz) {
+  Cell c;
+  c.g = mul(mv(rot, sub(p, origin)), inv);
+  V3 up = {(float)(nx - 1), (float)(ny - 1), (float)(nz - 1)};
+  c.gc = {clampf(c.g.x, 0.0f, up.x), clampf(c.g.y, 0.0f, up.y), clampf(c.g.z, 0.0f, up.z)};
+  V3 i0 = {fminf(floorf(c.gc.x), up.x - 1.0f), fminf(floorf(c.gc.y), up.y - 1.0f),
+           fminf(floorf(c.gc.z), up.z - 1.0f)};
+  c.f = sub(c.gc, i0);
+  c.ix = (int)i0.x; c.iy = (int)i0.y; c.iz = (int)i0.z;
+  return c;
+}
+
+ATR_HD float outside_length(const Cell& c, V3 inv) {
+  V3 o = {(c.g.x - c.gc.x) / inv.x, (c.g.y - c.gc.y) / inv.y, (c.g.z - c.gc.z) / inv.z};
+  return dot(o, o);
+}
+
+// ------------------------------------------------------------------ the scene of one state
+
+struct Scene {
+  Sizes s;
+  Layout l;
+  const float* f;         // the float blob
+  const int32_t* i;       // the int blob
+  const float* field;     // energy grid values (fx*fy*fz, f_channels)
+  const uint16_t* cells;  // penetration grid corners ((cx-1)(cy-1)(cz-1), 8) float16
+};
+
+// distance.cell_distance of the penetration grid plus distance.plane_distance.
+ATR_HD float collide_distance(const Scene& sc, V3 p) {
+  const Sizes& s = sc.s;
+  M3 rot = m3(sc.f + sc.l.cell_rot);
+  V3 inv = v3(sc.f + sc.l.cell_inv);
+  Cell c = cell_of(rot, v3(sc.f + sc.l.cell_origin), inv, p, s.cx, s.cy, s.cz);
+  int64_t row = ((int64_t)c.ix * (s.cy - 1) + c.iy) * (s.cz - 1) + c.iz;
+  const uint16_t* h = sc.cells + 8 * row;
+  float corner[8];
+  for (int k = 0; k < 8; ++k) corner[k] = half_to_float(h[k]);
+  float d = trilinear(c.f, corner, nullptr) + sqrtf(outside_length(c, inv));
+  float dp = kFar;
+  for (int64_t k = 0; k < s.n_planes; ++k) {
+    if (sc.f[sc.l.plane_valid + k] == 0.0f) continue;
+    float v = dot(v3(sc.f + sc.l.plane_normal + 3 * k), p) - sc.f[sc.l.plane_offset + k];
+    dp = fminf(dp, v);
+  }
+  return fminf(d, dp);
+}
+
+// distance.grid_distance_and_normal followed by energy._terms: one contact's |p| + alignment.
+ATR_HD float contact_term(const Scene& sc, V3 p, V3 pad) {
+  const Sizes& s = sc.s;
+  M3 rot = m3(sc.f + sc.l.field_rot);
+  V3 origin = v3(sc.f + sc.l.field_origin), inv = v3(sc.f + sc.l.field_inv);
+  Cell c = cell_of(rot, origin, inv, p, s.fx, s.fy, s.fz);
+  int64_t nz = s.fz, nyz = s.fy * s.fz, C = s.f_channels;
+  int64_t base = ((int64_t)c.ix * s.fy + c.iy) * nz + c.iz;
+  const int64_t offs[8] = {0, 1, nz, nz + 1, nyz, nyz + 1, nyz + nz, nyz + nz + 1};
+  float corner[8];
+  for (int k = 0; k < 8; ++k) corner[k] = sc.field[(base + offs[k]) * C];
+  V3 grad;
+  float value = trilinear(c.f, corner, &grad);
+  V3 n;
+  if (C == 4) {
+    float comp[3];
+    for (int ch = 1; ch < 4; ++ch) {
+      for (int k = 0; k < 8; ++k) corner[k] = sc.field[(base + offs[k]) * C + ch];
+      comp[ch - 1] = trilinear(c.f, corner, nullptr);
+    }
+    n = {comp[0], comp[1], comp[2]};
+  } else {
+    n = mtv(rot, mul(grad, inv));
+  }
+  n = scale(n, 1.0f / fmaxf(norm(n), 1e-12f));
+  float d = value;
+  if (outside_length(c, inv) > 0.0f) {
+    V3 gcw = {c.gc.x / inv.x, c.gc.y / inv.y, c.gc.z / inv.z};
+    V3 surface = sub(add(mtv(rot, gcw), origin), scale(n, value));
+    V3 v = sub(p, surface);
+    float dv = norm(v);
+    d = dv;
+    n = scale(v, 1.0f / fmaxf(dv, 1e-12f));
+  }
+  float sign = d > 0.0f ? 1.0f : (d < 0.0f ? -1.0f : 0.0f);
+  float cos = -sign * dot(pad, n);
+  return fabsf(d) * kMM + kAlign * (1.0f - cos);
+}
+
+// energy.segment_distance (Ericson 5.1.9, branch-free as the JAX kernel).
+ATR_HD float segment_distance(V3 p1, V3 q1, V3 p2, V3 q2) {
+  V3 d1 = sub(q1, p1), d2 = sub(q2, p2), r = sub(p1, p2);
+  float a = dot(d1, d1), e = dot(d2, d2), f = dot(d2, r), c = dot(d1, r), b = dot(d1, d2);
+  float denom = a * e - b * b;
+  float s = denom > 1e-12f * a * e ? clampf((b * f - c * e) / fmaxf(denom, 1e-30f), 0.0f, 1.0f)
+                                   : 0.0f;
+  float t = (b * s + f) / fmaxf(e, 1e-30f);
+  if (t < 0.0f) s = clampf(-c / fmaxf(a, 1e-30f), 0.0f, 1.0f);
+  if (t > 1.0f) s = clampf((b - c) / fmaxf(a, 1e-30f), 0.0f, 1.0f);
+  t = clampf(t, 0.0f, 1.0f);
+  return norm(sub(add(p1, scale(d1, s)), add(p2, scale(d2, t))));
+}
+
+// energy.palm_distance of one point.
+ATR_HD float palm_distance(const Scene& sc, V3 palm_pos, const M3& palm_rot, V3 p) {
+  V3 local = mtv(palm_rot, sub(p, palm_pos));  // (p - pos) @ rot
+  float half = 0.5f * sc.f[sc.l.palm_thickness];
+  float dr = sqrtf(local.x * local.x + local.y * local.y) - sc.f[sc.l.palm_radius];
+  float dz = fabsf(local.z + half) - half;
+  float mr = fmaxf(dr, 0.0f), mz = fmaxf(dz, 0.0f);
+  return sqrtf(mr * mr + mz * mz) + fminf(fmaxf(dr, dz), 0.0f);
+}
+
+struct Result {
+  float energy;
+  bool legal;
+};
+
+// The state x (kPose + n_dof floats). With `always`, the energy of every state; otherwise the
+// tests run cheapest first and an illegal state stops at its first failed test (energy +inf).
+ATR_HD Result evaluate(const Scene& sc, const float* x, bool always) {
+  const Sizes& s = sc.s;
+  const Layout& l = sc.l;
+  const float* F = sc.f;
+  const int32_t* I = sc.i;
+  const float* q = x + kPose;
+  bool legal = true;
+  for (int64_t k = 0; k < s.n_dof; ++k) {  // joint limits
+    legal = legal && q[k] >= F[l.lower + k] - kLimitTol && q[k] <= F[l.upper + k] + kLimitTol;
+  }
+  Result res{INFINITY, false};
+  if (!legal && !always) return res;
+
+  // the wrist pose (anneal.wrist_pose) and forward kinematics (kinematics.forward)
+  float st = sinf(x[3]);
+  V3 axis = {st * cosf(x[4]), st * sinf(x[4]), cosf(x[3])};
+  V3 xpos[kMaxBodies];
+  M3 xmat[kMaxBodies];
+  xpos[0] = add(v3(x), v3(F + l.com));
+  xmat[0] = axis_angle(axis, x[5]);
+  for (int64_t b = 1; b < s.n_bodies; ++b) {
+    int p = I[l.parent + b];
+    V3 pos = add(xpos[p], mv(xmat[p], v3(F + l.body_pos + 3 * b)));
+    M3 mat = mm(xmat[p], m3(F + l.body_rot + 9 * b));
+    int dof = I[l.joint_dof + b];
+    if (dof >= 0) {
+      float angle = q[dof];
+      if (s.general) angle = q[dof] - F[l.joint_ref + b];
+      V3 jaxis = v3(F + l.joint_axis + 3 * b);
+      if (s.general && I[l.joint_slide + b]) {
+        pos = add(pos, scale(mv(mat, jaxis), angle));
+      } else {
+        V3 jpos = v3(F + l.joint_pos + 3 * b);
+        V3 anchor = add(pos, mv(mat, jpos));
+        mat = mm(mat, axis_angle(jaxis, angle));
+        pos = sub(anchor, mv(mat, jpos));
+      }
+    }
+    xpos[b] = pos;
+    xmat[b] = mat;
+  }
+
+  // self-collision: capsule pairs, then the distal spheres against the palm
+  for (int64_t k = 0; k < s.n_pairs && (legal || always); ++k) {
+    int a = I[l.pairs + 2 * k], c = I[l.pairs + 2 * k + 1];
+    int ba = I[l.capsule_body + a], bc = I[l.capsule_body + c];
+    V3 a1 = add(xpos[ba], mv(xmat[ba], v3(F + l.cap_a + 3 * a)));
+    V3 a2 = add(xpos[ba], mv(xmat[ba], v3(F + l.cap_b + 3 * a)));
+    V3 c1 = add(xpos[bc], mv(xmat[bc], v3(F + l.cap_a + 3 * c)));
+    V3 c2 = add(xpos[bc], mv(xmat[bc], v3(F + l.cap_b + 3 * c)));
+    legal = legal && segment_distance(a1, a2, c1, c2) >= F[l.cap_radius + a] + F[l.cap_radius + c];
+  }
+  for (int64_t k = 0; k < s.n_distal && (legal || always); ++k) {
+    int sp = I[l.distal + k], b = I[l.sphere_body + sp];
+    V3 p = add(xpos[b], mv(xmat[b], v3(F + l.sphere_pos + 3 * sp)));
+    legal = legal && palm_distance(sc, xpos[0], xmat[0], p) >= F[l.sphere_radius + sp];
+  }
+  // penetration of the object and its obstacles
+  for (int64_t k = 0; k < s.n_spheres && (legal || always); ++k) {
+    int b = I[l.sphere_body + k];
+    V3 p = add(xpos[b], mv(xmat[b], v3(F + l.sphere_pos + 3 * k)));
+    legal = legal && collide_distance(sc, p) >= F[l.sphere_radius + k];
+  }
+  if (!legal && !always) return res;
+
+  // the contact energy (energy.contact_energy)
+  float total = 0.0f;
+  for (int64_t k = 0; k < s.n_sites; ++k) {
+    int b = I[l.site_body + k];
+    V3 p = add(xpos[b], mv(xmat[b], v3(F + l.site_pos + 3 * k)));
+    V3 n = mv(xmat[b], v3(F + l.site_normal + 3 * k));
+    total += contact_term(sc, p, n);
+  }
+  res.energy = total / (float)s.n_sites;
+  res.legal = legal && std::isfinite(res.energy);
+  return res;
+}
+
+// ------------------------------------------------------------------ broadcast batches
+
+// Up to kMaxBatch leading batch axes (vmap's "expand_dims": an unbatched operand has size 1
+// there). Each operand's element offset of batch element `m` of the output.
+constexpr int kMaxBatch = 6;
+
+struct Batch {
+  int rank;
+  int64_t dims[kMaxBatch];    // the output's batch shape
+  int64_t stride[4][kMaxBatch];  // per operand (states, float blob, field, cells): 0 = broadcast
+};
+
+ATR_HD void offsets(const Batch& bt, int64_t m, int64_t* out) {
+  for (int o = 0; o < 4; ++o) out[o] = 0;
+  for (int d = bt.rank - 1; d >= 0; --d) {
+    int64_t i = m % bt.dims[d];
+    m /= bt.dims[d];
+    for (int o = 0; o < 4; ++o) out[o] += i * bt.stride[o][d];
+  }
+}
+
+// The broadcast batch of the four operands (host side): their leading `rank` axes, after
+// which states has 1 axis, the float blob 1, the two grids 2. Returns why not, or nullptr.
+template <typename Dims>
+inline const char* batch_of(const Dims& sd, const Dims& fd, const Dims& gd, const Dims& cd,
+                            Batch* bt, int64_t* total) {
+  const int rank = (int)sd.size() - 1;
+  if (rank < 0 || rank > kMaxBatch || (int)fd.size() != rank + 1 ||
+      (int)gd.size() != rank + 2 || (int)cd.size() != rank + 2) {
+    return "atr_native_energy: operand ranks do not match";
+  }
+  bt->rank = rank;
+  const Dims* dims[4] = {&sd, &fd, &gd, &cd};
+  const int64_t core[4] = {sd[rank], fd[rank], gd[rank] * gd[rank + 1], cd[rank] * cd[rank + 1]};
+  *total = 1;
+  for (int d = 0; d < rank; ++d) {
+    int64_t n = 1;
+    for (int o = 0; o < 4; ++o) n = (*dims[o])[d] > n ? (*dims[o])[d] : n;
+    bt->dims[d] = n;
+    *total *= n;
+  }
+  for (int o = 0; o < 4; ++o) {
+    int64_t s = core[o];
+    for (int d = rank - 1; d >= 0; --d) {
+      int64_t n = (*dims[o])[d];
+      if (n != 1 && n != bt->dims[d]) return "atr_native_energy: batch shapes do not broadcast";
+      bt->stride[o][d] = n == 1 ? 0 : s;
+      s *= n;
+    }
+  }
+  return nullptr;
+}
+
+}  // namespace atr

@@ -1,0 +1,291 @@
+"""A native (C++/CUDA) kernel of the planner's objective: one state's contact energy and
+legality, :func:`atr_jax.evaluate.state_energy`, as one XLA custom call per batch of states.
+
+The XLA program of ``state_energy`` is hundreds of small fused operations (forward kinematics
+as 3x3 products, ~120 grid gathers, capsule pairs); on a CPU each runs over the whole batch
+before the next starts, and on a GPU each is a kernel launch. Here the whole evaluation of one
+state is one C++ function (``csrc/state.h``) with the state's frames in registers and the
+tests in order of cost, stopping at the first one an illegal state fails (joint limits,
+capsule pairs, distal spheres against the palm, then the penetration spheres; the contact
+energy only for a legal state). The same source builds two handlers of one XLA FFI target,
+``atr_native_energy``: ``csrc/cpu.cc`` (XLA's intra-op thread pool) and ``csrc/cuda.cu`` (one
+thread per state).
+
+There is nothing to install: the handlers are compiled on first use with the host's C++
+compiler (``$CXX``, else ``c++``) or CUDA's ``nvcc`` (``$NVCC``, else on ``PATH``) against
+the headers of the installed ``jaxlib`` (:func:`jax.ffi.include_dir`), into
+:func:`atr_jax.distance.cache_dir` ``/native``, keyed by the sources, the compiler and jax's
+version. Where no compiler is found, :func:`available` is False and the JAX kernel is the
+one to use (it is always the reference: ``tests/test_native.py`` compares the two on 1e5
+random and planner states).
+
+Float32 throughout; the arithmetic is the JAX kernel's, so energies agree to float rounding
+(XLA may contract or reorder products) and legality agrees except for states within rounding
+of a test's boundary.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import os
+import pathlib
+import shutil
+import subprocess
+import tempfile
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from atr_jax import anneal, distance
+
+TARGET = "atr_native_energy"
+SOURCES = ("state.h", "cpu.cc", "cuda.cu")
+SIZE_NAMES = (
+    "n_bodies",
+    "n_sites",
+    "n_spheres",
+    "n_capsules",
+    "n_pairs",
+    "n_distal",
+    "n_planes",
+    "n_dof",
+    "fx",
+    "fy",
+    "fz",
+    "f_channels",
+    "cx",
+    "cy",
+    "cz",
+    "general",
+)  # csrc/state.h: Sizes and sizes_from, in this order
+MAX_BODIES = 64  # csrc/state.h: kMaxBodies
+CUDA_BLOCK = 128  # threads per block of the CUDA kernel
+
+
+class NativeUnavailable(RuntimeError):
+    """The native kernel cannot be built or loaded on this machine (the message says why)."""
+
+
+def _csrc() -> pathlib.Path:
+    return pathlib.Path(__file__).resolve().parent / "csrc"
+
+
+def _compiler(platform: str) -> list[str] | None:
+    """The compile command's head for ``platform`` ("cpu" or "cuda"), or None if absent."""
+    if platform == "cpu":
+        cxx = os.environ.get("CXX") or shutil.which("c++") or shutil.which("g++")
+        return None if cxx is None else [cxx, "-O3", "-std=c++17", "-shared", "-fPIC"]
+    nvcc = os.environ.get("NVCC") or shutil.which("nvcc")
+    if nvcc is None and os.path.exists("/usr/local/cuda/bin/nvcc"):
+        nvcc = "/usr/local/cuda/bin/nvcc"
+    if nvcc is None:
+        return None
+    return [nvcc, "-O3", "-std=c++17", "-shared", "-Xcompiler", "-fPIC", "-arch=native"]
+
+
+def _version(cmd: str) -> str:
+    try:
+        out = subprocess.run([cmd, "--version"], capture_output=True, text=True, timeout=60)
+    except OSError as e:
+        raise NativeUnavailable(f"native: cannot run {cmd}: {e}") from e
+    return out.stdout + out.stderr
+
+
+def library_path(platform: str) -> pathlib.Path:
+    """Build (once; cached) and return the shared library of ``platform``'s handler.
+
+    Raises :class:`NativeUnavailable` with the compiler's message when it cannot be built."""
+    head = _compiler(platform)
+    if head is None:
+        what = "a C++ compiler (c++ or $CXX)" if platform == "cpu" else "nvcc (or $NVCC)"
+        raise NativeUnavailable(f"native: no {what} found for the {platform} kernel")
+    src = _csrc() / ("cpu.cc" if platform == "cpu" else "cuda.cu")
+    h = hashlib.sha256()
+    for name in SOURCES:
+        h.update((_csrc() / name).read_bytes())
+    h.update(" ".join(head).encode())
+    h.update(_version(head[0]).encode())
+    h.update(jax.__version__.encode())
+    out_dir = distance.cache_dir() / "native" / h.hexdigest()[:16]
+    lib = out_dir / f"libatr_native_{platform}.so"
+    if lib.exists():
+        return lib
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
+        tmp_lib = pathlib.Path(tmp) / lib.name
+        cmd = [*head, f"-I{jax.ffi.include_dir()}", f"-I{_csrc()}", str(src), "-o", str(tmp_lib)]
+        res = subprocess.run(cmd, capture_output=True, text=True)
+        if res.returncode != 0:
+            tail = "\n".join((res.stderr or res.stdout).strip().splitlines()[-20:])
+            raise NativeUnavailable(f"native: building the {platform} kernel failed:\n{tail}")
+        os.replace(tmp_lib, lib)  # atomic: a concurrent build leaves one complete file
+    return lib
+
+
+@functools.cache
+def _register(platform: str) -> None:
+    """Build, load and register ``platform``'s handler with XLA, once per process."""
+    lib = ctypes.cdll.LoadLibrary(str(library_path(platform)))
+    jax.ffi.register_ffi_target(
+        TARGET,
+        jax.ffi.pycapsule(lib.AtrNativeEnergy),
+        platform="CUDA" if platform == "cuda" else "cpu",
+    )
+
+
+def _platform(backend: str | None = None) -> str:
+    b = jax.default_backend() if backend is None else backend
+    if b == "cpu":
+        return "cpu"
+    if b in ("gpu", "cuda"):
+        return "cuda"
+    raise NativeUnavailable(f"native: no kernel for the {b!r} backend (cpu and CUDA only)")
+
+
+def available(backend: str | None = None) -> bool:
+    """Whether the native kernel builds and loads for ``backend`` (default: JAX's)."""
+    try:
+        _register(_platform(backend))
+    except NativeUnavailable:
+        return False
+    return True
+
+
+def why_unavailable(backend: str | None = None) -> str | None:
+    """None where :func:`available`, else the reason (the compiler's message)."""
+    try:
+        _register(_platform(backend))
+    except NativeUnavailable as e:
+        return str(e)
+    return None
+
+
+# ----------------------------------------------------------------------------- the tables
+
+
+def sizes(scene, n_dof: int) -> np.ndarray:
+    """The scene's ``Sizes`` (``csrc/state.h``) as the int64 attribute, :data:`SIZE_NAMES`."""
+    kin = scene.kin
+    if kin.n_bodies > MAX_BODIES:
+        raise ValueError(f"native: the hand has {kin.n_bodies} bodies (at most {MAX_BODIES})")
+    channels = scene.field.values.shape[-1]
+    v = dict(
+        n_bodies=kin.n_bodies,
+        n_sites=len(kin.site_body),
+        n_spheres=len(scene.sphere_body),
+        n_capsules=len(scene.capsule_body),
+        n_pairs=len(scene.capsule_pairs),
+        n_distal=len(scene.distal_spheres),
+        n_planes=scene.planes.offset.shape[-1],
+        n_dof=n_dof,
+        fx=scene.field.shape[0],
+        fy=scene.field.shape[1],
+        fz=scene.field.shape[2],
+        f_channels=channels,
+        cx=scene.collide_field.shape[0],
+        cy=scene.collide_field.shape[1],
+        cz=scene.collide_field.shape[2],
+        general=int(bool(kin.joint_ref)),
+    )
+    return np.asarray([v[k] for k in SIZE_NAMES], np.int64)
+
+
+def int_blob(scene) -> np.ndarray:
+    """The static index tables, in ``Layout``'s order (``csrc/state.h``)."""
+    kin = scene.kin
+    slide = kin.joint_slide or (False,) * kin.n_bodies
+    parts = [
+        kin.parent,
+        kin.joint_dof,
+        [int(s) for s in slide],
+        kin.site_body,
+        scene.sphere_body,
+        scene.capsule_body,
+        np.asarray(scene.capsule_pairs, np.int64).reshape(-1),
+        scene.distal_spheres,
+    ]
+    return np.concatenate([np.asarray(p, np.int64).reshape(-1) for p in parts]).astype(np.int32)
+
+
+def float_blob(scene, lower: jax.Array, upper: jax.Array) -> jax.Array:
+    """The traced small tables, in ``Layout``'s order (works under ``vmap``)."""
+    kin = scene.kin
+    ref = kin.joint_ref or (0.0,) * kin.n_bodies
+    f, cf, pl = scene.field, scene.collide_field, scene.planes
+    parts = [
+        kin.body_pos,
+        kin.body_rot,
+        kin.joint_axis,
+        kin.joint_pos,
+        jnp.asarray(ref, jnp.float32),
+        kin.site_pos,
+        kin.site_normal,
+        f.rot,
+        f.origin,
+        f.inv_spacing,
+        cf.rot,
+        cf.origin,
+        cf.inv_spacing,
+        pl.normal,
+        pl.offset,
+        pl.valid,
+        scene.sphere_pos,
+        scene.sphere_radius,
+        scene.capsule_a,
+        scene.capsule_b,
+        scene.capsule_radius,
+        scene.palm_radius,
+        scene.palm_thickness,
+        scene.com,
+        lower,
+        upper,
+    ]
+    return jnp.concatenate([jnp.ravel(jnp.asarray(p, jnp.float32)) for p in parts])
+
+
+def state_energy(scene, lower, upper, x, *, always: bool = False):
+    """``(energy (), legal () bool)`` of one state ``x (6 + n_dof,)``: the native twin of
+    :func:`atr_jax.evaluate.state_energy` (callers ``vmap``; one custom call per batch).
+
+    With ``always=False`` (the planner's use) an illegal state's energy is +inf and its later
+    tests are skipped; ``always=True`` computes every state's energy, as the JAX kernel does."""
+    n_dof = x.shape[-1] - anneal.N_POSE
+    plat = _platform()
+    _register(plat)
+    extra = {"block": np.int64(CUDA_BLOCK)} if plat == "cuda" else {}
+    call = jax.ffi.ffi_call(
+        TARGET,
+        (
+            jax.ShapeDtypeStruct(x.shape[:-1], jnp.float32),
+            jax.ShapeDtypeStruct(x.shape[:-1], jnp.bool_),
+        ),
+        vmap_method="expand_dims",
+    )
+    return call(
+        jnp.asarray(x, jnp.float32),
+        float_blob(scene, lower, upper),
+        jnp.asarray(int_blob(scene)),
+        scene.field.values,
+        scene.collide_field.corners.astype(jnp.float16),
+        sizes=sizes(scene, n_dof),
+        always=bool(always),
+        **extra,
+    )
+
+
+def energy_fn(scene, lower, upper) -> jax.tree_util.Partial:
+    """:func:`atr_jax.evaluate.energy_fn` with the native kernel: ``x -> (energy, legal)``."""
+    return jax.tree_util.Partial(state_energy, scene, lower, upper)
+
+
+__all__ = [
+    "NativeUnavailable",
+    "available",
+    "energy_fn",
+    "library_path",
+    "state_energy",
+    "why_unavailable",
+]
