@@ -42,7 +42,9 @@ import numpy as np
 from atr_jax import anneal, distance
 
 TARGET = "atr_native_energy"
-SOURCES = ("state.h", "cpu.cc", "cuda.cu")
+PLAN_TARGET = "atr_native_plan"
+SOURCES = ("state.h", "chain.h", "cpu.cc", "cuda.cu")
+MAX_STATE = 72  # csrc/chain.h: kMaxState (pose + DOFs of one state)
 SIZE_NAMES = (
     "n_bodies",
     "n_sites",
@@ -77,7 +79,9 @@ def _compiler(platform: str) -> list[str] | None:
     """The compile command's head for ``platform`` ("cpu" or "cuda"), or None if absent."""
     if platform == "cpu":
         cxx = os.environ.get("CXX") or shutil.which("c++") or shutil.which("g++")
-        return None if cxx is None else [cxx, "-O3", "-std=c++17", "-shared", "-fPIC"]
+        return (
+            None if cxx is None else [cxx, "-O3", "-march=native", "-std=c++17", "-shared", "-fPIC"]
+        )
     nvcc = os.environ.get("NVCC") or shutil.which("nvcc")
     if nvcc is None and os.path.exists("/usr/local/cuda/bin/nvcc"):
         nvcc = "/usr/local/cuda/bin/nvcc"
@@ -129,11 +133,9 @@ def library_path(platform: str) -> pathlib.Path:
 def _register(platform: str) -> None:
     """Build, load and register ``platform``'s handler with XLA, once per process."""
     lib = ctypes.cdll.LoadLibrary(str(library_path(platform)))
-    jax.ffi.register_ffi_target(
-        TARGET,
-        jax.ffi.pycapsule(lib.AtrNativeEnergy),
-        platform="CUDA" if platform == "cuda" else "cpu",
-    )
+    where = "CUDA" if platform == "cuda" else "cpu"
+    jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(lib.AtrNativeEnergy), platform=where)
+    jax.ffi.register_ffi_target(PLAN_TARGET, jax.ffi.pycapsule(lib.AtrNativePlan), platform=where)
 
 
 def _platform(backend: str | None = None) -> str:
@@ -276,6 +278,111 @@ def state_energy(scene, lower, upper, x, *, always: bool = False):
     )
 
 
+def _scene_args(energy_fn):
+    """``(scene, lower, upper)`` of an energy function made by :func:`energy_fn` or
+    :func:`atr_jax.evaluate.energy_fn` (the fused planner evaluates the scene itself)."""
+    func = getattr(energy_fn, "func", None)
+    args = getattr(energy_fn, "args", ())
+    if (
+        getattr(func, "__name__", None) != "state_energy"
+        or getattr(func, "__module__", None) not in ("atr_jax.native", "atr_jax.evaluate")
+        or len(args) != 3
+    ):
+        raise ValueError(
+            "native.run: energy_fn must come from native.energy_fn or evaluate.energy_fn "
+            f"(the fused planner computes the scene's energy itself), got {energy_fn!r}"
+        )
+    return args
+
+
+def space_blob(space: anneal.SearchSpace) -> jax.Array:
+    """``(6 n,)``: lower, upper, max_jump, default, free, circular (``csrc/chain.h`` Space)."""
+    parts = (space.lower, space.upper, space.max_jump, space.default, space.free, space.circular)
+    return jnp.concatenate([jnp.asarray(p, jnp.float32) for p in parts], axis=-1)
+
+
+def params_blob(params: anneal.AnnealParams) -> jax.Array:
+    """``(8,)``: GraspIt's annealing constants in :class:`~atr_jax.anneal.AnnealParams` order."""
+    names = ("t0", "k0", "y_c", "y_dims", "h_c", "h_dims", "nbr_adj", "err_adj")
+    return jnp.stack([jnp.asarray(getattr(params, n), jnp.float32) for n in names])
+
+
+_INIT_CODES = {"default": 0, "random": 1, "random_legal": 2}
+
+
+def run(key, energy_fn, space, params, threshold, settings: anneal.ChainSettings):
+    """:func:`atr_jax.anneal.run` of ONE chain as one native call (callers ``vmap``; one custom
+    call runs every chain of the batch, each chain's whole loop in one go: ``csrc/chain.h``).
+
+    The same algorithm, keys and random numbers (JAX's threefry, bit for bit); the tries of an
+    iteration are drawn one after another until the first legal one (``tries_per_turn`` does
+    not apply). Returns ``(AnnealState, trace)`` as :func:`atr_jax.anneal.run` does."""
+    scene, lower, upper = _scene_args(energy_fn)
+    n = space.lower.shape[-1]
+    if n > MAX_STATE:
+        raise ValueError(f"native.run: a state of {n} variables (at most {MAX_STATE})")
+    every = settings.record_every
+    n_blocks = settings.n_steps // every if every > 0 else 0
+    chain = np.asarray(
+        [
+            settings.n_steps,
+            settings.n_tries,
+            _INIT_CODES[settings.init],
+            every,
+            settings.draw_cap,
+            n_blocks,
+        ],
+        np.int64,
+    )
+    plat = _platform()
+    _register(plat)
+    extra = {"block": np.int64(CUDA_BLOCK)} if plat == "cuda" else {}
+    f32, i32 = jnp.float32, jnp.int32
+    sd = jax.ShapeDtypeStruct
+    shapes = (
+        sd((n,), f32),  # x
+        sd((), f32),  # energy
+        sd((), i32),  # k
+        sd((n,), f32),  # best_x
+        sd((), f32),  # best_energy
+        sd((), i32),  # n_legal
+        sd((), i32),  # n_accept
+        sd((), i32),  # step
+        sd((), i32),  # steps_to_threshold
+        sd((), i32),  # n_draws
+        sd((n_blocks,), f32),  # trace
+    )
+    call = jax.ffi.ffi_call(PLAN_TARGET, shapes, vmap_method="expand_dims")
+    out = call(
+        jax.random.key_data(key).astype(jnp.uint32),
+        float_blob(scene, lower, upper),
+        jnp.asarray(int_blob(scene)),
+        scene.field.values,
+        scene.collide_field.corners.astype(jnp.float16),
+        space_blob(space),
+        params_blob(params),
+        jnp.asarray(threshold, f32),
+        sizes=sizes(scene, n - anneal.N_POSE),
+        chain=chain,
+        **extra,
+    )
+    x, energy, k, best_x, best_energy, n_legal, n_accept, step, to_threshold, n_draws, trace = out
+    state = anneal.AnnealState(
+        x=x,
+        energy=energy,
+        k=k,
+        best_x=best_x,
+        best_energy=best_energy,
+        n_legal=n_legal,
+        n_accept=n_accept,
+        step=step,
+        steps_to_threshold=to_threshold,
+        n_draws=n_draws,
+        tries=jnp.zeros_like(step),
+    )
+    return state, trace
+
+
 def energy_fn(scene, lower, upper) -> jax.tree_util.Partial:
     """:func:`atr_jax.evaluate.energy_fn` with the native kernel: ``x -> (energy, legal)``."""
     return jax.tree_util.Partial(state_energy, scene, lower, upper)
@@ -286,6 +393,9 @@ __all__ = [
     "available",
     "energy_fn",
     "library_path",
+    "params_blob",
+    "run",
+    "space_blob",
     "state_energy",
     "why_unavailable",
 ]

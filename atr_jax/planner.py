@@ -33,7 +33,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from atr_jax import anneal, parallel
+from atr_jax import anneal, native, parallel
+
+PLANNERS = ("xla", "fused")  # PlanSettings.planner; configs also take "auto"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,6 +54,10 @@ class PlanSettings:
         fit). Memory is bounded by the chunk; results do not depend on it.
       memory_budget: device bytes for ``chunk_size="auto"`` (None:
         :func:`atr_jax.parallel.device_memory_budget` of the mesh's first device).
+      planner: ``"xla"`` (:func:`atr_jax.anneal.run`, a ``lax.while_loop`` of loop turns) or
+        ``"fused"`` (:func:`atr_jax.native.run`: each chain's whole loop in one native call,
+        the energy function's scene evaluated by the native kernel; same keys, draws and
+        decisions up to float rounding). :func:`resolve_planner` turns ``"auto"`` into one.
     """
 
     n_chains: int
@@ -59,6 +65,7 @@ class PlanSettings:
     threshold: float = 15.0
     chunk_size: int | str | None = None
     memory_budget: int | None = None
+    planner: str = "xla"
 
     def __post_init__(self):
         def is_int(v):
@@ -87,6 +94,7 @@ class PlanSettings:
                 or (is_int(self.memory_budget) and self.memory_budget > 0),
                 "None or an int > 0 (bytes)",
             ),
+            ("planner", self.planner in PLANNERS, f"one of {PLANNERS}"),
         )
         for name, ok, want in checks:
             if not ok:
@@ -148,14 +156,15 @@ def _combine(dynamic, static):
     return jax.tree_util.tree_unflatten(treedef, [next(it) if s is _ARRAY else s for s in leaves])
 
 
-_STATIC = ("fn_static", "chain")
+_STATIC = ("fn_static", "chain", "fused")
 
 
-def _plan_chunk_body(keys, fn_dynamic, space, params, threshold, *, fn_static, chain):
+def _plan_chunk_body(keys, fn_dynamic, space, params, threshold, *, fn_static, chain, fused):
     energy_fn = _combine(fn_dynamic, fn_static)
+    run = native.run if fused else anneal.run
 
     def one(key, space, params, threshold):
-        return anneal.run(key, energy_fn, space, params, threshold, chain)
+        return run(key, energy_fn, space, params, threshold, chain)
 
     # the one place where the chain axis is added.
     state, trace = jax.vmap(one, in_axes=(0, None, None, None))(keys, space, params, threshold)
@@ -183,20 +192,20 @@ _plan_chunk = jax.jit(_plan_chunk_body, static_argnames=_STATIC)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
-def _plan_chunk_objects(keys, fn_dynamic, space, params, threshold, *, fn_static, chain):
+def _plan_chunk_objects(keys, fn_dynamic, space, params, threshold, *, fn_static, chain, fused):
     # The object axis: every array of the energy function (the stacked scenes) and the keys
     # carry a leading object axis; one program plans the chains of every object at once.
-    body = functools.partial(_plan_chunk_body, fn_static=fn_static, chain=chain)
+    body = functools.partial(_plan_chunk_body, fn_static=fn_static, chain=chain, fused=fused)
     return jax.vmap(body, in_axes=(0, 0, None, None, None))(
         keys, fn_dynamic, space, params, threshold
     )
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
-def _plan_chunk_entries(keys, fn_dynamic, space, params, threshold, *, fn_static, chain):
+def _plan_chunk_entries(keys, fn_dynamic, space, params, threshold, *, fn_static, chain, fused):
     # The entry axis: as the object axis, and each entry has its own search space (its
     # design's joint limits) and threshold, e.g. (replicate, object) pairs of a batched sweep.
-    body = functools.partial(_plan_chunk_body, fn_static=fn_static, chain=chain)
+    body = functools.partial(_plan_chunk_body, fn_static=fn_static, chain=chain, fused=fused)
     return jax.vmap(body, in_axes=(0, 0, 0, None, 0))(keys, fn_dynamic, space, params, threshold)
 
 
@@ -267,7 +276,7 @@ def _prepare(key, energy_fn, space, settings: PlanSettings, mesh, params=None, t
         chain_sharding = NamedSharding(
             mesh, PartitionSpec(None, parallel.AXIS) if objects else PartitionSpec(parallel.AXIS)
         )
-    static = dict(fn_static=fn_static, chain=settings.chain)
+    static = dict(fn_static=fn_static, chain=settings.chain, fused=settings.planner == "fused")
     ax = 1 if objects else 0  # the chain axis
     fn = _plan_chunk_objects if objects else _plan_chunk
     if entry_threshold is not None:
@@ -373,6 +382,22 @@ def plan_chunk_size(key: jax.Array, energy_fn, space, settings: PlanSettings, me
     return _prepare(key, energy_fn, space, settings, mesh).chunk
 
 
+def resolve_planner(planner: str = "auto", mesh: Any = None) -> str:
+    """``"xla"`` or ``"fused"`` for a config's ``planner``: ``"auto"`` is ``"fused"`` where the
+    native kernel builds for the devices of ``mesh`` (default: JAX's) and ``"xla"`` elsewhere
+    (measurements: ``benchmarks/RESULTS.md``, the native kernel). ``"fused"`` where it cannot
+    build raises :class:`atr_jax.native.NativeUnavailable` with the reason."""
+    if planner not in (*PLANNERS, "auto"):
+        raise ValueError(f"planner: must be one of {(*PLANNERS, 'auto')}, got {planner!r}")
+    backend = (jax.devices()[0] if mesh is None else np.ravel(mesh.devices)[0]).platform
+    if planner == "xla":
+        return "xla"
+    why = native.why_unavailable(backend)
+    if planner == "fused" and why is not None:
+        raise native.NativeUnavailable(why)
+    return "fused" if why is None else "xla"
+
+
 def auto_tries_per_turn(mesh: Any = None, n_tries: int = 11) -> int:
     """The ``tries_per_turn`` that plans fastest on the devices of ``mesh`` (default: JAX's
     default devices): 1 on a CPU, where a loop turn costs in proportion to the states it
@@ -390,4 +415,5 @@ __all__ = [
     "auto_tries_per_turn",
     "plan",
     "plan_chunk_size",
+    "resolve_planner",
 ]

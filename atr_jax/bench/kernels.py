@@ -123,20 +123,28 @@ def bench_energy(
     return rows
 
 
-def _plan(key, fn, space, n_chains, n_steps):
+def _plan(key, fn, space, n_chains, n_steps, planner_name="xla"):
     """``n_chains`` chains of ``n_steps`` from random legal starts (:func:`atr_jax.planner.plan`)."""
     from atr_jax import anneal, planner
 
-    chain = anneal.ChainSettings(n_steps=n_steps, init="random_legal")
-    return planner.plan(key, fn, space, planner.PlanSettings(n_chains, chain))
+    chain = anneal.ChainSettings(
+        n_steps=n_steps, init="random_legal", tries_per_turn=planner.auto_tries_per_turn()
+    )
+    settings = planner.PlanSettings(n_chains, chain, planner=planner_name)
+    return planner.plan(key, fn, space, settings)
 
 
 def bench_anneal(
-    batches=(64, 1024), steps=1000, object_name="two_liter_bottle", kernels=("xla", "native")
+    batches=(64, 1024),
+    steps=1000,
+    object_name="two_liter_bottle",
+    kernels=("xla", "native", "fused"),
 ):
-    """GraspIt-schedule annealing iterations per second (all chains together and per chain),
-    with each energy kernel (``xla``: :func:`atr_jax.evaluate.energy_fn`, ``native``:
-    :func:`atr_jax.native.energy_fn`; the same chains, so the same draws where they agree)."""
+    """GraspIt-schedule annealing iterations per second (all chains together and per chain):
+    ``xla`` (the XLA planner and energy), ``native`` (the XLA planner's loop with the native
+    energy kernel, :func:`atr_jax.native.energy_fn`) and ``fused`` (the fused planner: each
+    chain's whole loop native, ``planner="fused"``). The same chains and keys, so the same
+    draws where the kernels agree."""
     from atr_jax import anneal, evaluate, hand, native
 
     sc, design = scene_of(object_name), hand.paper_hand()
@@ -146,13 +154,14 @@ def bench_anneal(
         r["name"] = "anneal"
     for b in batches:
         for k in run_kernels:
-            make = evaluate.energy_fn if k == "xla" else native.energy_fn
+            make = native.energy_fn if k == "native" else evaluate.energy_fn
             fn = make(sc, design.lower, design.upper)
+            pl = "fused" if k == "fused" else "xla"
             t0 = time.perf_counter()
-            jax.block_until_ready(_plan(jax.random.key(0), fn, space, b, steps).best_energy)
+            jax.block_until_ready(_plan(jax.random.key(0), fn, space, b, steps, pl).best_energy)
             first = time.perf_counter() - t0
             t0 = time.perf_counter()
-            res = _plan(jax.random.key(1), fn, space, b, steps)
+            res = _plan(jax.random.key(1), fn, space, b, steps, pl)
             jax.block_until_ready(res.best_energy)
             dt = time.perf_counter() - t0
             rows.append(

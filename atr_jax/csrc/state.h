@@ -9,6 +9,9 @@
 
 #include <cmath>
 #include <cstdint>
+#if defined(__F16C__) && !defined(__CUDACC__)
+#include <immintrin.h>
+#endif
 
 #if defined(__CUDACC__)
 #define ATR_HD __host__ __device__ __forceinline__
@@ -225,7 +228,11 @@ ATR_HD float collide_distance(const Scene& sc, V3 p) {
   int64_t row = ((int64_t)c.ix * (s.cy - 1) + c.iy) * (s.cz - 1) + c.iz;
   const uint16_t* h = sc.cells + 8 * row;
   float corner[8];
+#if defined(__F16C__) && !defined(__CUDACC__)
+  _mm256_storeu_ps(corner, _mm256_cvtph_ps(_mm_loadu_si128((const __m128i*)h)));
+#else
   for (int k = 0; k < 8; ++k) corner[k] = half_to_float(h[k]);
+#endif
   float d = trilinear(c.f, corner, nullptr) + sqrtf(outside_length(c, inv));
   float dp = kFar;
   for (int64_t k = 0; k < s.n_planes; ++k) {
@@ -387,49 +394,49 @@ ATR_HD Result evaluate(const Scene& sc, const float* x, bool always) {
 // ------------------------------------------------------------------ broadcast batches
 
 // Up to kMaxBatch leading batch axes (vmap's "expand_dims": an unbatched operand has size 1
-// there). Each operand's element offset of batch element `m` of the output.
+// there), up to kMaxOps operands. Each operand's element offset of batch element `m`.
 constexpr int kMaxBatch = 6;
+constexpr int kMaxOps = 8;
 
 struct Batch {
-  int rank;
-  int64_t dims[kMaxBatch];    // the output's batch shape
-  int64_t stride[4][kMaxBatch];  // per operand (states, float blob, field, cells): 0 = broadcast
+  int rank, n_ops;
+  int64_t dims[kMaxBatch];              // the output's batch shape
+  int64_t stride[kMaxOps][kMaxBatch];  // per operand: 0 where it is broadcast
 };
 
 ATR_HD void offsets(const Batch& bt, int64_t m, int64_t* out) {
-  for (int o = 0; o < 4; ++o) out[o] = 0;
+  for (int o = 0; o < bt.n_ops; ++o) out[o] = 0;
   for (int d = bt.rank - 1; d >= 0; --d) {
     int64_t i = m % bt.dims[d];
     m /= bt.dims[d];
-    for (int o = 0; o < 4; ++o) out[o] += i * bt.stride[o][d];
+    for (int o = 0; o < bt.n_ops; ++o) out[o] += i * bt.stride[o][d];
   }
 }
 
-// The broadcast batch of the four operands (host side): their leading `rank` axes, after
-// which states has 1 axis, the float blob 1, the two grids 2. Returns why not, or nullptr.
+// The broadcast batch of `n_ops` operands (host side): operand o has `rank` leading batch
+// axes and core[o] trailing ones. Returns why not, or nullptr.
 template <typename Dims>
-inline const char* batch_of(const Dims& sd, const Dims& fd, const Dims& gd, const Dims& cd,
+inline const char* batch_of(const Dims* const* ops, const int* core, int n_ops, int rank,
                             Batch* bt, int64_t* total) {
-  const int rank = (int)sd.size() - 1;
-  if (rank < 0 || rank > kMaxBatch || (int)fd.size() != rank + 1 ||
-      (int)gd.size() != rank + 2 || (int)cd.size() != rank + 2) {
-    return "atr_native_energy: operand ranks do not match";
-  }
+  if (rank < 0 || rank > kMaxBatch || n_ops > kMaxOps) return "atr_native: too many axes";
   bt->rank = rank;
-  const Dims* dims[4] = {&sd, &fd, &gd, &cd};
-  const int64_t core[4] = {sd[rank], fd[rank], gd[rank] * gd[rank + 1], cd[rank] * cd[rank + 1]};
+  bt->n_ops = n_ops;
+  for (int o = 0; o < n_ops; ++o) {
+    if ((int)ops[o]->size() != rank + core[o]) return "atr_native: operand ranks do not match";
+  }
   *total = 1;
   for (int d = 0; d < rank; ++d) {
     int64_t n = 1;
-    for (int o = 0; o < 4; ++o) n = (*dims[o])[d] > n ? (*dims[o])[d] : n;
+    for (int o = 0; o < n_ops; ++o) n = (*ops[o])[d] > n ? (*ops[o])[d] : n;
     bt->dims[d] = n;
     *total *= n;
   }
-  for (int o = 0; o < 4; ++o) {
-    int64_t s = core[o];
+  for (int o = 0; o < n_ops; ++o) {
+    int64_t s = 1;
+    for (int d = rank; d < rank + core[o]; ++d) s *= (*ops[o])[d];
     for (int d = rank - 1; d >= 0; --d) {
-      int64_t n = (*dims[o])[d];
-      if (n != 1 && n != bt->dims[d]) return "atr_native_energy: batch shapes do not broadcast";
+      int64_t n = (*ops[o])[d];
+      if (n != 1 && n != bt->dims[d]) return "atr_native: batch shapes do not broadcast";
       bt->stride[o][d] = n == 1 ? 0 : s;
       s *= n;
     }

@@ -1,0 +1,310 @@
+// One annealing chain on GraspIt's budget, the whole loop in one function with the chain's
+// state in registers: atr_jax.anneal.run (init, step, _finish_iteration, finished, _record)
+// over atr::evaluate (state.h). Shared by the CPU handler and the CUDA kernel (one thread per
+// chain). The random numbers are JAX's, bit for bit: threefry2x32 with
+// jax_threefry_partitionable's split / fold_in / random_bits, and jax.random.uniform's
+// mantissa trick, so a chain draws from the same keys as the JAX planner. The float math of a
+// neighbour (log1p, expm1, pow) is the C library's, which may differ from XLA's by an ulp: a
+// chain's decisions equal the JAX planner's until such an ulp moves a state across a legality
+// boundary or a Metropolis threshold (tests/test_native.py measures how often).
+#pragma once
+
+#include "state.h"
+
+namespace atr {
+
+// ------------------------------------------------------------------ JAX's threefry
+
+struct Key { uint32_t a, b; };
+
+ATR_HD uint32_t rotl(uint32_t v, int r) { return (v << r) | (v >> (32 - r)); }
+
+// threefry2x32 of one counter pair (x0 = high word, x1 = low word), 20 rounds.
+ATR_HD void threefry(Key k, uint32_t x0, uint32_t x1, uint32_t* y0, uint32_t* y1) {
+  const uint32_t ks[3] = {k.a, k.b, k.a ^ k.b ^ 0x1BD11BDAu};
+  const int rot[2][4] = {{13, 15, 26, 6}, {17, 29, 16, 24}};
+  x0 += ks[0];
+  x1 += ks[1];
+  for (int blk = 0; blk < 5; ++blk) {
+    for (int r = 0; r < 4; ++r) {
+      x0 += x1;
+      x1 = rotl(x1, rot[blk & 1][r]);
+      x1 ^= x0;
+    }
+    x0 += ks[(blk + 1) % 3];
+    x1 += ks[(blk + 2) % 3] + (uint32_t)(blk + 1);
+  }
+  *y0 = x0;
+  *y1 = x1;
+}
+
+// jax.random.fold_in(key, d) == jax.random.split(key, n)[d] (partitionable threefry).
+ATR_HD Key fold_in(Key k, uint32_t d) {
+  Key o;
+  threefry(k, 0u, d, &o.a, &o.b);
+  return o;
+}
+
+// Element i of jax.random.uniform(key, shape) in [0, 1) (float32; i = 0 for shape ()).
+ATR_HD float uniform(Key k, uint32_t i) {
+  uint32_t y0, y1;
+  threefry(k, 0u, i, &y0, &y1);
+  union { uint32_t u; float f; } cvt;
+  cvt.u = ((y0 ^ y1) >> 9) | 0x3F800000u;
+  return fmaxf(0.0f, cvt.f - 1.0f);
+}
+
+// ------------------------------------------------------------------ the search space
+
+// Per-entry search space (anneal.SearchSpace) as a float blob: lower, upper, max_jump,
+// default, free (0/1), circular (0/1), each n floats.
+struct Space {
+  const float* lower;
+  const float* upper;
+  const float* max_jump;
+  const float* deflt;
+  const float* free;
+  const float* circular;
+};
+
+ATR_HD Space space_of(const float* blob, int64_t n) {
+  return {blob, blob + n, blob + 2 * n, blob + 3 * n, blob + 4 * n, blob + 5 * n};
+}
+
+// GraspIt's annealing constants (anneal.AnnealParams), 8 floats in field order.
+struct Params { float t0, k0, y_c, y_dims, h_c, h_dims, nbr_adj, err_adj; };
+
+ATR_HD float log_cooling(float t0, float c, float d, int32_t k) {
+  return logf(t0) - c * powf((float)k, 1.0f / d);
+}
+
+ATR_HD float signf(float v) { return v > 0.0f ? 1.0f : (v < 0.0f ? -1.0f : 0.0f); }
+
+ATR_HD float softplus(float v) {  // jax.nn.softplus = logaddexp(v, 0)
+  float m = fmaxf(v, 0.0f);
+  return m + log1pf(expf(-fabsf(v)));
+}
+
+ATR_HD float ingber_s(float y, float log_t, float log_l) {
+  return signf(y) * log1pf(fabsf(y) * expf(-log_t)) / log_l;
+}
+
+ATR_HD float floor_mod(float v, float p) {  // jnp.mod: the result takes the divisor's sign
+  float r = fmodf(v, p);
+  if (r != 0.0f && ((r < 0.0f) != (p < 0.0f))) r += p;
+  return r;
+}
+
+// anneal.neighbour of x (n values) at log Ty into out.
+ATR_HD void neighbour(Key key, const float* x, const Space& sp, float log_ty, int64_t n,
+                      float* out) {
+  const float log_l = softplus(-log_ty);
+  const float ty = expf(log_ty);
+  for (int64_t i = 0; i < n; ++i) {
+    const float lo = sp.lower[i], hi = sp.upper[i];
+    if (sp.free[i] == 0.0f) {
+      out[i] = lo;
+      continue;
+    }
+    const float u = uniform(key, (uint32_t)i);
+    const bool circ = sp.circular[i] != 0.0f;
+    const float mj = sp.max_jump[i];
+    const float a = clampf((lo - x[i]) / mj, -1.0f, 0.0f);
+    const float b = clampf((hi - x[i]) / mj, 0.0f, 1.0f);
+    const float s_lo = circ ? -1.0f : ingber_s(a, log_ty, log_l);
+    const float s_hi = circ ? 1.0f : ingber_s(b, log_ty, log_l);
+    const float s = s_lo + u * (s_hi - s_lo);
+    float v = x[i] + signf(s) * ty * expm1f(fabsf(s) * log_l) * mj;
+    if (circ) v = lo + floor_mod(v - lo, hi - lo);
+    out[i] = clampf(v, lo, hi);
+  }
+}
+
+// anneal.initial_state "random" (uniform within the limits) and "default".
+ATR_HD void random_state(Key key, const Space& sp, int64_t n, float* out) {
+  for (int64_t i = 0; i < n; ++i) {
+    float v = sp.lower[i] + uniform(key, (uint32_t)i) * (sp.upper[i] - sp.lower[i]);
+    out[i] = sp.free[i] != 0.0f ? clampf(v, sp.lower[i], sp.upper[i]) : sp.lower[i];
+  }
+}
+
+ATR_HD void default_state(const Space& sp, int64_t n, float* out) {
+  for (int64_t i = 0; i < n; ++i) out[i] = sp.free[i] != 0.0f ? sp.deflt[i] : sp.lower[i];
+}
+
+// ------------------------------------------------------------------ one chain
+
+constexpr int kMaxState = 72;  // anneal.N_POSE + DOFs held in registers / on the stack
+constexpr int kInitDraws = 32;  // anneal.N_INIT_DRAWS
+enum Init { kDefault = 0, kRandom = 1, kRandomLegal = 2 };
+
+struct ChainSettings {  // anneal.ChainSettings, resolved
+  int64_t n_steps, n_tries, init, record_every, draw_cap, n_blocks;
+};
+
+struct ChainOut {  // anneal.AnnealState (tries is 0 at the end) and the trace
+  float* x;
+  float* energy;
+  int32_t* k;
+  float* best_x;
+  float* best_energy;
+  int32_t* n_legal;
+  int32_t* n_accept;
+  int32_t* step;
+  int32_t* steps_to_threshold;
+  int32_t* n_draws;
+  float* trace;
+};
+
+ATR_HD bool legal_energy(const Scene& sc, const float* x, float* e) {
+  Result r = evaluate(sc, x, false);
+  *e = r.energy;
+  return r.legal;
+}
+
+// anneal.run of one chain with key `key`; the results go to element `m` of `out`.
+ATR_HD void run_chain(Key key, const Scene& sc, const Space& sp, const Params& pr,
+                      float threshold, const ChainSettings& cs, int64_t n, const ChainOut& out,
+                      int64_t m) {
+  const Key key_init = fold_in(key, 0u), key_steps = fold_in(key, 1u);  // split(key)
+  float x[kMaxState], best[kMaxState], cand[kMaxState];
+  // the initial state
+  if (cs.init == kRandomLegal) {
+    bool found = false;
+    for (int j = 0; j < kInitDraws && !found; ++j) {
+      random_state(fold_in(key_init, (uint32_t)j), sp, n, cand);
+      float e;
+      found = legal_energy(sc, cand, &e);
+    }
+    if (found) {
+      for (int64_t i = 0; i < n; ++i) x[i] = cand[i];
+    } else {
+      default_state(sp, n, x);
+    }
+  } else if (cs.init == kRandom) {
+    random_state(key_init, sp, n, x);
+  } else {
+    default_state(sp, n, x);
+  }
+  for (int64_t i = 0; i < n; ++i) best[i] = x[i];
+  float* trace = out.trace + m * cs.n_blocks;
+  for (int64_t t = 0; t < cs.n_blocks; ++t) trace[t] = INFINITY;
+  float energy = INFINITY, best_energy = INFINITY;
+  int32_t k = (int32_t)pr.k0, n_legal = 0, n_accept = 0, step = 0, to_threshold = -1;
+  int64_t n_draws = 0;
+  const float log_nbr = logf(pr.nbr_adj);
+  while (!(n_legal >= cs.n_steps || n_draws >= cs.draw_cap)) {
+    const Key key_it = fold_in(key_steps, (uint32_t)step);
+    const Key key_nbr = fold_in(key_it, 0u), key_accept = fold_in(key_it, 1u);
+    const float log_ty = log_cooling(pr.t0, pr.y_c, pr.y_dims, k) + log_nbr;
+    const float log_th = log_cooling(pr.t0, pr.h_c, pr.h_dims, k);
+    bool found = false;
+    float e_new = 0.0f;
+    int64_t draws = cs.n_tries;
+    for (int64_t j = 0; j < cs.n_tries; ++j) {
+      neighbour(fold_in(key_nbr, (uint32_t)j), x, sp, log_ty, n, cand);
+      float e;
+      if (legal_energy(sc, cand, &e)) {
+        found = true;
+        e_new = e;
+        draws = j + 1;
+        break;
+      }
+    }
+    const float log_u = logf(uniform(key_accept, 0u));
+    const float log_p = pr.err_adj * (energy - e_new) * expf(-log_th);
+    const bool accept = found && ((e_new < energy) || (log_u < log_p));
+    const bool better = accept && (e_new < best_energy);
+    if (accept) {
+      for (int64_t i = 0; i < n; ++i) x[i] = cand[i];
+      energy = e_new;
+      ++n_accept;
+    }
+    if (better) {
+      for (int64_t i = 0; i < n; ++i) best[i] = cand[i];
+      best_energy = e_new;
+    }
+    ++step;
+    if (found) {
+      ++n_legal;
+      ++k;
+    }
+    if (to_threshold < 0 && best_energy < threshold) to_threshold = n_legal;
+    n_draws += draws;
+    if (found && cs.n_blocks > 0 && n_legal % cs.record_every == 0) {
+      const int64_t at = n_legal / cs.record_every - 1;
+      if (at < cs.n_blocks) trace[at] = best_energy;
+    }
+  }
+  for (int64_t i = 0; i < n; ++i) {
+    out.x[m * n + i] = x[i];
+    out.best_x[m * n + i] = best[i];
+  }
+  out.energy[m] = energy;
+  out.k[m] = k;
+  out.best_energy[m] = best_energy;
+  out.n_legal[m] = n_legal;
+  out.n_accept[m] = n_accept;
+  out.step[m] = step;
+  out.steps_to_threshold[m] = to_threshold;
+  out.n_draws[m] = (int32_t)n_draws;
+}
+
+// ------------------------------------------------------------------ a batch of chains
+
+struct PlanOperands {
+  Batch bt;  // keys, float blob, field, cells, space, params, threshold
+  int64_t total, n;
+  Layout lay;
+};
+
+struct PlanData {
+  const uint32_t* keys;
+  const float* fblob;
+  const int32_t* iblob;
+  const float* field;
+  const uint16_t* cells;
+  const float* space;
+  const float* params;
+  const float* threshold;
+};
+
+// The shapes of atr_native_plan's operands checked, and its batch (host side).
+template <typename Dims>
+inline const char* plan_operands(const Dims& kd, const Dims& fd, const Dims& gd, const Dims& cd,
+                                 const Dims& sd, const Dims& pd, const Dims& td, int64_t n_int,
+                                 const Dims& sizes_attr, const Dims& chain_attr, Sizes* sizes,
+                                 ChainSettings* cs, PlanOperands* po) {
+  if (!sizes_from(sizes_attr.begin(), (int64_t)sizes_attr.size(), sizes)) {
+    return "atr_native_plan: wrong number of sizes";
+  }
+  if (chain_attr.size() != 6) return "atr_native_plan: wrong number of chain settings";
+  const int64_t* c = chain_attr.begin();
+  *cs = ChainSettings{c[0], c[1], c[2], c[3], c[4], c[5]};
+  const Dims* ops[7] = {&kd, &fd, &gd, &cd, &sd, &pd, &td};
+  const int core[7] = {1, 1, 2, 2, 1, 1, 0};
+  const int rank = (int)td.size();
+  if (const char* why = batch_of(ops, core, 7, rank, &po->bt, &po->total)) return why;
+  po->n = kPose + sizes->n_dof;
+  po->lay = layout(*sizes);
+  if (kd[rank] != 2 || fd[rank] != po->lay.n_float || n_int != po->lay.n_int ||
+      sd[rank] != 6 * po->n || pd[rank] != 8 || po->n > kMaxState ||
+      sizes->n_bodies > kMaxBodies || (cs->n_blocks > 0 && cs->record_every <= 0)) {
+    return "atr_native_plan: table sizes do not match the scene";
+  }
+  return nullptr;
+}
+
+ATR_HD void plan_one(const PlanOperands& po, const PlanData& d, const Sizes& sizes,
+                     const ChainSettings& cs, const ChainOut& out, int64_t m) {
+  int64_t off[kMaxOps];
+  offsets(po.bt, m, off);
+  Scene sc{sizes, po.lay, d.fblob + off[1], d.iblob, d.field + off[2], d.cells + off[3]};
+  const float* p = d.params + off[5];
+  Params pr{p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7]};
+  Key key{d.keys[off[0]], d.keys[off[0] + 1]};
+  run_chain(key, sc, space_of(d.space + off[4], po.n), pr, d.threshold[off[6]], cs, po.n, out,
+            m);
+}
+
+}  // namespace atr

@@ -1,0 +1,103 @@
+"""One paper-preset design planned by the XLA planner and by the fused planner, side by side.
+
+    python benchmarks/fused_planner.py [--planners xla fused] [--chains 100] [--steps 95000]
+        [--objects 8] [--seed 0] [--out FILE.json]
+
+The paper preset's planning stage of one ATR iteration: the original hand (Table I) on the
+first ``--objects`` objects, ``--chains`` chains each, GraspIt's budget of ``--steps`` legal
+iterations (the paper: 95,000, i.e. 125,000 "max steps" from K0), every object in one program
+(``batch_objects``), the same keys for both planners. Per planner: compile + first call and
+a second, warm call (wall seconds), the chains' loop length (the most iterations of any
+chain: the XLA planner runs its while loop that long), mean draws, the mean best energy and
+the share of chains under the threshold 15, and how many chains made exactly the same
+decisions (draws, legal and accepted iterations) as the first planner's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--planners", nargs="+", default=["xla", "fused"])
+    p.add_argument("--chains", type=int, default=100)
+    p.add_argument("--steps", type=int, default=95_000)
+    p.add_argument("--objects", type=int, default=8)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--warm", action="store_true", help="time a second call as well")
+    p.add_argument("--out", default=None)
+    args = p.parse_args(argv)
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from atr_jax import anneal, evaluate, hand, objects, planner, provenance, scene
+
+    design = hand.paper_hand()
+    names = objects.NAMES[: args.objects]
+    scenes = [scene.compile_scene(None, objects.load(n)).scene for n in names]
+    n_obj = len(scenes)
+    fn = evaluate.energy_fn(
+        scene.stack_scenes(scenes),
+        jnp.broadcast_to(design.lower, (n_obj, design.lower.shape[0])),
+        jnp.broadcast_to(design.upper, (n_obj, design.upper.shape[0])),
+    )
+    space = anneal.search_space(design)
+    keys = jax.random.split(jax.random.key(args.seed), n_obj)
+    rows, first = [], None
+    for name in args.planners:
+        chain = anneal.ChainSettings(
+            n_steps=args.steps, init="random_legal", tries_per_turn=planner.auto_tries_per_turn()
+        )
+        settings = planner.PlanSettings(args.chains, chain, threshold=15.0, planner=name)
+        t0 = time.perf_counter()
+        res = planner.plan(keys, fn, space, settings)
+        jax.block_until_ready(res.best_energy)
+        cold = time.perf_counter() - t0
+        warm = None
+        if args.warm:
+            t0 = time.perf_counter()
+            jax.block_until_ready(planner.plan(keys, fn, space, settings).best_energy)
+            warm = time.perf_counter() - t0
+        best = np.asarray(res.best_energy)
+        decisions = np.stack(
+            [np.asarray(a) for a in (res.n_draws, res.n_legal, res.n_iterations)], -1
+        )
+        if first is None:
+            first = decisions
+        row = dict(
+            planner=name,
+            seconds=cold,
+            warm_seconds=warm,
+            loop_length=int(np.asarray(res.n_iterations).max()),
+            mean_iterations=float(np.asarray(res.n_iterations).mean()),
+            mean_draws=float(np.asarray(res.n_draws).mean()),
+            mean_best_energy=float(best.mean()),
+            under_15=float((best < 15.0).mean()),
+            same_decisions=float(np.all(decisions == first, axis=-1).mean()),
+        )
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    device = provenance.device_name()
+    print(f"\n# one paper design: {n_obj} objects x {args.chains} chains x {args.steps} legal")
+    print(f"# iterations, seed {args.seed}, on {device}")
+    print("| planner | s (first call) | s (warm) | loop length | mean draws | mean best E | < 15 |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    for r in rows:
+        warm = "" if r["warm_seconds"] is None else f"{r['warm_seconds']:.1f}"
+        print(
+            f"| {r['planner']} | {r['seconds']:.1f} | {warm} | {r['loop_length']} | "
+            f"{r['mean_draws']:.0f} | {r['mean_best_energy']:.2f} | {r['under_15']:.3f} |"
+        )
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(dict(device=device, args=vars(args), rows=rows), f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
