@@ -256,6 +256,7 @@ def _advance(state: dict, design, results, setup: _SetUp, config: RunConfig, sec
     row, use = _measure(i, design, results, setup, config, state["pending_demoted"])
     row["seconds"] = seconds + time.perf_counter() - t_measure
     row["device"] = provenance.device_label()  # provenance: a resumed run may change machines
+    row["planner"] = setup.eval_config.plan.planner  # "auto" resolved
     kept = checkpoint.record(state, row, results, use, config.object_names)
     energies = np.concatenate([r.energies for r in results])
     stop = atr_step.should_stop(energies, setup.params.energy_threshold, setup.params.min_fraction)

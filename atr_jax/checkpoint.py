@@ -408,8 +408,27 @@ def resume_state(out_dir: Path, cfg: config_lib.RunConfig, resume: bool, log=pri
             "resume: the checkpoint was written with a different config (" + "; ".join(diff) + ")"
         )
     check_mesh_files(saved["state"], cfg)
+    check_planner(saved["state"], cfg)
     log(f"resuming after iteration {len(saved['state']['rows']) - 1}")
     return saved["state"]
+
+
+def check_planner(state: dict, cfg, mesh=None) -> None:
+    """Refuse to resume with another planner than the one the run's iterations so far used
+    (their rows' ``planner``; rows before it was recorded were all planned by "xla"): a
+    config's "auto" may resolve differently on another machine (a C++ compiler missing)."""
+    from atr_jax import planner as planner_lib
+
+    used = {r.get("planner", "xla") for r in state["rows"]}
+    if not used:
+        return
+    now = planner_lib.resolve_planner(cfg.planner, mesh)
+    if used != {now}:
+        raise ValueError(
+            f"resume: the iterations so far were planned with planner {sorted(used)}, but "
+            f"planner = {cfg.planner!r} resolves to {now!r} here; set planner = "
+            f"{sorted(used)[0]!r} to go on with the same planner"
+        )
 
 
 def design_at(row: dict, base=None):

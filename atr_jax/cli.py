@@ -51,7 +51,9 @@ def _config(args, **changes):
         )
     base = config_lib.PRESETS[args.preset]
     cfg = config_lib.load(args.config, base) if args.config else base
-    changes.update(chunk_size=args.chunk_size, memory_budget_gb=args.memory_budget_gb)
+    changes.update(
+        chunk_size=args.chunk_size, memory_budget_gb=args.memory_budget_gb, planner=args.planner
+    )
     changes = {k: v for k, v in changes.items() if v is not None}
     if changes:
         cfg = config_lib.from_dict(changes, cfg)
@@ -277,6 +279,12 @@ def _config_options(p: argparse.ArgumentParser, what: str) -> None:
         help="device memory the run may use (default: 90%% of what is free)",
     )
     p.add_argument("--shard", action="store_true", help="shard chains over all local devices")
+    p.add_argument(
+        "--planner",
+        choices=("auto", "xla", "fused"),
+        default=None,
+        help="annealing planner (default auto: fused where the native kernel builds)",
+    )
     p.add_argument(
         "--time-limit",
         type=float,

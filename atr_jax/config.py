@@ -81,6 +81,14 @@ class RunConfig:
         0 = automatic: 1 on a CPU (where a turn costs in proportion to the states it
         evaluates), 11 on a GPU (where the paper's 800 chains leave it latency-bound, so a turn
         of 11 tries costs little more than one of 1: benchmarks/RESULTS.md).
+      planner: the annealing planner, "auto" (default), "xla" or "fused".
+        "xla" is the reference: :func:`atr_jax.anneal.run` as a ``lax.while_loop`` of
+        XLA kernels. "fused" runs each chain's whole loop as one native call
+        (:mod:`atr_jax.native`, compiled on first use with the host's C++ compiler or
+        nvcc), with the same keys, draws and decisions up to float rounding. "auto" is
+        "fused" where the native kernel builds and "xla" elsewhere
+        (:func:`atr_jax.planner.resolve_planner`). The planner used is recorded in each
+        report row.
       seed: PRNG seed, 0 <= seed < 2**64 (every value its own stream: :func:`prng_key`).
       hold_check: simulate every kept grasp (plus as many planned grasps without force
         closure, for the epsilon-vs-hold table) under gravity in six palm-frame directions
@@ -118,6 +126,7 @@ class RunConfig:
     friction: float = 0.0
     batch_objects: bool = False
     tries_per_turn: int = 0
+    planner: str = "auto"
     seed: int = 0
     hold_check: bool = True
     hold_settle_steps: int = 50
@@ -136,8 +145,8 @@ class RunConfig:
 
     def plan_settings(self, mesh=None):
         """The planner's :class:`atr_jax.planner.PlanSettings` of this run, with its automatic
-        values resolved: ``tries_per_turn = 0`` for the devices of ``mesh`` (default: JAX's),
-        ``chunk_size = 0`` as ``"auto"``."""
+        values resolved: ``tries_per_turn = 0`` and ``planner = "auto"`` for the devices of
+        ``mesh`` (default: JAX's), ``chunk_size = 0`` as ``"auto"``."""
         from atr_jax import anneal, planner
 
         tries = self.tries_per_turn or planner.auto_tries_per_turn(mesh)
@@ -149,6 +158,7 @@ class RunConfig:
             threshold=self.energy_threshold,
             chunk_size=self.chunk_size or "auto",
             memory_budget=self.memory_budget,
+            planner=planner.resolve_planner(self.planner, mesh),
         )
 
     @property
@@ -200,6 +210,7 @@ class RunConfig:
             ("solution", self.solution in ("grasp", "preshape")),
             ("friction", self.friction >= 0),
             ("tries_per_turn", 0 <= self.tries_per_turn <= 11),
+            ("planner", self.planner in PLANNER_CHOICES),
             ("seed", self.seed >= 0),
             ("hold_settle_steps", 0 <= self.hold_settle_steps <= 100_000),
             ("hold_shake_steps", 1 <= self.hold_shake_steps <= 100_000),
@@ -384,15 +395,25 @@ def parse_objects(v, base_dir: str | Path | None = None) -> tuple[str | MeshObje
 # Settings that change speed and memory, not results: a resumed run may change them (e.g. on
 # another machine). Chunking and tries per turn give the same chains (tests: test_anneal.py).
 SPEED_ONLY = ("chunk_size", "memory_budget_gb", "tries_per_turn")
+PLANNER_CHOICES = ("auto", "xla", "fused")
 
 
-def result_differences(saved: dict, config: RunConfig) -> list[str]:
+def result_differences(saved: dict, config: RunConfig, mesh=None) -> list[str]:
     """The fields where a saved config (a checkpoint's dict) and ``config`` would give different
     results, as ``"name: saved -> now"``. Fields missing from ``saved`` (written before they
-    existed) take their defaults, which keep the older behaviour; :data:`SPEED_ONLY` is ignored."""
+    existed) take their defaults, which keep the older behaviour (a missing ``planner`` is
+    "xla", the only one there was); :data:`SPEED_ONLY` is ignored. ``planner`` is compared as
+    resolved for the devices of ``mesh`` ("auto" may mean either planner)."""
+    from atr_jax import planner
+
     defaults = RunConfig().to_dict()
     now = config.to_dict()
-    old = {**defaults, **saved}
+    old = {**defaults, "planner": "xla", **saved}
+
+    def resolved(name):  # "auto" as it resolves here; an explicit planner as it is
+        return planner.resolve_planner(name, mesh) if name == "auto" else name
+
+    old["planner"], now["planner"] = resolved(old["planner"]), resolved(now["planner"])
     return [
         f"{k}: {old.get(k)!r} -> {now.get(k)!r}"
         for k in sorted(set(old) | set(now))

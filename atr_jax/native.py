@@ -64,7 +64,10 @@ SIZE_NAMES = (
     "general",
 )  # csrc/state.h: Sizes and sizes_from, in this order
 MAX_BODIES = 64  # csrc/state.h: kMaxBodies
-CUDA_BLOCK = 128  # threads per block of the CUDA kernel
+CUDA_BLOCK = 128  # threads per block of the CUDA energy kernel (one thread per state)
+# The fused planner has one thread per chain and few chains (the paper: 800): one warp per
+# block spreads them over the most streaming multiprocessors.
+PLAN_CUDA_BLOCK = 32
 
 
 class NativeUnavailable(RuntimeError):
@@ -336,7 +339,7 @@ def run(key, energy_fn, space, params, threshold, settings: anneal.ChainSettings
     )
     plat = _platform()
     _register(plat)
-    extra = {"block": np.int64(CUDA_BLOCK)} if plat == "cuda" else {}
+    extra = {"block": np.int64(PLAN_CUDA_BLOCK)} if plat == "cuda" else {}
     f32, i32 = jnp.float32, jnp.int32
     sd = jax.ShapeDtypeStruct
     shapes = (

@@ -45,7 +45,9 @@ def _machine() -> dict:
 def _run(preset: str, out: Path) -> dict:
     from atr_jax import cli
 
-    assert cli.main(["run", "--preset", preset, "--out", str(out), "--quiet"]) == 0
+    # the records are the XLA planner's (the reference; the fused planner has its own tests)
+    argv = ["run", "--preset", preset, "--out", str(out), "--quiet", "--planner", "xla"]
+    assert cli.main(argv) == 0
     return fingerprint(out)
 
 

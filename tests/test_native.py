@@ -188,3 +188,163 @@ def test_cuda_source_compiles(tmp_path):
     ]  # fmt: skip
     res = subprocess.run(cmd, capture_output=True, text=True, env=os.environ)
     assert res.returncode == 0, res.stderr[-2000:]
+
+
+# ----------------------------------------------------------------------------- the fused planner
+
+
+def _hooks():
+    import ctypes
+
+    lib = ctypes.cdll.LoadLibrary(str(native.library_path("cpu")))
+    lib.atr_uniform.restype = ctypes.c_float
+    lib.atr_uniform.argtypes = [ctypes.c_uint32] * 3
+    return lib
+
+
+def test_random_numbers_are_jax_threefry_bit_for_bit():
+    """fold_in, split and uniform of the native generator equal jax.random's on raw keys."""
+    import ctypes
+
+    lib = _hooks()
+    keys = jax.random.split(jax.random.key(7), 64)
+    data = np.asarray(jax.random.key_data(keys))
+    out = (ctypes.c_uint32 * 2)()
+    for key, (a, b) in zip(keys[:16], data[:16], strict=True):
+        for d in (0, 1, 5, 123_456):
+            lib.atr_fold_in(int(a), int(b), d, out)
+            want = np.asarray(jax.random.key_data(jax.random.fold_in(key, d)))
+            assert list(out) == list(want)
+        pair = np.asarray(jax.random.key_data(jax.random.split(key)))
+        lib.atr_fold_in(int(a), int(b), 1, out)
+        assert list(out) == list(pair[1])
+    for key, (a, b) in zip(keys, data, strict=True):
+        u = np.asarray(jax.random.uniform(key, (30,), dtype=jnp.float32))
+        got = np.asarray([lib.atr_uniform(int(a), int(b), i) for i in range(30)], np.float32)
+        assert np.array_equal(got, u)
+        u0 = float(jax.random.uniform(key, (), dtype=jnp.float32))
+        assert lib.atr_uniform(int(a), int(b), 0) == np.float32(u0)
+
+
+def test_neighbour_matches_the_jax_neighbour():
+    """anneal.neighbour from the same key: equal up to float rounding of log1p/expm1, over
+    temperatures from GraspIt's hot start to its cold end, locked and circular variables."""
+    import ctypes
+
+    lib = _hooks()
+    d = hand.paper_hand()
+    space = anneal.search_space(d)
+    space = space.replace(upper=space.upper.at[16].set(space.lower[16]))  # one locked DOF
+    blob = np.asarray(native.space_blob(space), np.float32)
+    n = space.lower.shape[0]
+    rng = np.random.default_rng(0)
+    keys = jax.random.split(jax.random.key(8), 400)
+    data = np.asarray(jax.random.key_data(keys))
+    xs = np.asarray(jax.vmap(lambda k: anneal.initial_state(k, space, "random"))(keys))
+    log_t = rng.uniform(np.log(1e-12), np.log(1e6), 400).astype(np.float32)
+    want = np.asarray(
+        jax.vmap(lambda k, x, lt: anneal.neighbour(k, x, space, jnp.full(x.shape, lt)))(
+            keys, xs, log_t
+        )
+    )
+    ptr = ctypes.POINTER(ctypes.c_float)
+    got = np.zeros_like(want)
+    for i in range(400):
+        x = np.ascontiguousarray(xs[i], np.float32)
+        o = np.zeros(n, np.float32)
+        lib.atr_neighbour(
+            ctypes.c_uint32(int(data[i, 0])), ctypes.c_uint32(int(data[i, 1])),
+            x.ctypes.data_as(ptr), blob.ctypes.data_as(ptr), ctypes.c_float(log_t[i]),
+            ctypes.c_int64(n), o.ctypes.data_as(ptr),
+        )  # fmt: skip
+        got[i] = o
+    scale = np.asarray(space.upper - space.lower) + 1e-6
+    assert np.max(np.abs(got - want) / scale) < 1e-5
+    assert np.all(got[:, 16] == space.lower[16])  # the locked DOF stays at lower
+
+
+def _plans(sc, d, chains, steps, **chain_kw):
+    space = anneal.search_space(d)
+    chain = anneal.ChainSettings(n_steps=steps, init="random_legal", **chain_kw)
+    fn = evaluate.energy_fn(sc, d.lower, d.upper)
+    out = []
+    for name in ("xla", "fused"):
+        settings = planner.PlanSettings(chains, chain, threshold=60.0, planner=name)
+        out.append(planner.plan(jax.random.key(9), fn, space, settings))
+    return out
+
+
+def test_fused_planner_makes_the_xla_planners_decisions(doorknob):
+    """64 chains x 400 iterations (with a trace): per chain the same draws, legal and accepted
+    iterations, counter and threshold step as the XLA planner for nearly every chain (an ulp
+    of the C library's log1p/expm1 against XLA's may move one try across a boundary), and the
+    same best energies and states to float rounding where the decisions agree."""
+    sc, d = doorknob
+    a, b = _plans(sc, d, 64, 400, record_every=100)
+    fields = ("n_draws", "n_legal", "n_iterations", "k_final", "steps_to_threshold")
+    same = np.all([np.asarray(getattr(a, f)) == np.asarray(getattr(b, f)) for f in fields], 0)
+    assert same.mean() >= 0.9, f"only {same.mean():.2f} of the chains agree"
+    np.testing.assert_allclose(
+        np.asarray(b.best_energy)[same], np.asarray(a.best_energy)[same], rtol=1e-4
+    )
+    np.testing.assert_allclose(np.asarray(b.trace)[same], np.asarray(a.trace)[same], rtol=1e-4)
+    np.testing.assert_allclose(np.asarray(b.best_x)[same], np.asarray(a.best_x)[same], atol=1e-4)
+    assert np.asarray(b.trace).shape == (64, 4)
+
+
+def test_fused_planner_best_energy_quantiles_match(doorknob):
+    """Statistical equivalence on a longer plan (where single chains may part ways): the best
+    energies' quartiles of the fused planner lie within bootstrap bounds of the XLA
+    planner's (128 chains x 2,000 iterations)."""
+    sc, d = doorknob
+    a, b = _plans(sc, d, 128, 2000)
+    ea, eb = np.asarray(a.best_energy), np.asarray(b.best_energy)
+    rng = np.random.default_rng(0)
+    boot = np.quantile(rng.choice(ea, (2000, ea.size)), [0.25, 0.5, 0.75], axis=1)
+    lo, hi = np.quantile(boot, [0.005, 0.995], axis=1)
+    q = np.quantile(eb, [0.25, 0.5, 0.75])
+    assert np.all((q >= lo) & (q <= hi)), (q, lo, hi)
+
+
+def test_fused_planner_on_stacked_entries():
+    """The entry mode of a batched sweep (per-entry scenes, limits and thresholds) through the
+    fused planner equals one fused call per entry."""
+    d = hand.paper_hand()
+    scenes = [scene.compile_scene(None, objects.load(n)).scene for n in ("bowl", "wrench")]
+    uppers = np.stack([np.asarray(d.upper), np.asarray(d.upper)])
+    uppers[1, 5] = np.asarray(d.lower)[5]  # entry 1: DOF 5 locked
+    lowers = np.stack([np.asarray(d.lower)] * 2)
+    init = np.asarray(d.init)
+    spaces = [
+        anneal.search_space(hand.design_from_arrays(lo, hi, np.clip(init, lo, hi)))
+        for lo, hi in zip(lowers, uppers, strict=True)
+    ]
+    space = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *spaces)
+    fn = evaluate.energy_fn(scene.stack_scenes(scenes), jnp.asarray(lowers), jnp.asarray(uppers))
+    chain = anneal.ChainSettings(n_steps=150, init="random_legal")
+    settings = planner.PlanSettings(8, chain, planner="fused")
+    keys = jax.random.split(jax.random.key(10), 2)
+    thresholds = jnp.asarray([55.0, 65.0])
+    both = planner.plan(keys, fn, space, settings, thresholds=thresholds)
+    for o, sc in enumerate(scenes):
+        one = planner.plan(
+            keys[o],
+            evaluate.energy_fn(sc, jnp.asarray(lowers[o]), jnp.asarray(uppers[o])),
+            spaces[o],
+            settings.replace(threshold=float(thresholds[o])),
+        )
+        for f in ("n_draws", "n_legal", "steps_to_threshold", "best_energy"):
+            assert np.array_equal(np.asarray(getattr(both, f))[o], np.asarray(getattr(one, f)))
+    assert np.all(np.asarray(both.best_x)[1][:, 6 + 5] == lowers[1, 5])
+
+
+def test_resolve_planner():
+    assert planner.resolve_planner("xla") == "xla"
+    assert planner.resolve_planner("auto") == "fused"  # the kernel builds here (module skip)
+    assert planner.resolve_planner("fused") == "fused"
+    with pytest.raises(ValueError, match="planner: must be one of"):
+        planner.resolve_planner("fast")
+    with pytest.raises(ValueError, match="PlanSettings.planner"):
+        planner.PlanSettings(4, anneal.ChainSettings(n_steps=1), planner="auto")
+    with pytest.raises(ValueError, match="energy_fn must come from"):
+        native.run(jax.random.key(0), lambda x: (0.0, True), None, None, 0.0, None)
