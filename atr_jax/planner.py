@@ -383,14 +383,16 @@ def plan_chunk_size(key: jax.Array, energy_fn, space, settings: PlanSettings, me
 
 
 def resolve_planner(planner: str = "auto", mesh: Any = None) -> str:
-    """``"xla"`` or ``"fused"`` for a config's ``planner``: ``"auto"`` is ``"fused"`` where the
-    native kernel builds for the devices of ``mesh`` (default: JAX's) and ``"xla"`` elsewhere
-    (measurements: ``benchmarks/RESULTS.md``, the native kernel). ``"fused"`` where it cannot
-    build raises :class:`atr_jax.native.NativeUnavailable` with the reason."""
+    """``"xla"`` or ``"fused"`` for a config's ``planner`` on the devices of ``mesh`` (default:
+    JAX's). ``"auto"`` is ``"fused"`` on a CPU where the native kernel builds (measured 5-7x
+    faster there: ``benchmarks/RESULTS.md``) and ``"xla"`` elsewhere: on a GPU the fused
+    kernel is opt-in until it has been measured against the XLA planner on one. ``"fused"``
+    where the kernel cannot build raises :class:`atr_jax.native.NativeUnavailable` with the
+    reason."""
     if planner not in (*PLANNERS, "auto"):
         raise ValueError(f"planner: must be one of {(*PLANNERS, 'auto')}, got {planner!r}")
     backend = (jax.devices()[0] if mesh is None else np.ravel(mesh.devices)[0]).platform
-    if planner == "xla":
+    if planner == "xla" or (planner == "auto" and backend != "cpu"):
         return "xla"
     why = native.why_unavailable(backend)
     if planner == "fused" and why is not None:
