@@ -43,7 +43,7 @@ from atr_jax import anneal, distance
 
 TARGET = "atr_native_energy"
 PLAN_TARGET = "atr_native_plan"
-SOURCES = ("state.h", "chain.h", "cpu.cc", "cuda.cu")
+SOURCES = ("state.h", "chain.h", "handlers.h", "cpu.cc", "cuda.cu")
 MAX_STATE = 72  # csrc/chain.h: kMaxState (pose + DOFs of one state)
 SIZE_NAMES = (
     "n_bodies",

@@ -6,12 +6,10 @@
 #include <cstdint>
 #include <memory>
 
-#include "chain.h"
-#include "state.h"
-#include "xla/ffi/api/ffi.h"
+#include "handlers.h"
 
 namespace ffi = xla::ffi;
-using Dims = ffi::Span<const int64_t>;
+using atr_ffi::Dims;
 
 namespace {
 
@@ -42,88 +40,22 @@ void parallel_for(ffi::ThreadPool& pool, int64_t total, int64_t chunk, F body) {
   }
 }
 
-ffi::Error Energy(ffi::AnyBuffer states, ffi::Buffer<ffi::F32> fblob,
-                  ffi::Buffer<ffi::S32> iblob, ffi::Buffer<ffi::F32> field,
-                  ffi::Buffer<ffi::F16> cells, ffi::Result<ffi::Buffer<ffi::F32>> energy,
-                  ffi::Result<ffi::Buffer<ffi::PRED>> legal, ffi::ThreadPool pool,
-                  Dims sizes_attr, bool always) {
-  atr::Sizes sizes;
-  if (!atr::sizes_from(sizes_attr.begin(), (int64_t)sizes_attr.size(), &sizes)) {
-    return ffi::Error::InvalidArgument("atr_native_energy: wrong number of sizes");
-  }
-  if (states.element_type() != ffi::F32) {
-    return ffi::Error::InvalidArgument("atr_native_energy: states must be float32");
-  }
-  const Dims sd = states.dimensions(), fd = fblob.dimensions(), gd = field.dimensions(),
-             cd = cells.dimensions();
-  const Dims* ops[4] = {&sd, &fd, &gd, &cd};
-  const int core[4] = {1, 1, 2, 2};
-  const int rank = (int)sd.size() - 1;
-  atr::Batch bt{};
-  int64_t total = 0;
-  if (const char* why = atr::batch_of(ops, core, 4, rank, &bt, &total)) {
-    return ffi::Error::InvalidArgument(why);
-  }
-  const atr::Layout lay = atr::layout(sizes);
-  if (fd[rank] != lay.n_float || iblob.element_count() != lay.n_int ||
-      sd[rank] != atr::kPose + sizes.n_dof || sizes.n_bodies > atr::kMaxBodies) {
-    return ffi::Error::InvalidArgument("atr_native_energy: table sizes do not match the scene");
-  }
-  const float* x = states.typed_data<float>();
-  const float* fb = fblob.typed_data();
-  const int32_t* ib = iblob.typed_data();
-  const float* gv = field.typed_data();
-  const uint16_t* cv = cells.typed_data();
-  float* e_out = energy->typed_data();
-  bool* l_out = legal->typed_data();
-  parallel_for(pool, total, 256, [=](int64_t lo, int64_t hi) {
-    int64_t off[atr::kMaxOps];
-    for (int64_t m = lo; m < hi; ++m) {
-      atr::offsets(bt, m, off);
-      atr::Scene sc{sizes, lay, fb + off[1], ib, gv + off[2], cv + off[3]};
-      atr::Result r = atr::evaluate(sc, x + off[0], always);
-      e_out[m] = r.energy;
-      l_out[m] = r.legal;
-    }
+ffi::Error Energy(ATR_ENERGY_PARAMS, ffi::ThreadPool pool, Dims sizes, bool always) {
+  atr_ffi::EnergyCall c;
+  ffi::Error err = atr_ffi::energy_call(ATR_ENERGY_NAMES, sizes, &c);
+  if (err.failure()) return err;
+  parallel_for(pool, c.total, 256, [c, always](int64_t lo, int64_t hi) {
+    for (int64_t m = lo; m < hi; ++m) c.run(m, always);
   });
   return ffi::Error::Success();
 }
 
-ffi::Error Plan(ffi::Buffer<ffi::U32> keys, ffi::Buffer<ffi::F32> fblob,
-                ffi::Buffer<ffi::S32> iblob, ffi::Buffer<ffi::F32> field,
-                ffi::Buffer<ffi::F16> cells, ffi::Buffer<ffi::F32> space,
-                ffi::Buffer<ffi::F32> params, ffi::Buffer<ffi::F32> threshold,
-                ffi::Result<ffi::Buffer<ffi::F32>> x, ffi::Result<ffi::Buffer<ffi::F32>> energy,
-                ffi::Result<ffi::Buffer<ffi::S32>> k, ffi::Result<ffi::Buffer<ffi::F32>> best_x,
-                ffi::Result<ffi::Buffer<ffi::F32>> best_energy,
-                ffi::Result<ffi::Buffer<ffi::S32>> n_legal,
-                ffi::Result<ffi::Buffer<ffi::S32>> n_accept,
-                ffi::Result<ffi::Buffer<ffi::S32>> step,
-                ffi::Result<ffi::Buffer<ffi::S32>> steps_to_threshold,
-                ffi::Result<ffi::Buffer<ffi::S32>> n_draws,
-                ffi::Result<ffi::Buffer<ffi::F32>> trace, ffi::ThreadPool pool,
-                Dims sizes_attr, Dims chain_attr) {
-  atr::Sizes sizes;
-  atr::ChainSettings cs;
-  atr::PlanOperands po;
-  if (const char* why = atr::plan_operands(keys.dimensions(), fblob.dimensions(),
-                                           field.dimensions(), cells.dimensions(),
-                                           space.dimensions(), params.dimensions(),
-                                           threshold.dimensions(), iblob.element_count(),
-                                           sizes_attr, chain_attr, &sizes, &cs, &po)) {
-    return ffi::Error::InvalidArgument(why);
-  }
-  const atr::PlanData pd{keys.typed_data(), fblob.typed_data(), iblob.typed_data(),
-                         field.typed_data(), cells.typed_data(), space.typed_data(),
-                         params.typed_data(), threshold.typed_data()};
-  const atr::ChainOut out{x->typed_data(),          energy->typed_data(),
-                          k->typed_data(),          best_x->typed_data(),
-                          best_energy->typed_data(), n_legal->typed_data(),
-                          n_accept->typed_data(),   step->typed_data(),
-                          steps_to_threshold->typed_data(), n_draws->typed_data(),
-                          trace->typed_data()};
-  parallel_for(pool, po.total, 1, [=](int64_t lo, int64_t hi) {
-    for (int64_t m = lo; m < hi; ++m) atr::plan_one(po, pd, sizes, cs, out, m);
+ffi::Error Plan(ATR_PLAN_PARAMS, ffi::ThreadPool pool, Dims sizes, Dims chain) {
+  atr_ffi::PlanCall c;
+  ffi::Error err = atr_ffi::plan_call(ATR_PLAN_NAMES, sizes, chain, &c);
+  if (err.failure()) return err;
+  parallel_for(pool, c.po.total, 1, [c](int64_t lo, int64_t hi) {
+    for (int64_t m = lo; m < hi; ++m) c.run(m);
   });
   return ffi::Error::Success();
 }
@@ -131,44 +63,18 @@ ffi::Error Plan(ffi::Buffer<ffi::U32> keys, ffi::Buffer<ffi::F32> fblob,
 }  // namespace
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(AtrNativeEnergy, Energy,
-                              ffi::Ffi::Bind()
-                                  .Arg<ffi::AnyBuffer>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::S32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F16>>()
-                                  .Ret<ffi::Buffer<ffi::F32>>()
-                                  .Ret<ffi::Buffer<ffi::PRED>>()
+                              atr_ffi::energy_buffers(ffi::Ffi::Bind())
                                   .Ctx<ffi::ThreadPool>()
                                   .Attr<Dims>("sizes")
                                   .Attr<bool>("always"));
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(AtrNativePlan, Plan,
-                              ffi::Ffi::Bind()
-                                  .Arg<ffi::Buffer<ffi::U32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::S32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F16>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Ret<ffi::Buffer<ffi::F32>>()
-                                  .Ret<ffi::Buffer<ffi::F32>>()
-                                  .Ret<ffi::Buffer<ffi::S32>>()
-                                  .Ret<ffi::Buffer<ffi::F32>>()
-                                  .Ret<ffi::Buffer<ffi::F32>>()
-                                  .Ret<ffi::Buffer<ffi::S32>>()
-                                  .Ret<ffi::Buffer<ffi::S32>>()
-                                  .Ret<ffi::Buffer<ffi::S32>>()
-                                  .Ret<ffi::Buffer<ffi::S32>>()
-                                  .Ret<ffi::Buffer<ffi::S32>>()
-                                  .Ret<ffi::Buffer<ffi::F32>>()
+                              atr_ffi::plan_buffers(ffi::Ffi::Bind())
                                   .Ctx<ffi::ThreadPool>()
                                   .Attr<Dims>("sizes")
                                   .Attr<Dims>("chain"));
 
-// Test hooks (ctypes): JAX's uniform of a raw key, and one neighbour.
+// Test hooks (ctypes): JAX's uniform of a raw key, fold_in, and one neighbour.
 extern "C" float atr_uniform(uint32_t a, uint32_t b, uint32_t i) {
   return atr::uniform(atr::Key{a, b}, i);
 }
