@@ -348,3 +348,21 @@ def test_resolve_planner():
         planner.PlanSettings(4, anneal.ChainSettings(n_steps=1), planner="auto")
     with pytest.raises(ValueError, match="energy_fn must come from"):
         native.run(jax.random.key(0), lambda x: (0.0, True), None, None, 0.0, None)
+
+
+def test_resume_refuses_another_planner():
+    """A run's rows record the planner; a resume that would plan with another one stops
+    naming both (rows from before the field are the XLA planner's)."""
+    from atr_jax import checkpoint, config
+
+    cfg = config.PRESETS["smoke"]
+    checkpoint.check_planner({"rows": [{"planner": "fused"}]}, cfg.replace(planner="auto"))
+    checkpoint.check_planner({"rows": [{}]}, cfg.replace(planner="xla"))
+    with pytest.raises(ValueError, match=r"planned with planner \['xla'\].*resolves to 'fused'"):
+        checkpoint.check_planner({"rows": [{}, {"planner": "xla"}]}, cfg.replace(planner="auto"))
+    diff = config.result_differences(
+        {**cfg.to_dict(), "planner": "xla"}, cfg.replace(planner="auto")
+    )
+    assert diff == ["planner: 'xla' -> 'fused'"]
+    old = {k: v for k, v in cfg.to_dict().items() if k != "planner"}  # written before the field
+    assert config.result_differences(old, cfg.replace(planner="xla")) == []
