@@ -386,13 +386,20 @@ def resolve_planner(planner: str = "auto", mesh: Any = None) -> str:
     """``"xla"`` or ``"fused"`` for a config's ``planner`` on the devices of ``mesh`` (default:
     JAX's). ``"auto"`` is ``"fused"`` on a CPU where the native kernel builds (measured 5-7x
     faster there: ``benchmarks/RESULTS.md``) and ``"xla"`` elsewhere: on a GPU the fused
-    kernel is opt-in until it has been measured against the XLA planner on one. ``"fused"``
+    kernel is opt-in until it has been measured against the XLA planner on one, and a mesh of
+    several devices shards only the XLA planner. ``"fused"``
     where the kernel cannot build raises :class:`atr_jax.native.NativeUnavailable` with the
     reason."""
     if planner not in (*PLANNERS, "auto"):
         raise ValueError(f"planner: must be one of {(*PLANNERS, 'auto')}, got {planner!r}")
     backend = (jax.devices()[0] if mesh is None else np.ravel(mesh.devices)[0]).platform
-    if planner == "xla" or (planner == "auto" and backend != "cpu"):
+    sharded = mesh is not None and mesh.size > 1
+    if planner == "fused" and sharded:
+        raise ValueError(
+            "planner: 'fused' does not shard its chains over a mesh of several devices (its "
+            "custom call would run every chain on every device); use planner = 'xla' there"
+        )
+    if planner == "xla" or (planner == "auto" and (backend != "cpu" or sharded)):
         return "xla"
     why = native.why_unavailable(backend)
     if planner == "fused" and why is not None:

@@ -6,6 +6,7 @@ hand with slide joints and joint references, planning decisions, and the build's
 import os
 import shutil
 import subprocess
+import types
 from pathlib import Path
 
 import jax
@@ -366,3 +367,15 @@ def test_resume_refuses_another_planner():
     assert diff == ["planner: 'xla' -> 'fused'"]
     old = {k: v for k, v in cfg.to_dict().items() if k != "planner"}  # written before the field
     assert config.result_differences(old, cfg.replace(planner="xla")) == []
+
+
+def test_fused_planner_is_not_sharded():
+    from atr_jax import parallel
+
+    mesh = parallel.chain_mesh(jax.devices()[:1])
+    assert planner.resolve_planner("auto", mesh) == "fused"  # one device: nothing to shard
+    # a mesh of two devices (a stand-in: this process has one CPU device)
+    many = types.SimpleNamespace(devices=np.asarray(jax.devices() * 2), size=2)
+    assert planner.resolve_planner("auto", many) == "xla"
+    with pytest.raises(ValueError, match="does not shard"):
+        planner.resolve_planner("fused", many)
