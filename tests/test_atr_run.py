@@ -116,8 +116,8 @@ def test_resume_after_kill_gives_same_report(smoke_run, tmp_path, strip_timings)
         proc.send_signal(signal.SIGKILL)
         proc.wait()
     assert ckpt.is_file() and not (out / "report.json").exists(), "the run was not killed mid-way"
-    assert cli.main(["run", "--preset", "smoke", "--out", str(out), "--resume", "--quiet"]) == 0
-    a = json.loads((smoke_run / "report.json").read_text())
+    assert cli.main(["run", "--preset", "smoke", "--out", str(out), "--resume", *xla]) == 0
+    a = json.loads((whole / "report.json").read_text())
     b = json.loads((out / "report.json").read_text())
     assert strip_timings(a["iterations"]) == strip_timings(b["iterations"])
     assert a["minimum_complexity_iteration"] == b["minimum_complexity_iteration"]
@@ -147,13 +147,18 @@ def test_time_limit_pauses_at_iteration_boundary_then_resumes(smoke_run, tmp_pat
 
 
 @pytest.mark.slow
-def test_ctrl_c_during_an_iteration_keeps_the_checkpoint(smoke_run, tmp_path, strip_timings):
+def test_ctrl_c_during_an_iteration_keeps_the_checkpoint(tmp_path, strip_timings):
+    """The XLA planner: its smoke iteration lasts seconds, so a Ctrl-C 1 s after iteration 0's
+    checkpoint lands inside iteration 1 (the fused planner's lasts about half a second)."""
     from atr_jax import checkpoint
 
+    xla = ["--planner", "xla", "--quiet"]
+    whole = tmp_path / "whole"
+    assert cli.main(["run", "--preset", "smoke", "--out", str(whole), *xla]) == 0
     out = tmp_path / "interrupted"
     proc = subprocess.Popen(
         [sys.executable, "-m", "atr_jax.cli", "run", "--preset", "smoke", "--out", str(out)]
-        + ["--quiet"],
+        + xla,
         env=dict(os.environ, PYTHONUNBUFFERED="1"),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
@@ -172,7 +177,7 @@ def test_ctrl_c_during_an_iteration_keeps_the_checkpoint(smoke_run, tmp_path, st
     assert len(lines) == 1 and lines[0].startswith("atr-jax: interrupted during iteration 1"), err
     assert "checkpoint.json holds iterations 0-0" in lines[0] and "--resume" in lines[0]
     assert len(checkpoint.load(ckpt)["state"]["rows"]) == 1  # whole and verified
-    assert cli.main(["run", "--preset", "smoke", "--out", str(out), "--resume", "--quiet"]) == 0
-    a = json.loads((smoke_run / "report.json").read_text())
+    assert cli.main(["run", "--preset", "smoke", "--out", str(out), "--resume", *xla]) == 0
+    a = json.loads((whole / "report.json").read_text())
     b = json.loads((out / "report.json").read_text())
     assert strip_timings(a["iterations"]) == strip_timings(b["iterations"])
