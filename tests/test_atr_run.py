@@ -116,8 +116,8 @@ def test_resume_after_kill_gives_same_report(smoke_run, tmp_path, strip_timings)
         proc.send_signal(signal.SIGKILL)
         proc.wait()
     assert ckpt.is_file() and not (out / "report.json").exists(), "the run was not killed mid-way"
-    assert cli.main(["run", "--preset", "smoke", "--out", str(out), "--resume", *xla]) == 0
-    a = json.loads((whole / "report.json").read_text())
+    assert cli.main(["run", "--preset", "smoke", "--out", str(out), "--resume", "--quiet"]) == 0
+    a = json.loads((smoke_run / "report.json").read_text())
     b = json.loads((out / "report.json").read_text())
     assert strip_timings(a["iterations"]) == strip_timings(b["iterations"])
     assert a["minimum_complexity_iteration"] == b["minimum_complexity_iteration"]
