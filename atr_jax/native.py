@@ -1,5 +1,7 @@
-"""A native (C++/CUDA) kernel of the planner's objective: one state's contact energy and
-legality, :func:`atr_jax.evaluate.state_energy`, as one XLA custom call per batch of states.
+"""Native (C++/CUDA) kernels: the planner's objective, one state's contact energy and
+legality (:func:`atr_jax.evaluate.state_energy`, :func:`state_energy`), and the fused planner,
+one chain's whole annealing loop (:func:`atr_jax.anneal.run`, :func:`run`); each is one XLA
+custom call per batch of states or chains.
 
 The XLA program of ``state_energy`` is hundreds of small fused operations (forward kinematics
 as 3x3 products, ~120 grid gathers, capsule pairs); on a CPU each runs over the whole batch
@@ -7,9 +9,10 @@ before the next starts, and on a GPU each is a kernel launch. Here the whole eva
 state is one C++ function (``csrc/state.h``) with the state's frames in registers and the
 tests in order of cost, stopping at the first one an illegal state fails (joint limits,
 capsule pairs, distal spheres against the palm, then the penetration spheres; the contact
-energy only for a legal state). The same source builds two handlers of one XLA FFI target,
-``atr_native_energy``: ``csrc/cpu.cc`` (XLA's intra-op thread pool) and ``csrc/cuda.cu`` (one
-thread per state).
+energy only for a legal state); ``csrc/chain.h`` runs a chain's loop around it with JAX's
+random numbers. The same source builds the handlers of two XLA FFI targets,
+``atr_native_energy`` and ``atr_native_plan``: ``csrc/cpu.cc`` (XLA's intra-op thread pool)
+and ``csrc/cuda.cu`` (one thread per state or chain).
 
 There is nothing to install: the handlers are compiled on first use with the host's C++
 compiler (``$CXX``, else ``c++``) or CUDA's ``nvcc`` (``$NVCC``, else on ``PATH``) against
@@ -152,11 +155,7 @@ def _platform(backend: str | None = None) -> str:
 
 def available(backend: str | None = None) -> bool:
     """Whether the native kernel builds and loads for ``backend`` (default: JAX's)."""
-    try:
-        _register(_platform(backend))
-    except NativeUnavailable:
-        return False
-    return True
+    return why_unavailable(backend) is None
 
 
 def why_unavailable(backend: str | None = None) -> str | None:
@@ -251,6 +250,25 @@ def float_blob(scene, lower: jax.Array, upper: jax.Array) -> jax.Array:
     return jnp.concatenate([jnp.ravel(jnp.asarray(p, jnp.float32)) for p in parts])
 
 
+def _scene_operands(scene, lower, upper) -> tuple:
+    """The scene's operands of both custom calls (``csrc/handlers.h``): the float blob, the
+    int blob, the energy grid and the penetration grid's float16 cells."""
+    return (
+        float_blob(scene, lower, upper),
+        jnp.asarray(int_blob(scene)),
+        scene.field.values,
+        scene.collide_field.corners.astype(jnp.float16),
+    )
+
+
+def _call_attrs(block: int) -> dict:
+    """Register the handlers of JAX's backend (once) and return the attributes the handler of
+    that platform takes beyond the tables (the CUDA block size)."""
+    plat = _platform()
+    _register(plat)
+    return {"block": np.int64(block)} if plat == "cuda" else {}
+
+
 def state_energy(scene, lower, upper, x, *, always: bool = False):
     """``(energy (), legal () bool)`` of one state ``x (6 + n_dof,)``: the native twin of
     :func:`atr_jax.evaluate.state_energy` (callers ``vmap``; one custom call per batch).
@@ -258,9 +276,7 @@ def state_energy(scene, lower, upper, x, *, always: bool = False):
     With ``always=False`` (the planner's use) an illegal state's energy is +inf and its later
     tests are skipped; ``always=True`` computes every state's energy, as the JAX kernel does."""
     n_dof = x.shape[-1] - anneal.N_POSE
-    plat = _platform()
-    _register(plat)
-    extra = {"block": np.int64(CUDA_BLOCK)} if plat == "cuda" else {}
+    extra = _call_attrs(CUDA_BLOCK)
     call = jax.ffi.ffi_call(
         TARGET,
         (
@@ -271,10 +287,7 @@ def state_energy(scene, lower, upper, x, *, always: bool = False):
     )
     return call(
         jnp.asarray(x, jnp.float32),
-        float_blob(scene, lower, upper),
-        jnp.asarray(int_blob(scene)),
-        scene.field.values,
-        scene.collide_field.corners.astype(jnp.float16),
+        *_scene_operands(scene, lower, upper),
         sizes=sizes(scene, n_dof),
         always=bool(always),
         **extra,
@@ -337,9 +350,7 @@ def run(key, energy_fn, space, params, threshold, settings: anneal.ChainSettings
         ],
         np.int64,
     )
-    plat = _platform()
-    _register(plat)
-    extra = {"block": np.int64(PLAN_CUDA_BLOCK)} if plat == "cuda" else {}
+    extra = _call_attrs(PLAN_CUDA_BLOCK)
     f32, i32 = jnp.float32, jnp.int32
     sd = jax.ShapeDtypeStruct
     shapes = (
@@ -358,10 +369,7 @@ def run(key, energy_fn, space, params, threshold, settings: anneal.ChainSettings
     call = jax.ffi.ffi_call(PLAN_TARGET, shapes, vmap_method="expand_dims")
     out = call(
         jax.random.key_data(key).astype(jnp.uint32),
-        float_blob(scene, lower, upper),
-        jnp.asarray(int_blob(scene)),
-        scene.field.values,
-        scene.collide_field.corners.astype(jnp.float16),
+        *_scene_operands(scene, lower, upper),
         space_blob(space),
         params_blob(params),
         jnp.asarray(threshold, f32),

@@ -157,8 +157,7 @@ def test_ctrl_c_during_an_iteration_keeps_the_checkpoint(tmp_path, strip_timings
     assert cli.main(["run", "--preset", "smoke", "--out", str(whole), *xla]) == 0
     out = tmp_path / "interrupted"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "atr_jax.cli", "run", "--preset", "smoke", "--out", str(out)]
-        + xla,
+        [sys.executable, "-m", "atr_jax.cli", "run", "--preset", "smoke", "--out", str(out)] + xla,
         env=dict(os.environ, PYTHONUNBUFFERED="1"),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,

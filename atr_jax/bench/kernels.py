@@ -63,14 +63,15 @@ def _energy_kernel(kernel: str):
     raise ValueError(f"bench: kernel must be one of {ENERGY_KERNELS}, got {kernel!r}")
 
 
-def _kernels(kernels) -> tuple[list[str], list[dict]]:
-    """The kernels that can run here, and an error row for each native one that cannot."""
+def _kernels(kernels, name: str) -> tuple[list[str], list[dict]]:
+    """The kernels that can run here, and an error row (bench ``name``) for each native one
+    that cannot."""
     from atr_jax import native
 
     why = None if all(k == "xla" for k in kernels) else native.why_unavailable()
     ok = [k for k in kernels if k == "xla" or why is None]
     skipped = [
-        {"name": "energy", "kernel": k, "error": why, "device": provenance.device_name()}
+        {"name": name, "kernel": k, "error": why, "device": provenance.device_name()}
         for k in kernels
         if k not in ok
     ]
@@ -89,7 +90,7 @@ def bench_energy(
     from atr_jax import hand
 
     sc, design = scene_of(object_name), hand.paper_hand()
-    run_kernels, rows = _kernels(kernels)
+    run_kernels, rows = _kernels(kernels, "energy")
     for b in batches:
         x = _states(design, b)
         ref = None
@@ -149,9 +150,7 @@ def bench_anneal(
 
     sc, design = scene_of(object_name), hand.paper_hand()
     space = anneal.search_space(design)
-    run_kernels, rows = _kernels(kernels)
-    for r in rows:
-        r["name"] = "anneal"
+    run_kernels, rows = _kernels(kernels, "anneal")
     for b in batches:
         for k in run_kernels:
             make = native.energy_fn if k == "native" else evaluate.energy_fn

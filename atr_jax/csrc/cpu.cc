@@ -40,24 +40,26 @@ void parallel_for(ffi::ThreadPool& pool, int64_t total, int64_t chunk, F body) {
   }
 }
 
-ffi::Error Energy(ATR_ENERGY_PARAMS, ffi::ThreadPool pool, Dims sizes, bool always) {
-  atr_ffi::EnergyCall c;
-  ffi::Error err = atr_ffi::energy_call(ATR_ENERGY_NAMES, sizes, &c);
-  if (err.failure()) return err;
-  parallel_for(pool, c.total, 256, [c, always](int64_t lo, int64_t hi) {
-    for (int64_t m = lo; m < hi; ++m) c.run(m, always);
+// Every item of a call struct (handlers.h), `chunk` items per task.
+template <typename Call>
+ffi::Error run_all(ffi::ThreadPool& pool, const Call& c, int64_t chunk) {
+  parallel_for(pool, c.count(), chunk, [c](int64_t lo, int64_t hi) {
+    for (int64_t m = lo; m < hi; ++m) c.run(m);
   });
   return ffi::Error::Success();
+}
+
+ffi::Error Energy(ATR_ENERGY_PARAMS, ffi::ThreadPool pool, Dims sizes, bool always) {
+  atr_ffi::EnergyCall c;
+  c.always = always;
+  ffi::Error err = atr_ffi::energy_call(ATR_ENERGY_NAMES, sizes, &c);
+  return err.failure() ? err : run_all(pool, c, 256);
 }
 
 ffi::Error Plan(ATR_PLAN_PARAMS, ffi::ThreadPool pool, Dims sizes, Dims chain) {
   atr_ffi::PlanCall c;
   ffi::Error err = atr_ffi::plan_call(ATR_PLAN_NAMES, sizes, chain, &c);
-  if (err.failure()) return err;
-  parallel_for(pool, c.po.total, 1, [c](int64_t lo, int64_t hi) {
-    for (int64_t m = lo; m < hi; ++m) c.run(m);
-  });
-  return ffi::Error::Success();
+  return err.failure() ? err : run_all(pool, c, 1);  // one chain per task: chains differ
 }
 
 }  // namespace

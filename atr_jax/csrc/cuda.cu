@@ -14,15 +14,10 @@ using atr_ffi::Dims;
 
 namespace {
 
-__global__ void EnergyKernel(atr_ffi::EnergyCall c, bool always) {
-  for (int64_t m = blockIdx.x * (int64_t)blockDim.x + threadIdx.x; m < c.total;
-       m += (int64_t)gridDim.x * blockDim.x) {
-    c.run(m, always);
-  }
-}
-
-__global__ void PlanKernel(atr_ffi::PlanCall c) {
-  for (int64_t m = blockIdx.x * (int64_t)blockDim.x + threadIdx.x; m < c.po.total;
+// Every item of a call struct (handlers.h), one thread each (grid-stride).
+template <typename Call>
+__global__ void RunAll(Call c) {
+  for (int64_t m = blockIdx.x * (int64_t)blockDim.x + threadIdx.x; m < c.count();
        m += (int64_t)gridDim.x * blockDim.x) {
     c.run(m);
   }
@@ -34,34 +29,29 @@ ffi::Error Launched() {
   return ffi::Error::Success();
 }
 
-// Blocks of `block` threads (32..1024) covering `total` items (at most 2^20 blocks: the
-// kernels stride over the rest).
-void Grid(int64_t total, int64_t block, unsigned* blocks, int* threads) {
-  *threads = (int)std::clamp<int64_t>(block, 32, 1024);
-  *blocks = (unsigned)std::min<int64_t>((total + *threads - 1) / *threads, 1 << 20);
+// Launch RunAll over the call's items in blocks of `block` threads (32..1024; at most 2^20
+// blocks, the threads stride over the rest).
+template <typename Call>
+ffi::Error Launch(cudaStream_t stream, const Call& c, int64_t block) {
+  if (c.count() == 0) return ffi::Error::Success();
+  const int threads = (int)std::clamp<int64_t>(block, 32, 1024);
+  const auto blocks = (unsigned)std::min<int64_t>((c.count() + threads - 1) / threads, 1 << 20);
+  RunAll<<<blocks, threads, 0, stream>>>(c);
+  return Launched();
 }
 
 ffi::Error Energy(cudaStream_t stream, ATR_ENERGY_PARAMS, Dims sizes, bool always,
                   int64_t block) {
   atr_ffi::EnergyCall c;
+  c.always = always;
   ffi::Error err = atr_ffi::energy_call(ATR_ENERGY_NAMES, sizes, &c);
-  if (err.failure() || c.total == 0) return err;
-  unsigned blocks;
-  int threads;
-  Grid(c.total, block, &blocks, &threads);
-  EnergyKernel<<<blocks, threads, 0, stream>>>(c, always);
-  return Launched();
+  return err.failure() ? err : Launch(stream, c, block);
 }
 
 ffi::Error Plan(cudaStream_t stream, ATR_PLAN_PARAMS, Dims sizes, Dims chain, int64_t block) {
   atr_ffi::PlanCall c;
   ffi::Error err = atr_ffi::plan_call(ATR_PLAN_NAMES, sizes, chain, &c);
-  if (err.failure() || c.po.total == 0) return err;
-  unsigned blocks;
-  int threads;
-  Grid(c.po.total, block, &blocks, &threads);
-  PlanKernel<<<blocks, threads, 0, stream>>>(c);
-  return Launched();
+  return err.failure() ? err : Launch(stream, c, block);
 }
 
 }  // namespace

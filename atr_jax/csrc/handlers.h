@@ -20,8 +20,10 @@ using S32 = ffi::Buffer<ffi::S32>;
 using F32Out = ffi::Result<ffi::Buffer<ffi::F32>>;
 using S32Out = ffi::Result<ffi::Buffer<ffi::S32>>;
 
-// One atr_native_energy call: the batch, the scene tables and the outputs.
+// One atr_native_energy call: the batch, the scene tables and the outputs. Both call structs
+// have count() items, each done by run(m): a handler only says how it spreads them.
 struct EnergyCall {
+  bool always;  // every state's energy (else an illegal state stops at its first failed test)
   atr::Sizes sizes;
   atr::Layout lay;
   atr::Batch bt;
@@ -34,7 +36,8 @@ struct EnergyCall {
   float* e_out;
   bool* l_out;
 
-  ATR_HD void run(int64_t m, bool always) const {
+  ATR_HD int64_t count() const { return total; }
+  ATR_HD void run(int64_t m) const {
     int64_t off[atr::kMaxOps];
     atr::offsets(bt, m, off);
     atr::Scene sc{sizes, lay, fb + off[1], ib, gv + off[2], cv + off[3]};
@@ -86,6 +89,7 @@ struct PlanCall {
   atr::PlanData pd;
   atr::ChainOut out;
 
+  ATR_HD int64_t count() const { return po.total; }
   ATR_HD void run(int64_t m) const { atr::plan_one(po, pd, sizes, cs, out, m); }
 };
 
