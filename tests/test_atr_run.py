@@ -83,7 +83,11 @@ def test_smoke_writes_every_file(smoke_run):
     assert "## Physics check: does the grasp hold?" in (smoke_run / "report.md").read_text()
 
 
-def test_resume_after_kill_gives_same_report(smoke_run, tmp_path, strip_timings):
+def test_resume_after_kill_gives_same_report(tmp_path, strip_timings):
+    """The XLA planner: its smoke iterations last seconds, so the run is still in iteration 1
+    when it is killed (a fused smoke run can end before the kill)."""
+    whole = tmp_path / "whole"
+    assert cli.main(["run", "--preset", "smoke", "--out", str(whole), "--planner", "xla"]) == 0
     out = tmp_path / "killed"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(
@@ -97,6 +101,8 @@ def test_resume_after_kill_gives_same_report(smoke_run, tmp_path, strip_timings)
             "--out",
             str(out),
             "--quiet",
+            "--planner",
+            "xla",
         ],
         env=env,
         stdout=subprocess.DEVNULL,
@@ -116,8 +122,19 @@ def test_resume_after_kill_gives_same_report(smoke_run, tmp_path, strip_timings)
         proc.send_signal(signal.SIGKILL)
         proc.wait()
     assert ckpt.is_file() and not (out / "report.json").exists(), "the run was not killed mid-way"
-    assert cli.main(["run", "--preset", "smoke", "--out", str(out), "--resume", "--quiet"]) == 0
-    a = json.loads((smoke_run / "report.json").read_text())
+    resume = [
+        "run",
+        "--preset",
+        "smoke",
+        "--out",
+        str(out),
+        "--resume",
+        "--quiet",
+        "--planner",
+        "xla",
+    ]
+    assert cli.main(resume) == 0
+    a = json.loads((whole / "report.json").read_text())
     b = json.loads((out / "report.json").read_text())
     assert strip_timings(a["iterations"]) == strip_timings(b["iterations"])
     assert a["minimum_complexity_iteration"] == b["minimum_complexity_iteration"]
