@@ -75,9 +75,13 @@ MAX_BODIES = 64  # csrc/state.h: kMaxBodies
 GROUP_SIZE = 4
 GROUP_TOL = 1e-4  # m added to a group's threshold: float32 rounding of the two queries
 CUDA_BLOCK = 128  # threads per block of the CUDA energy kernel (one thread per state)
-# The fused planner has one thread per chain and few chains (the paper: 800): one warp per
-# block spreads them over the most streaming multiprocessors.
-PLAN_CUDA_BLOCK = 32
+# The fused planner on CUDA runs each chain on a group of threads of a warp, its lanes (the
+# power of two >= the chain settings' tries_per_turn, at most 32): an iteration's tries go one
+# per lane at once, and the first legal one wins (csrc/chain.h: run_chain). One thread per
+# chain would keep a warp of 32 chains stepping until the chain with the most tries found its
+# legal one, and leave most of the GPU idle at the paper's 800 chains. PLAN_CUDA_BLOCK threads
+# per block.
+PLAN_CUDA_BLOCK = 64
 
 
 class NativeUnavailable(RuntimeError):
@@ -381,13 +385,20 @@ def params_blob(params: anneal.AnnealParams) -> jax.Array:
 _INIT_CODES = {"default": 0, "random": 1, "random_legal": 2}
 
 
+def cuda_lanes(tries_per_turn: int) -> int:
+    """The threads per chain of the CUDA fused planner for ``tries_per_turn``: the power of two
+    at or above it, at most a warp (32)."""
+    return min(32, 1 << max(0, int(tries_per_turn) - 1).bit_length())
+
+
 def run(key, energy_fn, space, params, threshold, settings: anneal.ChainSettings):
     """:func:`atr_jax.anneal.run` of ONE chain as one native call (callers ``vmap``; one custom
     call runs every chain of the batch, each chain's whole loop in one go: ``csrc/chain.h``).
 
-    The same algorithm, keys and random numbers (JAX's threefry, bit for bit); the tries of an
-    iteration are drawn one after another until the first legal one (``tries_per_turn`` does
-    not apply). Returns ``(AnnealState, trace)`` as :func:`atr_jax.anneal.run` does."""
+    The same algorithm, keys and random numbers (JAX's threefry, bit for bit); an iteration's
+    first legal try wins. The CPU draws the tries one after another; CUDA evaluates
+    :func:`cuda_lanes` ``(settings.tries_per_turn)`` of them at once, one per thread of the
+    chain. Returns ``(AnnealState, trace)`` as :func:`atr_jax.anneal.run` does."""
     scene, lower, upper = _scene_args(energy_fn)
     n = space.lower.shape[-1]
     if n > MAX_STATE:
@@ -406,6 +417,8 @@ def run(key, energy_fn, space, params, threshold, settings: anneal.ChainSettings
         np.int64,
     )
     extra = _call_attrs(PLAN_CUDA_BLOCK)
+    if extra:  # CUDA
+        extra["lanes"] = np.int64(cuda_lanes(settings.tries_per_turn))
     f32, i32 = jnp.float32, jnp.int32
     sd = jax.ShapeDtypeStruct
     shapes = (
@@ -457,6 +470,7 @@ def energy_fn(scene, lower, upper) -> jax.tree_util.Partial:
 __all__ = [
     "NativeUnavailable",
     "available",
+    "cuda_lanes",
     "energy_fn",
     "library_path",
     "params_blob",

@@ -1,7 +1,7 @@
 """One paper-preset design planned by the XLA planner and by the fused planner, side by side.
 
     python benchmarks/fused_planner.py [--planners xla fused] [--chains 100] [--steps 95000]
-        [--objects 8] [--seed 0] [--out FILE.json]
+        [--objects 8] [--seed 0] [--warm] [--fused-tries 1 8 11] [--out FILE.json]
 
 The paper preset's planning stage of one ATR iteration: the original hand (Table I) on the
 first ``--objects`` objects, ``--chains`` chains each, GraspIt's budget of ``--steps`` legal
@@ -28,6 +28,13 @@ def main(argv=None) -> int:
     p.add_argument("--objects", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--warm", action="store_true", help="time a second call as well")
+    p.add_argument(
+        "--fused-tries",
+        type=int,
+        nargs="*",
+        default=[],
+        help="extra fused rows with these tries_per_turn (CUDA: threads per chain)",
+    )
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
 
@@ -49,10 +56,10 @@ def main(argv=None) -> int:
     space = anneal.search_space(design)
     keys = jax.random.split(jax.random.key(args.seed), n_obj)
     rows, first = [], None
-    for name in args.planners:
-        chain = anneal.ChainSettings(
-            n_steps=args.steps, init="random_legal", tries_per_turn=planner.auto_tries_per_turn()
-        )
+    auto = planner.auto_tries_per_turn()
+    runs = [(name, auto) for name in args.planners] + [("fused", t) for t in args.fused_tries]
+    for name, tries in runs:
+        chain = anneal.ChainSettings(n_steps=args.steps, init="random_legal", tries_per_turn=tries)
         settings = planner.PlanSettings(args.chains, chain, threshold=15.0, planner=name)
         t0 = time.perf_counter()
         res = planner.plan(keys, fn, space, settings)
@@ -71,6 +78,7 @@ def main(argv=None) -> int:
             first = decisions
         row = dict(
             planner=name,
+            tries_per_turn=tries,
             seconds=cold,
             warm_seconds=warm,
             loop_length=int(np.asarray(res.n_iterations).max()),
@@ -85,12 +93,16 @@ def main(argv=None) -> int:
     device = provenance.device_name()
     print(f"\n# one paper design: {n_obj} objects x {args.chains} chains x {args.steps} legal")
     print(f"# iterations, seed {args.seed}, on {device}")
-    print("| planner | s (first call) | s (warm) | loop length | mean draws | mean best E | < 15 |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
+    print(
+        "| planner | tries per turn | s (first call) | s (warm) | loop length | mean draws "
+        "| mean best E | < 15 |"
+    )
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         warm = "" if r["warm_seconds"] is None else f"{r['warm_seconds']:.1f}"
         print(
-            f"| {r['planner']} | {r['seconds']:.1f} | {warm} | {r['loop_length']} | "
+            f"| {r['planner']} | {r['tries_per_turn']} | {r['seconds']:.1f} | {warm} | "
+            f"{r['loop_length']} | "
             f"{r['mean_draws']:.0f} | {r['mean_best_energy']:.2f} | {r['under_15']:.3f} |"
         )
     if args.out:

@@ -360,12 +360,15 @@ def test_teacher_forced_replay_of_the_fused_planner(doorknob):
         assert np.all(np.asarray(after.n_legal) == n + 1)
 
 
-def test_fused_planner_best_energy_quantiles_match(doorknob):
+@pytest.mark.parametrize(
+    "steps", [2000, pytest.param(20_000, marks=pytest.mark.slow, id="20000-slow")]
+)
+def test_fused_planner_best_energy_quantiles_match(doorknob, steps):
     """Statistical equivalence on a longer plan (where single chains may part ways): the best
     energies' quartiles of the fused planner lie within bootstrap bounds of the XLA
-    planner's (128 chains x 2,000 iterations)."""
+    planner's (128 chains x 2,000 iterations; 20,000 in the slow run)."""
     sc, d = doorknob
-    a, b = _plans(sc, d, 128, 2000)
+    a, b = _plans(sc, d, 128, steps)
     ea, eb = np.asarray(a.best_energy), np.asarray(b.best_energy)
     rng = np.random.default_rng(0)
     boot = np.quantile(rng.choice(ea, (2000, ea.size)), [0.25, 0.5, 0.75], axis=1)
@@ -404,6 +407,11 @@ def test_fused_planner_on_stacked_entries():
         for f in ("n_draws", "n_legal", "steps_to_threshold", "best_energy"):
             assert np.array_equal(np.asarray(getattr(both, f))[o], np.asarray(getattr(one, f)))
     assert np.all(np.asarray(both.best_x)[1][:, 6 + 5] == lowers[1, 5])
+
+
+def test_cuda_lanes_are_the_power_of_two_at_or_above_the_tries():
+    got = [native.cuda_lanes(t) for t in (1, 2, 3, 8, 11, 16, 17, 40)]
+    assert got == [1, 2, 4, 8, 16, 16, 32, 32]
 
 
 def test_resolve_planner():

@@ -1,7 +1,7 @@
 // One annealing chain on GraspIt's budget, the whole loop in one function with the chain's
 // state in registers: atr_jax.anneal.run (init, step, _finish_iteration, finished, _record)
-// over atr::evaluate (state.h). Shared by the CPU handler and the CUDA kernel (one thread per
-// chain). The random numbers are JAX's, bit for bit: threefry2x32 with
+// over atr::evaluate (state.h). Shared by the CPU handler (a thread per chain) and the CUDA kernel
+// (a group of lanes per chain: Solo, below). The random numbers are JAX's, bit for bit: threefry2x32 with
 // jax_threefry_partitionable's split / fold_in / random_bits, and jax.random.uniform's
 // mantissa trick, so a chain draws from the same keys as the JAX planner. The float math of a
 // neighbour (log1p, expm1, pow) is the C library's, which may differ from XLA's by an ulp: a
@@ -184,34 +184,57 @@ ATR_HD bool legal_energy(const Scene& sc, const float* x, float* e, int32_t* hin
   return r.legal;
 }
 
-// anneal.run of one chain with key `key`; the results go to element `m` of `out`.
-ATR_HD void run_chain(Key key, const Scene& sc, const Space& sp, const Params& pr,
-                      float threshold, const ChainSettings& cs, int64_t n, const ChainOut& out,
-                      int64_t m) {
+// The lanes that run one chain together (the CPU: one; CUDA: a power of two up to a warp,
+// cuda.cu's Lanes). Every lane of a chain holds the same state and makes the same decisions;
+// only the tries of an iteration (and the initial draws) are spread over them: try j in lane
+// j % size() of round j / size(), and the first legal try of the first round with one wins,
+// exactly the sequential order's choice. first() is the lowest lane whose flag is set (-1:
+// none), bcast() a lane's value in every lane.
+struct Solo {
+  ATR_HD int lane() const { return 0; }
+  ATR_HD int size() const { return 1; }
+  ATR_HD int first(bool flag) const { return flag ? 0 : -1; }
+  ATR_HD float bcast(float v, int) const { return v; }
+};
+
+// anneal.run of one chain with key `key` on the lanes `g`; the results go to element `m` of
+// `out` (written by lane 0).
+template <typename Group>
+ATR_HD void run_chain(const Group& g, Key key, const Scene& sc, const Space& sp,
+                      const Params& pr, float threshold, const ChainSettings& cs, int64_t n,
+                      const ChainOut& out, int64_t m) {
   const Key key_init = fold_in(key, 0u), key_steps = fold_in(key, 1u);  // split(key)
   float x[kMaxState], best[kMaxState], cand[kMaxState];
   int32_t hint = -1;  // the legality test that stopped the last illegal state
   // the initial state
   if (cs.init == kRandomLegal) {
     bool found = false;
-    for (int j = 0; j < kInitDraws && !found; ++j) {
-      random_state(fold_in(key_init, (uint32_t)j), sp, n, cand);
-      float e;
-      found = legal_energy(sc, cand, &e, &hint);
+    for (int r0 = 0; r0 < kInitDraws && !found; r0 += g.size()) {
+      const int j = r0 + g.lane();
+      bool legal = false;
+      if (j < kInitDraws) {
+        random_state(fold_in(key_init, (uint32_t)j), sp, n, cand);
+        float e;
+        legal = legal_energy(sc, cand, &e, &hint);
+      }
+      const int src = g.first(legal);
+      if (src >= 0) {
+        found = true;
+        for (int64_t i = 0; i < n; ++i) x[i] = g.bcast(cand[i], src);
+      }
     }
-    if (found) {
-      for (int64_t i = 0; i < n; ++i) x[i] = cand[i];
-    } else {
-      default_state(sp, n, x);
-    }
+    if (!found) default_state(sp, n, x);
   } else if (cs.init == kRandom) {
     random_state(key_init, sp, n, x);
   } else {
     default_state(sp, n, x);
   }
   for (int64_t i = 0; i < n; ++i) best[i] = x[i];
+  const bool writer = g.lane() == 0;
   float* trace = out.trace + m * cs.n_blocks;
-  for (int64_t t = 0; t < cs.n_blocks; ++t) trace[t] = INFINITY;
+  if (writer) {
+    for (int64_t t = 0; t < cs.n_blocks; ++t) trace[t] = INFINITY;
+  }
   float energy = INFINITY, best_energy = INFINITY;
   int32_t k = (int32_t)pr.k0, n_legal = 0, n_accept = 0, step = 0, to_threshold = -1;
   int64_t n_draws = 0;
@@ -224,13 +247,20 @@ ATR_HD void run_chain(Key key, const Scene& sc, const Space& sp, const Params& p
     bool found = false;
     float e_new = 0.0f;
     int64_t draws = cs.n_tries;
-    for (int64_t j = 0; j < cs.n_tries; ++j) {
-      neighbour(fold_in(key_nbr, (uint32_t)j), x, sp, log_ty, n, cand);
-      float e;
-      if (legal_energy(sc, cand, &e, &hint)) {
+    int src = -1;
+    for (int64_t r0 = 0; r0 < cs.n_tries; r0 += g.size()) {
+      const int64_t j = r0 + g.lane();
+      bool legal = false;
+      float e = 0.0f;
+      if (j < cs.n_tries) {
+        neighbour(fold_in(key_nbr, (uint32_t)j), x, sp, log_ty, n, cand);
+        legal = legal_energy(sc, cand, &e, &hint);
+      }
+      src = g.first(legal);
+      if (src >= 0) {
         found = true;
-        e_new = e;
-        draws = j + 1;
+        e_new = g.bcast(e, src);
+        draws = r0 + src + 1;
         break;
       }
     }
@@ -239,6 +269,7 @@ ATR_HD void run_chain(Key key, const Scene& sc, const Space& sp, const Params& p
     const bool accept = found && ((e_new < energy) || (log_u < log_p));
     const bool better = accept && (e_new < best_energy);
     if (accept) {
+      for (int64_t i = 0; i < n; ++i) cand[i] = g.bcast(cand[i], src);
       for (int64_t i = 0; i < n; ++i) x[i] = cand[i];
       energy = e_new;
       ++n_accept;
@@ -254,11 +285,12 @@ ATR_HD void run_chain(Key key, const Scene& sc, const Space& sp, const Params& p
     }
     if (to_threshold < 0 && best_energy < threshold) to_threshold = n_legal;
     n_draws += draws;
-    if (found && cs.n_blocks > 0 && n_legal % cs.record_every == 0) {
+    if (writer && found && cs.n_blocks > 0 && n_legal % cs.record_every == 0) {
       const int64_t at = n_legal / cs.record_every - 1;
       if (at < cs.n_blocks) trace[at] = best_energy;
     }
   }
+  if (!writer) return;
   for (int64_t i = 0; i < n; ++i) {
     out.x[m * n + i] = x[i];
     out.best_x[m * n + i] = best[i];
@@ -318,16 +350,18 @@ inline const char* plan_operands(const Dims& kd, const Dims& fd, const Dims& gd,
   return nullptr;
 }
 
-ATR_HD void plan_one(const PlanOperands& po, const PlanData& d, const Sizes& sizes,
-                     const ChainSettings& cs, const ChainOut& out, int64_t m) {
+template <typename Group>
+ATR_HD void plan_one(const Group& g, const PlanOperands& po, const PlanData& d,
+                     const Sizes& sizes, const ChainSettings& cs, const ChainOut& out,
+                     int64_t m) {
   int64_t off[kMaxOps];
   offsets(po.bt, m, off);
   Scene sc{sizes, po.lay, d.fblob + off[1], d.iblob, d.field + off[2], d.cells + off[3]};
   const float* p = d.params + off[5];
   Params pr{p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7]};
   Key key{d.keys[off[0]], d.keys[off[0] + 1]};
-  run_chain(key, sc, space_of(d.space + off[4], po.n), pr, d.threshold[off[6]], cs, po.n, out,
-            m);
+  run_chain(g, key, sc, space_of(d.space + off[4], po.n), pr, d.threshold[off[6]], cs, po.n,
+            out, m);
 }
 
 }  // namespace atr

@@ -40,11 +40,11 @@ void parallel_for(ffi::ThreadPool& pool, int64_t total, int64_t chunk, F body) {
   }
 }
 
-// Every item of a call struct (handlers.h), `chunk` items per task.
-template <typename Call>
-ffi::Error run_all(ffi::ThreadPool& pool, const Call& c, int64_t chunk) {
-  parallel_for(pool, c.count(), chunk, [c](int64_t lo, int64_t hi) {
-    for (int64_t m = lo; m < hi; ++m) c.run(m);
+// Every item of a call struct (handlers.h), `chunk` items per task (`run(item)`).
+template <typename Call, typename Run>
+ffi::Error run_all(ffi::ThreadPool& pool, const Call& c, int64_t chunk, Run run) {
+  parallel_for(pool, c.count(), chunk, [c, run](int64_t lo, int64_t hi) {
+    for (int64_t m = lo; m < hi; ++m) run(c, m);
   });
   return ffi::Error::Success();
 }
@@ -53,13 +53,15 @@ ffi::Error Energy(ATR_ENERGY_PARAMS, ffi::ThreadPool pool, Dims sizes, bool alwa
   atr_ffi::EnergyCall c;
   c.always = always;
   ffi::Error err = atr_ffi::energy_call(ATR_ENERGY_NAMES, sizes, &c);
-  return err.failure() ? err : run_all(pool, c, 256);
+  auto run = [](const atr_ffi::EnergyCall& c, int64_t m) { c.run(m); };
+  return err.failure() ? err : run_all(pool, c, 256, run);
 }
 
 ffi::Error Plan(ATR_PLAN_PARAMS, ffi::ThreadPool pool, Dims sizes, Dims chain) {
   atr_ffi::PlanCall c;
   ffi::Error err = atr_ffi::plan_call(ATR_PLAN_NAMES, sizes, chain, &c);
-  return err.failure() ? err : run_all(pool, c, 1);  // one chain per task: chains differ
+  auto run = [](const atr_ffi::PlanCall& c, int64_t m) { c.run(atr::Solo{}, m); };
+  return err.failure() ? err : run_all(pool, c, 1, run);  // one chain per task: chains differ
 }
 
 }  // namespace

@@ -90,7 +90,10 @@ struct PlanCall {
   atr::ChainOut out;
 
   ATR_HD int64_t count() const { return po.total; }
-  ATR_HD void run(int64_t m) const { atr::plan_one(po, pd, sizes, cs, out, m); }
+  template <typename Group>
+  ATR_HD void run(const Group& g, int64_t m) const {
+    atr::plan_one(g, po, pd, sizes, cs, out, m);
+  }
 };
 
 inline ffi::Error plan_call(ffi::Buffer<ffi::U32> keys, F32 fblob, S32 iblob, F32 field,
