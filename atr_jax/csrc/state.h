@@ -433,16 +433,19 @@ ATR_HD bool passes(const Scene& sc, int64_t t, const V3* xpos, const M3* xmat) {
   if (t < s.n_pairs) {
     int a = I[l.pairs + 2 * t], c = I[l.pairs + 2 * t + 1];
     int ba = I[l.capsule_body + a], bc = I[l.capsule_body + c];
-    V3 a1 = add(xpos[ba], mv(xmat[ba], v3(F + l.cap_a + 3 * a)));
-    V3 a2 = add(xpos[ba], mv(xmat[ba], v3(F + l.cap_b + 3 * a)));
-    V3 c1 = add(xpos[bc], mv(xmat[bc], v3(F + l.cap_a + 3 * c)));
-    V3 c2 = add(xpos[bc], mv(xmat[bc], v3(F + l.cap_b + 3 * c)));
+    const V3 la1 = v3(F + l.cap_a + 3 * a), la2 = v3(F + l.cap_b + 3 * a);
+    const V3 lc1 = v3(F + l.cap_a + 3 * c), lc2 = v3(F + l.cap_b + 3 * c);
     const float need = F[l.cap_radius + a] + F[l.cap_radius + c];
     // every point of a segment lies within half its length of its midpoint: far pairs pass
-    // without the segment distance (10 um covers the float rounding of both sides)
-    const float gap = norm(sub(add(a1, a2), add(c1, c2))) * 0.5f - 0.5f * norm(sub(a2, a1)) -
-                      0.5f * norm(sub(c2, c1));
-    if (gap >= need + 1e-5f) return true;
+    // on their midpoints alone, without the endpoints or the segment distance (the lengths
+    // from the body frames; 10 um covers the float rounding of both sides)
+    const V3 ma = add(xpos[ba], mv(xmat[ba], scale(add(la1, la2), 0.5f)));
+    const V3 mc = add(xpos[bc], mv(xmat[bc], scale(add(lc1, lc2), 0.5f)));
+    const float reach = 0.5f * (norm(sub(la2, la1)) + norm(sub(lc2, lc1))) + need + 1e-5f;
+    const V3 dm = sub(ma, mc);
+    if (dot(dm, dm) >= reach * reach) return true;
+    V3 a1 = add(xpos[ba], mv(xmat[ba], la1)), a2 = add(xpos[ba], mv(xmat[ba], la2));
+    V3 c1 = add(xpos[bc], mv(xmat[bc], lc1)), c2 = add(xpos[bc], mv(xmat[bc], lc2));
     return segment_distance(a1, a2, c1, c2) >= need;
   }
   t -= s.n_pairs;
