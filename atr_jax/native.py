@@ -320,12 +320,14 @@ def _scene_operands(scene, lower, upper) -> tuple:
     )
 
 
-def _call_attrs(block: int) -> dict:
+def _call_attrs(block: int, **cuda) -> dict:
     """Register the handlers of JAX's backend (once) and return the attributes the handler of
-    that platform takes beyond the tables (the CUDA block size)."""
+    that platform takes beyond the tables: on CUDA the block size and ``cuda`` (ints)."""
     plat = _platform()
     _register(plat)
-    return {"block": np.int64(block)} if plat == "cuda" else {}
+    if plat != "cuda":
+        return {}
+    return {"block": np.int64(block), **{k: np.int64(v) for k, v in cuda.items()}}
 
 
 def state_energy(scene, lower, upper, x, *, always: bool = False):
@@ -416,9 +418,7 @@ def run(key, energy_fn, space, params, threshold, settings: anneal.ChainSettings
         ],
         np.int64,
     )
-    extra = _call_attrs(PLAN_CUDA_BLOCK)
-    if extra:  # CUDA
-        extra["lanes"] = np.int64(cuda_lanes(settings.tries_per_turn))
+    extra = _call_attrs(PLAN_CUDA_BLOCK, lanes=cuda_lanes(settings.tries_per_turn))
     f32, i32 = jnp.float32, jnp.int32
     sd = jax.ShapeDtypeStruct
     shapes = (

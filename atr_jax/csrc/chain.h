@@ -1,11 +1,11 @@
 // One annealing chain on GraspIt's budget, the whole loop in one function with the chain's
 // state in registers: atr_jax.anneal.run (init, step, _finish_iteration, finished, _record)
-// over atr::evaluate (state.h). Shared by the CPU handler (a thread per chain) and the CUDA kernel
-// (a group of lanes per chain: Solo, below). The random numbers are JAX's, bit for bit: threefry2x32 with
-// jax_threefry_partitionable's split / fold_in / random_bits, and jax.random.uniform's
-// mantissa trick, so a chain draws from the same keys as the JAX planner. The float math of a
-// neighbour (log1p, expm1, pow) is the C library's, which may differ from XLA's by an ulp: a
-// chain's decisions equal the JAX planner's until such an ulp moves a state across a legality
+// over atr::evaluate (state.h). Shared by the CPU handler (a thread per chain: Solo, below) and
+// the CUDA kernel (a group of threads per chain: cuda.cu's Lanes). The random numbers are
+// JAX's, bit for bit: threefry2x32 with jax_threefry_partitionable's split / fold_in /
+// random_bits, and jax.random.uniform's mantissa trick, so a chain draws from the same keys as
+// the JAX planner. The float math of a neighbour (log1p, expm1 in double on the CPU, below;
+// pow, the C library's; CUDA's intrinsics) may differ from XLA's by an ulp: a chain's decisions equal the JAX planner's until such an ulp moves a state across a legality
 // boundary or a Metropolis threshold (tests/test_native.py measures how often).
 #pragma once
 
@@ -282,8 +282,7 @@ ATR_HD void run_chain(const Group& g, Key key, const Scene& sc, const Space& sp,
     const bool accept = found && ((e_new < energy) || (log_u < log_p));
     const bool better = accept && (e_new < best_energy);
     if (accept) {
-      for (int64_t i = 0; i < n; ++i) cand[i] = g.bcast(cand[i], src);
-      for (int64_t i = 0; i < n; ++i) x[i] = cand[i];
+      for (int64_t i = 0; i < n; ++i) x[i] = cand[i] = g.bcast(cand[i], src);
       energy = e_new;
       ++n_accept;
     }

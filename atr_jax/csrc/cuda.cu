@@ -56,14 +56,15 @@ ffi::Error Launched() {
   return ffi::Error::Success();
 }
 
-// Launch RunAll over the call's items in blocks of `block` threads (32..1024; at most 2^20
-// blocks, the threads stride over the rest).
-template <typename Call>
-ffi::Error Launch(cudaStream_t stream, const Call& c, int64_t block) {
-  if (c.count() == 0) return ffi::Error::Success();
-  const int threads = (int)std::clamp<int64_t>(block, 32, 1024);
-  const auto blocks = (unsigned)std::min<int64_t>((c.count() + threads - 1) / threads, 1 << 20);
-  RunAll<<<blocks, threads, 0, stream>>>(c);
+// Launch `kernel(args...)` on `n_threads` threads in blocks of `block` (whole warps, 32..1024;
+// at most 2^20 blocks, the kernels' threads stride over the rest).
+template <typename Kernel, typename... Args>
+ffi::Error Launch(cudaStream_t stream, int64_t n_threads, int64_t block, Kernel kernel,
+                  Args... args) {
+  if (n_threads == 0) return ffi::Error::Success();
+  const int threads = (int)std::clamp<int64_t>(block, 32, 1024) / 32 * 32;
+  const auto blocks = (unsigned)std::min<int64_t>((n_threads + threads - 1) / threads, 1 << 20);
+  kernel<<<blocks, threads, 0, stream>>>(args...);
   return Launched();
 }
 
@@ -72,7 +73,7 @@ ffi::Error Energy(cudaStream_t stream, ATR_ENERGY_PARAMS, Dims sizes, bool alway
   atr_ffi::EnergyCall c;
   c.always = always;
   ffi::Error err = atr_ffi::energy_call(ATR_ENERGY_NAMES, sizes, &c);
-  return err.failure() ? err : Launch(stream, c, block);
+  return err.failure() ? err : Launch(stream, c.count(), block, RunAll<atr_ffi::EnergyCall>, c);
 }
 
 ffi::Error Plan(cudaStream_t stream, ATR_PLAN_PARAMS, Dims sizes, Dims chain, int64_t block,
@@ -83,12 +84,7 @@ ffi::Error Plan(cudaStream_t stream, ATR_PLAN_PARAMS, Dims sizes, Dims chain, in
   if (lanes < 1 || lanes > 32 || (lanes & (lanes - 1)) != 0) {
     return ffi::Error::InvalidArgument("atr_native_plan: lanes must be 1, 2, 4, 8, 16 or 32");
   }
-  if (c.count() == 0) return ffi::Error::Success();
-  const int threads = (int)std::clamp<int64_t>(block, 32, 1024) / 32 * 32;
-  const int64_t total = c.count() * lanes;
-  const auto blocks = (unsigned)std::min<int64_t>((total + threads - 1) / threads, 1 << 20);
-  RunChains<<<blocks, threads, 0, stream>>>(c, (int)lanes);
-  return Launched();
+  return Launch(stream, c.count() * lanes, block, RunChains<atr_ffi::PlanCall>, c, (int)lanes);
 }
 
 }  // namespace
