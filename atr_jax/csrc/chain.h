@@ -5,8 +5,9 @@
 // JAX's, bit for bit: threefry2x32 with jax_threefry_partitionable's split / fold_in /
 // random_bits, and jax.random.uniform's mantissa trick, so a chain draws from the same keys as
 // the JAX planner. The float math of a neighbour (log1p, expm1 in double on the CPU, below;
-// pow, the C library's; CUDA's intrinsics) may differ from XLA's by an ulp: a chain's decisions equal the JAX planner's until such an ulp moves a state across a legality
-// boundary or a Metropolis threshold (tests/test_native.py measures how often).
+// pow, the C library's; CUDA's intrinsics) may differ from XLA's by an ulp: a chain's
+// decisions equal the JAX planner's until such an ulp moves a state across a legality boundary
+// or a Metropolis threshold (tests/test_native.py measures how often).
 #pragma once
 
 #include "state.h"
