@@ -89,7 +89,9 @@ class NativeUnavailable(RuntimeError):
 
 
 # -fvisibility-inlines-hidden: the kernel's inline functions are called directly (and inlined)
-# rather than through the library's symbol table.
+# rather than through the library's symbol table. -fno-trapping-math: both sides of a select
+# may be computed (floating-point exceptions are never trapped here), so the neighbour's loop
+# over its variables vectorises; the values are IEEE's either way (unlike -ffast-math).
 CPU_FLAGS = (
     "-O3",
     "-march=native",
@@ -97,6 +99,7 @@ CPU_FLAGS = (
     "-shared",
     "-fPIC",
     "-fvisibility-inlines-hidden",
+    "-fno-trapping-math",
 )
 
 

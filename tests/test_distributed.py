@@ -108,6 +108,7 @@ def _run_both(argv_for, cwd, timeout=600) -> list[subprocess.CompletedProcess]:
     return done
 
 
+@pytest.mark.slow
 def test_two_processes_plan_like_one(tmp_path):
     port = _free_port()
     files = [tmp_path / f"p{i}.npz" for i in (0, 1)]

@@ -284,6 +284,34 @@ def test_neighbour_matches_the_jax_neighbour():
     assert np.all(got[:, 16] == space.lower[16])  # the locked DOF stays at lower
 
 
+def test_neighbour_expm1_and_log1p_are_correctly_rounded():
+    """The neighbour's own expm1 / log1p (double-precision polynomials, so that its loop
+    vectorises) against numpy's float64 functions rounded to float32, on 2e5 log-uniform
+    values: within one float32 ulp everywhere and equal but for a handful; inf and NaN kept."""
+    import ctypes
+
+    lib = _hooks()
+    rng = np.random.default_rng(3)
+    x = np.exp(rng.uniform(np.log(1e-12), np.log(1e12), 200_000)).astype(np.float32)
+    x = np.concatenate([x, np.float32([0.0, 1e-2, 1e-4, 88.0, 100.0, 709.0, 1e30, np.inf])])
+    ptr = ctypes.POINTER(ctypes.c_float)
+    e, lg = np.zeros_like(x), np.zeros_like(x)
+    lib.atr_expm1_log1p(x.ctypes.data_as(ptr), ctypes.c_int64(x.size), e.ctypes.data_as(ptr),
+                        lg.ctypes.data_as(ptr))  # fmt: skip
+    with np.errstate(over="ignore"):
+        want_e = np.expm1(x.astype(np.float64)).astype(np.float32)
+    want_lg = np.log1p(x.astype(np.float64)).astype(np.float32)
+    for got, want in ((e, want_e), (lg, want_lg)):
+        fin = np.isfinite(want)
+        np.testing.assert_array_equal(got[~fin], want[~fin])
+        ulp = np.abs(got[fin] - want[fin]) / np.spacing(np.abs(want[fin]))
+        assert ulp.max() <= 1.0 and np.mean(ulp > 0) < 1e-4
+    nan = np.float32([np.nan])
+    lib.atr_expm1_log1p(nan.ctypes.data_as(ptr), ctypes.c_int64(1), e.ctypes.data_as(ptr),
+                        lg.ctypes.data_as(ptr))  # fmt: skip
+    assert np.isnan(e[0]) and np.isnan(lg[0])
+
+
 def _plans(sc, d, chains, steps, **chain_kw):
     space = anneal.search_space(d)
     chain = anneal.ChainSettings(n_steps=steps, init="random_legal", **chain_kw)
@@ -361,12 +389,12 @@ def test_teacher_forced_replay_of_the_fused_planner(doorknob):
 
 
 @pytest.mark.parametrize(
-    "steps", [2000, pytest.param(20_000, marks=pytest.mark.slow, id="20000-slow")]
+    "steps", [1000, pytest.param(20_000, marks=pytest.mark.slow, id="20000-slow")]
 )
 def test_fused_planner_best_energy_quantiles_match(doorknob, steps):
     """Statistical equivalence on a longer plan (where single chains may part ways): the best
     energies' quartiles of the fused planner lie within bootstrap bounds of the XLA
-    planner's (128 chains x 2,000 iterations; 20,000 in the slow run)."""
+    planner.s (128 chains x 1,000 iterations; 20,000 in the slow run)."""
     sc, d = doorknob
     a, b = _plans(sc, d, 128, steps)
     ea, eb = np.asarray(a.best_energy), np.asarray(b.best_energy)

@@ -350,6 +350,7 @@ def _run_sweep(n_calls, k_range, n_range, max_live, timeout):
     return tuple(int(v) for v in line.split()[1:])
 
 
+@pytest.mark.slow
 def test_epsilon_200_varied_shapes_compile_a_bounded_number_of_programs():
     """200 calls, 128 distinct (batch, K) shapes: K 33..64 pads to 2 buckets (48, 64), the
     batch 5..8 to 8, so 2 compilations (unpadded: one per shape, ~540 memory maps each)."""

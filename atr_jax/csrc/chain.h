@@ -88,39 +88,105 @@ ATR_HD float softplus(float v) {  // jax.nn.softplus = logaddexp(v, 0)
   return m + log1pf(expf(-fabsf(v)));
 }
 
-// expm1 of x >= 0 in float, correctly rounded but for ~1e-7 of the inputs: in double, a
-// Taylor polynomial below 0.01 and exp(x) - 1 above (2-5x faster than glibc's expm1f, within 1
-// ulp of it; the CUDA intrinsic on the device).
+// exp and log in double, branch-free so that the compiler vectorises a neighbour's loop over
+// its variables (glibc's exp/log are calls, one variable at a time). Within ~2e-16 relative
+// of the exact values, so their float roundings are the correctly rounded ones but for ~1e-8
+// of the inputs. The CUDA build uses the device's intrinsics instead (expm1_pos, log1p_pos).
+#if !defined(__CUDACC__)
+inline double from_bits(uint64_t u) {
+  double d;
+  memcpy(&d, &u, sizeof d);
+  return d;
+}
+inline uint64_t to_bits(double d) {
+  uint64_t u;
+  memcpy(&u, &d, sizeof u);
+  return u;
+}
+
+// exp(d) for 0 <= d <= 709 (NaN: NaN): d = k ln2 + r with |r| <= ln2 / 2, a degree-13 Taylor polynomial of
+// r (remainder < 2e-17), times 2^k.
+inline double exp_d(double d) {
+  const double shift = 0x1.8p52;  // rounds d / ln2 to an integer in the low mantissa bits
+  const double kd = (d * 0x1.71547652b82fep0 + shift) - shift;
+  const double r = (d - kd * 0x1.62e42fefa39efp-1) - kd * 0x1.abc9e3b39803fp-56;
+  double p = 1.0 / 6227020800.0;  // 1/13!, then Horner down to 1/0!
+  p = p * r + 1.0 / 479001600;
+  p = p * r + 1.0 / 39916800;
+  p = p * r + 1.0 / 3628800;
+  p = p * r + 1.0 / 362880;
+  p = p * r + 1.0 / 40320;
+  p = p * r + 1.0 / 5040;
+  p = p * r + 1.0 / 720;
+  p = p * r + 1.0 / 120;
+  p = p * r + 1.0 / 24;
+  p = p * r + 1.0 / 6;
+  p = p * r + 0.5;
+  p = p * r + 1.0;
+  p = p * r + 1.0;
+  return p * from_bits((uint64_t)((int64_t)kd + 1023) << 52);
+}
+
+// log(w) for w >= 1 (+inf, NaN: themselves): w = m 2^e with m in [sqrt(1/2), sqrt(2)), log m = 2 atanh(f) with
+// f = (m - 1) / (m + 1), |f| <= 0.172, the series to f^21 (remainder < 1e-17).
+inline double log_d(double w) {
+  const uint64_t bits = to_bits(w);
+  double e = (double)((int64_t)(bits >> 52) - 1023);
+  double m = from_bits((bits & 0x000fffffffffffffull) | 0x3ff0000000000000ull);
+  const bool big = m > 1.4142135623730951;
+  m = big ? 0.5 * m : m;
+  e = big ? e + 1.0 : e;
+  const double f = (m - 1.0) / (m + 1.0), f2 = f * f;
+  double p = 1.0 / 21;  // Horner down to 1/1
+  p = p * f2 + 1.0 / 19;
+  p = p * f2 + 1.0 / 17;
+  p = p * f2 + 1.0 / 15;
+  p = p * f2 + 1.0 / 13;
+  p = p * f2 + 1.0 / 11;
+  p = p * f2 + 1.0 / 9;
+  p = p * f2 + 1.0 / 7;
+  p = p * f2 + 1.0 / 5;
+  p = p * f2 + 1.0 / 3;
+  p = p * f2 + 1.0;
+  const double v = e * 0x1.62e42fefa39efp-1 + 2.0 * f * p;
+  return w < (double)INFINITY ? v : w;
+}
+#endif
+
+// expm1 of x >= 0 in float: in double, a Taylor polynomial below 0.01 and exp(x) - 1 above
+// (within 1 ulp of glibc's expm1f); the CUDA intrinsic on the device.
 ATR_HD float expm1_pos(float x) {
 #if defined(__CUDACC__)
   return expm1f(x);
 #else
   const double d = x;
-  if (d < 1e-2) {
-    return (float)(d * (1.0 + d * (0.5 + d * (1.0 / 6 + d * (1.0 / 24 + d * (1.0 / 120 + d / 720))))));
-  }
-  return (float)(exp(d) - 1.0);
+  const double small =
+      d * (1.0 + d * (0.5 + d * (1.0 / 6 + d * (1.0 / 24 + d * (1.0 / 120 + d / 720)))));
+  const double large = exp_d(d > 709.0 ? 709.0 : d) - 1.0;  // both computed: a select
+                                                             // (inf in float above 88.7)
+  return (float)(d < 1e-2 ? small : large);
 #endif
 }
 
 // log1p of x >= 0 in float: in double, a Taylor polynomial below 1e-4 and log(1 + x) above
 // (1 + x is exact in double there). Correctly rounded on 2e5 log-uniform samples of
-// [1e-12, 1e6] (glibc's log1pf: within 0.76 ulp) and faster; the CUDA intrinsic on the device.
+// [1e-12, 1e6] (glibc's log1pf: within 0.76 ulp); the CUDA intrinsic on the device.
 ATR_HD float log1p_pos(float x) {
 #if defined(__CUDACC__)
   return log1pf(x);
 #else
   const double d = x;
-  if (d < 1e-4) return (float)(d * (1.0 - d * (0.5 - d * (1.0 / 3 - d * 0.25))));
-  return (float)log(1.0 + d);
+  const double small = d * (1.0 - d * (0.5 - d * (1.0 / 3 - d * 0.25)));
+  const double large = log_d(1.0 + d);
+  return (float)(d < 1e-4 ? small : large);
 #endif
 }
 
 // Ingber's s of a jump y in [-1, 1], with inv_t = exp(-log T) and log1p_1 = log1p(inv_t) (its
 // value at |y| = 1, the usual case far from the limits: computed once per neighbour).
 ATR_HD float ingber_s(float y, float inv_t, float log1p_1, float log_l) {
-  const float a = fabsf(y);
-  return signf(y) * (a == 1.0f ? log1p_1 : log1p_pos(a * inv_t)) / log_l;
+  const float a = fabsf(y), l = log1p_pos(a * inv_t);
+  return signf(y) * (a == 1.0f ? log1p_1 : l) / log_l;
 }
 
 ATR_HD float floor_mod(float v, float p) {  // jnp.mod: the result takes the divisor's sign
@@ -129,31 +195,31 @@ ATR_HD float floor_mod(float v, float p) {  // jnp.mod: the result takes the div
   return r;
 }
 
-// anneal.neighbour of x (n values) at log Ty into out.
+// anneal.neighbour of x (n values) at log Ty into out. Three loops: the draws (integer
+// arithmetic), every variable as a free non-circular one (branch-free: selects, no calls; the
+// compiler vectorises both), then the circular variables' wrap-around.
 ATR_HD void neighbour(Key key, const float* x, const Space& sp, float log_ty, int64_t n,
                       float* out) {
   const float log_l = softplus(-log_ty);
   const float ty = expf(log_ty);
   const float inv_t = expf(-log_ty), log1p_1 = log1pf(inv_t);
-  float us[kMaxState];  // the draws first: a loop of integer arithmetic the compiler vectorises
+  float us[kMaxState], vs[kMaxState];
   for (int64_t i = 0; i < n; ++i) us[i] = uniform(key, (uint32_t)i);
   for (int64_t i = 0; i < n; ++i) {
-    const float lo = sp.lower[i], hi = sp.upper[i];
-    if (sp.free[i] == 0.0f) {
-      out[i] = lo;
-      continue;
-    }
-    const float u = us[i];
+    const float lo = sp.lower[i], hi = sp.upper[i], mj = sp.max_jump[i];
     const bool circ = sp.circular[i] != 0.0f;
-    const float mj = sp.max_jump[i];
     const float a = clampf((lo - x[i]) / mj, -1.0f, 0.0f);
     const float b = clampf((hi - x[i]) / mj, 0.0f, 1.0f);
-    const float s_lo = circ ? -1.0f : ingber_s(a, inv_t, log1p_1, log_l);
-    const float s_hi = circ ? 1.0f : ingber_s(b, inv_t, log1p_1, log_l);
-    const float s = s_lo + u * (s_hi - s_lo);
-    float v = x[i] + signf(s) * ty * expm1_pos(fabsf(s) * log_l) * mj;
-    if (circ) v = lo + floor_mod(v - lo, hi - lo);
-    out[i] = clampf(v, lo, hi);
+    const float sa = ingber_s(a, inv_t, log1p_1, log_l), sb = ingber_s(b, inv_t, log1p_1, log_l);
+    const float s_lo = circ ? -1.0f : sa, s_hi = circ ? 1.0f : sb;
+    const float s = s_lo + us[i] * (s_hi - s_lo);
+    vs[i] = x[i] + signf(s) * ty * expm1_pos(fabsf(s) * log_l) * mj;
+    out[i] = sp.free[i] != 0.0f ? clampf(vs[i], lo, hi) : lo;
+  }
+  for (int64_t i = 0; i < n; ++i) {
+    if (sp.circular[i] == 0.0f || sp.free[i] == 0.0f) continue;
+    const float lo = sp.lower[i], hi = sp.upper[i];
+    out[i] = clampf(lo + floor_mod(vs[i] - lo, hi - lo), lo, hi);
   }
 }
 

@@ -78,7 +78,8 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(AtrNativePlan, Plan,
                                   .Attr<Dims>("sizes")
                                   .Attr<Dims>("chain"));
 
-// Test hooks (ctypes): JAX's uniform of a raw key, fold_in, and one neighbour.
+// Test hooks (ctypes): JAX's uniform of a raw key, fold_in, one neighbour, and the
+// neighbour's expm1 / log1p of n values.
 extern "C" float atr_uniform(uint32_t a, uint32_t b, uint32_t i) {
   return atr::uniform(atr::Key{a, b}, i);
 }
@@ -90,4 +91,10 @@ extern "C" void atr_fold_in(uint32_t a, uint32_t b, uint32_t d, uint32_t* out) {
 extern "C" void atr_neighbour(uint32_t a, uint32_t b, const float* x, const float* space,
                               float log_ty, int64_t n, float* out) {
   atr::neighbour(atr::Key{a, b}, x, atr::space_of(space, n), log_ty, n, out);
+}
+extern "C" void atr_expm1_log1p(const float* x, int64_t n, float* expm1_out, float* log1p_out) {
+  for (int64_t i = 0; i < n; ++i) {
+    expm1_out[i] = atr::expm1_pos(x[i]);
+    log1p_out[i] = atr::log1p_pos(x[i]);
+  }
 }
