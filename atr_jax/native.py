@@ -253,6 +253,7 @@ def float_blob(scene, lower: jax.Array, upper: jax.Array) -> jax.Array:
         kin.joint_axis,
         kin.joint_pos,
         jnp.asarray(ref, jnp.float32),
+        *hinge_tables(kin),
         kin.site_pos,
         kin.site_normal,
         f.rot,
@@ -277,6 +278,28 @@ def float_blob(scene, lower: jax.Array, upper: jax.Array) -> jax.Array:
         *group_thresholds(scene),
     ]
     return jnp.concatenate([jnp.ravel(jnp.asarray(p, jnp.float32)) for p in parts])
+
+
+def hinge_tables(kin) -> tuple[jax.Array, ...]:
+    """Per body, ``body_rot K``, ``body_rot K K`` (B, 3, 3) and those times ``joint_pos``
+    (B, 3), with K the joint axis's cross-product matrix: the hinge's terms of the kernel's
+    forward kinematics (``csrc/state.h``: evaluate). Elementwise float32 products, so the same
+    on every backend (no reduced-precision matmul); traced, works under ``vmap``."""
+    rot = jnp.asarray(kin.body_rot, jnp.float32)
+    k = jnp.asarray(kin.joint_axis, jnp.float32)
+    zero = jnp.zeros_like(k[..., 0])
+    cross = jnp.stack(
+        [zero, -k[..., 2], k[..., 1], k[..., 2], zero, -k[..., 0], -k[..., 1], k[..., 0], zero],
+        axis=-1,
+    ).reshape(*k.shape[:-1], 3, 3)
+
+    def matmul(a, b):
+        return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
+
+    rk = matmul(rot, cross)
+    rkk = matmul(rk, cross)
+    jpos = jnp.asarray(kin.joint_pos, jnp.float32)
+    return rk, rkk, jnp.sum(rk * jpos[..., None, :], -1), jnp.sum(rkk * jpos[..., None, :], -1)
 
 
 def sphere_groups(scene) -> list[int]:

@@ -54,7 +54,8 @@ ATR_HD bool sizes_from(const int64_t* v, int64_t n, Sizes* s) {
 }
 
 struct Layout {  // offsets into the float blob (f) and the int blob (i)
-  int64_t body_pos, body_rot, joint_axis, joint_pos, joint_ref, site_pos, site_normal;
+  int64_t body_pos, body_rot, joint_axis, joint_pos, joint_ref, joint_rk, joint_rkk, joint_rk_pos,
+      joint_rkk_pos, site_pos, site_normal;
   int64_t field_rot, field_origin, field_inv, cell_rot, cell_origin, cell_inv;
   int64_t plane_normal, plane_offset, plane_valid, sphere_pos, sphere_radius;
   int64_t cap_a, cap_b, cap_radius, palm_radius, palm_thickness, com, lower, upper,
@@ -71,6 +72,10 @@ ATR_HD Layout layout(const Sizes& s) {
   l.joint_axis = o; o += 3 * s.n_bodies;
   l.joint_pos = o; o += 3 * s.n_bodies;
   l.joint_ref = o; o += s.n_bodies;
+  l.joint_rk = o; o += 9 * s.n_bodies;
+  l.joint_rkk = o; o += 9 * s.n_bodies;
+  l.joint_rk_pos = o; o += 3 * s.n_bodies;
+  l.joint_rkk_pos = o; o += 3 * s.n_bodies;
   l.site_pos = o; o += 3 * s.n_sites;
   l.site_normal = o; o += 3 * s.n_sites;
   l.field_rot = o; o += 9;
@@ -481,7 +486,12 @@ ATR_HD Result evaluate(const Scene& sc, const float* x, bool always,
   Result res{INFINITY, false};
   if (!legal && !always) return res;
 
-  // the wrist pose (anneal.wrist_pose) and forward kinematics (kinematics.forward)
+  // the wrist pose (anneal.wrist_pose) and forward kinematics (kinematics.forward). A hinge's
+  // rotation in its parent's frame is body_rot R(axis, angle) = body_rot + sin(angle) body_rot K
+  // + (1 - cos(angle)) body_rot K K (Rodrigues, K the axis's cross-product matrix; the two
+  // products are tables, native.float_blob), and the hinge about joint_pos shifts the body by
+  // -(sin(angle) body_rot K + (1 - cos(angle)) body_rot K K) joint_pos: one matrix product per
+  // body instead of two and the axis-angle matrix.
   float st = sinf(x[3]);
   V3 axis = {st * cosf(x[4]), st * sinf(x[4]), cosf(x[3])};
   V3 xpos[kMaxBodies];
@@ -489,25 +499,25 @@ ATR_HD Result evaluate(const Scene& sc, const float* x, bool always,
   xpos[0] = add(v3(x), v3(F + l.com));
   xmat[0] = axis_angle(axis, x[5]);
   for (int64_t b = 1; b < s.n_bodies; ++b) {
-    int p = I[l.parent + b];
-    V3 pos = add(xpos[p], mv(xmat[p], v3(F + l.body_pos + 3 * b)));
-    M3 mat = mm(xmat[p], m3(F + l.body_rot + 9 * b));
-    int dof = I[l.joint_dof + b];
+    const int p = I[l.parent + b], dof = I[l.joint_dof + b];
+    M3 rot = m3(F + l.body_rot + 9 * b);  // the body in its parent's frame: rot, offset
+    V3 offset = v3(F + l.body_pos + 3 * b);
     if (dof >= 0) {
       float angle = q[dof];
       if (s.general) angle = q[dof] - F[l.joint_ref + b];
-      V3 jaxis = v3(F + l.joint_axis + 3 * b);
       if (s.general && I[l.joint_slide + b]) {
-        pos = add(pos, scale(mv(mat, jaxis), angle));
+        offset = add(offset, scale(mv(rot, v3(F + l.joint_axis + 3 * b)), angle));
       } else {
-        V3 jpos = v3(F + l.joint_pos + 3 * b);
-        V3 anchor = add(pos, mv(mat, jpos));
-        mat = mm(mat, axis_angle(jaxis, angle));
-        pos = sub(anchor, mv(mat, jpos));
+        const float sn = sinf(angle), cs = 1.0f - cosf(angle);
+        const float* rk = F + l.joint_rk + 9 * b;
+        const float* rkk = F + l.joint_rkk + 9 * b;
+        for (int i = 0; i < 9; ++i) rot.m[i] += sn * rk[i] + cs * rkk[i];
+        offset = sub(offset, add(scale(v3(F + l.joint_rk_pos + 3 * b), sn),
+                                 scale(v3(F + l.joint_rkk_pos + 3 * b), cs)));
       }
     }
-    xpos[b] = pos;
-    xmat[b] = mat;
+    xpos[b] = add(xpos[p], mv(xmat[p], offset));
+    xmat[b] = mm(xmat[p], rot);
   }
 
   // self-collision (capsule pairs, then the distal spheres against the palm), then the
