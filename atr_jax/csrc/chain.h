@@ -104,32 +104,35 @@ inline uint64_t to_bits(double d) {
   return u;
 }
 
-// exp(d) for 0 <= d <= 709 (NaN: NaN): d = k ln2 + r with |r| <= ln2 / 2, a degree-13 Taylor polynomial of
-// r (remainder < 2e-17), times 2^k.
+// c[0] + x (c[1] + x (c[2] + ...)): Horner, unrolled (so the caller's loop still vectorises).
+template <int N>
+inline double horner(const double (&c)[N], double x) {
+  double p = c[N - 1];
+#pragma GCC unroll 32
+  for (int j = N - 2; j >= 0; --j) p = p * x + c[j];
+  return p;
+}
+
+// exp(d) for 0 <= d <= 709 (NaN: NaN): d = k ln2 + r with |r| <= ln2 / 2, a degree-13 Taylor
+// polynomial of r (remainder < 2e-17), times 2^k.
 inline double exp_d(double d) {
+  constexpr double inv_fact[14] = {1.0,           1.0,          0.5,
+                                   1.0 / 6,       1.0 / 24,     1.0 / 120,
+                                   1.0 / 720,     1.0 / 5040,   1.0 / 40320,
+                                   1.0 / 362880,  1.0 / 3628800, 1.0 / 39916800,
+                                   1.0 / 479001600, 1.0 / 6227020800.0};
   const double shift = 0x1.8p52;  // rounds d / ln2 to an integer in the low mantissa bits
   const double kd = (d * 0x1.71547652b82fep0 + shift) - shift;
   const double r = (d - kd * 0x1.62e42fefa39efp-1) - kd * 0x1.abc9e3b39803fp-56;
-  double p = 1.0 / 6227020800.0;  // 1/13!, then Horner down to 1/0!
-  p = p * r + 1.0 / 479001600;
-  p = p * r + 1.0 / 39916800;
-  p = p * r + 1.0 / 3628800;
-  p = p * r + 1.0 / 362880;
-  p = p * r + 1.0 / 40320;
-  p = p * r + 1.0 / 5040;
-  p = p * r + 1.0 / 720;
-  p = p * r + 1.0 / 120;
-  p = p * r + 1.0 / 24;
-  p = p * r + 1.0 / 6;
-  p = p * r + 0.5;
-  p = p * r + 1.0;
-  p = p * r + 1.0;
-  return p * from_bits((uint64_t)((int64_t)kd + 1023) << 52);
+  return horner(inv_fact, r) * from_bits((uint64_t)((int64_t)kd + 1023) << 52);
 }
 
-// log(w) for w >= 1 (+inf, NaN: themselves): w = m 2^e with m in [sqrt(1/2), sqrt(2)), log m = 2 atanh(f) with
-// f = (m - 1) / (m + 1), |f| <= 0.172, the series to f^21 (remainder < 1e-17).
+// log(w) for w >= 1 (+inf, NaN: themselves): w = m 2^e with m in [sqrt(1/2), sqrt(2)),
+// log m = 2 atanh(f) with f = (m - 1) / (m + 1), |f| <= 0.172, the series to f^21 (remainder
+// < 1e-17).
 inline double log_d(double w) {
+  constexpr double inv_odd[11] = {1.0,      1.0 / 3,  1.0 / 5,  1.0 / 7,  1.0 / 9, 1.0 / 11,
+                                  1.0 / 13, 1.0 / 15, 1.0 / 17, 1.0 / 19, 1.0 / 21};
   const uint64_t bits = to_bits(w);
   double e = (double)((int64_t)(bits >> 52) - 1023);
   double m = from_bits((bits & 0x000fffffffffffffull) | 0x3ff0000000000000ull);
@@ -137,18 +140,7 @@ inline double log_d(double w) {
   m = big ? 0.5 * m : m;
   e = big ? e + 1.0 : e;
   const double f = (m - 1.0) / (m + 1.0), f2 = f * f;
-  double p = 1.0 / 21;  // Horner down to 1/1
-  p = p * f2 + 1.0 / 19;
-  p = p * f2 + 1.0 / 17;
-  p = p * f2 + 1.0 / 15;
-  p = p * f2 + 1.0 / 13;
-  p = p * f2 + 1.0 / 11;
-  p = p * f2 + 1.0 / 9;
-  p = p * f2 + 1.0 / 7;
-  p = p * f2 + 1.0 / 5;
-  p = p * f2 + 1.0 / 3;
-  p = p * f2 + 1.0;
-  const double v = e * 0x1.62e42fefa39efp-1 + 2.0 * f * p;
+  const double v = e * 0x1.62e42fefa39efp-1 + 2.0 * f * horner(inv_odd, f2);
   return w < (double)INFINITY ? v : w;
 }
 #endif
