@@ -3,6 +3,7 @@
 #   OUT=DIR T=SECONDS bash benchmarks/fused_gpu.sh
 # with atr-jax importable (installed, or PYTHONPATH). Each step gets what is left of T seconds;
 # logs, JSON rows and the paper run's folder (tarred, resumable with --resume) go to $OUT.
+# With a small T the later steps get what is left (in this order of importance).
 T=${T:-590}
 OUT=${OUT:-benchmarks/results/gpu}
 mkdir -p "$OUT"
@@ -10,21 +11,22 @@ export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:
 t0=$(date +%s)
 el() { echo $(( $(date +%s) - t0 )); }
 left() { echo $(( T - $(el) )); }
+tmo() { local l; l=$(left); echo $(( $1 < l ? $1 : (l > 1 ? l : 1) )); }  # min(cap, left)
 L=$OUT/log.txt
 nvidia-smi --query-gpu=name,clocks.max.sm,memory.total --format=csv,noheader | tee -a "$L"
-timeout 150 python3 -c "
+timeout "$(tmo 150)" python3 -c "
 from atr_jax import native; import jax; print(jax.devices())
 print('native kernel:', native.why_unavailable() or 'available')" 2>&1 | tee -a "$L"
 echo "build $(el) s" | tee -a "$L"
 # one paper design, both planners on the same keys; the extra row: one thread per chain
-timeout 170 python3 benchmarks/fused_planner.py --planners fused xla --fused-tries 1 \
+timeout "$(tmo 170)" python3 benchmarks/fused_planner.py --planners fused xla --fused-tries 1 \
   --steps 10000 --out "$OUT/fused_10k.json" 2>&1 | tee -a "$L" | tail -8
 echo "planners $(el) s" | tee -a "$L"
 # the equivalence tests against the CUDA kernel (the slow 20,000-iteration quantiles too)
-JAX_PLATFORMS=cuda timeout 150 python3 -m pytest -q -rs -m "slow or not slow" \
+JAX_PLATFORMS=cuda timeout "$(tmo 150)" python3 -m pytest -q -rs -m "slow or not slow" \
   tests/test_native.py 2>&1 | tee -a "$L" | tail -12
 echo "tests $(el) s" | tee -a "$L"
-timeout 60 python3 -m atr_jax.cli bench energy --batch 65536 1048576 2>&1 | tee -a "$L" | tail -8
+timeout "$(tmo 60)" python3 -m atr_jax.cli bench energy --batch 65536 1048576 2>&1 | tee -a "$L" | tail -8
 echo "energy $(el) s" | tee -a "$L"
 lim=$(( $(left) - 40 ))
 if [ "$lim" -gt 30 ]; then
