@@ -22,12 +22,12 @@ echo "build $(el) s" | tee -a "$L"
 timeout "$(tmo 170)" python3 benchmarks/fused_planner.py --planners fused xla --fused-tries 1 \
   --steps 10000 --out "$OUT/fused_10k.json" 2>&1 | tee -a "$L" | tail -8
 echo "planners $(el) s" | tee -a "$L"
+timeout "$(tmo 60)" python3 -m atr_jax.cli bench energy --batch 65536 1048576 2>&1 | tee -a "$L" | tail -8
+echo "energy $(el) s" | tee -a "$L"
 # the equivalence tests against the CUDA kernel (the slow 20,000-iteration quantiles too)
 JAX_PLATFORMS=cuda timeout "$(tmo 150)" python3 -m pytest -q -rs -m "slow or not slow" \
   tests/test_native.py 2>&1 | tee -a "$L" | tail -12
 echo "tests $(el) s" | tee -a "$L"
-timeout "$(tmo 60)" python3 -m atr_jax.cli bench energy --batch 65536 1048576 2>&1 | tee -a "$L" | tail -8
-echo "energy $(el) s" | tee -a "$L"
 lim=$(( $(left) - 40 ))
 if [ "$lim" -gt 30 ]; then
   RES=""; [ -d runs/paper_fused ] && RES="--resume"
