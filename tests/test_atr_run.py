@@ -83,6 +83,7 @@ def test_smoke_writes_every_file(smoke_run):
     assert "## Physics check: does the grasp hold?" in (smoke_run / "report.md").read_text()
 
 
+@pytest.mark.slow  # 55 s; the quick suite resumes after --time-limit pauses (below, test_sweep)
 def test_resume_after_kill_gives_same_report(tmp_path, strip_timings):
     """The XLA planner: its smoke iterations last seconds, so the run is still in iteration 1
     when it is killed (a fused smoke run can end before the kill)."""
