@@ -251,7 +251,6 @@ def float_blob(scene, lower: jax.Array, upper: jax.Array) -> jax.Array:
         kin.body_pos,
         kin.body_rot,
         kin.joint_axis,
-        kin.joint_pos,
         jnp.asarray(ref, jnp.float32),
         *hinge_tables(kin),
         kin.site_pos,

@@ -394,7 +394,7 @@ def test_teacher_forced_replay_of_the_fused_planner(doorknob):
 def test_fused_planner_best_energy_quantiles_match(doorknob, steps):
     """Statistical equivalence on a longer plan (where single chains may part ways): the best
     energies' quartiles of the fused planner lie within bootstrap bounds of the XLA
-    planner.s (128 chains x 1,000 iterations; 20,000 in the slow run)."""
+    planner's (128 chains x 1,000 iterations; 20,000 in the slow run)."""
     sc, d = doorknob
     a, b = _plans(sc, d, 128, steps)
     ea, eb = np.asarray(a.best_energy), np.asarray(b.best_energy)

@@ -152,8 +152,8 @@ ATR_HD float expm1_pos(float x) {
   return expm1f(x);
 #else
   const double d = x;
-  const double small =
-      d * (1.0 + d * (0.5 + d * (1.0 / 6 + d * (1.0 / 24 + d * (1.0 / 120 + d / 720)))));
+  constexpr double taylor[6] = {1.0, 0.5, 1.0 / 6, 1.0 / 24, 1.0 / 120, 1.0 / 720};
+  const double small = d * horner(taylor, d);
   const double large = exp_d(d > 709.0 ? 709.0 : d) - 1.0;  // both computed: a select
                                                              // (inf in float above 88.7)
   return (float)(d < 1e-2 ? small : large);
@@ -168,7 +168,8 @@ ATR_HD float log1p_pos(float x) {
   return log1pf(x);
 #else
   const double d = x;
-  const double small = d * (1.0 - d * (0.5 - d * (1.0 / 3 - d * 0.25)));
+  constexpr double taylor[4] = {1.0, -0.5, 1.0 / 3, -0.25};
+  const double small = d * horner(taylor, d);
   const double large = log_d(1.0 + d);
   return (float)(d < 1e-4 ? small : large);
 #endif

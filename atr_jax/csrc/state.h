@@ -54,7 +54,7 @@ ATR_HD bool sizes_from(const int64_t* v, int64_t n, Sizes* s) {
 }
 
 struct Layout {  // offsets into the float blob (f) and the int blob (i)
-  int64_t body_pos, body_rot, joint_axis, joint_pos, joint_ref, joint_rk, joint_rkk, joint_rk_pos,
+  int64_t body_pos, body_rot, joint_axis, joint_ref, joint_rk, joint_rkk, joint_rk_pos,
       joint_rkk_pos, site_pos, site_normal;
   int64_t field_rot, field_origin, field_inv, cell_rot, cell_origin, cell_inv;
   int64_t plane_normal, plane_offset, plane_valid, sphere_pos, sphere_radius;
@@ -70,7 +70,6 @@ ATR_HD Layout layout(const Sizes& s) {
   l.body_pos = o; o += 3 * s.n_bodies;
   l.body_rot = o; o += 9 * s.n_bodies;
   l.joint_axis = o; o += 3 * s.n_bodies;
-  l.joint_pos = o; o += 3 * s.n_bodies;
   l.joint_ref = o; o += s.n_bodies;
   l.joint_rk = o; o += 9 * s.n_bodies;
   l.joint_rkk = o; o += 9 * s.n_bodies;
