@@ -409,7 +409,8 @@ def _catch_ctrl_c(args, argv: list[str]):
     :func:`_interrupted_line` and ends the process with ``os._exit(130)`` at once. No
     KeyboardInterrupt is ever raised inside JAX tracing or XLA's compiler (which crashed),
     and every file is written atomically, so the checkpoint stays whole. Returns the function
-    that undoes it (None where it cannot be set up: not the main thread)."""
+    that undoes it (None where it cannot be set up: not the main thread). A suspended and
+    continued run (SIGSTOP/SIGCONT) goes on."""
     if threading.current_thread() is not threading.main_thread():
         return None
     signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
@@ -417,7 +418,11 @@ def _catch_ctrl_c(args, argv: list[str]):
 
     def watch():
         while not stop.is_set():
-            if signal.sigtimedwait({signal.SIGINT}, 0.2) is not None:
+            got = signal.sigtimedwait({signal.SIGINT}, 0.2)
+            # CPython returns an uninitialised siginfo, not None, when the wait is interrupted
+            # (EINTR) past its deadline, e.g. by SIGSTOP/SIGCONT (Ctrl-Z then fg, a batch
+            # system's suspend): only a real SIGINT ends the run
+            if got is not None and got.si_signo == signal.SIGINT:
                 try:
                     line = _interrupted_line(args, argv)
                 except Exception:  # never fail to exit

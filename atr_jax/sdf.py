@@ -270,6 +270,7 @@ class GridField:
 
 
 def _grid_signed_distance(grid: GridField, p: jax.Array) -> jax.Array:
+    p = jnp.asarray(p)  # a float64 numpy point: JAX's default float (no dtype warning)
     shape = grid.values.shape
     n = jnp.asarray(shape, jnp.int32)
     hi = grid.origin + grid.spacing * (n - 1).astype(p.dtype)

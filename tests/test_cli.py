@@ -295,6 +295,7 @@ def _interrupt_in(proc, timeout=60.0):
 
 
 def test_ctrl_c_during_set_up_is_one_line_and_exit_130(tmp_path):
+    import signal
     import time
 
     from atr_jax import checkpoint, fileio
@@ -303,7 +304,13 @@ def test_ctrl_c_during_set_up_is_one_line_and_exit_130(tmp_path):
     out = tmp_path / "D"
     proc = _start(["run", "--config", "tiny.toml", "--out", str(out), "--quiet"], tmp_path)
     _wait_for(out / fileio.LOCK_NAME, proc)
-    time.sleep(3.0)  # in atr.run's set-up: loading the object, tracing, compiling
+    time.sleep(2.0)  # in atr.run's set-up: loading the object, tracing, compiling
+    # suspended past the Ctrl-C watcher's wait and continued (Ctrl-Z, fg): the run goes on
+    proc.send_signal(signal.SIGSTOP)
+    time.sleep(0.6)
+    proc.send_signal(signal.SIGCONT)
+    time.sleep(1.0)
+    assert proc.poll() is None, proc.communicate()
     rc, err = _interrupt_in(proc)
     assert rc == cli.EXIT_INTERRUPTED, (rc, err)
     assert len(err) == 1 and err[0].startswith("atr-jax: interrupted during "), err

@@ -10,6 +10,9 @@ import trimesh
 
 from atr_jax import checkpoint, cli, config, hand, objects, sdf
 
+# float64 numpy points go into JAX kernels here: they must not ask JAX for float64 (a warning)
+pytestmark = pytest.mark.filterwarnings("error:Explicitly requested dtype float64:UserWarning")
+
 
 @pytest.fixture(autouse=True)
 def _grid_cache(tmp_path, monkeypatch):
