@@ -270,7 +270,6 @@ class GridField:
 
 
 def _grid_signed_distance(grid: GridField, p: jax.Array) -> jax.Array:
-    p = jnp.asarray(p)  # a float64 numpy point: JAX's default float (no dtype warning)
     shape = grid.values.shape
     n = jnp.asarray(shape, jnp.int32)
     hi = grid.origin + grid.spacing * (n - 1).astype(p.dtype)
@@ -669,6 +668,7 @@ def signed_distance(field: Field, p: jax.Array) -> jax.Array:
     Exact outside an EdgeField union (min of exact primitive distances); inside, only the sign
     is guaranteed where primitives overlap.
     """
+    p = jnp.asarray(p)  # a float64 numpy point: JAX's default float (no dtype warning)
     if isinstance(field, GridField):
         return _grid_signed_distance(field, p)
     if isinstance(field, EdgeField):
@@ -682,6 +682,7 @@ def distance_and_normal(field: Field, p: jax.Array) -> tuple[jax.Array, jax.Arra
     Outside, ``n`` points from the closest surface point to ``p``. On the surface itself (and at
     ridge points where the gradient is undefined) ``n`` may be zero.
     """
+    p = jnp.asarray(p)  # as in signed_distance
     if isinstance(field, GridField):
         # Central differences one grid step wide: the trilinear gradient itself jumps between
         # cells (measured p99 6 deg on a sphere at 3 mm spacing); the wider stencil is smoother.
@@ -699,4 +700,4 @@ def distance_and_normal(field: Field, p: jax.Array) -> tuple[jax.Array, jax.Arra
 def closest_point(field: Field, p: jax.Array) -> jax.Array:
     """``(3,)`` closest surface point ``p - d n`` (exact outside an EdgeField)."""
     d, n = distance_and_normal(field, p)
-    return p - d * n
+    return jnp.asarray(p) - d * n
