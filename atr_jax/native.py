@@ -418,14 +418,20 @@ def cuda_lanes(tries_per_turn: int) -> int:
     return min(32, 1 << max(0, int(tries_per_turn) - 1).bit_length())
 
 
-def run(key, energy_fn, space, params, threshold, settings: anneal.ChainSettings):
+def run(key, energy_fn, space, params, threshold, settings: anneal.ChainSettings, *, lanes=None):
     """:func:`atr_jax.anneal.run` of ONE chain as one native call (callers ``vmap``; one custom
     call runs every chain of the batch, each chain's whole loop in one go: ``csrc/chain.h``).
 
     The same algorithm, keys and random numbers (JAX's threefry, bit for bit); an iteration's
     first legal try wins. The CPU draws the tries one after another; CUDA evaluates
     :func:`cuda_lanes` ``(settings.tries_per_turn)`` of them at once, one per thread of the
-    chain. Returns ``(AnnealState, trace)`` as :func:`atr_jax.anneal.run` does."""
+    chain. Returns ``(AnnealState, trace)`` as :func:`atr_jax.anneal.run` does.
+
+    ``lanes`` (1, 2, 4, ..., 32; default: 1 on the CPU, :func:`cuda_lanes` on CUDA) sets the
+    threads per chain. On the CPU, ``lanes > 1`` emulates the CUDA layout with a thread per
+    lane and the warp's ballot and shuffle as barriers (slow; for testing that layout's logic
+    where no GPU is): the answers are the same as with one lane, or the call fails saying the
+    lanes diverged."""
     scene, lower, upper = _scene_args(energy_fn)
     n = space.lower.shape[-1]
     if n > MAX_STATE:
@@ -443,7 +449,13 @@ def run(key, energy_fn, space, params, threshold, settings: anneal.ChainSettings
         ],
         np.int64,
     )
-    extra = _call_attrs(PLAN_CUDA_BLOCK, lanes=cuda_lanes(settings.tries_per_turn))
+    on_cuda = _platform() == "cuda"
+    if lanes is None:
+        lanes = cuda_lanes(settings.tries_per_turn) if on_cuda else 1
+    if lanes not in (1, 2, 4, 8, 16, 32):
+        raise ValueError(f"native.run: lanes={lanes!r} (1, 2, 4, 8, 16 or 32)")
+    extra = _call_attrs(PLAN_CUDA_BLOCK)
+    extra["lanes"] = np.int64(lanes)
     f32, i32 = jnp.float32, jnp.int32
     sd = jax.ShapeDtypeStruct
     shapes = (

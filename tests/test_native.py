@@ -388,6 +388,42 @@ def test_teacher_forced_replay_of_the_fused_planner(doorknob):
         assert np.all(np.asarray(after.n_legal) == n + 1)
 
 
+@pytest.mark.parametrize("lanes", [2, 4, 16, 32])
+def test_cuda_lane_layout_emulated_on_the_cpu_makes_one_lanes_decisions(doorknob, lanes):
+    """The CUDA kernel's layout (a chain's tries spread over `lanes` threads, the first legal
+    one found by a ballot and its state sent by shuffles: csrc/chain.h run_chain), emulated on
+    the CPU with a thread per lane, ends every chain exactly where one lane does: the same
+    draws, iterations, acceptances, states and energies, bit for bit. 11 tries in 2, 4 or 16
+    lanes take 6, 3 or 1 rounds; 32 lanes leave 21 idle; the 32 initial draws likewise."""
+    sc, d = doorknob
+    space = anneal.search_space(d)
+    fn = evaluate.energy_fn(sc, d.lower, d.upper)
+    keys = jax.random.split(jax.random.key(5), 6)
+    s = anneal.ChainSettings(n_steps=60, init="random_legal", record_every=20)
+
+    def plan(n_lanes):
+        one = lambda k: native.run(  # noqa: E731
+            k, fn, space, anneal.AnnealParams(), jnp.float32(60.0), s, lanes=n_lanes
+        )
+        return jax.jit(jax.vmap(one))(keys)
+
+    (a, ta), (b, tb) = plan(1), plan(lanes)
+    for f in anneal.AnnealState._fields:
+        np.testing.assert_array_equal(np.asarray(getattr(b, f)), np.asarray(getattr(a, f)), f)
+    np.testing.assert_array_equal(np.asarray(tb), np.asarray(ta))
+    assert np.all(np.asarray(a.n_draws) > np.asarray(a.n_legal))  # some tries were illegal
+
+
+def test_lanes_must_be_a_power_of_two_up_to_a_warp(doorknob):
+    sc, d = doorknob
+    fn = evaluate.energy_fn(sc, d.lower, d.upper)
+    s = anneal.ChainSettings(n_steps=2)
+    with pytest.raises(ValueError, match="lanes=3"):
+        native.run(
+            jax.random.key(0), fn, anneal.search_space(d), anneal.AnnealParams(), 1.0, s, lanes=3
+        )
+
+
 @pytest.mark.parametrize(
     "steps", [1000, pytest.param(20_000, marks=pytest.mark.slow, id="20000-slow")]
 )

@@ -3,8 +3,13 @@
 // chains). Built by atr_jax/native.py with the host's C++ compiler.
 #include <algorithm>
 #include <atomic>
+#include <chrono>
+#include <condition_variable>
 #include <cstdint>
 #include <memory>
+#include <mutex>
+#include <thread>
+#include <vector>
 
 #include "handlers.h"
 
@@ -57,11 +62,110 @@ ffi::Error Energy(ATR_ENERGY_PARAMS, ffi::ThreadPool pool, Dims sizes, bool alwa
   return err.failure() ? err : run_all(pool, c, 256, run);
 }
 
-ffi::Error Plan(ATR_PLAN_PARAMS, ffi::ThreadPool pool, Dims sizes, Dims chain) {
+// The CUDA layout's lanes emulated (lanes > 1 on the CPU: for testing that layout's logic, the
+// same run_chain as cuda.cu's RunChains with a thread per lane; slow). first() and bcast() are
+// collectives, as __ballot_sync and __shfl_sync are: every lane of the chain must reach each
+// one, in the same order. A lane that waits over kWait for the others (the lanes diverged, a
+// hang or undefined behaviour on a GPU) marks the chain failed and every later collective
+// returns at once; the call then fails.
+struct Rendezvous {
+  std::mutex mu;
+  std::condition_variable cv;
+  int width = 1, arrived = 0;
+  uint64_t generation = 0;
+  bool failed = false;
+  bool flags[32] = {};
+  float values[32] = {};
+  int ops[32] = {};  // the collective each lane is in (1: first, 2: bcast)
+
+  // Wait until every lane has arrived (false: they did not, within kWait).
+  bool barrier() {
+    static constexpr auto kWait = std::chrono::seconds(20);
+    std::unique_lock<std::mutex> lock(mu);
+    if (failed) return false;
+    const uint64_t gen = generation;
+    if (++arrived == width) {
+      arrived = 0;
+      ++generation;
+      cv.notify_all();
+      return true;
+    }
+    if (!cv.wait_for(lock, kWait, [&] { return generation != gen || failed; })) failed = true;
+    if (failed) cv.notify_all();
+    return !failed;
+  }
+
+  // barrier() for lane `lane` entering collective `op`; false also if another lane is in
+  // another collective.
+  bool enter(int lane, int op) {
+    ops[lane] = op;
+    if (!barrier()) return false;
+    for (int j = 0; j < width; ++j) {
+      if (ops[j] != op) {
+        std::lock_guard<std::mutex> lock(mu);
+        failed = true;
+        cv.notify_all();
+        return false;
+      }
+    }
+    return true;
+  }
+};
+
+struct EmulatedLanes {
+  Rendezvous* r;
+  int lane_;
+  int lane() const { return lane_; }
+  int size() const { return r->width; }
+  int first(bool flag) const {
+    r->flags[lane_] = flag;
+    if (!r->enter(lane_, 1)) return -1;
+    int src = -1;
+    for (int j = 0; j < r->width && src < 0; ++j) src = r->flags[j] ? j : -1;
+    r->barrier();  // every lane has read the flags before the next collective writes them
+    return src;
+  }
+  float bcast(float v, int src) const {
+    r->values[lane_] = v;
+    if (!r->enter(lane_, 2)) return v;
+    const float got = r->values[src];
+    r->barrier();
+    return got;
+  }
+};
+
+// Chain m of the call on `width` threads of EmulatedLanes; false if its lanes diverged.
+bool run_emulated(const atr_ffi::PlanCall& c, int64_t m, int width) {
+  Rendezvous r;
+  r.width = width;
+  std::vector<std::thread> threads;
+  threads.reserve(width);
+  for (int lane = 0; lane < width; ++lane) {
+    threads.emplace_back([&c, &r, m, lane]() { c.run(EmulatedLanes{&r, lane}, m); });
+  }
+  for (auto& t : threads) t.join();
+  return !r.failed;
+}
+
+ffi::Error Plan(ATR_PLAN_PARAMS, ffi::ThreadPool pool, Dims sizes, Dims chain, int64_t lanes) {
   atr_ffi::PlanCall c;
   ffi::Error err = atr_ffi::plan_call(ATR_PLAN_NAMES, sizes, chain, &c);
-  auto run = [](const atr_ffi::PlanCall& c, int64_t m) { c.run(atr::Solo{}, m); };
-  return err.failure() ? err : run_all(pool, c, 1, run);  // one chain per task: chains differ
+  if (err.failure()) return err;
+  if (lanes < 1 || lanes > 32 || (lanes & (lanes - 1)) != 0) {
+    return ffi::Error::InvalidArgument("atr_native_plan: lanes must be 1, 2, 4, 8, 16 or 32");
+  }
+  if (lanes == 1) {
+    auto run = [](const atr_ffi::PlanCall& c, int64_t m) { c.run(atr::Solo{}, m); };
+    return run_all(pool, c, 1, run);  // one chain per task: chains differ
+  }
+  std::atomic<bool> diverged{false};
+  parallel_for(pool, c.count(), 1, [&c, &diverged, lanes](int64_t lo, int64_t hi) {
+    for (int64_t m = lo; m < hi; ++m) {
+      if (!run_emulated(c, m, (int)lanes)) diverged = true;
+    }
+  });
+  if (diverged) return ffi::Error::Internal("atr_native_plan: the lanes of a chain diverged");
+  return ffi::Error::Success();
 }
 
 }  // namespace
@@ -76,7 +180,8 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(AtrNativePlan, Plan,
                               atr_ffi::plan_buffers(ffi::Ffi::Bind())
                                   .Ctx<ffi::ThreadPool>()
                                   .Attr<Dims>("sizes")
-                                  .Attr<Dims>("chain"));
+                                  .Attr<Dims>("chain")
+                                  .Attr<int64_t>("lanes"));
 
 // Test hooks (ctypes): JAX's uniform of a raw key, fold_in, one neighbour, and the
 // neighbour's expm1 / log1p of n values.
