@@ -35,6 +35,7 @@ import hashlib
 import itertools
 import os
 import pathlib
+import shlex
 import shutil
 import subprocess
 import tempfile
@@ -108,16 +109,19 @@ def _csrc() -> pathlib.Path:
 
 
 def _compiler(platform: str) -> list[str] | None:
-    """The compile command's head for ``platform`` ("cpu" or "cuda"), or None if absent."""
+    """The compile command's head for ``platform`` ("cpu" or "cuda"), or None if absent: the
+    compiler, its flags, then those of ``$ATR_NATIVE_FLAGS`` (e.g. ``-DATR_QUERY_BATCH=4``,
+    ``csrc/state.h``; each set of flags is its own cached build)."""
+    extra = shlex.split(os.environ.get("ATR_NATIVE_FLAGS", ""))
     if platform == "cpu":
         cxx = os.environ.get("CXX") or shutil.which("c++") or shutil.which("g++")
-        return None if cxx is None else [cxx, *CPU_FLAGS]
+        return None if cxx is None else [cxx, *CPU_FLAGS, *extra]
     nvcc = os.environ.get("NVCC") or shutil.which("nvcc")
     if nvcc is None and os.path.exists("/usr/local/cuda/bin/nvcc"):
         nvcc = "/usr/local/cuda/bin/nvcc"
     if nvcc is None:
         return None
-    return [nvcc, "-O3", "-std=c++17", "-shared", "-Xcompiler", "-fPIC", "-arch=native"]
+    return [nvcc, "-O3", "-std=c++17", "-shared", "-Xcompiler", "-fPIC", "-arch=native", *extra]
 
 
 def _version(cmd: str) -> str:

@@ -20,8 +20,29 @@ print('native kernel:', native.why_unavailable() or 'available')" 2>&1 | tee -a 
 echo "build $(el) s" | tee -a "$L"
 # one paper design, both planners on the same keys; the extra row: one thread per chain
 timeout "$(tmo 170)" python3 benchmarks/fused_planner.py --planners fused xla --fused-tries 1 \
-  --steps 10000 --out "$OUT/fused_10k.json" 2>&1 | tee -a "$L" | tail -8
+  --steps 10000 --warm --out "$OUT/fused_10k.json" 2>&1 | tee -a "$L" | tail -8
 echo "planners $(el) s" | tee -a "$L"
+# builds holding fewer queries at once per thread (csrc/state.h ATR_QUERY_BATCH; default 32):
+# the fastest (warm) of the three runs the rest of this script
+for qb in 1 4; do
+  ATR_NATIVE_FLAGS=-DATR_QUERY_BATCH=$qb timeout "$(tmo 90)" python3 benchmarks/fused_planner.py \
+    --planners fused --steps 10000 --warm --out "$OUT/fused_10k_qb$qb.json" 2>&1 | tee -a "$L" | tail -3
+done
+QB=$(python3 - "$OUT" <<'PY'
+import json, pathlib, sys
+best = (None, 32)
+for qb, name in ((32, "fused_10k.json"), (1, "fused_10k_qb1.json"), (4, "fused_10k_qb4.json")):
+    f = pathlib.Path(sys.argv[1], name)
+    if f.exists():
+        rows = [r for r in json.loads(f.read_text())["rows"] if r["planner"] == "fused"]
+        t = rows[0]["warm_seconds"] if rows else None
+        if t is not None and (best[0] is None or t < 0.95 * best[0]):
+            best = (t, qb)
+print(best[1])
+PY
+)
+[ "$QB" != 32 ] && export ATR_NATIVE_FLAGS=-DATR_QUERY_BATCH=$QB
+echo "query batch $QB, variants $(el) s" | tee -a "$L"
 timeout "$(tmo 60)" python3 -m atr_jax.cli bench energy --batch 65536 1048576 2>&1 | tee -a "$L" | tail -8
 echo "energy $(el) s" | tee -a "$L"
 # the equivalence tests against the CUDA kernel (the slow 20,000-iteration quantiles too)

@@ -8,6 +8,7 @@ import itertools
 import os
 import shutil
 import subprocess
+import sys
 import types
 from pathlib import Path
 
@@ -195,6 +196,41 @@ def test_build_is_cached_by_source(tmp_path, monkeypatch):
     mtime = first.stat().st_mtime_ns
     assert native.library_path("cpu") == first and first.stat().st_mtime_ns == mtime
     assert first.parent.parent == tmp_path / "native"
+
+
+_QUERY_BATCH_SCRIPT = """
+import sys, jax, numpy as np
+from atr_jax import anneal, hand, native, objects, scene
+sc, d = scene.compile_scene(None, objects.load("doorknob")).scene, hand.paper_hand()
+keys = jax.random.split(jax.random.key(3), 4096)
+x = jax.vmap(lambda k: anneal.initial_state(k, anneal.search_space(d), "random"))(keys)
+for always in (True, False):
+    f = jax.jit(jax.vmap(lambda x: native.state_energy(sc, d.lower, d.upper, x, always=always)))
+    e, legal = f(x)
+    np.save(sys.argv[1] + str(always) + "_e.npy", np.asarray(e))
+    np.save(sys.argv[1] + str(always) + "_l.npy", np.asarray(legal))
+print(native.library_path("cpu"))
+"""
+
+
+def test_query_batch_of_a_build_changes_no_answer(tmp_path):
+    """$ATR_NATIVE_FLAGS reaches the compiler and makes its own cached build: the kernel with
+    one query at a time (-DATR_QUERY_BATCH=1, a candidate for the GPU) gives the default
+    build's (32) energies and legality bit for bit, with and without the early exit."""
+    libs = []
+    for flags in ("", "-DATR_QUERY_BATCH=1"):
+        env = {**os.environ, "ATR_NATIVE_FLAGS": flags, "JAX_PLATFORMS": "cpu"}
+        res = subprocess.run(
+            [sys.executable, "-c", _QUERY_BATCH_SCRIPT, str(tmp_path / f"q{len(libs)}_")],
+            capture_output=True, text=True, env=env, cwd=ROOT,
+        )  # fmt: skip
+        assert res.returncode == 0, res.stderr[-2000:]
+        libs.append(res.stdout.strip().splitlines()[-1])
+    assert libs[0] != libs[1]
+    for name in ("True_e", "True_l", "False_e", "False_l"):
+        a, b = (np.load(tmp_path / f"q{i}_{name}.npy") for i in (0, 1))
+        np.testing.assert_array_equal(a, b, name)
+    assert 0.05 < np.load(tmp_path / "q0_True_l.npy").mean() < 0.95
 
 
 @pytest.mark.skipif(shutil.which("nvcc") is None, reason="nvcc not installed")

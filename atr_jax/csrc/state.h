@@ -28,7 +28,13 @@ constexpr float kLimitTol = 1e-5f;   // energy.LIMIT_TOL
 constexpr float kFar = 1e3f;         // distance.FAR
 constexpr int kPose = 6;             // anneal.N_POSE
 constexpr int kMaxBodies = 64;       // frames kept on the stack per state
-constexpr int kBatch = 32;           // queries loaded together (group centres, contact sites)
+// Queries loaded together (group centres, contact sites): their loads overlap on a CPU. A build
+// may set it (-DATR_QUERY_BATCH=n in $ATR_NATIVE_FLAGS, native.py): each query held costs a GPU
+// thread ~180 bytes of local memory.
+#ifndef ATR_QUERY_BATCH
+#define ATR_QUERY_BATCH 32
+#endif
+constexpr int kBatch = ATR_QUERY_BATCH;
 constexpr int kMaxGroupSize = 8;     // spheres of a group held at once (native.GROUP_SIZE)
 
 // Sizes of a scene (the FFI attributes), and where each table starts in the blobs.
