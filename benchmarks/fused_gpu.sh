@@ -20,7 +20,7 @@ print('native kernel:', native.why_unavailable() or 'available')" 2>&1 | tee -a 
 echo "build $(el) s" | tee -a "$L"
 # one paper design, both planners on the same keys; the extra row: one thread per chain
 timeout "$(tmo 170)" python3 benchmarks/fused_planner.py --planners fused xla --fused-tries 1 \
-  --steps 10000 --warm --out "$OUT/fused_10k.json" 2>&1 | tee -a "$L" | tail -8
+  --cuda-blocks 32 128 --steps 10000 --warm --out "$OUT/fused_10k.json" 2>&1 | tee -a "$L" | tail -12
 echo "planners $(el) s" | tee -a "$L"
 # builds holding fewer queries at once per thread (csrc/state.h ATR_QUERY_BATCH; default 32):
 # the fastest (warm) of the three runs the rest of this script

@@ -1,7 +1,8 @@
 """One paper-preset design planned by the XLA planner and by the fused planner, side by side.
 
     python benchmarks/fused_planner.py [--planners xla fused] [--chains 100] [--steps 95000]
-        [--objects 8] [--seed 0] [--warm] [--fused-tries 1 8 11] [--out FILE.json]
+        [--objects 8] [--seed 0] [--warm] [--fused-tries 1 8 11] [--cuda-blocks 32 128]
+        [--out FILE.json]
 
 The paper preset's planning stage of one ATR iteration: the original hand (Table I) on the
 first ``--objects`` objects, ``--chains`` chains each, GraspIt's budget of ``--steps`` legal
@@ -10,7 +11,8 @@ iterations (the paper: 95,000, i.e. 125,000 "max steps" from K0), every object i
 a second, warm call (wall seconds), the chains' loop length (the most iterations of any
 chain: the XLA planner runs its while loop that long), mean draws, the mean best energy and
 the share of chains under the threshold 15, and how many chains made exactly the same
-decisions (draws, legal and accepted iterations) as the first planner's.
+decisions (draws, legal and accepted iterations) as the first planner's. ``--cuda-blocks``
+adds fused rows with other CUDA thread blocks (``native.PLAN_CUDA_BLOCK``, set for the row).
 """
 
 from __future__ import annotations
@@ -35,6 +37,13 @@ def main(argv=None) -> int:
         default=[],
         help="extra fused rows with these tries_per_turn (CUDA: threads per chain)",
     )
+    p.add_argument(
+        "--cuda-blocks",
+        type=int,
+        nargs="*",
+        default=[],
+        help="extra fused rows with these CUDA threads per block (default: native.PLAN_CUDA_BLOCK)",
+    )
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
 
@@ -42,7 +51,7 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from atr_jax import anneal, evaluate, hand, objects, planner, provenance, scene
+    from atr_jax import anneal, evaluate, hand, native, objects, planner, provenance, scene
 
     design = hand.paper_hand()
     names = objects.NAMES[: args.objects]
@@ -57,8 +66,14 @@ def main(argv=None) -> int:
     keys = jax.random.split(jax.random.key(args.seed), n_obj)
     rows, first = [], None
     auto = planner.auto_tries_per_turn()
-    runs = [(name, auto) for name in args.planners] + [("fused", t) for t in args.fused_tries]
-    for name, tries in runs:
+    default_block = native.PLAN_CUDA_BLOCK
+    runs = [(name, auto, default_block) for name in args.planners]
+    runs += [("fused", t, default_block) for t in args.fused_tries]
+    runs += [("fused", auto, b) for b in args.cuda_blocks]
+    for name, tries, block in runs:
+        if block != native.PLAN_CUDA_BLOCK:
+            jax.clear_caches()  # the block is read when the plan is traced
+        native.PLAN_CUDA_BLOCK = block
         chain = anneal.ChainSettings(n_steps=args.steps, init="random_legal", tries_per_turn=tries)
         settings = planner.PlanSettings(args.chains, chain, threshold=15.0, planner=name)
         t0 = time.perf_counter()
@@ -79,6 +94,7 @@ def main(argv=None) -> int:
         row = dict(
             planner=name,
             tries_per_turn=tries,
+            cuda_block=block,
             seconds=cold,
             warm_seconds=warm,
             loop_length=int(np.asarray(res.n_iterations).max()),
@@ -94,14 +110,15 @@ def main(argv=None) -> int:
     print(f"\n# one paper design: {n_obj} objects x {args.chains} chains x {args.steps} legal")
     print(f"# iterations, seed {args.seed}, on {device}")
     print(
-        "| planner | tries per turn | s (first call) | s (warm) | loop length | mean draws "
-        "| mean best E | < 15 |"
+        "| planner | tries per turn | CUDA block | s (first call) | s (warm) | loop length "
+        "| mean draws | mean best E | < 15 |"
     )
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        warm = "" if r["warm_seconds"] is None else f"{r['warm_seconds']:.1f}"
+        warm = "" if r["warm_seconds"] is None else f"{r['warm_seconds']:.2f}"
         print(
-            f"| {r['planner']} | {r['tries_per_turn']} | {r['seconds']:.1f} | {warm} | "
+            f"| {r['planner']} | {r['tries_per_turn']} | {r['cuda_block']} | "
+            f"{r['seconds']:.2f} | {warm} | "
             f"{r['loop_length']} | "
             f"{r['mean_draws']:.0f} | {r['mean_best_energy']:.2f} | {r['under_15']:.3f} |"
         )
