@@ -80,6 +80,7 @@ import mujoco
 import numpy as np
 
 from atr_jax import hand_model as hand_model_lib
+from atr_jax import parallel
 from atr_jax import scene as scene_lib
 
 DIRECTIONS = np.array(
@@ -515,6 +516,14 @@ def simulator(hm: HoldModel, params: HoldParams = HoldParams()):
     return run
 
 
+def live_programs() -> int:
+    """The MJX hold programs compiled and kept alive in this process (one per model structure
+    and chunk shape). :func:`check` drops them before compiling once the process holds over
+    half of Linux's memory maps (:func:`atr_jax.parallel.memory_maps`): a notebook that checks
+    many hands or objects on a CPU then recompiles instead of crashing."""
+    return simulate._cache_size()
+
+
 def check(
     design,
     obj,
@@ -569,6 +578,9 @@ def check(
     qpos, ctrl = initial_state(hm, q, wrist)
     if backend == "c":
         return _check_c(hm, qpos, ctrl, params)
+    n_maps, limit = parallel.memory_maps()
+    if limit and n_maps > limit // 2:  # a new program could take the process past the limit
+        simulate.clear_cache()
     sim = simulator(hm, params)
     c = min(chunk_size, n)
     outs = []

@@ -59,6 +59,20 @@ def _host_available_bytes() -> int:
     return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
 
 
+def memory_maps() -> tuple[int, int]:
+    """``(memory maps of this process, Linux's limit vm.max_map_count)``; ``(0, 0)`` where
+    ``/proc`` cannot tell. Each program XLA compiles for the CPU maps its code (an MJX hold
+    program 2,700-5,600 regions), and a process past the limit dies in its next compilation
+    (a segmentation fault), so long-lived processes drop compiled programs before that."""
+    try:
+        with open("/proc/self/maps", "rb") as f:
+            n = sum(1 for _ in f)
+        with open("/proc/sys/vm/max_map_count") as f:
+            return n, int(f.read())
+    except (OSError, ValueError):
+        return 0, 0
+
+
 def program_bytes(compiled) -> int:
     """Peak device bytes of a compiled program (per device for a sharded one): arguments +
     outputs + temporaries - aliased, from XLA's ``memory_analysis()``."""

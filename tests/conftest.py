@@ -12,25 +12,15 @@ jax.config.update("jax_num_cpu_devices", 4)
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
 
-def _memory_maps() -> tuple[int, int]:
-    """(this process's memory maps, the kernel's limit): (0, 0) where /proc cannot tell."""
-    try:
-        with open("/proc/self/maps", "rb") as f:
-            n = sum(1 for _ in f)
-        with open("/proc/sys/vm/max_map_count") as f:
-            return n, int(f.read())
-    except (OSError, ValueError):
-        return 0, 0
-
-
 @pytest.fixture(autouse=True)
 def _bounded_memory_maps():
     """Drop JAX's compiled programs once the session's process holds over half of Linux's memory
-    maps (vm.max_map_count, 65,530 by default): each XLA:CPU program maps code regions (an MJX
-    hold program 2,700-5,600), and the slow suite in one process once crossed the limit, which
-    is a segmentation fault inside the next compilation."""
+    maps (:func:`atr_jax.parallel.memory_maps`): the slow suite in one process once crossed
+    the limit, a segmentation fault inside the next compilation."""
+    from atr_jax import parallel
+
     yield
-    n, limit = _memory_maps()
+    n, limit = parallel.memory_maps()
     if limit and n > limit // 2:
         jax.clear_caches()
 

@@ -65,6 +65,27 @@ def test_clamp_of_a_light_box_holds_in_mujoco_c():
     assert disp.max() < 0.005
 
 
+@pytest.mark.slow
+def test_mjx_programs_are_dropped_near_the_memory_map_limit(monkeypatch):
+    """Past half of vm.max_map_count, check() drops the compiled hold programs before compiling
+    another (each maps thousands of regions; past the limit the next compilation segfaults),
+    and its answers are unchanged."""
+    from atr_jax import parallel
+
+    params = hold.HoldParams(settle_steps=5, shake_steps=5)
+    q, wrist = _clamp()
+    qs, ws = np.stack([q, q]), np.stack([wrist, wrist])
+    first = hold.check(hand.paper_hand(), _box(), qs[:1], ws[:1], params=params)
+    assert hold.live_programs() >= 1
+    n, limit = parallel.memory_maps()
+    assert (n > 0 and limit > n) or (n, limit) == (0, 0)
+    monkeypatch.setattr(parallel, "memory_maps", lambda: (40_000, 65_530))
+    two = hold.check(hand.paper_hand(), _box(), qs, ws, params=params)  # another chunk shape
+    assert hold.live_programs() == 1
+    for k in ("holds", "displacement", "rotation"):
+        np.testing.assert_allclose(two[k][0], first[k][0], atol=1e-5)
+
+
 def test_hand_far_from_the_object_never_holds_in_mujoco_c():
     params = hold.HoldParams()
     hm = hold.hold_model(hand.paper_hand(), _box(), params=params)
