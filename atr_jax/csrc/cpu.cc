@@ -149,11 +149,8 @@ bool run_emulated(const atr_ffi::PlanCall& c, int64_t m, int width) {
 
 ffi::Error Plan(ATR_PLAN_PARAMS, ffi::ThreadPool pool, Dims sizes, Dims chain, int64_t lanes) {
   atr_ffi::PlanCall c;
-  ffi::Error err = atr_ffi::plan_call(ATR_PLAN_NAMES, sizes, chain, &c);
+  ffi::Error err = atr_ffi::plan_call(ATR_PLAN_NAMES, sizes, chain, lanes, &c);
   if (err.failure()) return err;
-  if (lanes < 1 || lanes > 32 || (lanes & (lanes - 1)) != 0) {
-    return ffi::Error::InvalidArgument("atr_native_plan: lanes must be 1, 2, 4, 8, 16 or 32");
-  }
   if (lanes == 1) {
     auto run = [](const atr_ffi::PlanCall& c, int64_t m) { c.run(atr::Solo{}, m); };
     return run_all(pool, c, 1, run);  // one chain per task: chains differ

@@ -79,11 +79,8 @@ ffi::Error Energy(cudaStream_t stream, ATR_ENERGY_PARAMS, Dims sizes, bool alway
 ffi::Error Plan(cudaStream_t stream, ATR_PLAN_PARAMS, Dims sizes, Dims chain, int64_t block,
                 int64_t lanes) {
   atr_ffi::PlanCall c;
-  ffi::Error err = atr_ffi::plan_call(ATR_PLAN_NAMES, sizes, chain, &c);
+  ffi::Error err = atr_ffi::plan_call(ATR_PLAN_NAMES, sizes, chain, lanes, &c);
   if (err.failure()) return err;
-  if (lanes < 1 || lanes > 32 || (lanes & (lanes - 1)) != 0) {
-    return ffi::Error::InvalidArgument("atr_native_plan: lanes must be 1, 2, 4, 8, 16 or 32");
-  }
   return Launch(stream, c.count() * lanes, block, RunChains<atr_ffi::PlanCall>, c, (int)lanes);
 }
 
