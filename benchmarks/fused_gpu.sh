@@ -46,9 +46,22 @@ echo "query batch $QB, variants $(el) s" | tee -a "$L"
 timeout "$(tmo 60)" python3 -m atr_jax.cli bench energy --batch 65536 1048576 2>&1 | tee -a "$L" | tail -8
 echo "energy $(el) s" | tee -a "$L"
 # the equivalence tests against the CUDA kernel (the slow 20,000-iteration quantiles too)
+set -o pipefail
 JAX_PLATFORMS=cuda timeout "$(tmo 150)" python3 -m pytest -q -rs -m "slow or not slow" \
   tests/test_native.py 2>&1 | tee -a "$L" | tail -12
-echo "tests $(el) s" | tee -a "$L"
+trc=$?
+set +o pipefail
+echo "tests rc $trc $(el) s" | tee -a "$L"
+# a failure on the GPU alone: the kernel's memory accesses and warp collectives checked on the
+# small equivalence tests (compute-sanitizer's memcheck, then synccheck for the lane layout)
+if [ "$trc" -ne 0 ] && command -v compute-sanitizer > /dev/null; then
+  for tool in memcheck synccheck; do
+    JAX_PLATFORMS=cuda timeout "$(tmo 90)" compute-sanitizer --tool $tool --print-limit 20 \
+      python3 -m pytest -q -x tests/test_native.py -k "random_states or lane_layout" 2>&1 \
+      | tee "$OUT/sanitizer_$tool.txt" | tail -25
+  done
+  echo "sanitizer $(el) s" | tee -a "$L"
+fi
 lim=$(( $(left) - 40 ))
 if [ "$lim" -gt 30 ]; then
   RES=""; [ -d runs/paper_fused ] && RES="--resume"
