@@ -4,16 +4,21 @@
 without wall times and provenance, the kept grasps of every iteration, every planned energy
 and the per-iteration solutions) recorded at a commit before a change of structure (issue
 17). A change that is meant to move code, not results, must reproduce them exactly on the
-machine they were recorded on. float32 rounding differs between CPU models and XLA versions
-and the annealing amplifies it, so elsewhere the test says so and is skipped.
+machine they were recorded on. float32 rounding differs between CPU models, vector
+instruction sets and XLA versions, and the annealing amplifies it, so a preset may have one
+record per machine (``identity_smoke.json`` was made on an Intel Xeon before issue 17's
+change; ``identity_smoke-amd-epyc-*.json`` on an AMD EPYC VM at eed391d, with no change of results
+intended since); where none matches, the test says so and is skipped.
 
-Re-record after an intended change of results:
+Re-record after an intended change of results (writes this machine's record; keep the others
+only where they were re-made too, or delete them):
 ``python tests/test_identity.py smoke`` (and ``cpu``; the cpu preset takes ~7 min).
 """
 
 from __future__ import annotations
 
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -36,10 +41,43 @@ def _split_added(report: dict) -> tuple[dict, dict]:
     return report, added
 
 
+def _vector_isa() -> list[str]:
+    """The CPU's vector instruction-set flags (what XLA's CPU code generation picks from)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return []
+    flags = next((ln.split(":", 1)[1].split() for ln in text.splitlines()
+                  if ln.startswith("flags")), [])
+    return sorted(f for f in set(flags) if f.startswith(("avx", "fma", "f16c", "amx")))
+
+
 def _machine() -> dict:
     from atr_jax import provenance
 
-    return {"cpu_model": provenance.cpu_model(), "jax": provenance.versions()["jax"]}
+    return {"cpu_model": provenance.cpu_model(), "jax": provenance.versions()["jax"],
+            "vector_isa": _vector_isa()}
+
+
+def _same_machine(recorded_on: dict, machine: dict) -> bool:
+    """A record made where every key it names equals this machine's (older records do not
+    name the instruction set)."""
+    return all(machine.get(k) == v for k, v in recorded_on.items())
+
+
+def _records(preset: str) -> list[Path]:
+    return sorted(DATA.glob(f"identity_{preset}.json")) + sorted(
+        DATA.glob(f"identity_{preset}-*.json"))
+
+
+def _record_path(preset: str) -> Path:
+    """This machine's record of ``preset``: the one made here, else a new file named for it."""
+    for f in _records(preset):
+        if _same_machine(json.loads(f.read_text())["recorded_on"], _machine()):
+            return f
+    m = _machine()
+    slug = re.sub(r"[^a-z0-9]+", "-", f"{m['cpu_model']} jax {m['jax']}".lower()).strip("-")
+    return DATA / f"identity_{preset}-{slug}.json"
 
 
 def _run(preset: str, out: Path) -> dict:
@@ -52,9 +90,12 @@ def _run(preset: str, out: Path) -> dict:
 
 
 def _check(preset: str, tmp_path: Path) -> None:
-    want = json.loads((DATA / f"identity_{preset}.json").read_text())
-    if want["recorded_on"] != _machine():
-        pytest.skip(f"record made on {want['recorded_on']}, this machine is {_machine()}")
+    wants = [json.loads(f.read_text()) for f in _records(preset)]
+    assert wants, f"no identity record of {preset}"
+    want = next((w for w in wants if _same_machine(w["recorded_on"], _machine())), None)
+    if want is None:
+        made = [w["recorded_on"] for w in wants]
+        pytest.skip(f"records made on {made}, this machine is {_machine()}")
     got = _run(preset, tmp_path / "run")
     from atr_jax import hand
 
@@ -88,5 +129,6 @@ if __name__ == "__main__":  # re-record: python tests/test_identity.py smoke|cpu
     else:
         results = _run(preset, Path(tempfile.mkdtemp()) / "run")
     rec = {"recorded_on": _machine(), "preset": preset, "results": results}
-    (DATA / f"identity_{preset}.json").write_text(json.dumps(rec) + "\n")
-    print(f"recorded {DATA / f'identity_{preset}.json'}")
+    path = _record_path(preset)
+    path.write_text(json.dumps(rec) + "\n")
+    print(f"recorded {path}")
