@@ -65,19 +65,21 @@ def _same_machine(recorded_on: dict, machine: dict) -> bool:
     return all(machine.get(k) == v for k, v in recorded_on.items())
 
 
-def _records(preset: str) -> list[Path]:
-    return sorted(DATA.glob(f"identity_{preset}.json")) + sorted(
-        DATA.glob(f"identity_{preset}-*.json"))
+def _records(preset: str) -> dict[Path, dict]:
+    """Every record of ``preset`` (``identity_{preset}.json``, ``identity_{preset}-*.json``)."""
+    return {f: json.loads(f.read_text()) for f in sorted(DATA.glob(f"identity_{preset}*.json"))}
+
+
+def _own_record(records: dict[Path, dict], machine: dict) -> Path | None:
+    """The record among ``records`` made on ``machine``, if any."""
+    return next((f for f, r in records.items() if _same_machine(r["recorded_on"], machine)), None)
 
 
 def _record_path(preset: str) -> Path:
     """This machine's record of ``preset``: the one made here, else a new file named for it."""
-    for f in _records(preset):
-        if _same_machine(json.loads(f.read_text())["recorded_on"], _machine()):
-            return f
     m = _machine()
     slug = re.sub(r"[^a-z0-9]+", "-", f"{m['cpu_model']} jax {m['jax']}".lower()).strip("-")
-    return DATA / f"identity_{preset}-{slug}.json"
+    return _own_record(_records(preset), m) or DATA / f"identity_{preset}-{slug}.json"
 
 
 def _run(preset: str, out: Path) -> dict:
@@ -90,12 +92,13 @@ def _run(preset: str, out: Path) -> dict:
 
 
 def _check(preset: str, tmp_path: Path) -> None:
-    wants = [json.loads(f.read_text()) for f in _records(preset)]
-    assert wants, f"no identity record of {preset}"
-    want = next((w for w in wants if _same_machine(w["recorded_on"], _machine())), None)
-    if want is None:
-        made = [w["recorded_on"] for w in wants]
-        pytest.skip(f"records made on {made}, this machine is {_machine()}")
+    records, machine = _records(preset), _machine()
+    assert records, f"no identity record of {preset}"
+    own = _own_record(records, machine)
+    if own is None:
+        made = [r["recorded_on"] for r in records.values()]
+        pytest.skip(f"records made on {made}, this machine is {machine}")
+    want = records[own]
     got = _run(preset, tmp_path / "run")
     from atr_jax import hand
 
