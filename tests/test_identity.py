@@ -47,16 +47,20 @@ def _vector_isa() -> list[str]:
         text = Path("/proc/cpuinfo").read_text()
     except OSError:
         return []
-    flags = next((ln.split(":", 1)[1].split() for ln in text.splitlines()
-                  if ln.startswith("flags")), [])
+    flags = next(
+        (ln.split(":", 1)[1].split() for ln in text.splitlines() if ln.startswith("flags")), []
+    )
     return sorted(f for f in set(flags) if f.startswith(("avx", "fma", "f16c", "amx")))
 
 
 def _machine() -> dict:
     from atr_jax import provenance
 
-    return {"cpu_model": provenance.cpu_model(), "jax": provenance.versions()["jax"],
-            "vector_isa": _vector_isa()}
+    return {
+        "cpu_model": provenance.cpu_model(),
+        "jax": provenance.versions()["jax"],
+        "vector_isa": _vector_isa(),
+    }
 
 
 def _same_machine(recorded_on: dict, machine: dict) -> bool:

@@ -30,6 +30,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 INDIRECT = {
     "manifold3d": "trimesh.boolean.union(engine='manifold'), objects.mesh_union",
     "networkx": "trimesh's section loops, objects.load_mesh of a mesh with holes",
+    "pytest-xdist": "pytest -n 2, the README's quick suite on two worker processes",
     "rtree": "trimesh.proximity.closest_point, the tests' distance references",
     "ruff": "the lint check in this file",
 }
@@ -151,6 +152,13 @@ def test_trimesh_proximity_works():
     box = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
     _, dist, _ = trimesh.proximity.closest_point(box, np.array([[2.0, 0.0, 0.0]]))
     np.testing.assert_allclose(dist, [1.5])
+
+
+def test_xdist_runs_the_suite(request):
+    """pytest-xdist is present and loaded: the README's `pytest -n 2` has its workers."""
+    assert request.config.pluginmanager.hasplugin("xdist")
+    opts = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]
+    assert "--dist loadfile" in opts["addopts"]  # a test file's module fixtures on one worker
 
 
 def test_mesh_union_engine():
