@@ -71,7 +71,10 @@ def _same_machine(recorded_on: dict, machine: dict) -> bool:
 
 def _records(preset: str) -> dict[Path, dict]:
     """Every record of ``preset`` (``identity_{preset}.json``, ``identity_{preset}-*.json``)."""
-    return {f: json.loads(f.read_text()) for f in sorted(DATA.glob(f"identity_{preset}*.json"))}
+    files = sorted(DATA.glob(f"identity_{preset}.json")) + sorted(
+        DATA.glob(f"identity_{preset}-*.json")
+    )
+    return {f: json.loads(f.read_text()) for f in files}
 
 
 def _own_record(records: dict[Path, dict], machine: dict) -> Path | None:
