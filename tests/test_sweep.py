@@ -364,3 +364,28 @@ def test_time_limit_pauses_then_resume_finishes_the_same(smoke_sweep, tmp_path):
     for name in ("n_demote=4+seed=3", "n_demote=2+seed=3"):
         assert fingerprint(out / name) == fingerprint(smoke_sweep / name), name
     assert json.loads((out / "sweep.json").read_text())["paused"] is False
+
+
+def test_a_replicate_continued_alone_then_the_sweep_resumed_finishes_the_same(
+    smoke_sweep, tmp_path
+):
+    """The paper study's workflow: a paused batched sweep, one replicate continued on its own
+    with `atr-jax run --resume` (its folder is a run folder) to its end, then `sweep --resume`
+    over the mixed state (one replicate stopped, not in the manifest's done list; one at
+    iteration 0). Every replicate ends as in the uninterrupted sweep."""
+    out = tmp_path / "mixed"
+    argv = ["sweep", "--preset", "smoke", "--seeds", "3", "--set", "n_demote=4,2"]
+    argv += ["--out", str(out), "--quiet"]
+    assert cli.main([*argv, "--time-limit", "0.001"]) == cli.EXIT_PAUSED
+    toml = tmp_path / "n2.toml"
+    toml.write_text('preset = "smoke"\nn_demote = 2\n')
+    alone = out / "n_demote=2+seed=3"
+    run = ["run", "--config", str(toml), "--seed", "3", "--out", str(alone), "--resume"]
+    assert cli.main([*run, "--quiet"]) == 0
+    assert json.loads((out / "sweep.json").read_text())["done"] == []
+    assert cli.main([*argv, "--resume"]) == 0
+    doc = json.loads((out / "sweep.json").read_text())
+    assert doc["done"] == ["n_demote=4+seed=3", "n_demote=2+seed=3"] and doc["paused"] is False
+    for name in doc["done"]:
+        assert fingerprint(out / name) == fingerprint(smoke_sweep / name), name
+    assert (out / "sweep.md").read_text().count("## n_demote=") == 2
