@@ -257,19 +257,29 @@ def test_cli_refuses_a_non_empty_folder_and_resume_without_manifest(tmp_path, ca
 # ----------------------------------------------------------------------------- smoke: identity
 
 
+# the smoke sweep of the tests below: seed 3 with n_demote = 4 and 2
+SMOKE_SWEEP = ("sweep", "--preset", "smoke", "--seeds", "3", "--set", "n_demote=4,2")
+
+
+def n2_config(tmp_path):
+    """The config of the sweep's replicate n_demote=2, as a file for `atr-jax run`."""
+    toml = tmp_path / "n2.toml"
+    toml.write_text('preset = "smoke"\nn_demote = 2\n')
+    return toml
+
+
 @pytest.fixture(scope="module")
 def smoke_sweep(tmp_path_factory):
     """A smoke sweep of seed 3 with n_demote = 4 and 2 (the second replicate runs on the
     programs the first compiled)."""
     out = tmp_path_factory.mktemp("sweep") / "sweep"
-    argv = ["sweep", "--preset", "smoke", "--seeds", "3", "--set", "n_demote=4,2"]
+    argv = [*SMOKE_SWEEP]
     assert cli.main([*argv, "--out", str(out), "--quiet"]) == 0
     return out
 
 
 def test_replicate_equals_the_single_run(smoke_sweep, tmp_path):
-    toml = tmp_path / "n2.toml"
-    toml.write_text('preset = "smoke"\nn_demote = 2\n')
+    toml = n2_config(tmp_path)
     single = tmp_path / "single"
     assert (
         cli.main(["run", "--config", str(toml), "--seed", "3", "--out", str(single), "--quiet"])
@@ -318,7 +328,7 @@ def test_resume_skips_finished_and_resumes_partial(smoke_sweep, tmp_path, strip_
     doc["done"] = doc["done"][:1]
     del doc["statistics"]
     (out / "sweep.json").write_text(json.dumps(doc))
-    argv = ["sweep", "--preset", "smoke", "--seeds", "3", "--set", "n_demote=4,2"]
+    argv = [*SMOKE_SWEEP]
     assert cli.main([*argv, "--out", str(out), "--quiet", "--resume"]) == 0
     assert fingerprint(out / "n_demote=2+seed=3") == before
     doc = json.loads((out / "sweep.json").read_text())
@@ -326,8 +336,7 @@ def test_resume_skips_finished_and_resumes_partial(smoke_sweep, tmp_path, strip_
     # another sweep into the folder: refused, naming the difference
     bad = ["sweep", "--preset", "smoke", "--seeds", "3", "--set", "n_demote=4,3"]
     assert cli.main([*bad, "--out", str(out), "--quiet", "--resume"]) == 2
-    other = ["sweep", "--preset", "smoke", "--seeds", "3", "--set", "n_demote=4,2"]
-    other += ["--set", "energy_threshold=55"]
+    other = [*SMOKE_SWEEP, "--set", "energy_threshold=55"]
     assert cli.main([*other, "--out", str(out), "--quiet", "--resume"]) == 2
 
 
@@ -337,8 +346,7 @@ def test_batched_time_limit_pauses_every_replicate_then_resume_finishes_the_same
     """The batched loop (the default) pauses at an iteration boundary: every replicate has
     the checkpoint of iteration 0 and no final outputs; --resume ends with the same results."""
     out = tmp_path / "paused"
-    argv = ["sweep", "--preset", "smoke", "--seeds", "3", "--set", "n_demote=4,2"]
-    argv += ["--out", str(out), "--quiet"]
+    argv = [*SMOKE_SWEEP, "--out", str(out), "--quiet"]
     assert cli.main([*argv, "--time-limit", "0.001"]) == cli.EXIT_PAUSED
     doc = json.loads((out / "sweep.json").read_text())
     assert doc["paused"] is True and doc["done"] == [] and doc["execution"].startswith("batched")
@@ -354,8 +362,7 @@ def test_time_limit_pauses_then_resume_finishes_the_same(smoke_sweep, tmp_path):
     """The replicates one after another (--sequential) pause in replicate 1; resumed, they end
     with the results of the batched sweep."""
     out = tmp_path / "paused"
-    argv = ["sweep", "--preset", "smoke", "--seeds", "3", "--set", "n_demote=4,2"]
-    argv += ["--out", str(out), "--quiet", "--sequential"]
+    argv = [*SMOKE_SWEEP, "--out", str(out), "--quiet", "--sequential"]
     assert cli.main([*argv, "--time-limit", "0.001"]) == cli.EXIT_PAUSED
     doc = json.loads((out / "sweep.json").read_text())
     assert doc["paused"] is True and doc["done"] == []
@@ -374,11 +381,9 @@ def test_a_replicate_continued_alone_then_the_sweep_resumed_finishes_the_same(
     over the mixed state (one replicate stopped, not in the manifest's done list; one at
     iteration 0). Every replicate ends as in the uninterrupted sweep."""
     out = tmp_path / "mixed"
-    argv = ["sweep", "--preset", "smoke", "--seeds", "3", "--set", "n_demote=4,2"]
-    argv += ["--out", str(out), "--quiet"]
+    argv = [*SMOKE_SWEEP, "--out", str(out), "--quiet"]
     assert cli.main([*argv, "--time-limit", "0.001"]) == cli.EXIT_PAUSED
-    toml = tmp_path / "n2.toml"
-    toml.write_text('preset = "smoke"\nn_demote = 2\n')
+    toml = n2_config(tmp_path)
     alone = out / "n_demote=2+seed=3"
     run = ["run", "--config", str(toml), "--seed", "3", "--out", str(alone), "--resume"]
     assert cli.main([*run, "--quiet"]) == 0
