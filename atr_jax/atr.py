@@ -64,21 +64,25 @@ def iteration_row(
     config: RunConfig,
     demoted: list[int],
     params: DemotionParams,
+    threshold: float,
 ) -> dict:
-    """The report row of one evaluated design (schema in :mod:`atr_jax.report`)."""
+    """The report row of one evaluated design (schema in :mod:`atr_jax.report`);
+    ``threshold``: the run's energy threshold (``quantile:Q`` resolved)."""
     energies = np.concatenate([r.energies for r in results])
     cat = {f: np.concatenate([getattr(r, f) for r in results]) for f in _CHAIN_FIELDS}
     budget = max(config.n_iterations, 1)
     reached = cat["steps_to_threshold"][cat["reached_threshold"]]
     draws = cat["n_draws"] / np.maximum(cat["n_iterations"], 1)
     rng = np.asarray(design.motion_range, np.float64)
+    threshold = float(threshold)
     per_object = {
         name: {
             "mean_energy": checkpoint.finite_mean(r.energies),
-            "quality_fraction": float(np.mean(r.energies < config.energy_threshold)),
+            "quality_fraction": float(np.mean(r.energies < threshold)),
             "n_force_closure": int(r.force_closure.sum()),
             "n_kept": int(r.kept_mask.sum()),
             "timings": r.timings,
+            "survival": checkpoint.survival_of(checkpoint.chain_records([r]), budget),
         }
         for name, r in zip(config.object_names, results, strict=True)
     }
@@ -91,7 +95,7 @@ def iteration_row(
         "aggregate_range_rad": float(rng.sum()),
         "active_dofs": int((rng > atr_step.RANGE_TOL).sum()),
         "mean_energy": checkpoint.finite_mean(energies),
-        "quality_fraction": float(np.mean(energies < config.energy_threshold)),
+        "quality_fraction": float(np.mean(energies < threshold)),
         "planning_seconds": float(sum(r.timings["plan"] for r in results)),
         # the paper's planning time: legal iterations until a chain's best energy first fell
         # below the threshold (the budget where it never did), in seconds at the object's
@@ -102,6 +106,9 @@ def iteration_row(
         ),
         "reached_threshold_fraction": float(cat["reached_threshold"].mean()),
         "median_steps_to_threshold": float(np.median(reached)) if len(reached) else None,
+        # planning time as survival data (atr_jax.survival): the reached share, the
+        # Kaplan-Meier median and restricted mean over all chains, draws per legal iteration
+        "survival": checkpoint.survival_of(checkpoint.chain_records(results), budget),
         # GraspIt's budget per chain: legal iterations (the counter), iterations run (failed
         # ones too), neighbours drawn, and the chains that the draw cap ended early
         "budget": {
@@ -218,6 +225,8 @@ def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
         )
     key = config_lib.prng_key(config.seed)
     design = checkpoint.state_design(state, setup.design.names)
+    if checkpoint.threshold_of(state, config) is not None:
+        setup = with_threshold(setup, config, checkpoint.threshold_of(state, config))
     bar = _progress_bar(config, state, opts.progress)
     paused, done_here = False, 0  # iterations completed by this call
     while state["stopped_because"] is None:
@@ -226,6 +235,8 @@ def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
             break
         i = len(state["rows"])
         STATUS.update(stage=f"iteration {i}", done=i)
+        if checkpoint.threshold_of(state, config) is None:  # "quantile:Q" before iteration 0
+            setup = _calibrate(state, jax.random.fold_in(key, i), design, setup, config, opts)
         t_iter = time.perf_counter()
         results = _plan_and_rank(jax.random.fold_in(key, i), design, setup, config, opts)
         design = _advance(state, design, results, setup, config, time.perf_counter() - t_iter)
@@ -245,6 +256,33 @@ def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
     return _finish(config, state, out_dir, opts, paused, t_start)
 
 
+def with_threshold(setup: _SetUp, config: RunConfig, threshold: float) -> _SetUp:
+    """``setup`` with the resolved energy threshold: the chains are timed against it and the
+    stopping rule applies it (a traced value: no recompilation)."""
+    plan = setup.eval_config.plan.replace(threshold=float(threshold))
+    return setup._replace(
+        eval_config=setup.eval_config.replace(plan=plan),
+        params=checkpoint.demotion_params(config, threshold),
+    )
+
+
+def _calibrate(state: dict, key, design, setup: _SetUp, config: RunConfig, opts) -> _SetUp:
+    """Resolve ``energy_threshold = "quantile:Q"`` from the original design's planned energies:
+    plan iteration 0 once, take the quantile (recorded as ``state["energy_threshold"]``) and
+    return the set-up that plans with it. The caller plans iteration 0 again with the same
+    keys, which gives the same states (planning does not read the threshold; only the chains'
+    steps to it change)."""
+    t0 = time.perf_counter()
+    opts.log(f"energy_threshold = {config.energy_threshold!r}: planning iteration 0 to resolve it")
+    results = _plan_and_rank(key, design, setup, config, opts)
+    energies = np.concatenate([r.energies for r in results])
+    threshold = config.resolve_threshold(energies)
+    state["energy_threshold"] = threshold
+    state["calibration_seconds"] = time.perf_counter() - t0
+    opts.log(f"energy_threshold = {config.energy_threshold} resolves to {threshold:.4g}")
+    return with_threshold(setup, config, threshold)
+
+
 def _advance(state: dict, design, results, setup: _SetUp, config: RunConfig, seconds: float):
     """Everything an iteration does after planning (``results``: one per object; ``seconds``
     spent on them): measure (:func:`_measure`), record the row into ``state``, apply the
@@ -253,16 +291,20 @@ def _advance(state: dict, design, results, setup: _SetUp, config: RunConfig, sec
     (:mod:`atr_jax.replicates`)."""
     i = len(state["rows"])
     t_measure = time.perf_counter()
-    row, use = _measure(i, design, results, setup, config, state["pending_demoted"])
+    threshold = checkpoint.threshold_of(state, config)
+    row, use = _measure(i, design, results, setup, config, state["pending_demoted"], threshold)
     row["seconds"] = seconds + time.perf_counter() - t_measure
     row["device"] = provenance.device_label()  # provenance: a resumed run may change machines
+    row["machine"] = provenance.machine_label()  # seconds compare only on the same machine
     row["planner"] = setup.eval_config.plan.planner  # "auto" resolved
     kept = checkpoint.record(state, row, results, use, config.object_names)
     energies = np.concatenate([r.energies for r in results])
-    stop = atr_step.should_stop(energies, setup.params.energy_threshold, setup.params.min_fraction)
+    stop = atr_step.should_stop(energies, threshold, setup.params.min_fraction)
     if not bool(stop):
         state["min_complexity"] = i
-    state["stopped_because"] = checkpoint.stop_reason(not stop, row, len(kept), design, config)
+    state["stopped_because"] = checkpoint.stop_reason(
+        not stop, row, len(kept), design, config, threshold
+    )
     if state["stopped_because"] is None:
         design, state["pending_demoted"] = checkpoint.next_design(
             design, kept, config, setup.params
@@ -317,10 +359,10 @@ def _plan_and_rank(key, design, setup: _SetUp, config: RunConfig, opts: _Options
     return [evaluate.evaluate_object(k, sc, lo, hi, cfg, mesh=opts.mesh) for k, sc in bar]
 
 
-def _measure(i, design, results, setup: _SetUp, config: RunConfig, demoted) -> tuple:
+def _measure(i, design, results, setup: _SetUp, config: RunConfig, demoted, threshold) -> tuple:
     """The iteration's report row and, per object, the kept grasps that enter the utility
     index (all kept ones; with ``hold_prune`` only those that hold)."""
-    row = iteration_row(i, design, results, config, demoted, setup.params)
+    row = iteration_row(i, design, results, config, demoted, setup.params, threshold)
     use = [r.kept_mask for r in results]
     if config.hold_check:  # physics check of the kept grasps (atr_jax.hold)
         from atr_jax import hold
@@ -399,6 +441,11 @@ def build_report(config: RunConfig, state: dict) -> dict:
         "hand": hand,
         "iterations": state["rows"],
         "minimum_complexity_iteration": int(state["min_complexity"] or 0),
+        # the stopping rule's energy threshold: the setting and the value in force
+        "energy_threshold": {
+            "setting": config.energy_threshold,
+            "value": checkpoint.threshold_of(state, config),
+        },
         "stopped_because": stopped
         + ("" if state["min_complexity"] is not None else "; the original design already failed"),
         "device": report_devices(state["rows"], provenance.device_label()),

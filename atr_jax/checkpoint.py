@@ -237,12 +237,25 @@ def begin_call(state: dict, setup_seconds: float) -> dict:
 
 def record(state: dict, row: dict, results, use, names) -> np.ndarray:
     """Append an evaluated iteration to ``state``: its report ``row``, the kept solutions
-    (``use``: per object, the grasps that enter the utility index), every planned energy and
-    the best kept grasp of each object. Returns the pooled kept solutions ``(n, n_dof)``."""
+    (``use``: per object, the grasps that enter the utility index) and their preshapes, every
+    planned energy and chain record (:func:`chain_records`) and the best kept grasp of each
+    object. Returns the pooled kept solutions ``(n, n_dof)``."""
+    from atr_jax.anneal import N_POSE
+
     i = str(row["index"])
     kept = np.concatenate([r.kept_q[m] for r, m in zip(results, use, strict=True)])
+    pre = np.concatenate(
+        [
+            r.preshape_x[np.maximum(r.kept_index, 0)][m][:, N_POSE:]
+            for r, m in zip(results, use, strict=True)
+        ]
+    )
     state["rows"].append(row)
     state["solutions"][i] = kept.tolist()
+    # the same kept grasps' planned preshapes (the "preshape" solution) and every chain's
+    # planning-time record, for re-analysis without re-planning
+    state.setdefault("preshapes", {})[i] = pre.tolist()
+    state.setdefault("chains", {})[i] = chain_records(results)
     state.setdefault("energies", {})[i] = np.concatenate([r.energies for r in results]).tolist()
     state["grasps"][i] = {
         name: {
@@ -257,16 +270,19 @@ def record(state: dict, row: dict, results, use, names) -> np.ndarray:
     return kept
 
 
-def stop_reason(met: bool, row: dict, n_kept: int, design, cfg: config_lib.RunConfig) -> str | None:
+def stop_reason(
+    met: bool, row: dict, n_kept: int, design, cfg: config_lib.RunConfig, threshold: float
+) -> str | None:
     """Why the run stops after the iteration of report ``row`` (None: it goes on). ``met``:
-    its grasps met the quality criterion (:func:`atr_jax.atr_step.should_stop` is False)."""
+    its grasps met the quality criterion (:func:`atr_jax.atr_step.should_stop` is False);
+    ``threshold``: the energy threshold in force (:func:`threshold_of`)."""
     from atr_jax import atr_step
 
     i = row["index"]
     if not met:
         return (
             f"quality fraction {row['quality_fraction']:.3f} < {cfg.min_fraction} "
-            f"(energy < {cfg.energy_threshold}) at iteration {i}"
+            f"(energy < {threshold_label(cfg, threshold)}) at iteration {i}"
         )
     if i >= cfg.max_iterations:
         return f"reached max_iterations = {cfg.max_iterations}"
@@ -277,15 +293,65 @@ def stop_reason(met: bool, row: dict, n_kept: int, design, cfg: config_lib.RunCo
     return None
 
 
-def demotion_params(cfg: config_lib.RunConfig):
-    """The :class:`~atr_jax.atr_step.DemotionParams` of ``cfg`` (its stopping rule)."""
+def demotion_params(cfg: config_lib.RunConfig, threshold: float | None = None):
+    """The :class:`~atr_jax.atr_step.DemotionParams` of ``cfg`` (its stopping rule), with
+    ``threshold`` the resolved energy threshold (default: ``cfg``'s number; a quantile not
+    yet resolved gives 15.0 until :func:`threshold_of` knows it)."""
     import jax.numpy as jnp
 
     from atr_jax import atr_step
 
+    if threshold is None:
+        threshold = _static_threshold(cfg)
     return atr_step.DemotionParams().replace(
-        energy_threshold=jnp.float32(cfg.energy_threshold),
+        energy_threshold=jnp.float32(threshold),
         min_fraction=jnp.float32(cfg.min_fraction),
+    )
+
+
+def _static_threshold(cfg: config_lib.RunConfig) -> float:
+    """``cfg``'s threshold when it is a number (15.0 for a quantile not yet resolved)."""
+    return 15.0 if cfg.threshold_quantile is not None else float(cfg.energy_threshold)
+
+
+def threshold_label(cfg: config_lib.RunConfig, threshold: float) -> str:
+    """``15.0``, or ``quantile:0.72 = 10.21`` for a resolved quantile threshold."""
+    if cfg.threshold_quantile is None:
+        return f"{float(threshold)}"
+    return f"{cfg.energy_threshold} = {float(threshold):.4g}"
+
+
+def threshold_of(state: dict, cfg: config_lib.RunConfig) -> float | None:
+    """The energy threshold in force for a run's ``state``: ``cfg``'s number, or for
+    ``"quantile:Q"`` the value resolved from iteration 0's planned energies (recorded as
+    ``state["energy_threshold"]``; None before iteration 0)."""
+    if cfg.threshold_quantile is None:
+        return float(cfg.energy_threshold)
+    t = state.get("energy_threshold")
+    return None if t is None else float(t)
+
+
+def chain_records(results) -> dict:
+    """Every planned chain's planning-time record, in object order (JSON lists): ``steps``
+    (the legal iteration at which its best energy first fell below the threshold; -1 where it
+    never did), ``n_legal`` (legal iterations run: the budget unless the draw cap ended it)
+    and ``n_draws`` (neighbours drawn)."""
+    cat = lambda f: np.concatenate([np.asarray(getattr(r, f)) for r in results])  # noqa: E731
+    reached = cat("reached_threshold").astype(bool)
+    return {
+        "steps": np.where(reached, cat("steps_to_threshold"), -1).astype(int).tolist(),
+        "n_legal": cat("n_legal").astype(int).tolist(),
+        "n_draws": cat("n_draws").astype(int).tolist(),
+    }
+
+
+def survival_of(records: dict, budget: int) -> dict:
+    """:func:`atr_jax.survival.chain_statistics` of :func:`chain_records` ``records``."""
+    from atr_jax import survival
+
+    steps = np.asarray(records["steps"], np.int64)
+    return survival.chain_statistics(
+        steps, steps >= 0, records["n_legal"], records["n_draws"], budget
     )
 
 
@@ -509,7 +575,8 @@ def verify_state(state, cfg: config_lib.RunConfig, require_energies: bool = True
         f"state.rows: {len(rows)} rows, more than max_iterations + 1 = {cfg.max_iterations + 1}",
     )
     _need(rows or state["stopped_because"] is None, "state.stopped_because: set with no rows")
-    params = demotion_params(cfg)
+    threshold = _verified_threshold(state, cfg, rows, energies)
+    params = demotion_params(cfg, threshold)
     n_pool = len(cfg.objects) * cfg.top_k
     expected = base  # the design row i must have
     expected_demoted: list[int] = []
@@ -575,9 +642,9 @@ def verify_state(state, cfg: config_lib.RunConfig, require_energies: bool = True
             _need(row["n_planned"] == n, f"{where}.n_planned: expected {n}")
             _need(
                 _is_num(row["quality_fraction"])
-                and _same_number(row["quality_fraction"], float(np.mean(e < cfg.energy_threshold))),
+                and _same_number(row["quality_fraction"], float(np.mean(e < threshold))),
                 f"{where}.quality_fraction: {row['quality_fraction']!r} is not the fraction of "
-                f"its energies below {cfg.energy_threshold}",
+                f"its energies below {threshold}",
             )
             _need(
                 _is_num(row["mean_energy"]) and _same_number(row["mean_energy"], finite_mean(e)),
@@ -594,9 +661,7 @@ def verify_state(state, cfg: config_lib.RunConfig, require_energies: bool = True
                 _need(
                     isinstance(m, dict)
                     and _is_num(m.get("quality_fraction"))
-                    and _same_number(
-                        m["quality_fraction"], float(np.mean(eo < cfg.energy_threshold))
-                    )
+                    and _same_number(m["quality_fraction"], float(np.mean(eo < threshold)))
                     and _is_num(m.get("mean_energy"))
                     and _same_number(m["mean_energy"], finite_mean(eo)),
                     f"{where}.objects.{name}: metrics do not match its energies",
@@ -614,7 +679,8 @@ def verify_state(state, cfg: config_lib.RunConfig, require_energies: bool = True
         last = i == len(rows) - 1
         if met:
             min_complexity = i
-        going_on = stop_reason(met, row, len(sol), design, cfg) is None
+        _verify_records(state, row, i, cfg, len(sol), n_dof)
+        going_on = stop_reason(met, row, len(sol), design, cfg, threshold) is None
         if not last:
             _need(going_on, f"{where}: the run should have stopped here (stopping rule)")
         if going_on:
@@ -651,3 +717,63 @@ def verify_state(state, cfg: config_lib.RunConfig, require_energies: bool = True
         set(state["solutions"]) <= {str(i) for i in range(n_rows)},
         "state.solutions: an iteration with no row",
     )
+
+
+def _verified_threshold(state: dict, cfg: config_lib.RunConfig, rows: list, energies) -> float:
+    """The threshold the rows were judged by: ``cfg``'s number, or its quantile of iteration 0's
+    energies, which must be the recorded ``state["energy_threshold"]``."""
+    recorded = state.get("energy_threshold")
+    if cfg.threshold_quantile is None:
+        _need(
+            recorded is None or _same_number(float(recorded), float(cfg.energy_threshold)),
+            f"state.energy_threshold: {recorded!r}, but the config's is {cfg.energy_threshold}",
+        )
+        return float(cfg.energy_threshold)
+    if not rows:
+        _need(recorded is None, "state.energy_threshold: resolved with no iteration planned")
+        return _static_threshold(cfg)
+    _need(
+        isinstance(energies, dict) and isinstance(energies.get("0"), list),
+        f"state.energies[0]: needed to resolve energy_threshold = {cfg.energy_threshold!r}",
+    )
+    want = cfg.resolve_threshold(np.asarray(energies["0"], np.float64))
+    _need(
+        _is_num(recorded) and _same_number(float(recorded), want),
+        f"state.energy_threshold: {recorded!r} is not the {cfg.energy_threshold} of iteration "
+        f"0's energies ({want!r})",
+    )
+    return want
+
+
+def _verify_records(state: dict, row: dict, i: int, cfg, n_kept: int, n_dof: int) -> None:
+    """Row ``i``'s chain records and kept preshapes, where the state has them (states written
+    before they were recorded have neither): their shapes, and the row's survival statistics
+    recomputed from the records."""
+    where = f"state.rows[{i}]"
+    pre = (state.get("preshapes") or {}).get(str(i))
+    if pre is not None:
+        got = _matrix(pre, f"state.preshapes[{i}]", n_dof)
+        _need(len(got) == n_kept, f"state.preshapes[{i}]: {len(got)} rows, expected {n_kept}")
+    rec = (state.get("chains") or {}).get(str(i))
+    if rec is None:
+        return
+    n = len(cfg.objects) * cfg.n_chains
+    _need(isinstance(rec, dict), f"state.chains[{i}]: expected an object")
+    for k in ("steps", "n_legal", "n_draws"):
+        v = rec.get(k)
+        _need(
+            isinstance(v, list) and len(v) == n and all(isinstance(x, int) for x in v),
+            f"state.chains[{i}].{k}: expected {n} integers",
+        )
+    steps, legal = np.asarray(rec["steps"]), np.asarray(rec["n_legal"])
+    _need(
+        bool(np.all((steps == -1) | ((steps >= 1) & (steps <= legal)))),
+        f"state.chains[{i}].steps: a step outside 1..n_legal",
+    )
+    if "survival" in row:
+        want = survival_of(rec, max(cfg.n_iterations, 1))
+        _need(
+            isinstance(row["survival"], dict)
+            and all(_same_number(row["survival"].get(k), v) for k, v in want.items()),
+            f"{where}.survival: does not match state.chains[{i}]",
+        )

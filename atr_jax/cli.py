@@ -234,6 +234,10 @@ def _cmd_analyse(args) -> int:
     d = Path(args.dir)
     if not (d / "checkpoint.json").is_file():
         raise UsageError(f"analyse: no checkpoint.json in {str(d)!r} (not a finished atr-jax run)")
+    if args.threshold is not None:  # checked before anything is read or written
+        from atr_jax import config as config_lib
+
+        config_lib.threshold_setting(args.threshold, "--threshold")
     # verified like a resumed one; checkpoints from before the content hash are read too
     saved = checkpoint.load(d / "checkpoint.json", require_hash=False)
     if (d / "report.json").is_file():
@@ -243,6 +247,19 @@ def _cmd_analyse(args) -> int:
 
         report = atr.build_report(config_lib.from_dict(saved["config"]), saved["state"])
         print(f"no report.json: partial report ({report['stopped_because']})")
+    if args.threshold is not None:
+        from atr_jax import rethreshold
+
+        result = rethreshold.reapply(report, saved["state"], args.threshold)
+        md, _ = rethreshold.write(result, d)
+        mc = result["minimum_complexity_iteration"]
+        print(
+            f"energy threshold {result['setting']} = {result['threshold']:.4g}: minimum-"
+            f"complexity design {mc if mc is not None else 'none'}"
+            + ("" if result["complete"] else " (lower bound)")
+            + f"; wrote {md}"
+        )
+        return 0
     outputs.write(report, saved["state"], d)
     print(f"rebuilt reports and figures in {d}/")
     return 0
@@ -369,7 +386,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--devices", type=int, default=None, help="bench suite: device sweep cap")
     b.set_defaults(fn=_cmd_bench)
     a = sub.add_parser("analyse", help="(re)build reports, PCA and figures of a finished run")
-    a.add_argument("dir")
+    a.add_argument("dir", help="a run folder (its checkpoint.json)")
+    a.add_argument(
+        "--threshold",
+        default=None,
+        metavar="X|quantile:Q",
+        help="re-apply the stopping rule at this energy threshold to the recorded energies "
+        "(no re-planning) and write rethreshold_<X>.md/.json beside the run's tables",
+    )
     a.set_defaults(fn=_cmd_analyse)
     s2 = sub.add_parser("assets", help="regenerate (or --check) the committed assets/")
     s2.add_argument("--dir", default="assets")

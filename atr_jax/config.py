@@ -14,6 +14,8 @@ import tomllib
 from pathlib import Path
 from typing import get_type_hints
 
+import numpy as np
+
 from atr_jax import mjcf_hand
 from atr_jax.anneal import K0
 from atr_jax.hand import N_DOF as PAPER_N_DOF
@@ -66,7 +68,13 @@ class RunConfig:
         run starts - a run that cannot fit stops there with an error.
       memory_budget_gb: device memory the run may use, GiB (0 = 90 % of the free memory:
         GPU allocator limit minus use; CPU: available RAM split over the local devices).
-      energy_threshold, min_fraction: the stopping rule (paper: 15.0, 0.6).
+      energy_threshold, min_fraction: the stopping rule (paper: 15.0, 0.6). The threshold is
+        a number, or ``"quantile:Q"`` (0 < Q < 1): the Q-quantile of the original design's
+        planned energies, resolved at iteration 0 (recorded in the report), so that a
+        fraction Q of the original hand's planned grasps counts as good (the paper's numbers
+        imply Q <= 0.72; :func:`parse_threshold`). With a quantile, iteration 0 is planned
+        twice with the same keys (identical states): once to resolve the threshold, once to
+        time the chains against it.
       n_demote: DOFs demoted per iteration (paper: 4).
       utility_variant: "range" (std / motion range, the paper's text) or "spread" (eq. 1).
       max_iterations: design iterations after the original, at most.
@@ -116,7 +124,7 @@ class RunConfig:
     top_k: int = 10
     chunk_size: int = 0
     memory_budget_gb: float = 0.0
-    energy_threshold: float = 38.0
+    energy_threshold: float | str = 38.0
     min_fraction: float = 0.6
     n_demote: int = 4
     utility_variant: str = "range"
@@ -143,11 +151,28 @@ class RunConfig:
             return max(self.n_steps - K0, 0)
         return self.n_steps
 
-    def plan_settings(self, mesh=None):
+    @property
+    def threshold_quantile(self) -> float | None:
+        """Q of ``energy_threshold = "quantile:Q"`` (None for a number)."""
+        q = parse_threshold(self.energy_threshold)
+        return q[1] if isinstance(q, tuple) else None
+
+    def resolve_threshold(self, energies) -> float:
+        """The energy threshold in force: the number, or the quantile of ``energies`` (the
+        original design's planned energies) for ``"quantile:Q"`` (:func:`resolve_threshold`)."""
+        return resolve_threshold(self.energy_threshold, energies)
+
+    def plan_settings(self, mesh=None, threshold: float | None = None):
         """The planner's :class:`atr_jax.planner.PlanSettings` of this run, with its automatic
         values resolved: ``tries_per_turn = 0`` and ``planner = "auto"`` for the devices of
-        ``mesh`` (default: JAX's), ``chunk_size = 0`` as ``"auto"``."""
+        ``mesh`` (default: JAX's), ``chunk_size = 0`` as ``"auto"``. ``threshold``: the
+        resolved energy threshold the chains are timed against (default: ``energy_threshold``,
+        or 15.0 for a quantile not yet resolved; a traced value: no recompilation)."""
         from atr_jax import anneal, planner
+
+        if threshold is None:
+            q = parse_threshold(self.energy_threshold)
+            threshold = 15.0 if isinstance(q, tuple) else q
 
         tries = self.tries_per_turn or planner.auto_tries_per_turn(mesh)
         return planner.PlanSettings(
@@ -155,7 +180,7 @@ class RunConfig:
             chain=anneal.ChainSettings(
                 n_steps=self.n_iterations, init=self.init, tries_per_turn=tries
             ),
-            threshold=self.energy_threshold,
+            threshold=float(threshold),
             chunk_size=self.chunk_size or "auto",
             memory_budget=self.memory_budget,
             planner=planner.resolve_planner(self.planner, mesh),
@@ -190,6 +215,7 @@ class RunConfig:
             v = getattr(self, f.name)
             if hints[f.name] is float and not _finite(v):
                 raise ValueError(f"config.{f.name}: must be a finite number, got {v!r}")
+        parse_threshold(self.energy_threshold)
         n_dof = self._n_dof(files)
         if self.seed >= SEED_LIMIT:
             raise ValueError(f"config.seed: must be below 2**64, got {self.seed}")
@@ -201,7 +227,6 @@ class RunConfig:
             ("top_k", 1 <= self.top_k <= self.n_chains),
             ("chunk_size", self.chunk_size >= 0),
             ("memory_budget_gb", self.memory_budget_gb >= 0),
-            ("energy_threshold", self.energy_threshold > 0),
             ("min_fraction", 0 <= self.min_fraction <= 1),
             ("n_demote", 1 <= self.n_demote <= n_dof),
             ("utility_variant", self.utility_variant in ("range", "spread")),
@@ -247,6 +272,9 @@ class RunConfig:
                 )
                 + f"(XLA's int32 array sizes), got {self.n_chains}"
             )
+        canonical = threshold_setting(self.energy_threshold)
+        if canonical != self.energy_threshold or type(canonical) is not type(self.energy_threshold):
+            return dataclasses.replace(self, energy_threshold=canonical)
         return self
 
     def _n_dof(self, files: bool) -> int:
@@ -323,6 +351,69 @@ def _checked_hand(spec: HandSpec):
 def _check_once(spec: HandSpec, mtime_ns: int):
     del mtime_ns  # part of the cache key
     return mjcf_hand.check(spec)
+
+
+QUANTILE_PREFIX = "quantile:"
+
+
+def parse_threshold(value, field: str = "config.energy_threshold") -> float | tuple[str, float]:
+    """An energy threshold setting: a finite number > 0 (returned as a float), or the text
+    ``"quantile:Q"`` with 0 < Q < 1 (returned as ``("quantile", Q)``); a number given as text
+    (``"12.5"``, from the command line) is read as the number. Anything else raises
+    ``ValueError`` naming ``field`` and the value."""
+    if isinstance(value, str):
+        text = value.strip()
+        if text.lower().startswith(QUANTILE_PREFIX):
+            try:
+                q = float(text[len(QUANTILE_PREFIX) :])
+            except ValueError:
+                q = math.nan
+            if not (0.0 < q < 1.0):
+                raise ValueError(
+                    f"{field}: invalid value {value!r} (a quantile needs 0 < Q < 1, "
+                    "e.g. 'quantile:0.72')"
+                )
+            return ("quantile", q)
+        try:
+            value = float(text)
+        except ValueError:
+            raise ValueError(
+                f"{field}: invalid value {value!r} (expected a number > 0 or 'quantile:Q')"
+            ) from None
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(
+            f"{field}: invalid value {value!r} (expected a number > 0 or 'quantile:Q')"
+        )
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{field}: invalid value {value!r} (expected a finite number > 0)")
+    return float(value)
+
+
+def threshold_setting(value, field: str = "config.energy_threshold") -> float | str:
+    """The canonical form of a threshold setting: a float, or ``"quantile:Q"``."""
+    q = parse_threshold(value, field)
+    return f"{QUANTILE_PREFIX}{q[1]:g}" if isinstance(q, tuple) else q
+
+
+def resolve_threshold(value, energies, field: str = "config.energy_threshold") -> float:
+    """The threshold of setting ``value`` for a design whose planned energies are ``energies``
+    (chains that found no legal state at +inf): the number itself, or for ``"quantile:Q"``
+    numpy's linear-interpolation Q-quantile of ``energies`` as a float32 value. Raises
+    ``ValueError`` when the quantile falls among chains with no legal state (not finite)."""
+    q = parse_threshold(value, field)
+    if not isinstance(q, tuple):
+        return q
+    e = np.asarray(energies, np.float64).ravel()
+    if e.size == 0:
+        raise ValueError(f"{field}: {value!r} needs planned energies, got none")
+    with np.errstate(invalid="ignore"):
+        t = float(np.float32(np.quantile(e, q[1])))
+    if not (math.isfinite(t) and t > 0):
+        raise ValueError(
+            f"{field}: {value!r} resolves to {t!r} (the quantile falls among chains that found "
+            "no legal state); choose a smaller Q"
+        )
+    return t
 
 
 def _number(v) -> bool:

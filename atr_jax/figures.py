@@ -39,50 +39,86 @@ def _column(report, key, scale=1.0) -> np.ndarray:
     return np.array([scale * float(it[key]) for it in report["iterations"]])
 
 
+def _series(report, fn) -> np.ndarray:
+    return np.array([np.nan if (v := fn(it)) is None else float(v) for it in report["iterations"]])
+
+
 def plot_fig8(report, path) -> Path:
-    """Fig. 8: planning time (left axis) and aggregate motion range (right axis) per iteration;
-    dashed vertical lines where a DOF was eliminated
-    (:func:`~atr_jax.table3.elimination_iterations`)."""
-    fig = _figure()
-    ax = fig.add_subplot()
+    """Fig. 8: planning effort (top) and aggregate motion range per iteration; dashed vertical
+    lines where a DOF was eliminated (:func:`~atr_jax.table3.elimination_iterations`).
+
+    The planning time is drawn as survival data (:mod:`atr_jax.survival`): the median legal
+    iterations to the energy threshold over all chains (Kaplan-Meier; missing where under
+    half of the chains reach it, or in rows written before it was recorded) and among the
+    chains that reach it; the bottom panel gives the neighbours drawn per legal iteration
+    (GraspIt's collision checks per counted step) and the share of chains that reach."""
+    from matplotlib.figure import Figure
+
+    from atr_jax import survival
+
+    fig = Figure(figsize=(7, 6), layout="constrained")
+    ax, bx = fig.subplots(2, 1, sharex=True, height_ratios=(3, 2))
     x = _iteration_axis(ax, report)
-    to_thr = [it.get("planning_seconds_to_threshold") for it in report["iterations"]]
-    if all(v is not None for v in to_thr):
-        ax.plot(
-            x, np.asarray(to_thr, float), "o-", color="tab:blue", label="planning time to threshold"
-        )
-        ax.plot(
-            x,
-            _column(report, "planning_seconds"),
-            "o--",
-            color="tab:blue",
-            alpha=0.45,
-            label="planning wall time (budget)",
-        )
-    else:  # an older report: the wall time of the budget only
-        ax.plot(
-            x, _column(report, "planning_seconds"), "o-", color="tab:blue", label="planning time"
-        )
-    ax.set_ylabel("grasp planning time (s)", color="tab:blue")
+    _iteration_axis(bx, report)
+    km = _series(report, survival.median_steps_all)
+    if np.isfinite(km).any():
+        ax.plot(x, km, "o-", color="tab:blue", label="median steps to threshold, all chains")
+    ax.plot(
+        x,
+        _series(report, survival.median_steps_reached),
+        "o--",
+        color="tab:blue",
+        alpha=0.55,
+        label="median steps, chains that reach",
+    )
+    ax.set_ylabel("legal iterations to threshold", color="tab:blue")
     ax.set_ylim(bottom=0)
+    ax.set_xlabel("")
     ax2 = ax.twinx()
     ax2.plot(
         x, _column(report, "aggregate_range_rad"), "s-", color="tab:red", label="aggregate range"
     )
     ax2.set_ylabel("aggregate motion range (rad)", color="tab:red")
     ax2.set_ylim(bottom=0)
-    _legend(fig, ax, ax2)
-    ax.set_title("Planning time and aggregate motion range (cf. paper Fig. 8)")
+    bx.plot(
+        x,
+        _series(report, survival.draws_per_legal_iteration),
+        "d-",
+        color="tab:gray",
+        label="draws per legal iteration",
+    )
+    bx.set_ylabel("draws per legal iteration")
+    bx.set_ylim(bottom=0)
+    bx2 = bx.twinx()
+    reached = [it.get("reached_threshold_fraction") for it in report["iterations"]]
+    bx2.plot(
+        x,
+        [np.nan if v is None else 100 * float(v) for v in reached],
+        "^:",
+        color="tab:green",
+        label="chains that reach %",
+    )
+    bx2.set_ylabel("chains that reach (%)", color="tab:green")
+    bx2.set_ylim(0, 105)
+    h = [a.get_legend_handles_labels() for a in (ax, ax2, bx, bx2)]
+    fig.legend(
+        sum((a[0] for a in h), []),
+        sum((a[1] for a in h), []),
+        loc="outside lower center",
+        ncols=3,
+        fontsize=8,
+    )
+    ax.set_title("Planning effort and aggregate motion range (cf. paper Fig. 8)")
     return atomic_png(path, fig)
 
 
 def plot_fig9(report, path) -> Path:
     """Fig. 9: mean contact energy (left) and quality-solution share in % (right) per
-    iteration, with the stopping thresholds (``config["energy_threshold"]``, default 15, and
+    iteration, with the stopping thresholds (:func:`atr_jax.paper.run_threshold`, and
     ``config["min_fraction"]``, default 0.6) as horizontal dotted lines; with a hold check,
     the share of kept grasps that hold (%, right axis) as a dashed line."""
     cfg = report.get("config", {})
-    threshold = float(cfg.get("energy_threshold", paper.PAPER["energy_threshold"]))
+    threshold = paper.run_threshold(report)
     min_fraction = float(cfg.get("min_fraction", paper.PAPER["min_fraction"]))
     fig = _figure()
     ax = fig.add_subplot()

@@ -57,6 +57,17 @@ def table3_markdown() -> str:
     return f"{table3.markdown_table(rows, bold)}\n\n**Bold** = level changed from the row above.\n"
 
 
+def run_threshold(report) -> float:
+    """The energy threshold a report's rows were judged by: the resolved value of
+    ``report["energy_threshold"]`` (a ``"quantile:Q"`` setting), else the config's number
+    (the paper's 15.0 when the config has none)."""
+    t = report.get("energy_threshold")
+    if isinstance(t, dict) and t.get("value") is not None:
+        return float(t["value"])
+    v = report.get("config", {}).get("energy_threshold", PAPER["energy_threshold"])
+    return float(v) if not isinstance(v, str) else float("nan")
+
+
 def _rel(new: float, old: float) -> float | None:
     if old == 0 or not (math.isfinite(old) and math.isfinite(new)):
         return None
@@ -107,11 +118,81 @@ def summary(report) -> dict:
         "planning_wall_seconds_min_complexity": f(r, "planning_seconds"),
         "planning_wall_time_change_rel": _rel(f(r, "planning_seconds"), f(o, "planning_seconds")),
         "elimination_iterations": table3.elimination_iterations(report),
+        # planning time as survival data (atr_jax.survival): the medians and draws per legal
+        # iteration are what the comparison uses; the censored mean stays for reference
+        **_survival_summary(o, r),
+        "censored_mean_steps_change_rel": _rel_or_none(
+            r.get("mean_steps_to_threshold"), o.get("mean_steps_to_threshold")
+        ),
+        "same_machine": _same_machine(o, r),
     }
+
+
+def _rel_or_none(new, old) -> float | None:
+    return None if new is None or old is None else _rel(float(new), float(old))
+
+
+def _survival_summary(o: dict, r: dict) -> dict:
+    """The survival statistics of the Original row ``o`` and the minimum-complexity row ``r``
+    and their relative changes."""
+    from atr_jax import survival
+
+    out = {}
+    for key, fn in (
+        ("median_steps", survival.median_steps_all),
+        ("median_steps_reached", survival.median_steps_reached),
+        ("draws_per_legal_iteration", survival.draws_per_legal_iteration),
+    ):
+        a, b = fn(o), fn(r)
+        out[f"{key}_original"], out[f"{key}_min_complexity"] = a, b
+        out[f"{key}_change_rel"] = _rel_or_none(b, a)
+    for k, row in (("original", o), ("min_complexity", r)):
+        v = row.get("reached_threshold_fraction")
+        out[f"reached_share_{k}"] = None if v is None else float(v)
+    return out
+
+
+def _same_machine(o: dict, r: dict) -> bool | None:
+    """Whether two rows were planned on the same machine (None: not recorded for both)."""
+    a, b = o.get("machine"), r.get("machine")
+    return None if a is None or b is None else a == b
 
 
 def _pct(x: float | None) -> str:
     return "n/a" if x is None else f"{100.0 * x:+.1f} %"
+
+
+def _change_cell(s: dict, key: str, fmt: str) -> str:
+    a, b = s[f"{key}_original"], s[f"{key}_min_complexity"]
+    if a is None or b is None:
+        return "not recorded" if a is None and b is None else f"{_num(a, fmt)} -> {_num(b, fmt)}"
+    return f"{a:{fmt}} -> {b:{fmt}} ({_pct(s[f'{key}_change_rel'])})"
+
+
+def _num(x, fmt: str) -> str:
+    return "n/a" if x is None else f"{x:{fmt}}"
+
+
+def _median_cell(s: dict, key: str) -> str:
+    a, b = s[f"{key}_original"], s[f"{key}_min_complexity"]
+    if key == "median_steps" and (a is None or b is None):
+        shares = (s["reached_share_original"], s["reached_share_min_complexity"])
+        if any(v is not None and v < 0.5 for v in shares):
+            return "n/a (under half of the chains reach the threshold)"
+    return _change_cell(s, key, ".0f")
+
+
+def _share_cell(s: dict) -> str:
+    a, b = s["reached_share_original"], s["reached_share_min_complexity"]
+    if a is None or b is None:
+        return "not recorded"
+    return f"{100 * a:.1f} % -> {100 * b:.1f} %"
+
+
+def _machine_note(s: dict) -> str:
+    if s["same_machine"] is None:
+        return " (machines not recorded per row: compare seconds only from one machine)"
+    return "" if s["same_machine"] else " (NOT comparable: the rows ran on different machines)"
 
 
 def comparison_markdown(report) -> str:
@@ -144,14 +225,32 @@ def comparison_markdown(report) -> str:
             f"{s['quality_change_pp']:+.1f} pp ({_pct(s['quality_change_rel'])} relative)",
         ),
         (
-            "planning time change (time to a satisfactory preshape)"
-            if s["planning_time_measure"] == "to threshold"
-            else "planning time change (wall time: not recorded to threshold)",
-            _pct(p["planning_time_change_rel"]),
-            _pct(s["planning_time_change_rel"]),
+            "planning: median legal iterations to the threshold, all chains (Kaplan-Meier)",
+            _pct(p["planning_time_change_rel"]) + " (planning time)",
+            _median_cell(s, "median_steps"),
         ),
         (
-            "planning wall time change (the fixed budget)",
+            "planning: median legal iterations to the threshold, chains that reach it",
+            "-",
+            _median_cell(s, "median_steps_reached"),
+        ),
+        (
+            "planning: neighbours drawn per legal iteration",
+            "-",
+            _change_cell(s, "draws_per_legal_iteration", ".2f"),
+        ),
+        (
+            "chains that reach the threshold",
+            "-",
+            _share_cell(s),
+        ),
+        (
+            "planning: mean steps to threshold, unreached chains at the budget (censored)",
+            "-",
+            _pct(s["censored_mean_steps_change_rel"]),
+        ),
+        (
+            "planning wall time change (the fixed budget)" + _machine_note(s),
             "not reported",
             _pct(s["planning_wall_time_change_rel"]),
         ),

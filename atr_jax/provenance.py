@@ -92,6 +92,12 @@ def device_label() -> str:
     return f"{device_name()} x{jax.device_count()}"
 
 
+def machine_label() -> str:
+    """Where planning ran, for comparing seconds: :func:`device_label` and the CPU model, e.g.
+    ``cpu:cpu x1 (AMD EPYC 7B13)``; two rows' seconds compare only when their labels match."""
+    return f"{device_label()} ({cpu_model()})"
+
+
 def accelerators() -> list[str]:
     """The distinct kinds of the non-CPU devices JAX sees (e.g. ``["NVIDIA H100 80GB HBM3"]``)."""
     return sorted({d.device_kind for d in jax.devices() if d.platform != "cpu"})

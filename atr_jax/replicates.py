@@ -84,6 +84,8 @@ def batch_reason(configs: list[config_lib.RunConfig]) -> str | None:
         return (
             f"the replicates differ in {', '.join(differ)} (one planning program needs them equal)"
         )
+    if any(c.threshold_quantile is not None for c in configs):
+        return "a quantile energy threshold (it plans iteration 0 twice: once to resolve it)"
     c = configs[0]
     n = len(configs) * len(c.objects) * c.n_chains
     if n > config_lib.MAX_CHAINS:
@@ -168,10 +170,9 @@ def _set_up(reps: list, options) -> list:
     )
     setups = []
     for r in reps:
-        plan = shared.plan.replace(threshold=r.config.energy_threshold)
-        eval_cfg = shared.replace(plan=plan, solution=r.config.solution)
-        params = checkpoint.demotion_params(r.config)
-        setups.append(atr._SetUp(hand, design, objs, scenes, eval_cfg, params))
+        eval_cfg = shared.replace(solution=r.config.solution)
+        setup = atr._SetUp(hand, design, objs, scenes, eval_cfg, None)
+        setups.append(atr.with_threshold(setup, r.config, float(r.config.energy_threshold)))
     return setups
 
 

@@ -418,6 +418,7 @@ TIMING_KEYS = frozenset(
         "seconds",
         "timings",
         "device",
+        "machine",
         "planner",
         "provenance",
         "provenance_calls",

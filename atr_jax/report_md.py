@@ -127,13 +127,20 @@ of {n}.
 
 
 def metrics_markdown(report) -> str:
-    """The per-iteration metrics as a markdown table (one row per design)."""
+    """The per-iteration metrics as a markdown table (one row per design). Planning time is
+    given as survival data (:mod:`atr_jax.survival`): the share of chains that reach the
+    energy threshold, the Kaplan-Meier median and restricted mean of the legal iterations to
+    it over all chains, the median among those that reach it, and the neighbours drawn per
+    legal iteration; the mean with unreached chains counted at the budget is labelled as
+    censored."""
+    from atr_jax import survival
+
     metrics = [
         "| iteration | active DOFs | aggregate range (rad) | mean energy | quality % "
-        "| planning to threshold (s) | mean steps to threshold | reached % "
-        "| planning wall time (s) | median steps (reached) | legal / all iterations "
-        "| draws per chain | planned | force closure |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| reached % | median steps, all (KM) | median steps, reached | restricted mean steps "
+        "| draws per legal iteration | mean steps (censored) | planning wall time (s) "
+        "| legal / all iterations | planned | force closure |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r, it in zip(table3.rows(report), report["iterations"], strict=True):
         b = it.get("budget")
@@ -143,18 +150,39 @@ def metrics_markdown(report) -> str:
             else "-"
         )
         reached = it.get("reached_threshold_fraction")
+        surv = it.get("survival") or {}
+        km = survival.median_steps_all(it)
+        km_cell = _fmt(km, ".0f") if km is not None or not surv else "> budget (under half reach)"
         metrics.append(
             f"| {r.label} | {it['active_dofs']} | {float(it['aggregate_range_rad']):.2f} "
             f"| {float(it['mean_energy']):.3f} | {100 * float(it['quality_fraction']):.1f} "
-            f"| {_fmt(it.get('planning_seconds_to_threshold'), '.2f')} "
-            f"| {_fmt(it.get('mean_steps_to_threshold'), '.0f')} "
             f"| {_fmt(None if reached is None else 100 * float(reached), '.1f')} "
-            f"| {float(it['planning_seconds']):.1f} "
-            f"| {_fmt(it['median_steps_to_threshold'], '.0f')} | {legal} "
-            f"| {_fmt(None if not b else float(b['mean_draws']), '.0f')} | {it['n_planned']} "
+            f"| {km_cell} | {_fmt(survival.median_steps_reached(it), '.0f')} "
+            f"| {_fmt(surv.get('restricted_mean_steps'), '.0f')} "
+            f"| {_fmt(survival.draws_per_legal_iteration(it), '.2f')} "
+            f"| {_fmt(it.get('mean_steps_to_threshold'), '.0f')} "
+            f"| {float(it['planning_seconds']):.1f} | {legal} | {it['n_planned']} "
             f"| {it['n_force_closure']} |"
         )
+    machines = {it.get("machine") for it in report["iterations"]}
+    if len(machines) > 1:
+        metrics.append(
+            "\nThe rows were planned on different machines ("
+            + "; ".join(sorted(str(m) if m else "not recorded" for m in machines))
+            + "): compare their seconds only between rows of one machine."
+        )
     return "\n".join(metrics)
+
+
+def threshold_markdown(report) -> str:
+    """The header line of a run whose energy threshold was a quantile ("" for a number)."""
+    t = report.get("energy_threshold")
+    if not isinstance(t, dict) or not isinstance(t.get("setting"), str):
+        return ""
+    value = "not resolved yet" if t.get("value") is None else f"{float(t['value']):.4g}"
+    return (
+        f"- energy threshold: {t['setting']} of the original design's planned energies = {value}\n"
+    )
 
 
 def hand_markdown(report) -> str:
@@ -194,7 +222,7 @@ def write(report, out_dir) -> Path:
 - jax: {report["jax_version"]}
 {hand_markdown(report)}- total time: {float(report["seconds_total"]):.1f} s (the iterations){setup}
 - stopped because: {report["stopped_because"]}
-{prov_md}
+{threshold_markdown(report)}{prov_md}
 ## Paper (Hammond et al., Sec. V) vs this run
 
 Changes compare the Original design with the minimum-complexity design.

@@ -85,6 +85,8 @@ def parse_seeds(text: str) -> tuple[int, ...]:
 
 def _parse_value(name: str, kind, text: str):
     text = text.strip()
+    if callable(kind) and kind not in (bool, int, float, str):  # a field's own parser
+        return kind(text, f"--set {name}")
     try:
         if kind is bool:
             low = text.lower()
@@ -121,7 +123,9 @@ def parse_set(text: str) -> tuple[str, tuple]:
     if name in NOT_SWEEPABLE:
         raise ValueError(f"--set {name}: not sweepable ({NOT_SWEEPABLE[name]})")
     kind = hints[name]
-    if kind not in (bool, int, float, str):
+    if name == "energy_threshold":  # a number or "quantile:Q"
+        kind = config_lib.threshold_setting
+    elif kind not in (bool, int, float, str):
         raise ValueError(f"--set {name}: not sweepable (not a single value)")
     parsed = tuple(_parse_value(name, kind, v) for v in values.split(","))
     if len(set(parsed)) != len(parsed):

@@ -28,13 +28,18 @@ from conftest import fingerprint
 DATA = Path(__file__).parent / "data"
 # Report keys added after the records were made (issue 18: any hand); for the paper hand they
 # must say so, and the rest of the report must be the record's.
-ADDED = ("dof_names", "hand")
+ADDED = ("dof_names", "hand", "energy_threshold")
 ADDED_CONFIG = ("hand",)
+ADDED_ROW = frozenset({"survival"})  # rows' and objects' survival statistics of planning time
 
 
 def _split_added(report: dict) -> tuple[dict, dict]:
+    from atr_jax.report import without_keys
+
     report = dict(report)
-    added = {k: report.pop(k) for k in ADDED if k in report}
+    added = {"survival": [it.get("survival") for it in report["iterations"]]}
+    report["iterations"] = without_keys(report["iterations"], ADDED_ROW)
+    added.update({k: report.pop(k) for k in ADDED if k in report})
     config = dict(report["config"])
     added.update({f"config.{k}": config.pop(k) for k in ADDED_CONFIG if k in config})
     report["config"] = config
@@ -113,6 +118,11 @@ def _check(preset: str, tmp_path: Path) -> None:
     assert added["dof_names"] == list(hand.DOF_NAMES)
     assert added["hand"]["mjcf"] is None and added["hand"]["name"] == "paper"
     assert added["config.hand"] is None
+    threshold = got["report"]["config"]["energy_threshold"]
+    assert added["energy_threshold"] == {"setting": threshold, "value": threshold}
+    for it, surv in zip(got["report"]["iterations"], added["survival"], strict=True):
+        assert surv["reached_share"] == it["reached_threshold_fraction"]
+        assert surv["median_steps_reached"] == it["median_steps_to_threshold"]
     assert report == _split_added(want["results"]["report"])[0], f"{preset}: report changed"
     for part in ("grasps", "energies", "solutions"):
         assert got[part] == want["results"][part], f"{preset}: {part} changed"
