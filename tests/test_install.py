@@ -29,6 +29,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 # tests below exercise each feature, so a stale entry here fails too.
 INDIRECT = {
     "manifold3d": "trimesh.boolean.union(engine='manifold'), objects.mesh_union",
+    "mkdocs-material": "the documentation site's theme (mkdocs.yml), built in tests/test_docs.py",
+    "mkdocstrings": "the site's API reference from the docstrings, built in tests/test_docs.py",
     "networkx": "trimesh's section loops, objects.load_mesh of a mesh with holes",
     "pytest-xdist": "pytest -n 2, the README's quick suite on two worker processes",
     "rtree": "trimesh.proximity.closest_point, the tests' distance references",

@@ -1,0 +1,121 @@
+"""MkDocs hooks of the documentation site: the generated configuration reference, and run folders.
+
+* ``configuration.md`` holds the marker ``<!-- runconfig-reference -->``; the build replaces it
+  with a table of every field of :class:`atr_jax.config.RunConfig` (type, the three presets'
+  values, and the field's text from the class docstring), so the page cannot drift from the
+  code. A field without text in the docstring is a warning, so ``mkdocs build --strict`` fails.
+* The study folders (``docs/cpu_run/`` ...) hold run outputs as a run wrote them; their
+  ``report.md`` files link figures and MJCF files that were not committed. Such links to files
+  missing from the docs folder become plain text there (and only there).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import posixpath
+import re
+from pathlib import Path
+
+log = logging.getLogger("mkdocs.hooks.pages")
+
+MARKER = "<!-- runconfig-reference -->"
+STUDY_FOLDERS = ("cpu_run/", "cpu_seeds/", "paper_h100/", "paper_seeds/", "shadow_hand/")
+_LINK = re.compile(r"(!?)\[([^\]]*)\]\(([^)\s]+)\)")
+
+
+def field_docs(doc: str) -> dict[str, str]:
+    """``{field: text}`` from the ``Attributes:`` section of a Google-style class docstring
+    (an entry ``a, b: text`` documents both fields)."""
+    out: dict[str, str] = {}
+    names: list[str] = []
+    in_section = False
+    for line in doc.splitlines():
+        if line.strip() == "Attributes:":
+            in_section = True
+            continue
+        if not in_section:
+            continue
+        m = re.match(r"^\s{2,6}([A-Za-z_][\w, ]*):\s*(.*)$", line)
+        if m and len(line) - len(line.lstrip()) <= 6:
+            names = [n.strip() for n in m.group(1).split(",")]
+            for n in names:
+                out[n] = m.group(2).strip()
+        elif line.strip() and names:
+            for n in names:
+                out[n] += " " + line.strip()
+        elif not line.strip() and out:
+            continue
+    return out
+
+
+def _value(v) -> str:
+    """A field value as it is written in a TOML config file."""
+    if v is None:
+        return "(none)"
+    if isinstance(v, bool):
+        return "`true`" if v else "`false`"
+    if isinstance(v, str):
+        return f'`"{v}"`'
+    if isinstance(v, tuple):
+        names = [x if isinstance(x, str) else getattr(x, "name", str(x)) for x in v]
+        return f"{len(names)}: " + ", ".join(f"`{n}`" for n in names)
+    if isinstance(v, float) and v.is_integer() and abs(v) < 1e15:
+        return f"`{v:.1f}`"
+    return f"`{v}`"
+
+
+def _type(t) -> str:
+    s = t if isinstance(t, str) else getattr(t, "__name__", str(t))
+    return "`" + s.replace("typing.", "").replace("atr_jax.mjcf_hand.", "") + "`"
+
+
+def _cell(text: str) -> str:
+    """Docstring text as a table cell: Sphinx roles (``:class:`~a.B```) as code, pipes escaped."""
+    text = re.sub(r":\w+:`~?([^`]+)`", lambda m: f"`{m.group(1)}`", text)
+    return text.replace("``", "`").replace("|", "\\|")
+
+
+def config_reference() -> str:
+    """The markdown table of every :class:`~atr_jax.config.RunConfig` field."""
+    from atr_jax import config
+
+    docs = field_docs(config.RunConfig.__doc__ or "")
+    presets = [p for p in config.PRESET_NAMES if p in config.PRESETS]
+    head = "| field | type | " + " | ".join(f"`{p}`" for p in presets) + " | meaning |"
+    rows = [head, "|" + "---|" * (len(presets) + 3)]
+    for f in dataclasses.fields(config.RunConfig):
+        text = docs.get(f.name, "")
+        if not text:
+            log.warning("configuration.md: RunConfig.%s has no text in the class docstring", f.name)
+        vals = " | ".join(_value(getattr(config.PRESETS[p], f.name)) for p in presets)
+        rows.append(f"| `{f.name}` | {_type(f.type)} | {vals} | {_cell(text)} |")
+    return "\n".join(rows)
+
+
+def _unlink_missing(markdown: str, src_uri: str, docs_dir: str) -> str:
+    """``markdown`` of a run folder's page with links to files absent from ``docs_dir`` as text."""
+    here = posixpath.dirname(src_uri)
+
+    def fix(m: re.Match) -> str:
+        bang, text, target = m.groups()
+        path = target.split("#")[0]
+        if not path or "://" in path or path.startswith(("/", "mailto:")):
+            return m.group(0)
+        if (Path(docs_dir) / posixpath.normpath(posixpath.join(here, path))).exists():
+            return m.group(0)
+        return f"{text or path} (`{path}`, not kept here)" if bang else f"{text}"
+
+    return _LINK.sub(fix, markdown)
+
+
+def on_page_markdown(markdown, page, config, files):
+    """Fill the configuration reference; unlink a run folder's missing files."""
+    src = page.file.src_uri
+    if src == "configuration.md":
+        if MARKER not in markdown:
+            log.warning("configuration.md: the marker %s is missing", MARKER)
+        return markdown.replace(MARKER, config_reference())
+    if src.startswith(STUDY_FOLDERS) and not src.endswith("README.md"):
+        return _unlink_missing(markdown, src, config["docs_dir"])
+    return markdown
