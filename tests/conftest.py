@@ -1,6 +1,9 @@
 """Test configuration: 4 forced CPU devices (for sharding tests), strict numerics."""
 
 import os
+import pathlib
+import re
+import shlex
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MUJOCO_GL", "disable")
@@ -29,6 +32,30 @@ def _strip_timings(obj):
     from atr_jax import report
 
     return report.without_keys(obj, report.TIMING_KEYS)
+
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def readme_quick_start() -> tuple[list[list[str]], list[str]]:
+    """The README's quick start: its commands as ``atr_jax.cli.main`` argv lists, on the smoke
+    preset (``--preset smoke`` added to an ``atr-jax run`` that names no preset), and the file
+    names its text says the run writes. Read from the README, so a test fails when it drifts."""
+    text = (ROOT / "README.md").read_text()
+    section = text.split("\n## Quick start\n", 1)[1].split("\n## ", 1)[0]
+    _, block, prose = section.split("```", 2)
+    commands = []
+    for line in block.removeprefix("bash").splitlines():
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        argv = shlex.split(line)
+        assert argv[0] == "atr-jax", f"the README's quick start runs {line!r}"
+        if argv[1] == "run" and "--preset" not in argv:
+            argv += ["--preset", "smoke"]
+        commands.append(argv[1:])
+    files = re.findall(r"`([\w.]+\.(?:md|json|csv|png|xml))`", prose)
+    return commands, files
 
 
 PROBE = 1e-4  # m: radius of the probe sphere of probe_model

@@ -1,7 +1,9 @@
 """`atr-jax run --preset smoke` end to end: every output file, the schema, resume after a kill."""
 
+import contextlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -10,6 +12,7 @@ import time
 import mujoco
 import numpy as np
 import pytest
+from conftest import readme_quick_start
 
 from atr_jax import cli, report
 
@@ -30,9 +33,28 @@ FILES = [
 
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("smoke") / "run"
-    assert cli.main(["run", "--preset", "smoke", "--out", str(out), "--quiet"]) == 0
-    return out
+    """The README's quick-start ``atr-jax run`` on the smoke preset: its run folder."""
+    run = readme_quick_start()[0][0]
+    assert run[0] == "run" and "--out" in run, run
+    cwd = tmp_path_factory.mktemp("smoke")
+    with contextlib.chdir(cwd):
+        assert cli.main([*run, "--quiet"]) == 0
+    return cwd / run[run.index("--out") + 1]
+
+
+def test_readme_quick_start(smoke_run, tmp_path):
+    """The README's quick start after its ``run`` (the fixture's): the other commands succeed
+    on a copy of the run folder, and every file the README says the run writes is there."""
+    commands, files = readme_quick_start()
+    run = commands[0]
+    out = tmp_path / run[run.index("--out") + 1]
+    shutil.copytree(smoke_run, out)
+    with contextlib.chdir(tmp_path):
+        for argv in commands[1:]:
+            assert cli.main(argv) == 0, argv
+    assert {"report.md", "checkpoint.json", "hand_iter00.xml"} <= set(files), files
+    for f in files:
+        assert (out / f).is_file(), f
 
 
 def test_smoke_writes_every_file(smoke_run):

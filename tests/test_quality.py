@@ -294,13 +294,13 @@ def test_epsilon_twelve_contact_sets_against_qhull():
     rel, eps, ref, inside = _twelve_contact_errors(seed=7, n=96)
     assert inside.sum() >= 60
     # never below the true value by more than float32 rounding (every candidate is an upper
-    # bound); above it within the README's 1e-4
+    # bound); above it within the documented 1e-4 (docs/architecture.md)
     assert rel.min() >= -1e-5 and rel.max() <= 1e-4
 
 
 @pytest.mark.slow
 def test_epsilon_twelve_contact_sets_against_qhull_many():
-    """The README's measured bound: 6,000 sets (4 seeds x 1,500)."""
+    """The measured bound of docs/architecture.md: 6,000 sets (4 seeds x 1,500)."""
     worst = []
     for seed in range(1, 5):
         rel, *_ = _twelve_contact_errors(seed, 1500)
