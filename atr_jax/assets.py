@@ -1,4 +1,6 @@
-"""Committed model files: the paper hand as MJCF and the eight objects (paper Sec. III-A/B, Table I,
+"""Committed model files: the paper hand's MJCF and the objects' meshes.
+
+Committed model files: the paper hand as MJCF and the eight objects (paper Sec. III-A/B, Table I,
 Figs. 2-5) as meshes, so they can be used without atr-jax (MuJoCo viewer, GraspIt, Blender).
 
 ``write_assets(out_dir)`` writes::

@@ -1,4 +1,6 @@
-"""GraspIt's autograsp as a fixed-length JAX rollout over the scene's distance field
+"""GraspIt's autograsp as a fixed-length JAX rollout.
+
+GraspIt's autograsp as a fixed-length JAX rollout over the scene's distance field
 (paper Sec. IV-A; ../shared/spec/GRASPIT.md section 3).
 
 1. **Approach.** The hand translates along its approach direction (the paper hand: the palm

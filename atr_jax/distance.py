@@ -1,4 +1,6 @@
-"""Fast distance queries for the planning kernels: a trilinear signed-distance grid plus exact
+"""Fast distance queries for the planning kernels: an SDF grid plus exact half-spaces.
+
+Fast distance queries for the planning kernels: a trilinear signed-distance grid plus exact
 half-spaces.
 
 The exact fields of :mod:`atr_jax.sdf` (edge soups of revolved/extruded profiles) cost ~100
@@ -9,7 +11,7 @@ built in about a second by the exact JAX kernel, cached on disk) and the kernels
 shapes for every object (one compilation for all objects). Large flat obstacles (tables, the
 door) are exact half-spaces, since a grid cannot hold an unbounded plane.
 
-Accuracy against trimesh's exact answer is tested in ``tests/test_distance.py`` (issue bar:
+Accuracy against trimesh's exact answer is tested in ``tests/test_distance.py`` (the bar:
 <= 1 mm everywhere, <= 0.5 mm for 99 % of points within 50 mm of the surface; direction within
 3 degrees for 99 % of points more than 1 mm away).
 

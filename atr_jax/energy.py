@@ -1,4 +1,6 @@
-"""GraspIt's hand-contact energy and the planner's legality test (paper Sec. III-C/III-D;
+"""GraspIt's hand-contact energy and the planner's legality test.
+
+GraspIt's hand-contact energy and the planner's legality test (paper Sec. III-C/III-D;
 ../shared/spec/GRASPIT.md section 1).
 
 For virtual contacts ``x_i`` with pad normals ``c_i`` and ``p_i = closest_object_point(x_i) -

@@ -1,4 +1,6 @@
-"""One object, one design: plan -> best preshapes -> autograsp -> epsilon -> prune -> rank
+"""One object, one design: plan, autograsp, epsilon, prune and rank its grasps.
+
+One object, one design: plan -> best preshapes -> autograsp -> epsilon -> prune -> rank
 (paper Sec. IV-A/IV-B).
 
 :func:`evaluate_object` runs ``n_chains`` annealing chains (each chain's best legal state is one

@@ -1,4 +1,6 @@
-"""Figs. 8-9 of an ATR run, from its report: planning time and aggregate motion range, and
+"""Figs. 8-9 of an ATR run, drawn from its report.
+
+Figs. 8-9 of an ATR run, from its report: planning time and aggregate motion range, and
 contact energy and the quality-solution share, per design iteration. Drawn on a bare matplotlib
 ``Figure`` (Agg on save; pyplot and its global state are never touched)."""
 

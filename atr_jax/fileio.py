@@ -1,4 +1,6 @@
-"""Atomic file writes (every output of atr-jax appears whole or not at all) and the lock by which
+"""Atomic file writes and the lock on a run's output folder.
+
+Atomic file writes (every output of atr-jax appears whole or not at all) and the lock by which
 a run owns its output folder."""
 
 from __future__ import annotations

@@ -1,5 +1,7 @@
-"""The hand an ATR run designs: one :class:`HandModel` for the paper's hand and for a user's
-MJCF hand (issue 18), so the loop has one code path.
+"""The hand an ATR run designs: :class:`HandModel`, for the paper's hand and MJCF hands.
+
+The hand an ATR run designs: one :class:`HandModel` for the paper's hand and for a user's
+MJCF hand, so the loop has one code path.
 
 A :class:`HandModel` holds, as numpy and names, everything hand-specific that the planner,
 autograsp, the hold test, the reports and the MJCF writer need:

@@ -1,10 +1,12 @@
-"""The MJCF of a hand design (``hand_iterNN.xml`` of a run): loadable by
+"""The MJCF of a hand design (``hand_iterNN.xml`` of a run).
+
+The MJCF of a hand design (``hand_iterNN.xml`` of a run): loadable by
 ``mujoco.MjModel.from_xml_path`` from any folder, with the limits at full precision.
 
 * **The paper hand** (``hand=None`` or :func:`atr_jax.hand_model.paper`): the hand of
   :func:`atr_jax.hand.build_hand_spec` with the design's ranges, a free joint ``wrist`` and a
   keyframe ``init`` (the design's initial posture).
-* **A user's MJCF hand** (issue 18): the user's own file, read with :class:`mujoco.MjSpec`
+* **A user's MJCF hand**: the user's own file, read with :class:`mujoco.MjSpec`
   (includes resolved, ``meshdir``/``texturedir`` made absolute so the file loads from
   anywhere), with each DOF joint's range set to the design's (``limited="true"``) and a
   keyframe ``atr_init`` added (replacing one of that name): the model's ``qpos0`` with the

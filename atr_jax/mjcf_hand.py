@@ -1,4 +1,4 @@
-"""A hand is an MJCF file plus a few facts (issue 18, the hand half; first step).
+"""A hand read from an MJCF file plus a few facts: :class:`HandSpec` and :func:`from_mjcf`.
 
 :class:`HandSpec` names the file and the facts the planner needs that MJCF does not hold: the
 palm (the body the wrist pose moves), the virtual contacts (a glob over site names; a site's z

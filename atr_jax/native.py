@@ -1,4 +1,6 @@
-"""Native (C++/CUDA) kernels: the planner's objective, one state's contact energy and
+"""Native (C++/CUDA) kernels behind ``jax.ffi``: the planner's objective and the fused planner.
+
+Native (C++/CUDA) kernels: the planner's objective, one state's contact energy and
 legality (:func:`atr_jax.evaluate.state_energy`, :func:`state_energy`), and the fused planner,
 one chain's whole annealing loop (:func:`atr_jax.anneal.run`, :func:`run`); each is one XLA
 custom call per batch of states or chains.

@@ -1,11 +1,13 @@
-"""Everything a run writes at its end, from its report and checkpoint state: the report
+"""Everything a run writes at its end, from its report and checkpoint state.
+
+Everything a run writes at its end, from its report and checkpoint state: the report
 files (Table III, Figs. 8-9, MJCF, ``report.md/json``), the design analysis (PCA, coupling,
 compliance, Figs. 10-11) and pictures of the minimum-complexity hand (Figs. 6-7).
 
 The only module that imports :mod:`atr_jax.report`, :mod:`atr_jax.analysis` and
 :mod:`atr_jax.render`, so the loop (:mod:`atr_jax.atr`) does not depend on them.
 
-Any hand (issue 18): the hand is :func:`atr_jax.report.hand_of` the report (the paper hand, or
+Any hand: the hand is :func:`atr_jax.report.hand_of` the report (the paper hand, or
 the user's MJCF of ``report["config"]["hand"]`` read again); the solutions and grasps hold its
 ``n`` DOFs. Where an MJCF hand cannot be read any more (its file moved since the run), the
 MJCF files and the hand pictures are skipped with a warning; the tables, figures and analysis
@@ -45,7 +47,7 @@ def write(report: dict, state: dict, out_dir: Path) -> None:
     grasps = state["grasps"].get(str(final), {})
     if h is not None:
         design = checkpoint.design_at(report["iterations"][final], h.design)
-        geometry = None if h.is_paper else h  # the paper hand: exactly as before issue 18
+        geometry = None if h.is_paper else h  # the paper hand: its own hand-made geometry
         render.render_hand(design, geometry, path=out_dir / "fig6_final_hand.png")
         if grasps:
             from atr_jax import objects as objects_lib

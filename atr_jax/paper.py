@@ -1,4 +1,6 @@
-"""The paper's published numbers (Hammond et al., Sec. V, Table III, Figs. 8-9) and this run's
+"""The paper's published numbers and the comparison of a run with them.
+
+The paper's published numbers (Hammond et al., Sec. V, Table III, Figs. 8-9) and this run's
 counterparts: :data:`PAPER`, :func:`summary` (Original vs minimum-complexity design) and the
 paper-vs-this-run table of ``report.md``."""
 

@@ -1,4 +1,6 @@
-"""Where and with what a result was made: the package version and git commit, the machine
+"""Where and with what a result was made: version, commit, machine and packages.
+
+Where and with what a result was made: the package version and git commit, the machine
 (CPU model, accelerator) and the versions of the numerical stack.
 
 Two runs that differ can be told apart from their outputs: ``config.json``, ``report.json``

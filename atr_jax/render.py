@@ -1,4 +1,6 @@
-"""Pictures of the hand, the objects and grasps (paper Figs. 2 and 6 - hand postures; Figs. 4-5 -
+"""Pictures of the hand, the objects and grasps (paper Figs. 2, 4-7).
+
+Pictures of the hand, the objects and grasps (paper Figs. 2 and 6 - hand postures; Figs. 4-5 -
 objects with their obstacles; Fig. 7 - one grasp per object).
 
 Every picture is drawn from one MuJoCo model (:func:`render_model`: the hand of
@@ -14,7 +16,7 @@ visual geoms) after ``mj_kinematics``. Two back ends draw it:
 
 ``backend="auto"`` takes MuJoCo when :func:`gl_available` and matplotlib otherwise.
 
-**Any hand** (issue 18): where a function takes ``geometry``, it takes the paper hand's
+**Any hand**: where a function takes ``geometry``, it takes the paper hand's
 :class:`~atr_jax.hand.HandGeometry` or a :class:`~atr_jax.hand_model.HandModel` (a user's MJCF
 hand, or :func:`atr_jax.hand_model.paper`); joint vectors are then that hand's ``n`` DOFs in
 its DOF order, placed into the model's ``qpos`` by joint name. The paper hand's "open" and

@@ -1,4 +1,4 @@
-"""A sweep's replicates as ONE batched ATR loop (issue 20).
+"""A sweep's replicates as ONE batched ATR loop.
 
 Every replicate (a seed and settings, a whole :func:`atr_jax.atr.run`) has its own design and
 its own checkpoint state. Each turn of :func:`run` is one ATR iteration of every replicate:

@@ -1,4 +1,6 @@
-"""The report of an ATR run: its schema, :func:`validate_report`, and :func:`write_all`, which
+"""The report of an ATR run: its schema, :func:`validate_report` and :func:`write_all`.
+
+The report of an ATR run: its schema, :func:`validate_report`, and :func:`write_all`, which
 turns a report into its files (Hammond et al., Sec. V, Table III, Figs. 8-9).
 
 The loop writes the report dict and never imports this module. A report has this schema
@@ -22,8 +24,8 @@ The loop writes the report dict and never imports this module. A report has this
 
 Row ``i`` describes design ``i`` and its evaluation; ``demoted`` is empty for the Original.
 ``dof_names`` and ``hand`` (:meth:`atr_jax.hand_model.HandModel.describe`: the hand's name, its
-MJCF file or ``None`` for the paper hand, DOF names, finger groups and sag) are written since
-issue 18 (any MJCF hand); a report without them is the paper hand's (24 DOFs,
+MJCF file or ``None`` for the paper hand, DOF names, finger groups and sag) are written for
+every hand (any MJCF hand); a report without them is the paper hand's (24 DOFs,
 :data:`hand.DOF_NAMES`). ``config["hand"]`` is the run's ``[hand]`` table
 (:func:`atr_jax.config.parse_hand` reads it back; :func:`hand_of` builds the hand).
 Optional (written by :func:`atr_jax.atr.run`, shown in ``report.md`` where present): a row's

@@ -1,4 +1,6 @@
-"""``report.md`` of an ATR run: the run header (with the hand, for an MJCF hand) and
+"""``report.md`` of an ATR run.
+
+``report.md`` of an ATR run: the run header (with the hand, for an MJCF hand) and
 provenance, the paper-vs-this-run table, Table III (this run's and, for the paper hand, the
 paper's), the per-iteration metrics, the physics check, the wall time per stage, links to the
 figures and hand models, and the config."""

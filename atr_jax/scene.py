@@ -1,4 +1,6 @@
-"""Hand + object + obstacles as one MuJoCo model, plus the pytree of everything the planning
+"""Hand + object + obstacles as one MuJoCo model, and the planning kernels' pytree.
+
+Hand + object + obstacles as one MuJoCo model, plus the pytree of everything the planning
 kernels need (paper Sec. III-A/B).
 
 :func:`compile_scene` returns a :class:`CompiledScene`:

@@ -1,4 +1,6 @@
-"""Table III of an ATR run (Hammond et al., Sec. V): the DOF levels of every design, with the
+"""Table III of an ATR run: the DOF levels of every design.
+
+Table III of an ATR run (Hammond et al., Sec. V): the DOF levels of every design, with the
 cells demoted to produce it marked, as rows, markdown, CSV, terminal text and a heat-map.
 
 CSV convention: one header row ``iteration,<DOF names>`` in DOF order
@@ -8,7 +10,7 @@ The iteration cell is ``Original``, ``1``, ``2``, ... with a trailing ``*`` on t
 minimum-complexity design (the paper's ``6*``); a level cell has a trailing ``*`` when that DOF
 was demoted to produce this design (``"3*"``).
 
-**Any hand** (issue 18): the DOF names and the finger groups come from the report
+**Any hand**: the DOF names and the finger groups come from the report
 (:func:`layout`: its ``"dof_names"`` and ``"hand"["groups"]``; a report without them is the
 paper hand's). The paper hand keeps the paper's layout (fingers LEFT, MIDDLE, RIGHT,
 OPPOSING, columns θ1..θ6); another hand's markdown, terminal table and heat-map group its
@@ -74,8 +76,7 @@ PAPER_LAYOUT = Table3Layout(
 
 def dof_names(report) -> tuple[str, ...]:
     """A report's DOF names: its ``"dof_names"`` (or ``"hand"["dof_names"]``); the paper
-    hand's :data:`~atr_jax.hand.DOF_NAMES` for a report without them (written before issue
-    18)."""
+    hand's :data:`~atr_jax.hand.DOF_NAMES` for a report without them (an older report)."""
     names = report.get("dof_names")
     if names is None:
         names = (report.get("hand") or {}).get("dof_names")

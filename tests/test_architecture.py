@@ -4,11 +4,14 @@
   lazy import hides a cycle from Python at start-up but not from a reader.
 * The benchmarks stand outside the library: only ``atr_jax/cli.py`` and ``atr_jax/bench/``
   import ``atr_jax.bench``, and no ``atr_jax`` module imports the ``benchmarks/`` scripts.
+* Every module's docstring says in its first line what it holds, and nothing in the package
+  cites an issue number.
 * (The parameter count of every function, bench included: ``tests/test_api.py``.)
 """
 
 import ast
 import pathlib
+import re
 
 PACKAGE = pathlib.Path(__file__).resolve().parents[1] / "atr_jax"
 BENCH_IMPORTERS = ("atr_jax.cli", "atr_jax.bench")  # the CLI, and the subpackage itself
@@ -119,3 +122,22 @@ def test_no_import_cycle():
 
 def test_only_the_cli_imports_the_benchmarks():
     assert bench_importers(import_graph()) == []
+
+
+ISSUE_NUMBER = re.compile(r"\bissues?[- ]?#?\d+", re.IGNORECASE)
+
+
+def test_every_module_says_what_it_holds_in_one_line():
+    """Each module's docstring starts with a one-line summary (a sentence, then a blank line or
+    nothing), and no docstring or comment of the package cites an issue number."""
+    bad = []
+    for name, path in _modules(PACKAGE).items():
+        text = path.read_text()
+        doc = ast.get_docstring(ast.parse(text, str(path)), clean=False)
+        lines = (doc or "").splitlines()
+        if not lines or not lines[0].strip():
+            bad.append(f"{name}: no docstring")
+        elif not lines[0].rstrip().endswith((".", "?")) or (len(lines) > 1 and lines[1].strip()):
+            bad.append(f"{name}: first line is not a one-line summary: {lines[0]!r}")
+        bad += [f"{name}: cites {m!r}" for m in ISSUE_NUMBER.findall(text)]
+    assert not bad, "\n".join(bad)

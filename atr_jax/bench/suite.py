@@ -1,4 +1,6 @@
-"""The benchmark suite: every kernel, one ATR iteration and the scaling sweeps in one run
+"""The benchmark suite: every kernel, one ATR iteration and the scaling sweeps.
+
+The benchmark suite: every kernel, one ATR iteration and the scaling sweeps in one run
 (``atr-jax bench suite`` / ``python benchmarks/suite.py``), written as ``results.json``,
 ``results.md`` and PNG plots."""
 
