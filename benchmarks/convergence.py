@@ -1,4 +1,4 @@
-"""Annealing convergence on one object: best contact energy vs iteration (issue 3's plot).
+"""Annealing convergence on one object: best contact energy vs iteration.
 
     python benchmarks/convergence.py --object two_liter_bottle --chains 64 --steps 20000 \
         --out benchmarks/convergence_bottle.png

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The fused planner's GPU measurement (issue 21) in one call on one CUDA machine:
+# The fused planner's GPU measurement in one call on one CUDA machine:
 #   OUT=DIR T=SECONDS bash benchmarks/fused_gpu.sh
 # with atr-jax importable (installed, or PYTHONPATH). Each step gets what is left of T seconds;
 # logs, JSON rows and the paper run's folder (tarred, resumable with --resume) go to $OUT.

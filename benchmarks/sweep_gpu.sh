@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 20's GPU measurement on one CUDA machine: the paper preset's single seed-1 run and the
+# The batched sweep's GPU measurement on one CUDA machine: the paper preset's single seed-1 run and the
 # 5-seed batched sweep, same card, same planner, each resumable across calls:
 #   OUT=DIR T=SECONDS PLANNER=fused PRESET=paper bash benchmarks/sweep_gpu.sh
 # with atr-jax importable. Run folders: runs/gpu_single (seed 1) and runs/gpu_sweep (seeds 0-4);

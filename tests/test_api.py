@@ -1,5 +1,5 @@
 """The shape of the public API: what every module exports exists, functions take few
-parameters, and tests, benchmarks and notebooks use public names only (issue 17)."""
+parameters, and tests, benchmarks and notebooks use public names only."""
 
 from __future__ import annotations
 

@@ -140,7 +140,7 @@ def test_run_that_cannot_fit_says_so_before_starting(tmp_path, capsys):
     assert not out.exists()
 
 
-# --- issue 16: reliability --------------------------------------------------------------------
+# --- reliability ---------------------------------------------------------------------------
 
 TINY = (  # the smallest run: one object, 2 chains, 20 iterations (set-up dominates)
     'preset = "smoke"\nobjects = ["two_liter_bottle"]\nn_chains = 2\nn_steps = 20\ntop_k = 1\n'

@@ -1,4 +1,4 @@
-"""The planner's distance grid vs trimesh's exact answer (issue accuracy bar)."""
+"""The planner's distance grid vs trimesh's exact answer (the accuracy bar)."""
 
 import jax
 import jax.numpy as jnp

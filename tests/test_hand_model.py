@@ -1,4 +1,4 @@
-"""The HandModel (issue 18): the paper hand's instance reproduces the geometry the paper preset
+"""The HandModel: the paper hand's instance reproduces the geometry the paper preset
 was recorded with, and an MJCF hand's derived geometry is checked against MuJoCo (C, float64):
 self-collision primitives inside their geoms, the closing lever bound, the standalone spec,
 and autograsp closing the gripper onto an object without entering it."""

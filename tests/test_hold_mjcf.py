@@ -1,4 +1,4 @@
-"""The hold test for an MJCF hand (issue 18): the gripper's hold model (one position actuator
+"""The hold test for an MJCF hand: the gripper's hold model (one position actuator
 per DOF, the closing joints squeezed in their closing direction, cylinders and ellipsoids as
 inscribed meshes with the mass unchanged), its shape checks, and verdicts of autograsped
 grasps in MuJoCo C against MJX (slow)."""

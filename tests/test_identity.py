@@ -2,11 +2,10 @@
 
 ``tests/data/identity_smoke.json`` and ``identity_cpu.json`` hold a run's results (its report
 without wall times and provenance, the kept grasps of every iteration, every planned energy
-and the per-iteration solutions) recorded at a commit before a change of structure (issue
-17). A change that is meant to move code, not results, must reproduce them exactly on the
+and the per-iteration solutions) recorded at a commit before a change of structure. A change that is meant to move code, not results, must reproduce them exactly on the
 machine they were recorded on. float32 rounding differs between CPU models, vector
 instruction sets and XLA versions, and the annealing amplifies it, so a preset may have one
-record per machine (``identity_smoke.json`` was made on an Intel Xeon before issue 17's
+record per machine (``identity_smoke.json`` was made on an Intel Xeon before that
 change; ``identity_smoke-amd-epyc-*.json`` on an AMD EPYC VM at eed391d, with no change of results
 intended since); where none matches, the test says so and is skipped.
 
@@ -26,7 +25,7 @@ import pytest
 from conftest import fingerprint
 
 DATA = Path(__file__).parent / "data"
-# Report keys added after the records were made (issue 18: any hand); for the paper hand they
+# Report keys added after the records were made (any hand); for the paper hand they
 # must say so, and the rest of the report must be the record's.
 ADDED = ("dof_names", "hand")
 ADDED_CONFIG = ("hand",)

@@ -1,4 +1,4 @@
-"""A hand read from MJCF (issue 18): design, checks, kinematics and legality spheres, against
+"""A hand read from MJCF: design, checks, kinematics and legality spheres, against
 MuJoCo's own ``mj_kinematics`` and ``mj_geomDistance``."""
 
 from __future__ import annotations

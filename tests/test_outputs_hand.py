@@ -1,4 +1,4 @@
-"""A run's outputs for a hand that is not the paper's (issue 18): the three-finger gripper
+"""A run's outputs for a hand that is not the paper's: the three-finger gripper
 (examples/gripper/gripper.xml, 6 DOFs f0_prox, f0_dist, ..., fingers f0_base..f2_base).
 
 The report and checkpoint state are synthetic (the schema atr.py writes: ``dof_names``,
@@ -165,7 +165,7 @@ def test_validate_rejects_naming_the_field(report, mutate, field):
 
 
 def test_a_report_without_names_is_the_paper_hands(report):
-    """Reports written before issue 18 have no dof_names/hand: 24 DOFs, hand.DOF_NAMES."""
+    """Older reports have no dof_names/hand: 24 DOFs, hand.DOF_NAMES."""
     old = copy.deepcopy(report)
     del old["dof_names"], old["hand"]
     with pytest.raises(ValueError, match=re.escape("report.iterations[0].levels: expected 24")):

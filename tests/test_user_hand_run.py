@@ -1,4 +1,4 @@
-"""The whole ``atr-jax run`` with a hand of another DOF count (issue 18): the three-finger
+"""The whole ``atr-jax run`` with a hand of another DOF count: the three-finger
 gripper from a config file's ``[hand]`` table on a built-in object and a user mesh (quick), the
 Shadow hand of mujoco-mjx on two of the paper's objects and a mesh (slow), and bad hand files
 refused before anything is written (exit 2, one line)."""

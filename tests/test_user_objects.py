@@ -1,4 +1,4 @@
-"""Your own objects (issue 18): mesh objects in a config and on the command line, meshes with
+"""Your own objects: mesh objects in a config and on the command line, meshes with
 holes, mesh obstacles, bad meshes rejected before the set-up, and the fast distance grid."""
 
 import json

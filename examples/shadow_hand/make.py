@@ -1,5 +1,5 @@
 """Write ``shadow_with_contacts.xml``: the Shadow hand that ships with mujoco-mjx, plus
-GraspIt-style contact sites on its finger pads and palm (issue 18's second example hand).
+GraspIt-style contact sites on its finger pads and palm (the second example hand).
 
 MJCF's ``<include>`` can only insert whole elements, so it cannot put a site into a body of
 the included file; this script edits the installed model with :class:`mujoco.MjSpec` instead
