@@ -4,6 +4,7 @@
   with a table of every field of :class:`atr_jax.config.RunConfig` (type, the three presets'
   values, and the field's text from the class docstring), so the page cannot drift from the
   code. A field without text in the docstring is a warning, so ``mkdocs build --strict`` fails.
+* Docstrings use Sphinx roles (``:func:`name```); the API pages show them as plain code.
 * The study folders (``docs/cpu_run/`` ...) hold run outputs as a run wrote them; their
   ``report.md`` files link figures and MJCF files that were not committed. Such links to files
   missing from the docs folder become plain text there (and only there).
@@ -21,6 +22,7 @@ log = logging.getLogger("mkdocs.hooks.pages")
 
 MARKER = "<!-- runconfig-reference -->"
 STUDY_FOLDERS = ("cpu_run/", "cpu_seeds/", "paper_h100/", "paper_seeds/", "shadow_hand/")
+_ROLE = re.compile(r":(?:func|class|mod|data|attr|meth|obj|exc|const):(<code>)~?")
 _LINK = re.compile(r"(!?)\[([^\]]*)\]\(([^)\s]+)\)")
 
 
@@ -119,3 +121,8 @@ def on_page_markdown(markdown, page, config, files):
     if src.startswith(STUDY_FOLDERS) and not src.endswith("README.md"):
         return _unlink_missing(markdown, src, config["docs_dir"])
     return markdown
+
+
+def on_page_content(html, page, config, files):
+    """Sphinx roles in rendered docstrings (``:func:<code>x</code>``) as plain code."""
+    return _ROLE.sub(r"\1", html)
