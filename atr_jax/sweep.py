@@ -36,7 +36,7 @@ from typing import Any, NamedTuple, get_type_hints
 
 import numpy as np
 
-from atr_jax import atr, fileio, hand, paper, table3
+from atr_jax import atr, fileio, hand, paper, survival, table3
 from atr_jax import config as config_lib
 from atr_jax.config import RunConfig
 
@@ -415,9 +415,27 @@ QUANTITIES = (
         "rel",
     ),
     (
-        "planning_time_change_rel",
-        "planning time change (to a satisfactory preshape)",
+        "median_steps_change_rel",
+        "median legal iterations to threshold, all chains (Kaplan-Meier; paper: planning time)",
         _P["planning_time_change_rel"],
+        "rel",
+    ),
+    (
+        "median_steps_reached_change_rel",
+        "median legal iterations to threshold, chains that reach it",
+        None,
+        "rel",
+    ),
+    (
+        "draws_per_legal_iteration_change_rel",
+        "neighbours drawn per legal iteration",
+        None,
+        "rel",
+    ),
+    (
+        "censored_mean_steps_change_rel",
+        "mean steps to threshold, unreached chains at the budget (censored)",
+        None,
         "rel",
     ),
     (
@@ -621,7 +639,8 @@ def _plot_panel(ax, groups: dict, column: Callable, ylabel: str) -> None:
 
 
 def plot_bands(groups: dict[str, list[dict]], path, which: int) -> Path:
-    """Fig. 8 (``which=8``: planning time to threshold, aggregate motion range) or Fig. 9
+    """Fig. 8 (``which=8``: the median legal iterations to the threshold among the chains that
+    reach it, :func:`atr_jax.survival.median_steps_reached`; aggregate motion range) or Fig. 9
     (``which=9``: mean contact energy, quality-solution share %) per design iteration over a
     sweep: the mean over seeds per settings combination (``groups``: label -> reports), a
     band of +-1 std and a lighter band of min..max (over the runs that reached the
@@ -634,8 +653,8 @@ def plot_bands(groups: dict[str, list[dict]], path, which: int) -> Path:
         _plot_panel(
             a,
             groups,
-            lambda it: it.get("planning_seconds_to_threshold"),
-            "planning time to threshold (s)",
+            survival.median_steps_reached,
+            "median legal iterations to threshold\n(chains that reach it)",
         )
         _plot_panel(b, groups, lambda it: it["aggregate_range_rad"], "aggregate motion range (rad)")
         fig.suptitle("Planning time and aggregate motion range over seeds (cf. paper Fig. 8)")

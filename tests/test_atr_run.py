@@ -85,6 +85,17 @@ def test_smoke_writes_every_file(smoke_run):
         assert 1 <= it["mean_steps_to_threshold"] <= budget
         assert 0 <= it["planning_seconds_to_threshold"] <= it["planning_seconds"]
         assert 0 <= it["reached_threshold_fraction"] <= 1
+        surv = it["survival"]  # planning time as survival data (atr_jax.survival)
+        assert surv["reached_share"] == it["reached_threshold_fraction"]
+        assert surv["restricted_mean_steps"] <= surv["horizon"] == budget
+        assert surv["median_steps_reached"] == it["median_steps_to_threshold"]
+        assert surv["draws_per_legal_iteration"] >= 1.0
+        assert set(it["objects"]) == {o for o in it["objects"] if "survival" in it["objects"][o]}
+    state = json.loads((smoke_run / "checkpoint.json").read_text())["state"]
+    n = rep["config"]["n_chains"] * len(rep["config"]["objects"])
+    for i in range(len(rep["iterations"])):  # the records behind them, and the preshapes
+        assert len(state["chains"][str(i)]["steps"]) == n
+        assert len(state["preshapes"][str(i)]) == len(state["solutions"][str(i)])
     # provenance in config.json, report.json and report.md
     cfg = json.loads((smoke_run / "config.json").read_text())
     for prov in (cfg["provenance"], rep["provenance"]):

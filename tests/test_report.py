@@ -459,23 +459,47 @@ def _with_planning_to_threshold(r, seconds):
     return r
 
 
-def test_planning_time_is_time_to_threshold_with_wall_time_beside(report, tmp_path):
+def test_planning_time_as_survival_statistics_with_wall_time_beside(report, tmp_path):
     r = _with_planning_to_threshold(report, [10.0, 9.0, 8.0, 7.0, 6.0, 5.0, 1.8, 1.0])
+    for it, (med, share) in zip(
+        r["iterations"], [(1000.0, 0.9)] * 6 + [(180.0, 0.8), (None, 0.4)], strict=True
+    ):
+        it["survival"] = {
+            "n_chains": 10,
+            "reached_share": share,
+            "median_steps": med,
+            "restricted_mean_steps": 1500.0,
+            "horizon": 2000.0,
+            "censored_mean_steps": 1600.0,
+            "median_steps_reached": 500.0 if med is None else med / 2,
+            "draws_per_legal_iteration": 3.0 if med != 180.0 else 2.4,
+        }
+        it["machine"] = "cpu:cpu x1 (CPU A)"
+        it["reached_threshold_fraction"] = share
     rp.validate_report(r)
     s = paper.summary(r)
-    assert s["planning_time_measure"] == "to threshold"
-    assert s["planning_time_change_rel"] == pytest.approx(-0.82)  # 10 -> 1.8 at iteration 6
+    assert s["median_steps_change_rel"] == pytest.approx(-0.82)  # 1000 -> 180 at iteration 6
+    assert s["draws_per_legal_iteration_change_rel"] == pytest.approx(-0.2)
     assert s["planning_wall_time_change_rel"] == pytest.approx((40.0 - 100.0) / 100.0)
+    assert s["same_machine"] is True
     table = paper.comparison_markdown(r)
-    assert "planning time change (time to a satisfactory preshape) | -82.0 % | -82.0 % |" in table
+    assert "all chains (Kaplan-Meier) | -82.0 % (planning time) | 1000 -> 180 (-82.0 %) |" in table
+    assert "chains that reach it | - | 500 -> 90 (-82.0 %) |" in table
+    assert "per legal iteration | - | 3.00 -> 2.40 (-20.0 %) |" in table
+    assert "chains that reach the threshold | - | 90.0 % -> 80.0 % |" in table
+    assert "(censored) | - | -82.0 % |" in table  # mean_steps_to_threshold 10000 -> 1800
     assert "planning wall time change (the fixed budget) | not reported | -60.0 % |" in table
     md = report_md.write(r, tmp_path).read_text()
-    assert "| planning to threshold (s) |" in md and "| 1.80 | 1800 | 50.0 | 40.0 |" in md
+    assert "| median steps, all (KM) |" in md and "| 180 | 90 | 1500 | 2.40 | 1800 |" in md
+    assert "> budget (under half reach)" in md  # the last row: 40 % reach
     assert "2000 / 2400" in md  # legal / all iterations
-    # an older report (no time to threshold): the wall time, labelled as such
-    s_old = paper.summary(report)
-    assert s_old["planning_time_measure"] == "wall time"
-    assert "wall time: not recorded to threshold" in paper.comparison_markdown(report)
+    # rows planned on different machines: the seconds are flagged as not comparable
+    r["iterations"][6]["machine"] = "cpu:cpu x1 (CPU B)"
+    assert "NOT comparable" in paper.comparison_markdown(r)
+    assert "planned on different machines" in report_md.write(r, tmp_path).read_text()
+    # an older report (no survival entry): what it has, labelled
+    old = paper.comparison_markdown(report)
+    assert "machines not recorded per row" in old
 
 
 BROKEN_BUDGET = [
