@@ -265,6 +265,18 @@ def _cmd_analyse(args) -> int:
     return 0
 
 
+def _cmd_variants(args) -> int:
+    from atr_jax import variants
+
+    dirs = [Path(d) for d in args.dirs]
+    for d in dirs:
+        if not (d / "checkpoint.json").is_file():
+            raise UsageError(f"variants: no checkpoint.json in {str(d)!r} (not an atr-jax run)")
+    md, _ = variants.write(variants.study(dirs), args.out)
+    print(f"wrote {md} and variants.json")
+    return 0
+
+
 def _cmd_assets(args) -> int:
     from atr_jax import assets
 
@@ -395,6 +407,13 @@ def build_parser() -> argparse.ArgumentParser:
         "(no re-planning) and write rethreshold_<X>.md/.json beside the run's tables",
     )
     a.set_defaults(fn=_cmd_analyse)
+    v = sub.add_parser(
+        "variants",
+        help="the first demotion of recorded runs under modelling variants (solution, utility)",
+    )
+    v.add_argument("dirs", nargs="+", help="run folders (e.g. one per seed)")
+    v.add_argument("--out", required=True, help="folder for variants.md and variants.json")
+    v.set_defaults(fn=_cmd_variants)
     s2 = sub.add_parser("assets", help="regenerate (or --check) the committed assets/")
     s2.add_argument("--dir", default="assets")
     s2.add_argument("--check", action="store_true")

@@ -101,6 +101,12 @@ def _fake_report(rng, n_iter: int, seed: int) -> dict:
                 "quality_fraction": float(rng.uniform(0.5, 0.9)),
                 "planning_seconds": float(rng.uniform(5, 10)),
                 "planning_seconds_to_threshold": float(rng.uniform(1, 5)),
+                "mean_steps_to_threshold": float(rng.uniform(100, 500)),
+                "survival": {
+                    "median_steps": float(rng.uniform(50, 400)),
+                    "median_steps_reached": float(rng.uniform(50, 400)),
+                    "draws_per_legal_iteration": float(rng.uniform(2, 8)),
+                },
             }
         )
     return {
@@ -144,8 +150,16 @@ def test_statistics_against_naive_numpy():
                         "energy_change_rel": r["mean_energy"] / o["mean_energy"] - 1,
                         "quality_change_pp": 100 * (r["quality_fraction"] - o["quality_fraction"]),
                         "quality_change_rel": r["quality_fraction"] / o["quality_fraction"] - 1,
-                        "planning_time_change_rel": r["planning_seconds_to_threshold"]
-                        / o["planning_seconds_to_threshold"]
+                        **{
+                            f"{k}_change_rel": r["survival"][k] / o["survival"][k] - 1
+                            for k in (
+                                "median_steps",
+                                "median_steps_reached",
+                                "draws_per_legal_iteration",
+                            )
+                        },
+                        "censored_mean_steps_change_rel": r["mean_steps_to_threshold"]
+                        / o["mean_steps_to_threshold"]
                         - 1,
                         "planning_wall_time_change_rel": r["planning_seconds"]
                         / o["planning_seconds"]

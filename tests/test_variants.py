@@ -1,0 +1,65 @@
+"""variants.py: the first demotion under modelling variants, on the committed H100 runs."""
+
+import json
+import tarfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from atr_jax import checkpoint, cli, variants
+
+ROOT = Path(__file__).resolve().parents[1]
+ARCHIVE = ROOT / "docs" / "variants" / "h100_original_5seeds.tgz"
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    out = tmp_path_factory.mktemp("variants")
+    with tarfile.open(ARCHIVE) as tar:
+        tar.extractall(out, filter="data")
+    dirs = sorted(out.glob("orig/*seed=*"))
+    assert len(dirs) == 5
+    return dirs
+
+
+def test_statistics_against_numpy(runs):
+    saved = checkpoint.load(runs[0] / "checkpoint.json")
+    kept = np.asarray(saved["state"]["solutions"]["0"], np.float64)
+    row = saved["state"]["rows"][0]
+    lo, hi = np.asarray(row["lower"]), np.asarray(row["upper"])
+    one = variants.original_design(runs[0])
+    g = one["variants"]["grasp/range"]
+    np.testing.assert_allclose(g["sigma_deg"], np.degrees(kept.std(axis=0)), atol=1e-9)
+    tol = np.radians(variants.LIMIT_DEG)
+    want = np.mean((kept - lo <= tol) | (hi - kept <= tol), axis=0)
+    np.testing.assert_allclose(g["at_limit"], want)
+    rng = hi - lo
+    movable = rng > 1e-6
+    util = np.asarray(g["utility"])
+    np.testing.assert_allclose(util[movable], kept.std(axis=0)[movable] / rng[movable], rtol=1e-5)
+    # the demoted DOFs are the n_demote lowest utilities (the step's own choice)
+    assert sorted(g["demoted"]) == sorted(np.argsort(util)[:4].tolist())
+    assert [g["rank"][i] for i in np.argsort(util)] == list(range(len(util)))
+    assert one["locked"] == [6]  # the middle finger's abduction (Table I)
+
+
+def test_no_variant_puts_base_rotations_first(runs, tmp_path, capsys):
+    s = variants.study(runs)
+    assert set(s["pooled"]) == {"grasp/range", "grasp/spread", "preshape/range", "preshape/spread"}
+    for p in s["pooled"].values():
+        t = p["types"]
+        assert t["base_rotation"]["first_demoted"] == 0
+        assert t["distal_twist"]["first_demoted"] + t["distal_flexion"]["first_demoted"] == 4
+        assert t["base_rotation"]["rank"] > 17
+    assert cli.main(["variants", *map(str, runs), "--out", str(tmp_path)]) == 0
+    doc = json.loads((tmp_path / "variants.json").read_text())
+    assert doc["pooled"]["grasp/range"]["n_runs"] == 5
+    assert "### solution = preshape, utility = spread" in (tmp_path / "variants.md").read_text()
+
+
+def test_cli_refuses_a_folder_without_checkpoint(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert cli.main(["variants", str(tmp_path), "--out", str(out)]) == 2
+    assert "no checkpoint.json" in capsys.readouterr().err
+    assert not out.exists()
