@@ -214,7 +214,7 @@ def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
     # a resumed checkpoint is verified before the set-up: a bad one stops the run at once
     saved = _from_process_0(lambda: checkpoint.resume_state(out_dir, config, opts.resume, opts.log))
     STATUS.update(stage="set-up (objects, distance grids, compiling the programs)")
-    setup = _set_up(config, opts.mesh)
+    setup = set_up(config, opts.mesh)
     state = saved or checkpoint.new_state(setup.design, checkpoint.run_digests(config))
     state = checkpoint.begin_call(state, time.perf_counter() - t_start)
     if primary and saved is None:
@@ -238,7 +238,9 @@ def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
         if checkpoint.threshold_of(state, config) is None:  # "quantile:Q" before iteration 0
             setup = _calibrate(state, jax.random.fold_in(key, i), design, setup, config, opts)
         t_iter = time.perf_counter()
-        results = _plan_and_rank(jax.random.fold_in(key, i), design, setup, config, opts)
+        results = plan_and_rank(
+            jax.random.fold_in(key, i), design, setup, config, opts.mesh, opts.progress
+        )
         design = _advance(state, design, results, setup, config, time.perf_counter() - t_iter)
         row = state["rows"][-1]
         state = _from_process_0(lambda state=state: state)  # the same state on every process
@@ -256,7 +258,7 @@ def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
     return _finish(config, state, out_dir, opts, paused, t_start)
 
 
-def with_threshold(setup: _SetUp, config: RunConfig, threshold: float) -> _SetUp:
+def with_threshold(setup: SetUp, config: RunConfig, threshold: float) -> SetUp:
     """``setup`` with the resolved energy threshold: the chains are timed against it and the
     stopping rule applies it (a traced value: no recompilation)."""
     plan = setup.eval_config.plan.replace(threshold=float(threshold))
@@ -266,7 +268,7 @@ def with_threshold(setup: _SetUp, config: RunConfig, threshold: float) -> _SetUp
     )
 
 
-def _calibrate(state: dict, key, design, setup: _SetUp, config: RunConfig, opts) -> _SetUp:
+def _calibrate(state: dict, key, design, setup: SetUp, config: RunConfig, opts) -> SetUp:
     """Resolve ``energy_threshold = "quantile:Q"`` from the original design's planned energies:
     plan iteration 0 once, take the quantile (recorded as ``state["energy_threshold"]``) and
     return the set-up that plans with it. The caller plans iteration 0 again with the same
@@ -274,7 +276,7 @@ def _calibrate(state: dict, key, design, setup: _SetUp, config: RunConfig, opts)
     steps to it change)."""
     t0 = time.perf_counter()
     opts.log(f"energy_threshold = {config.energy_threshold!r}: planning iteration 0 to resolve it")
-    results = _plan_and_rank(key, design, setup, config, opts)
+    results = plan_and_rank(key, design, setup, config, opts.mesh, opts.progress)
     energies = np.concatenate([r.energies for r in results])
     threshold = config.resolve_threshold(energies)
     state["energy_threshold"] = threshold
@@ -283,7 +285,7 @@ def _calibrate(state: dict, key, design, setup: _SetUp, config: RunConfig, opts)
     return with_threshold(setup, config, threshold)
 
 
-def _advance(state: dict, design, results, setup: _SetUp, config: RunConfig, seconds: float):
+def _advance(state: dict, design, results, setup: SetUp, config: RunConfig, seconds: float):
     """Everything an iteration does after planning (``results``: one per object; ``seconds``
     spent on them): measure (:func:`_measure`), record the row into ``state``, apply the
     stopping rule and, unless it stops, demote. Returns the design of the next iteration
@@ -314,7 +316,10 @@ def _advance(state: dict, design, results, setup: _SetUp, config: RunConfig, sec
     return design
 
 
-class _SetUp(NamedTuple):
+class SetUp(NamedTuple):
+    """What every iteration of a run shares (:func:`set_up`): the hand, the objects and their
+    compiled scenes, the evaluation settings and the stopping rule's parameters."""
+
     hand: hand_model.HandModel  # the hand being designed
     design: hand_lib.HandDesign  # its original design (the paper hand: Table I)
     objects: list  # GraspObject per config object
@@ -323,7 +328,7 @@ class _SetUp(NamedTuple):
     params: DemotionParams  # the stopping rule's threshold and fraction
 
 
-def _set_up(config: RunConfig, mesh) -> _SetUp:
+def set_up(config: RunConfig, mesh=None) -> SetUp:
     """Objects, scenes (distance grids) and the evaluation settings; the memory pre-check
     compiles the programs (cached for the run) before anything is written."""
     hand, objs, scenes = _scenes(config)
@@ -334,7 +339,7 @@ def _set_up(config: RunConfig, mesh) -> _SetUp:
     eval_cfg = evaluate.check_memory(
         scenes, design.lower, design.upper, eval_cfg, mesh, config.batch_objects
     )
-    return _SetUp(hand, design, objs, scenes, eval_cfg, checkpoint.demotion_params(config))
+    return SetUp(hand, design, objs, scenes, eval_cfg, checkpoint.demotion_params(config))
 
 
 def _scenes(config: RunConfig) -> tuple:
@@ -344,7 +349,9 @@ def _scenes(config: RunConfig) -> tuple:
     return hand, objs, [scene_lib.compile_scene(hand.design, o, hand).scene for o in objs]
 
 
-def _plan_and_rank(key, design, setup: _SetUp, config: RunConfig, opts: _Options) -> list:
+def plan_and_rank(
+    key, design, setup: SetUp, config: RunConfig, mesh=None, progress: bool = False
+) -> list:
     """Plan every object's grasps with ``design``, close them (autograsp), score and rank
     them (:func:`atr_jax.evaluate.evaluate_object`); one result per object."""
     from tqdm.auto import tqdm
@@ -353,13 +360,13 @@ def _plan_and_rank(key, design, setup: _SetUp, config: RunConfig, opts: _Options
     keys = [jax.random.fold_in(key, objects.stream_index(o)) for o in config.objects]
     lo, hi, cfg = design.lower, design.upper, setup.eval_config
     if config.batch_objects:
-        return evaluate.evaluate_objects(keys, setup.scenes, lo, hi, cfg, mesh=opts.mesh)
+        return evaluate.evaluate_objects(keys, setup.scenes, lo, hi, cfg, mesh=mesh)
     pairs = list(zip(keys, setup.scenes, strict=True))
-    bar = tqdm(pairs, desc="objects", leave=False, disable=not opts.progress)
-    return [evaluate.evaluate_object(k, sc, lo, hi, cfg, mesh=opts.mesh) for k, sc in bar]
+    bar = tqdm(pairs, desc="objects", leave=False, disable=not progress)
+    return [evaluate.evaluate_object(k, sc, lo, hi, cfg, mesh=mesh) for k, sc in bar]
 
 
-def _measure(i, design, results, setup: _SetUp, config: RunConfig, demoted, threshold) -> tuple:
+def _measure(i, design, results, setup: SetUp, config: RunConfig, demoted, threshold) -> tuple:
     """The iteration's report row and, per object, the kept grasps that enter the utility
     index (all kept ones; with ``hold_prune`` only those that hold)."""
     row = iteration_row(i, design, results, config, demoted, setup.params, threshold)

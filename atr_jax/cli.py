@@ -208,6 +208,18 @@ def _cmd_show(args) -> int:
 def _cmd_bench(args) -> int:
     from atr_jax import bench
 
+    if args.what == "designs":
+        from atr_jax.bench import designs
+
+        if not args.run_dir or args.iterations is None:
+            raise UsageError("bench designs: needs RUN_DIR and --iterations, e.g. 0,5")
+        rows = designs.bench_designs(
+            args.run_dir, args.iterations, log=lambda m: print(m, file=sys.stderr)
+        )
+        print(json.dumps(rows, default=str) if args.json else designs.ratio_table(rows))
+        return 0
+    if args.run_dir:
+        raise UsageError(f"bench {args.what}: takes no RUN_DIR (only bench designs does)")
     if args.what == "suite":
         out = args.out or str(Path("benchmarks") / "results" / args.size)
         options = bench.SuiteOptions(
@@ -386,10 +398,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=_cmd_show)
     b = sub.add_parser("bench", help="kernel benchmarks (table, or --json lines)")
     b.add_argument(
-        "what", choices=("energy", "anneal", "quality", "autograsp", "hold", "all", "suite")
+        "what",
+        choices=("energy", "anneal", "quality", "autograsp", "hold", "all", "suite", "designs"),
+    )
+    b.add_argument("run_dir", nargs="?", default=None, help="bench designs: a run folder")
+    b.add_argument(
+        "--iterations",
+        default=None,
+        help="bench designs: the run's designs to re-plan in one process, e.g. 0,5",
     )
     b.add_argument("--batch", type=int, nargs="+", default=None, help="batch sizes")
     b.add_argument("--steps", type=int, default=None, help="annealing steps (bench anneal)")
+    b.add_argument(
+        "--repeats", type=int, default=2, help="bench designs: interleaved rounds (least kept)"
+    )
     b.add_argument("--object", default="two_liter_bottle")
     b.add_argument("--json", action="store_true", help="one JSON object per line")
     b.add_argument("--size", default="cpu", choices=("tiny", "cpu", "gpu"), help="bench suite")

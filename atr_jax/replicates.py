@@ -154,7 +154,7 @@ def _options(options, name: str, time_limit=None) -> atr._Options:
 
 def _set_up(reps: list, options) -> list:
     """One set-up for all replicates (the scenes, and the memory pre-check of the batched
-    program over every entry); each replicate's :class:`atr._SetUp` with its own settings."""
+    program over every entry); each replicate's :class:`atr.SetUp` with its own settings."""
     cfg0 = reps[0].config
     hand, objs, scenes = atr._scenes(cfg0)
     design = hand.design
@@ -171,7 +171,7 @@ def _set_up(reps: list, options) -> list:
     setups = []
     for r in reps:
         eval_cfg = shared.replace(solution=r.config.solution)
-        setup = atr._SetUp(hand, design, objs, scenes, eval_cfg, None)
+        setup = atr.SetUp(hand, design, objs, scenes, eval_cfg, None)
         setups.append(atr.with_threshold(setup, r.config, float(r.config.energy_threshold)))
     return setups
 
