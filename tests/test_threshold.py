@@ -10,6 +10,7 @@ import pytest
 
 from atr_jax import checkpoint, cli, rethreshold, survival, sweep
 from atr_jax import config as config_lib
+from atr_jax.bench import designs
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDY = ROOT / "docs" / "paper_seeds" / "cpu_fused_sweep.tgz"
@@ -175,6 +176,15 @@ def test_quantile_run_resolves_at_iteration_0_and_resumes(tmp_path):
     assert (
         "quantile:0.8 of the original design's planned energies" in (out / "report.md").read_text()
     )
+    # the run's two designs re-planned in one process: the same energies, their time ratio
+    rows = designs.bench_designs(out, "0,1", repeats=1, log=lambda m: None)
+    assert [r["iteration"] for r in rows] == [0, 1] and all(r["same_energies"] for r in rows)
+    assert rows[0]["ratio"] == 1.0 and rows[1]["ratio"] > 0
+    for r, it in zip(rows, report["iterations"], strict=True):
+        assert r["median_steps"] == it["survival"]["median_steps"]
+    assert "| 1 |" in designs.ratio_table(rows)
+    for bad in (["--iterations", "0,7"], ["--iterations", "x"], []):
+        assert cli.main(["bench", "designs", str(out), *bad]) == 2
     # an edited resolved threshold is refused on resume
     doc = json.loads((out / "checkpoint.json").read_text())
     doc["state"]["energy_threshold"] = t * 2
