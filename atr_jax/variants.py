@@ -38,8 +38,10 @@ def design_statistics(kept, design, variant: str, n_demote: int) -> dict:
     ``at_limit`` (share within :data:`LIMIT_DEG` of a limit), ``utility`` (eq. (1) with
     ``variant``) and ``rank`` (0 = demoted first); ``demoted``: the DOFs
     :func:`atr_jax.atr_step.demote` picks."""
-    x = np.asarray(kept, np.float64)
     lo, hi = np.asarray(design.lower, np.float64), np.asarray(design.upper, np.float64)
+    x = np.asarray(kept, np.float64).reshape(-1, lo.size)
+    if len(x) == 0:
+        raise ValueError("variants: the Original design kept no grasp (no force closure)")
     tol = math.radians(LIMIT_DEG)
     at_limit = (
         np.mean((x - lo <= tol) | (hi - x <= tol), axis=0) if len(x) else np.full(lo.size, np.nan)
