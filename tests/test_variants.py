@@ -63,3 +63,33 @@ def test_cli_refuses_a_folder_without_checkpoint(tmp_path, capsys):
     assert cli.main(["variants", str(tmp_path), "--out", str(out)]) == 2
     assert "no checkpoint.json" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_base_rotation_variants_change_only_those_axes(tmp_path):
+    import importlib.util
+
+    import mujoco
+
+    from atr_jax import config, hand, mjcf
+
+    spec = importlib.util.spec_from_file_location(
+        "make_base_rotation", ROOT / "examples" / "base_rotation" / "make.py"
+    )
+    make = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(make)
+    make.write(tmp_path)
+    ref_path = tmp_path / "builtin.xml"
+    ref_path.write_text(mjcf.hand_xml(hand.paper_hand()))
+    ref = mujoco.MjModel.from_xml_path(str(ref_path))
+    base = [ref.joint(n).id for n in hand.DOF_NAMES if n.endswith("/base_rotation")]
+    for axis, vec in (("normal", (0, 0, 1)), ("radial", (1, 0, 0)), ("tangential", (0, 1, 0))):
+        m = mujoco.MjModel.from_xml_path(str(tmp_path / f"paper_{axis}.xml"))
+        assert m.njnt == ref.njnt and m.nsite == ref.nsite
+        others = [j for j in range(m.njnt) if j not in base]
+        np.testing.assert_array_equal(m.jnt_axis[others], ref.jnt_axis[others])
+        np.testing.assert_array_equal(m.jnt_axis[base], np.tile(vec, (4, 1)))
+        np.testing.assert_array_equal(m.body_pos, ref.body_pos)
+        np.testing.assert_array_equal(m.jnt_range, ref.jnt_range)
+        cfg = config.load(tmp_path / f"base_{axis}.toml")  # the config reads the hand back
+        assert cfg.preset == "paper" and cfg.max_iterations == 0
+        assert cfg.hand_design().names == hand.DOF_NAMES
