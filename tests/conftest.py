@@ -85,3 +85,16 @@ def strip_timings():
     """``strip_timings(obj)``: ``obj`` without its wall-time and device fields (two runs that
     give the same report differ only in these)."""
     return _strip_timings
+
+
+def extracted_runs(tmp_path_factory, archive, pattern: str, n: int) -> list:
+    """The run folders matching ``pattern`` in the committed ``archive`` (a .tgz of run
+    folders), extracted into a fresh temporary folder; there must be ``n`` of them."""
+    import tarfile
+
+    out = tmp_path_factory.mktemp(pathlib.Path(archive).stem.split(".")[0])
+    with tarfile.open(archive) as tar:
+        tar.extractall(out, filter="data")
+    dirs = sorted(out.glob(pattern))
+    assert len(dirs) == n, f"{archive}: {len(dirs)} folders match {pattern!r}, expected {n}"
+    return dirs

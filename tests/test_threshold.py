@@ -2,11 +2,11 @@
 recorded run (``atr-jax analyse --threshold``), checked on the committed 5-seed paper study."""
 
 import json
-import tarfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import extracted_runs
 
 from atr_jax import checkpoint, cli, rethreshold, survival, sweep
 from atr_jax import config as config_lib
@@ -19,12 +19,7 @@ STUDY = ROOT / "docs" / "paper_seeds" / "cpu_fused_sweep.tgz"
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
     """The paper study's five finished seed folders (checkpoints and reports)."""
-    out = tmp_path_factory.mktemp("study")
-    with tarfile.open(STUDY) as tar:
-        tar.extractall(out, filter="data")
-    seeds = sorted(out.glob("*/seed=*"))
-    assert len(seeds) == 5
-    return seeds
+    return extracted_runs(tmp_path_factory, STUDY, "*/seed=*", 5)
 
 
 def _load(d: Path):

@@ -1,11 +1,11 @@
 """variants.py: the first demotion under modelling variants, on the committed H100 runs."""
 
 import json
-import tarfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import extracted_runs
 
 from atr_jax import checkpoint, cli, variants
 
@@ -15,12 +15,7 @@ ARCHIVE = ROOT / "docs" / "variants" / "h100_original_5seeds.tgz"
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    out = tmp_path_factory.mktemp("variants")
-    with tarfile.open(ARCHIVE) as tar:
-        tar.extractall(out, filter="data")
-    dirs = sorted(out.glob("orig/*seed=*"))
-    assert len(dirs) == 5
-    return dirs
+    return extracted_runs(tmp_path_factory, ARCHIVE, "orig/*seed=*", 5)
 
 
 def test_statistics_against_numpy(runs):
