@@ -294,6 +294,11 @@ def hand_dict(spec: HandSpec) -> dict:
         "keyframe": spec.keyframe,
         "sag": spec.sag,
     }
+    defaults = mjcf_hand.HandSpec(spec.mjcf)
+    for key in ("drop_pairs", "keep_pairs", "collision_samples", "collision_seed"):
+        value = getattr(spec, key)
+        if value != getattr(defaults, key):  # written only when set (older configs read alike)
+            d[key] = [list(p) for p in value] if key.endswith("_pairs") else value
     return {k: v for k, v in d.items() if v is not None}
 
 

@@ -28,8 +28,9 @@ legality geometry is derived from the MJCF's collision geoms:
   radius); boxes, cylinders, ellipsoids and meshes as their inscribed spheres at a coarser sag,
   ``SELF_SAG_FACTOR`` times the hand's ``sag`` (so the pair count stays small; inscribed, so
   self-collision is never reported where the true geoms are apart). Pairs: every primitive pair
-  of the self-collision body pairs (bodies not welded together, not parent and child, not
-  excluded), the palm included. The paper hand's separate palm-cylinder test is not used.
+  of the tested body pairs of the self-collision matrix (:mod:`atr_jax.self_collision`: bodies
+  not welded together, not parent and child, not excluded, not always in contact), the palm
+  included, whose geoms pass MuJoCo's ``contype``/``conaffinity`` test. The paper hand's separate palm-cylinder test is not used.
 * **links and fingers**: every body below the palm with collision geometry is a link (a
   contact slot, stopped on contact during closing); a finger is the subtree of one child of
   the palm. A link's joints are the hand joints on it and its ancestors below the palm.
@@ -50,7 +51,7 @@ import mujoco
 import numpy as np
 
 from atr_jax import hand as hand_lib
-from atr_jax import kinematics
+from atr_jax import kinematics, self_collision
 from atr_jax import mjcf_hand as mjcf_lib
 
 SELF_SAG_FACTOR = 4.0  # self-collision spheres: sag = this x the hand's sag
@@ -167,15 +168,19 @@ class HandModel:
         return _standalone(self.source, design, free_wrist, name)
 
     def describe(self) -> dict:
-        """The report's ``hand``: name, MJCF path (``None``: the paper hand), DOF names and
-        finger groups."""
-        return {
+        """The report's ``hand``: name, MJCF path (``None``: the paper hand), DOF names,
+        finger groups and, for an MJCF hand, its self-collision matrix
+        (:meth:`atr_jax.self_collision.Matrix.to_dict`)."""
+        out = {
             "name": self.name,
             "mjcf": None if self.source is None else str(self.source.spec.mjcf),
             "dof_names": list(self.dof_names),
             "groups": [[label, list(idx)] for label, idx in self.groups],
             "max_sag_m": float(self.layout.max_sag),
         }
+        if self.source is not None:
+            out["self_collision"] = self.source.collision.to_dict()
+        return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -277,7 +282,7 @@ def _build(mh: mjcf_lib.MjcfHand) -> HandModel:
     top = [_top(parent, i) for i in range(len(bodies))]  # the palm child above each body
     joint_body = [local[int(model.jnt_bodyid[j])] for j in mh.joint_ids]
     # Self-collision primitives: capsules and spheres exactly, other geoms as coarse spheres.
-    cap_body, cap_a, cap_b, cap_r = [], [], [], []
+    cap_body, cap_a, cap_b, cap_r, cap_geom = [], [], [], [], []
     self_sag = SELF_SAG_FACTOR * float(mh.spec.sag)
     for g in mh.geom_ids:
         b = local[int(model.geom_bodyid[g])]
@@ -293,6 +298,7 @@ def _build(mh: mjcf_lib.MjcfHand) -> HandModel:
             a = list(centre + p @ rot.T)
             c, r = a, list(rad)
         cap_body += [names[b]] * len(r)
+        cap_geom += [int(g)] * len(r)
         cap_a += a
         cap_b += c
         cap_r += r
@@ -303,6 +309,7 @@ def _build(mh: mjcf_lib.MjcfHand) -> HandModel:
         for i in range(len(body_of))
         for j in range(i + 1, len(body_of))
         if tuple(sorted((body_of[i], body_of[j]))) in self_pairs
+        and self_collision.geoms_collide(model, cap_geom[i], cap_geom[j])
     )
     # Links (bodies below the palm with geometry) and fingers (the palm's children).
     with_geom = sorted({int(b) for b in mh.spheres.body} - {0})

@@ -66,7 +66,7 @@ import mujoco
 import numpy as np
 
 from atr_jax import hand as hand_lib
-from atr_jax import kinematics
+from atr_jax import kinematics, self_collision
 
 DEFAULT_SAG = 0.002  # m: the target sag of the legality spheres
 _REACH = 5.0 / 6.0  # greedy cover: every surface sample within _REACH * sag of a sphere
@@ -88,6 +88,11 @@ class HandSpec:
         glob that matches it, other joints hold still. A mapping or ``(glob, value)`` pairs.
       keyframe: the keyframe holding the initial posture (default: ``qpos0``).
       sag: target sag of the legality spheres (m; see the module docstring).
+      drop_pairs: ``((body glob, body glob), ...)``: body pairs left out of the
+        self-collision test (:mod:`atr_jax.self_collision`).
+      keep_pairs: body pairs tested although always in contact on the sampled postures.
+      collision_samples: postures sampled for the self-collision matrix.
+      collision_seed: their seed.
     """
 
     mjcf: str | Path
@@ -97,8 +102,14 @@ class HandSpec:
     close: tuple[tuple[str, float], ...] = ()
     keyframe: str | None = None
     sag: float = DEFAULT_SAG
+    drop_pairs: tuple[tuple[str, str], ...] = ()
+    keep_pairs: tuple[tuple[str, str], ...] = ()
+    collision_samples: int = self_collision.DEFAULT_SAMPLES
+    collision_seed: int = 0
 
     def __post_init__(self):
+        for field in ("drop_pairs", "keep_pairs"):
+            object.__setattr__(self, field, _glob_pairs(field, getattr(self, field)))
         close = self.close.items() if isinstance(self.close, Mapping) else self.close
         try:
             pairs = tuple((str(k), float(v)) for k, v in close)
@@ -117,7 +128,33 @@ class HandSpec:
         object.__setattr__(self, "approach", approach)
 
 
-_TABLE_KEYS = ("mjcf", "palm", "contacts", "approach", "close", "keyframe", "sag")
+def _glob_pairs(field: str, value) -> tuple[tuple[str, str], ...]:
+    """``value`` as ``((glob, glob), ...)``; anything else is a ``ValueError`` naming ``field``."""
+    try:
+        pairs = tuple(tuple(p) for p in value)
+    except TypeError:
+        pairs = ((),)
+    for p in pairs:
+        if len(p) != 2 or not all(isinstance(x, str) for x in p):
+            raise ValueError(
+                f"hand.{field}: expected [[body glob, body glob], ...], got {value!r}"
+            )
+    return pairs
+
+
+_TABLE_KEYS = (
+    "mjcf",
+    "palm",
+    "contacts",
+    "approach",
+    "close",
+    "keyframe",
+    "sag",
+    "drop_pairs",
+    "keep_pairs",
+    "collision_samples",
+    "collision_seed",
+)
 
 
 def spec_from_table(table: Mapping, base_dir: str | Path = ".") -> HandSpec:
@@ -139,6 +176,10 @@ def spec_from_table(table: Mapping, base_dir: str | Path = ".") -> HandSpec:
         "approach": list,
         "close": Mapping,
         "sag": float | int,
+        "drop_pairs": list,
+        "keep_pairs": list,
+        "collision_samples": int,
+        "collision_seed": int,
     }
     for key, value in table.items():
         if not isinstance(value, types[key]) or isinstance(value, bool):
@@ -180,7 +221,9 @@ class MjcfHand:
       approach: ``(3,)`` unit approach direction in the palm frame.
       spheres: the legality spheres; ``geom_ids`` the collision geoms, ``geom_sag`` the sag
         bound of each (m) and ``max_sag`` the largest.
-      self_pairs: ``(K, 2)`` kinematic body indices of the self-collision pairs.
+      self_pairs: ``(K, 2)`` kinematic body indices of the self-collision pairs (the tested
+        pairs of ``collision``).
+      collision: the self-collision matrix (:mod:`atr_jax.self_collision`).
     """
 
     spec: HandSpec
@@ -204,6 +247,7 @@ class MjcfHand:
     geom_sag: np.ndarray
     max_sag: float
     self_pairs: np.ndarray
+    collision: self_collision.Matrix
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -267,11 +311,6 @@ def _joints(model, bodies: list[int], root: int) -> list[int]:
             continue
         jnts = list(range(model.body_jntadr[b], model.body_jntadr[b] + model.body_jntnum[b]))
         name = model.body(b).name
-        if len(jnts) > 1:
-            raise ValueError(
-                f"hand.mjcf: body {name!r} has {len(jnts)} joints (one hinge or slide joint per "
-                "body is supported: give each joint its own body)"
-            )
         for j in jnts:
             jname = model.joint(j).name or f"#{j}"
             if int(model.jnt_type[j]) not in (int(_JT.mjJNT_HINGE), int(_JT.mjJNT_SLIDE)):
@@ -281,7 +320,7 @@ def _joints(model, bodies: list[int], root: int) -> list[int]:
                     "are supported below the palm)"
                 )
             if not model.joint(j).name:
-                raise ValueError(f"hand.mjcf: the joint of body {name!r} has no name")
+                raise ValueError(f"hand.mjcf: a joint of body {name!r} has no name")
             if not model.jnt_limited[j]:
                 raise ValueError(f"hand.mjcf: joint {jname!r} has no range")
             out.append(j)
@@ -712,30 +751,6 @@ def _spheres(model, bodies: list[int], sag: float):
     return spheres, np.asarray(gids, np.int64), np.asarray(gsag)
 
 
-def _self_pairs(model, bodies: list[int], root: int, sphere_body: np.ndarray) -> np.ndarray:
-    local = {b: i for i, b in enumerate(bodies)}
-    weld = {}
-    for b in bodies:  # a body without a joint moves with its parent
-        jointed = b == root or model.body_jntnum[b] > 0
-        weld[b] = b if jointed else weld[int(model.body_parentid[b])]
-    parent_weld = {
-        w: (weld[int(model.body_parentid[w])] if w != root else -1) for w in set(weld.values())
-    }
-    excluded = set()
-    for sig in np.asarray(model.exclude_signature).ravel():
-        b1, b2 = int(sig) >> 16, int(sig) & 0xFFFF
-        excluded |= {(b1, b2), (b2, b1)}
-    with_spheres = sorted({bodies[i] for i in np.unique(sphere_body)})
-    pairs = []
-    for i, a in enumerate(with_spheres):
-        for b in with_spheres[i + 1 :]:
-            wa, wb = weld[a], weld[b]
-            if wa == wb or parent_weld[wa] == wb or parent_weld[wb] == wa or (a, b) in excluded:
-                continue
-            pairs.append((local[a], local[b]))
-    return np.asarray(pairs, np.int64).reshape(-1, 2)
-
-
 # --------------------------------------------------------------------------------------------
 # from_mjcf
 # --------------------------------------------------------------------------------------------
@@ -766,7 +781,37 @@ def _read(spec: HandSpec):
     design = _design(model, joints, spec.keyframe, spec.mjcf)
     sites = _contacts(model, spec.contacts, bodies, spec.mjcf)
     close = _close(design.names, spec.close)
-    return model, root, bodies, joints, design, sites, close, approach
+    matrix = _matrix(model, bodies, joints, design, spec)
+    return model, root, bodies, joints, design, sites, close, approach, matrix
+
+
+def _matrix(model, bodies, joints, design, spec: HandSpec) -> self_collision.Matrix:
+    """The self-collision matrix at the design's ranges and initial posture; refuses a hand
+    with no legal posture or colliding at its initial posture (``ValueError``)."""
+    for field, least in (("collision_samples", 1), ("collision_seed", 0)):
+        v = getattr(spec, field)
+        if not isinstance(v, int) or isinstance(v, bool) or v < least:
+            raise ValueError(f"hand.{field}: expected an integer >= {least}, got {v!r}")
+    if spec.keyframe is None:
+        qpos = np.array(model.qpos0, np.float64)
+        field, what = "hand.mjcf", "qpos0, the joints' ref"
+    else:
+        qpos = np.array(model.key_qpos[model.key(spec.keyframe).id], np.float64)
+        field, what = "hand.keyframe", f"keyframe {spec.keyframe!r}"
+    adr = np.asarray(model.jnt_qposadr[joints], np.int64)
+    qpos[adr] = np.asarray(design.init, np.float64)
+    matrix = self_collision.build(
+        model,
+        bodies,
+        adr,
+        (np.asarray(design.lower, np.float64), np.asarray(design.upper, np.float64)),
+        qpos,
+        samples=(spec.collision_samples, spec.collision_seed),
+        overrides=(spec.drop_pairs, spec.keep_pairs),
+    )
+    self_collision.refuse(matrix, field, what)
+    self_collision.warn_dropped(matrix, Path(spec.mjcf).name)
+    return matrix
 
 
 def from_mjcf(spec: HandSpec | str | Path, **fields) -> MjcfHand:
@@ -774,8 +819,9 @@ def from_mjcf(spec: HandSpec | str | Path, **fields) -> MjcfHand:
     contacts=..., approach=..., close=..., keyframe=...)``. Raises ``ValueError`` naming the
     field and the value for a hand that cannot work (see the module docstring)."""
     spec = _spec(spec, fields)
-    model, root, bodies, joints, design, sites, close, approach = _read(spec)
+    model, root, bodies, joints, design, sites, close, approach, matrix = _read(spec)
     local = {b: i for i, b in enumerate(bodies)}
+    by_name = {model.body(b).name: i for i, b in enumerate(bodies)}
     spheres, gids, gsag = _spheres(model, bodies, float(spec.sag))
     rots = [kinematics.quat_to_mat(model.site_quat[s]) for s in sites]
     return MjcfHand(
@@ -799,7 +845,10 @@ def from_mjcf(spec: HandSpec | str | Path, **fields) -> MjcfHand:
         geom_ids=gids,
         geom_sag=gsag,
         max_sag=float(gsag.max()),
-        self_pairs=_self_pairs(model, bodies, root, spheres.body),
+        self_pairs=np.asarray(
+            [(by_name[a], by_name[b]) for a, b in matrix.tested], np.int64
+        ).reshape(-1, 2),
+        collision=matrix,
     )
 
 

@@ -6,7 +6,8 @@ The loop writes the report dict and never imports this module. A report has this
 
     {"config": {...},                           # config["hand"]: None = the paper hand
      "dof_names": [n str],                      # optional: default hand.DOF_NAMES (n = 24)
-     "hand": {"name", "mjcf", "dof_names", "groups", "max_sag_m"},   # optional
+     "hand": {"name", "mjcf", "dof_names", "groups", "max_sag_m",    # optional
+              "self_collision"},                # MJCF hands: self_collision.Matrix.to_dict
      "iterations": [{"index": int,              # 0 = "Original", then 1, 2, ...
                      "levels": [n ints 1..4],   # Table III levels of design i
                      "lower": [n], "upper": [n], "init": [n],
@@ -52,6 +53,7 @@ Outputs of :func:`write_all` (each written atomically: temp file in the same fol
 ``os.replace``): ``report.json``; Table III as ``table3.csv``, ``table3.md`` and
 ``table3_heatmap.png`` (:mod:`atr_jax.table3`, demoted cells marked); ``fig8_planning.png`` and
 ``fig9_energy_quality.png`` (:mod:`atr_jax.figures`); ``report.md`` (:mod:`atr_jax.report_md`);
+for an MJCF hand ``self_collision.csv`` (its self-collision matrix, :mod:`atr_jax.self_collision`);
 and ``hand_iter{NN}.xml`` (:mod:`atr_jax.mjcf`: the paper hand's MJCF, or the user's MJCF
 with the design's ranges). ``atr-jax analyse DIR`` rebuilds them from a run.
 """
@@ -404,6 +406,9 @@ def write_all(
         for it in report["iterations"]:
             name = f"hand_iter{int(it['index']):02d}.xml"
             paths[name] = mjcf.write_hand(it, out / name, geometry, name=name[:-4], hand=hand)
+    csv = report_md.self_collision_csv(report)
+    if csv:
+        paths["self_collision.csv"] = atomic_write(out / "self_collision.csv", csv)
     paths["report.md"] = report_md.write(report, out)
     return paths
 

@@ -168,6 +168,52 @@ def hand_markdown(report) -> str:
     return f"- hand: {h.get('name') or 'MJCF hand'} ({n} DOFs{where})\n"
 
 
+def self_collision_markdown(report) -> str:
+    """The hand's self-collision matrix (an MJCF hand; "" for the paper hand): the pairs left
+    out of the legality test and why, and the count of tested ones; the full matrix is
+    ``self_collision.csv``."""
+    m = (report.get("hand") or {}).get("self_collision")
+    if not m:
+        return ""
+    pairs = m["pairs"]
+    tested = [p for p in pairs if p["tested"]]
+    lines = [
+        "## Self-collision matrix",
+        "",
+        f"{len(tested)} of {len(pairs)} body pairs tested for self-collision; "
+        f"{m['n_legal']} of {m['n_samples']} random postures (seed {m['seed']}) are free of "
+        "tested contacts. Full matrix: [self_collision.csv](self_collision.csv).",
+        "",
+        "| body pair | in contact (random postures) | tested | why not |",
+        "|---|---|---|---|",
+    ]
+    for p in pairs:
+        if p["reason"] in ("", "one rigid body", "parent and child"):
+            continue  # the ordinary cases: tested, or filtered by MuJoCo's kinematic rules
+        frac = "-" if p["fraction"] is None else f"{p['fraction']:.0%}"
+        lines.append(
+            f"| {p['bodies'][0]} / {p['bodies'][1]} | {frac} | "
+            f"{'yes' if p['tested'] else 'no'} | {p['reason']} |"
+        )
+    return "\n".join(lines) + "\n\n"
+
+
+def self_collision_csv(report) -> str:
+    """The self-collision matrix as CSV text ("" without one): ``body1, body2, contact,
+    fraction, at_init, tested, reason``."""
+    m = (report.get("hand") or {}).get("self_collision")
+    if not m:
+        return ""
+    rows = ["body1,body2,contact,fraction,at_init,tested,reason"]
+    for p in m["pairs"]:
+        frac = "" if p["fraction"] is None else f"{p['fraction']:.6g}"
+        rows.append(
+            f"{p['bodies'][0]},{p['bodies'][1]},{p['contact']},{frac},"
+            f"{int(p['at_init'])},{int(p['tested'])},{p['reason']}"
+        )
+    return "\n".join(rows) + "\n"
+
+
 def _paper_table3(report) -> str:
     """The paper's Table III section (the paper hand only: another hand's DOFs differ)."""
     if not table3.layout(report).is_paper:
@@ -230,7 +276,7 @@ memory check); the small ones (ranking, demotion) in the first iteration of each
 ![Fig. 9](fig9_energy_quality.png)
 ![Table III](table3_heatmap.png)
 
-## Hand models
+{self_collision_markdown(report)}## Hand models
 
 {", ".join(f"[hand_iter{r.index:02d}.xml](hand_iter{r.index:02d}.xml)" for r in rows)}
 
@@ -246,6 +292,8 @@ memory check); the small ones (ranking, demotion) in the first iteration of each
 __all__ = [
     "STAGES",
     "hand_markdown",
+    "self_collision_csv",
+    "self_collision_markdown",
     "hold_markdown",
     "metrics_markdown",
     "stage_seconds",

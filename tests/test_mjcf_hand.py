@@ -137,13 +137,14 @@ BAD = [
         "hand.mjcf: tendon 't' couples 'f0_prox', 'f0_dist'",
     ),
     ({}, ("<mujoco model", "<mujoco modl"), "hand.mjcf: cannot load"),
+    (dict(collision_samples=0), None, "hand.collision_samples: expected an integer >= 1"),
+    (dict(collision_seed=-1), None, "hand.collision_seed: expected an integer >= 0"),
+    (dict(drop_pairs=[["palm"]]), None, "hand.drop_pairs: expected [[body glob, body glob]"),
+    (dict(drop_pairs=[["palm", "f9*"]]), None, "hand.drop_pairs: ['palm', 'f9*'] matches no"),
     (
-        {},
-        (
-            '<body name="f0_distal" pos="0 0 0.05">',
-            '<body name="f0_distal" pos="0 0 0.05"><joint name="extra" axis="1 0 0" range="0 1"/>',
-        ),
-        "hand.mjcf: body 'f0_distal' has 2 joints",
+        dict(drop_pairs=[["f0_*", "f1_*"]], keep_pairs=[["f0_distal", "f1_distal"]]),
+        None,
+        "hand.keep_pairs: ['f0_distal', 'f1_distal'] is in hand.drop_pairs too",
     ),
 ]
 
@@ -205,7 +206,7 @@ def test_slide_joints_and_joint_refs_follow_mujoco(tmp_path):
         '<joint name="f0_prox" type="hinge" axis="0 -1 0" range="-0.3 1.4"/>',
         '<joint name="f0_prox" type="hinge" axis="0 -1 0" range="-0.3 1.4" ref="0.4"/>',
     )
-    path.write_text(text.replace("0.2 0.3  0.2 0.3  0.2 0.3", "0.2 0.3  0.2 0.3  0.2 0.01"))
+    path.write_text(text.replace("0.1 0.2  0.1 0.2  0.1 0.2", "0.1 0.2  0.1 0.2  0.1 0.01"))
     design = mjcf_hand.check(path, close=CLOSE)
     np.testing.assert_allclose(np.asarray(design.init)[[0, 5]], [0.4, 0.005], atol=1e-7)
     model = mujoco.MjModel.from_xml_path(str(path))

@@ -150,7 +150,7 @@ def test_mjcf_hand_with_slide_joint_and_references(tmp_path):
         '<joint name="f0_prox" type="hinge" axis="0 -1 0" range="-0.3 1.4"/>',
         '<joint name="f0_prox" type="hinge" axis="0 -1 0" range="-0.3 1.4" ref="0.4"/>',
     )
-    text = text.replace("0.2 0.3  0.2 0.3  0.2 0.3", "0.2 0.3  0.2 0.3  0.2 0.01")
+    text = text.replace("0.1 0.2  0.1 0.2  0.1 0.2", "0.1 0.2  0.1 0.2  0.1 0.01")
     path = tmp_path / "gripper.xml"
     path.write_text(text)
     (tmp_path / "assets").mkdir(exist_ok=True)

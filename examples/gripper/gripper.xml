@@ -10,7 +10,7 @@ from_mjcf fills with spheres. -->
   <compiler angle="radian" autolimits="true"/>
   <default>
     <joint damping="0.05" armature="0.0001"/>
-    <geom contype="1" conaffinity="0" rgba="0.8 0.6 0.4 1"/>
+    <geom contype="1" conaffinity="1" rgba="0.8 0.6 0.4 1"/>
     <site size="0.002" rgba="0.1 0.4 0.9 1"/>
   </default>
   <asset>
@@ -74,6 +74,6 @@ from_mjcf fills with spheres. -->
     </body>
   </worldbody>
   <keyframe>
-    <key name="preshape" qpos="0 0 0 1 0 0 0  0.2 0.3  0.2 0.3  0.2 0.3"/>
+    <key name="preshape" qpos="0 0 0 1 0 0 0  0.1 0.2  0.1 0.2  0.1 0.2"/>
   </keyframe>
 </mujoco>
