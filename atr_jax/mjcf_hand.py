@@ -136,9 +136,7 @@ def _glob_pairs(field: str, value) -> tuple[tuple[str, str], ...]:
         pairs = ((),)
     for p in pairs:
         if len(p) != 2 or not all(isinstance(x, str) for x in p):
-            raise ValueError(
-                f"hand.{field}: expected [[body glob, body glob], ...], got {value!r}"
-            )
+            raise ValueError(f"hand.{field}: expected [[body glob, body glob], ...], got {value!r}")
     return pairs
 
 

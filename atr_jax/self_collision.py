@@ -106,7 +106,10 @@ def geoms_collide(model: mujoco.MjModel, g1: int, g2: int) -> bool:
 
 
 def _explicit(model, g1: int, g2: int) -> bool:
-    return any({int(a), int(b)} == {g1, g2} for a, b in zip(model.pair_geom1, model.pair_geom2, strict=True))
+    return any(
+        {int(a), int(b)} == {g1, g2}
+        for a, b in zip(model.pair_geom1, model.pair_geom2, strict=True)
+    )
 
 
 def _filters(model, bodies: list[int], root: int) -> dict[tuple[int, int], str]:
