@@ -62,6 +62,12 @@ class HandKinematics:
     joints and ``joint_ref`` (B,) holds MuJoCo's ``qpos0`` of each body's joint (the joint
     moves by ``q - qpos0``); both are empty for a hand of hinges with zero reference (the
     paper hand), which skips them.
+
+    A body with several joints (a 2-DOF knuckle) is a chain of entries, one joint each, as
+    MuJoCo applies a body's joints one after the other: the first entry carries the body's
+    offset and first joint and is named ``"body[joint]"``, each further one an identity offset
+    and the next joint, and the last one the body's own name. ``body_mjid`` (B,) is the MuJoCo
+    body id of each entry (a chain's entries share their body's).
     """
 
     body_pos: jax.Array
@@ -78,6 +84,7 @@ class HandKinematics:
     body_id_offset: int = dataclasses.field(default=0, metadata=dict(static=True))
     joint_slide: tuple[bool, ...] = dataclasses.field(default=(), metadata=dict(static=True))
     joint_ref: tuple[float, ...] = dataclasses.field(default=(), metadata=dict(static=True))
+    body_mjid: tuple[int, ...] = dataclasses.field(default=(), metadata=dict(static=True))
 
     @property
     def n_bodies(self) -> int:
@@ -99,7 +106,8 @@ def from_model(
 
     The root's pose is an input of :func:`forward` (the wrist pose), so the root's own joints
     (a free joint, or the hinges of an arm above it) are skipped; every other body of the
-    subtree carries at most one hinge or slide joint, which must be named in ``joints``.
+    subtree carries hinge or slide joints only (none, one, or a chain of them; see
+    :class:`HandKinematics`), each of which must be named in ``joints``.
 
     Args:
       model: the compiled model.
@@ -118,34 +126,44 @@ def from_model(
     for b in range(root_id + 1, model.nbody):
         if model.body_parentid[b] in ids:
             ids.append(b)
-    local = {b: i for i, b in enumerate(ids)}
-    parent, joint_dof, slide, ref = [], [], [], []
+    local = {}  # MuJoCo body id -> its (last) entry
+    parent, joint_dof, slide, ref, names, mjid = [], [], [], [], [], []
     body_pos, body_rot, joint_axis, joint_pos = [], [], [], []
     moving = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
     for b in ids:
-        parent.append(-1 if b == root_id else local[int(model.body_parentid[b])])
-        body_pos.append(model.body_pos[b] if b != root_id else np.zeros(3))
-        body_rot.append(quat_to_mat(model.body_quat[b]) if b != root_id else np.eye(3))
         jnts = range(model.body_jntadr[b], model.body_jntadr[b] + model.body_jntnum[b])
         hinges = [j for j in jnts if int(model.jnt_type[j]) in moving]
-        if b == root_id or not hinges:
-            joint_dof.append(-1)
-            joint_axis.append(np.zeros(3))
-            joint_pos.append(np.zeros(3))
-            slide.append(False)
-            ref.append(0.0)
-            continue
-        if len(hinges) > 1 or model.body_jntnum[b] != 1:
-            raise ValueError(f"from_model: body {model.body(b).name!r} has more than one joint")
-        j = hinges[0]
-        name = model.joint(j).name
-        if name not in dof_of:
-            raise ValueError(f"from_model: joint {name!r} is not in the DOF list")
-        joint_dof.append(dof_of[name])
-        joint_axis.append(model.jnt_axis[j])
-        joint_pos.append(model.jnt_pos[j])
-        slide.append(bool(model.jnt_type[j] == mujoco.mjtJoint.mjJNT_SLIDE))
-        ref.append(float(model.qpos0[model.jnt_qposadr[j]]))
+        if b != root_id and hinges and len(hinges) != model.body_jntnum[b]:
+            raise ValueError(f"from_model: body {model.body(b).name!r} mixes joint types")
+        chain = [None] if b == root_id or not hinges else hinges
+        up = -1 if b == root_id else local[int(model.body_parentid[b])]
+        for k, j in enumerate(chain):
+            last = k == len(chain) - 1
+            parent.append(up)
+            up = len(parent) - 1
+            first = k == 0 and b != root_id
+            body_pos.append(model.body_pos[b] if first else np.zeros(3))
+            body_rot.append(quat_to_mat(model.body_quat[b]) if first else np.eye(3))
+            names.append(
+                model.body(b).name if last else f"{model.body(b).name}[{model.joint(j).name}]"
+            )
+            mjid.append(b)
+            if j is None:
+                joint_dof.append(-1)
+                joint_axis.append(np.zeros(3))
+                joint_pos.append(np.zeros(3))
+                slide.append(False)
+                ref.append(0.0)
+                continue
+            name = model.joint(j).name
+            if name not in dof_of:
+                raise ValueError(f"from_model: joint {name!r} is not in the DOF list")
+            joint_dof.append(dof_of[name])
+            joint_axis.append(model.jnt_axis[j])
+            joint_pos.append(model.jnt_pos[j])
+            slide.append(bool(model.jnt_type[j] == mujoco.mjtJoint.mjJNT_SLIDE))
+            ref.append(float(model.qpos0[model.jnt_qposadr[j]]))
+        local[b] = up
     if sites is None:
         site_ids = [s for s in range(model.nsite) if model.site_bodyid[s] in local]
     else:
@@ -166,11 +184,12 @@ def from_model(
         parent=tuple(parent),
         joint_dof=tuple(joint_dof),
         site_body=tuple(local[int(model.site_bodyid[s])] for s in site_ids),
-        body_names=tuple(model.body(b).name for b in ids),
+        body_names=tuple(names),
         site_names=tuple(model.site(s).name for s in site_ids),
         body_id_offset=root_id,
         joint_slide=() if plain else tuple(slide),
         joint_ref=() if plain else tuple(ref),
+        body_mjid=tuple(mjid),
     )
 
 

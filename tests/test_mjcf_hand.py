@@ -224,7 +224,9 @@ def _fk_errors(model, palm, joints, sites, dtype, n=16, seed=0):
     adr = [
         model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, j)] for j in joints
     ]
-    ids = np.arange(kin.n_bodies) + kin.body_id_offset
+    # a body with several joints is a chain of entries: its last one is the body's frame
+    real = [i for i, n in enumerate(kin.body_names) if n == model.body(kin.body_mjid[i]).name]
+    ids = np.asarray(kin.body_mjid)[real]
     sids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, s) for s in sites]
     err = np.zeros(4)
     for _ in range(n):
@@ -252,8 +254,8 @@ def _fk_errors(model, palm, joints, sites, dtype, n=16, seed=0):
         err = np.maximum(
             err,
             [
-                np.abs(np.asarray(xpos) - data.xpos[ids]).max(),
-                np.abs(np.asarray(xmat) - data.xmat[ids].reshape(-1, 3, 3)).max(),
+                np.abs(np.asarray(xpos)[real] - data.xpos[ids]).max(),
+                np.abs(np.asarray(xmat)[real] - data.xmat[ids].reshape(-1, 3, 3)).max(),
                 np.abs(np.asarray(spos) - data.site_xpos[sids]).max(),
                 np.abs(np.asarray(snorm) - data.site_xmat[sids].reshape(-1, 3, 3)[:, :, 2]).max(),
             ],
