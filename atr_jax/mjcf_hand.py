@@ -761,6 +761,13 @@ def check(spec: HandSpec | str | Path, **fields) -> hand_lib.HandDesign:
     return _read(_spec(spec, fields))[4]
 
 
+def collision_matrix(spec: HandSpec | str | Path, **fields) -> self_collision.Matrix:
+    """The hand's self-collision matrix (arguments as :func:`from_mjcf`; without building its
+    spheres, fast); raises as :func:`check`, and for a hand with no legal posture or colliding
+    at its initial posture (:func:`atr_jax.self_collision.refuse`)."""
+    return _read(_spec(spec, fields))[8]
+
+
 def _spec(spec, fields) -> HandSpec:
     if not isinstance(spec, HandSpec):
         return HandSpec(spec, **fields)
@@ -856,6 +863,7 @@ __all__ = [
     "MjcfHand",
     "Spheres",
     "check",
+    "collision_matrix",
     "from_mjcf",
     "spec_from_table",
 ]

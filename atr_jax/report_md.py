@@ -187,9 +187,13 @@ def self_collision_markdown(report) -> str:
         "| body pair | in contact (random postures) | tested | why not |",
         "|---|---|---|---|",
     ]
-    for p in pairs:
-        if p["reason"] in ("", "one rigid body", "parent and child"):
-            continue  # the ordinary cases: tested, or filtered by MuJoCo's kinematic rules
+    rows = [p for p in pairs if p["reason"] not in ("", "one rigid body", "parent and child")]
+    if not rows:  # the ordinary cases only: tested, or filtered by MuJoCo's kinematic rules
+        return (
+            "\n".join(lines[:4])
+            + "\nNo pair is left out beyond one rigid body and parent and child.\n\n"
+        )
+    for p in rows:
         frac = "-" if p["fraction"] is None else f"{p['fraction']:.0%}"
         lines.append(
             f"| {p['bodies'][0]} / {p['bodies'][1]} | {frac} | "

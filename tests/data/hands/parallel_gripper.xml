@@ -7,7 +7,7 @@ the pad). At full close the fingers overlap (a pair in contact in part of the ra
     <geom contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1"/>
     <site size="0.002"/>
     <default class="finger">
-      <joint type="slide" range="0 0.028" damping="1"/>
+      <joint type="slide" range="0 0.03" damping="1"/>
       <geom type="box" size="0.005 0.012 0.03" pos="0 0 0.035" rgba="0.3 0.3 0.35 1"/>
     </default>
   </default>
