@@ -1,19 +1,21 @@
-"""A hand is an MJCF file plus a few facts (issue 18, the hand half; first step).
+"""A hand is an MJCF file plus a few facts: :class:`HandSpec`, read by :func:`from_mjcf`.
 
 :class:`HandSpec` names the file and the facts the planner needs that MJCF does not hold: the
 palm (the body the wrist pose moves), the virtual contacts (a glob over site names; a site's z
 axis is its pad's outward normal), autograsp's approach direction (palm frame) and its closing
 velocities (joint-name globs). :func:`from_mjcf` checks it and returns a :class:`MjcfHand`:
 the compiled model, a :class:`~atr_jax.hand.HandDesign` read from the MJCF (joint names, ranges,
-initial posture), the kinematic tables, the contact sites, the closing velocities, and the
-planner's legality geometry (spheres per body, self-collision body pairs).
+initial posture), the kinematic tables, the contact sites, the closing velocities, the
+planner's legality geometry (spheres per body) and the self-collision matrix
+(:mod:`atr_jax.self_collision`). What a hand file must contain: ``docs/hands.md``.
 
 What counts, read from the MJCF:
 
 * **The hand** is the palm's subtree. Its DOFs are the hinge and slide joints of the bodies
   strictly below the palm, in MuJoCo's joint order; joints on the palm or above it (a free
-  wrist, an arm) are the wrist pose's business and are skipped. One joint per body; ball and
-  free joints below the palm are rejected.
+  wrist, an arm) are the wrist pose's business and are skipped. A body may carry several
+  joints (a 2-DOF knuckle; MuJoCo applies them in order, and so do the kinematic tables); ball
+  and free joints below the palm are rejected.
 * **Ranges** are the joints' ``range``; a joint without one (``limited="false"``, or no range
   under ``autolimits``) is an error naming it. A range narrower than ``2 * hand.LOCK_EPS``
   (how atr-jax writes a locked DOF, since MuJoCo needs ``range[0] < range[1]``) reads back as a
@@ -45,12 +47,13 @@ measured, not assumed. A capsule's sag is exact: ``r - sqrt(r^2 - (step / 2)^2)`
 ``d_union`` to the spheres satisfies ``d_true <= d_union <= d_true + max_sag``
 (``tests/test_mjcf_hand.py`` checks both against ``mujoco.mj_geomDistance``).
 
-**Self-collision pairs** are pairs of bodies with spheres that are not rigidly joined (bodies
-without a joint are welded to their parent), not parent and child after welding, and not
-excluded by the MJCF's ``<contact><exclude>``.
-
-Planning with such a hand in ``atr-jax run`` is a later step: the loop still uses the paper
-hand (see README, "Your own hand").
+**Self-collision pairs** are the tested pairs of the self-collision matrix
+(:func:`atr_jax.self_collision.build`): bodies with collision geoms that MuJoCo's filters let
+collide (not rigidly joined, not parent and child after welding, not ``<exclude>``-d, a geom
+pair passing ``contype``/``conaffinity``, or an explicit ``<pair>``), less the pairs in contact
+at almost every sampled posture and those of ``hand.drop_pairs``. A hand with no legal sampled
+posture, or with a tested pair in contact at its initial posture, is refused
+(:func:`atr_jax.self_collision.refuse`).
 """
 
 from __future__ import annotations
