@@ -414,6 +414,14 @@ def _link_lever(mh, tree, b, moved_by, caps) -> float:
             arm += sum(float(np.linalg.norm(model.body_pos[bodies[c]])) for c in chain[:-1])
         else:
             arm = float(np.linalg.norm(model.jnt_pos[mh.joint_ids[k]]))
+        # every other joint on the way (a later joint of the same body too) rotates about its
+        # own anchor, which shifts the frames below it by at most twice the anchor's offset
+        path = {jb, *chain}
+        arm += sum(
+            2.0 * float(np.linalg.norm(model.jnt_pos[mh.joint_ids[i]]))
+            for i, body in enumerate(joint_body)
+            if body in path and i != k
+        )
         total += v * (arm + extent)
     return total
 

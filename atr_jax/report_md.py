@@ -172,7 +172,7 @@ def self_collision_markdown(report) -> str:
     """The hand's self-collision matrix (an MJCF hand; "" for the paper hand): the pairs left
     out of the legality test and why, and the count of tested ones; the full matrix is
     ``self_collision.csv``."""
-    m = (report.get("hand") or {}).get("self_collision")
+    m = _matrix(report)
     if not m:
         return ""
     pairs = m["pairs"]
@@ -205,17 +205,29 @@ def self_collision_markdown(report) -> str:
 def self_collision_csv(report) -> str:
     """The self-collision matrix as CSV text ("" without one): ``body1, body2, contact,
     fraction, at_init, tested, reason``."""
-    m = (report.get("hand") or {}).get("self_collision")
-    if not m:
+    pairs = (_matrix(report) or {}).get("pairs")
+    if not pairs:
         return ""
-    rows = ["body1,body2,contact,fraction,at_init,tested,reason"]
-    for p in m["pairs"]:
-        frac = "" if p["fraction"] is None else f"{p['fraction']:.6g}"
-        rows.append(
-            f"{p['bodies'][0]},{p['bodies'][1]},{p['contact']},{frac},"
-            f"{int(p['at_init'])},{int(p['tested'])},{p['reason']}"
-        )
-    return "\n".join(rows) + "\n"
+    return "".join(
+        ["body1,body2,contact,fraction,at_init,tested,reason\n"]
+        + [
+            ",".join(
+                [
+                    *p["bodies"],
+                    p["contact"],
+                    "" if p["fraction"] is None else f"{p['fraction']:.6g}",
+                ]
+                + [str(int(p["at_init"])), str(int(p["tested"])), p["reason"]]
+            )
+            + "\n"
+            for p in pairs
+        ]
+    )
+
+
+def _matrix(report) -> dict | None:
+    """The report's self-collision matrix (an MJCF hand's), or ``None``."""
+    return (report.get("hand") or {}).get("self_collision")
 
 
 def _paper_table3(report) -> str:

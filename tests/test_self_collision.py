@@ -8,6 +8,7 @@ parallel gripper, a Barrett-like and an Allegro-like hand) run the whole loop at
 from __future__ import annotations
 
 import json
+import re
 import warnings
 from pathlib import Path
 
@@ -16,7 +17,16 @@ import mujoco
 import numpy as np
 import pytest
 
-from atr_jax import cli, energy, hand_model, kinematics, mjcf_hand, report, self_collision
+from atr_jax import (
+    cli,
+    config,
+    energy,
+    hand_model,
+    kinematics,
+    mjcf_hand,
+    report,
+    self_collision,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 HANDS = ROOT / "tests" / "data" / "hands"
@@ -226,7 +236,9 @@ def test_matrix_is_in_the_report_and_the_run_folder_format():
     md = report.report_md.self_collision_markdown(rep)
     assert "| palm / f1_proximal | 100% | no | always in contact |" in md
     # a different seed or sample count: another matrix, the same classes for the always pairs
-    other = _quiet(mjcf_hand.collision_matrix, _spec("barrett", collision_seed=3, collision_samples=300))
+    other = _quiet(
+        mjcf_hand.collision_matrix, _spec("barrett", collision_seed=3, collision_samples=300)
+    )
     assert other.n_samples == 300 and other.seed == 3
     assert {
         other.pairs[k] for k, r in enumerate(other.reason) if r == "always in contact"
@@ -341,3 +353,26 @@ def test_fixture_hands_run_the_whole_loop(tmp_path, name):
     assert len(csv) == len(m["pairs"]) + 1
     assert "## Self-collision matrix" in (out / "report.md").read_text()
     assert rep["iterations"][0]["budget"]["mean_legal_iterations"] > 0
+
+
+def test_hand_table_overrides_round_trip_and_are_checked(tmp_path):
+    cfg_path = _config(
+        tmp_path, "barrett", drop_pairs=[["palm", "f3_*"]], collision_samples=500, collision_seed=2
+    )
+    cfg = config.load(cfg_path)
+    assert cfg.hand.drop_pairs == (("palm", "f3_*"),) and cfg.hand.collision_samples == 500
+    again = tmp_path / "again.toml"
+    config.save(cfg, again)
+    assert config.load(again).hand == cfg.hand
+    # the defaults are not written: a config without the settings reads as before
+    plain = config.hand_dict(mjcf_hand.HandSpec(HANDS / "barrett_like.xml", close={"*": 1.0}))
+    assert not {"drop_pairs", "keep_pairs", "collision_samples", "collision_seed"} & set(plain)
+    for key, value, message in [
+        ("drop_pairs", '"palm"', "config.hand.drop_pairs: wrong type str"),
+        ("keep_pairs", '[["palm", 1]]', "config.hand.keep_pairs: expected [[body glob, body glob]"),
+        ("collision_samples", "1.5", "config.hand.collision_samples: wrong type float"),
+    ]:
+        bad = tmp_path / f"bad_{key}.toml"
+        bad.write_text(_config(tmp_path, "parallel").read_text() + f"{key} = {value}\n")
+        with pytest.raises(ValueError, match="^" + re.escape(message)):
+            config.load(bad)
