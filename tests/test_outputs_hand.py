@@ -286,9 +286,12 @@ def test_hand_mjcf_reads_back_as_the_design(written, report):
     DOF far from zero (1.2345678912345) stays locked at its value."""
     out, _ = written
     it = report["iterations"][3]
-    back = mjcf_hand.check(
-        mjcf_hand.HandSpec(out / "hand_iter03.xml", close=CLOSE, keyframe=mjcf.INIT_KEY)
+    # (the made-up design's initial posture has fingers overlapping: self-collision is left
+    # out, drop_pairs = every pair, as this reads the ranges and posture only)
+    spec = mjcf_hand.HandSpec(
+        out / "hand_iter03.xml", close=CLOSE, keyframe=mjcf.INIT_KEY, drop_pairs=[["*", "*"]]
     )
+    back = mjcf_hand.check(spec)
     np.testing.assert_allclose(np.asarray(back.lower), it["lower"], atol=1e-6)
     np.testing.assert_allclose(np.asarray(back.upper), it["upper"], atol=1e-6)
     np.testing.assert_allclose(np.asarray(back.init), it["init"], atol=1e-6)
