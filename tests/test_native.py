@@ -166,6 +166,21 @@ def test_mjcf_hand_with_slide_joint_and_references(tmp_path):
     _check(*_both(sc, d.lower, d.upper, x))
 
 
+def test_mjcf_hand_with_two_joint_knuckles():
+    """Bodies with two joints (the Allegro-like fixture's spread + flexion knuckles): chains of
+    kinematic entries, the same in both kernels."""
+    path = Path(__file__).resolve().parent / "data" / "hands" / "allegro_like.xml"
+    close = {"*_flex": 1.0, "*_medial": 1.0, "*_distal": 0.5}
+    h = hand_model.from_spec(mjcf_hand.HandSpec(path, close=close, sag=0.004))
+    sc = scene.compile_scene(None, objects.load("aerosol_can"), h).scene
+    assert "ff_proximal[ff_spread]" in sc.kin.body_names, "the chains are exercised"
+    d = h.design
+    x = _random_states(d, 4_000, 7).at[:, :3].multiply(0.4)
+    both = _both(sc, d.lower, d.upper, x)
+    _check(*both)
+    assert 0 < both[1].sum() < len(x)  # legal and illegal states both
+
+
 def test_planner_decisions_equal_with_either_kernel(doorknob):
     """A short plan: the same neighbours accepted, so the same draws, best states and
     energies to float rounding (one try per turn, the CPU's mode)."""
