@@ -46,6 +46,23 @@ def probe_model(path):
     return model, model.ngeom - 1
 
 
+def paper_hand_xml(path):
+    """The paper hand's MJCF (``mjcf.write_hand``) at ``path``, its collision geoms made to
+    collide with each other too (written with conaffinity 0: the world only, for the physics
+    check), so that the hand read back has self-collision pairs. Returns ``path``."""
+    from atr_jax import hand, mjcf
+
+    mjcf.write_hand(hand.paper_hand(), path)
+    lines = path.read_text().splitlines()
+    path.write_text(
+        "\n".join(
+            ln.replace('conaffinity="0"', 'conaffinity="1"') if 'contype="0"' not in ln else ln
+            for ln in lines
+        )
+    )
+    return path
+
+
 def fingerprint(run_dir) -> dict:
     """Everything a run concluded (:func:`atr_jax.report.run_results`)."""
     from atr_jax import report

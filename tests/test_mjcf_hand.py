@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from conftest import PROBE, probe_model
+from conftest import PROBE, paper_hand_xml, probe_model
 
 from atr_jax import hand, kinematics, mjcf, mjcf_hand
 
@@ -395,18 +395,7 @@ def test_shadow_hand_spheres_against_mj_geom_distance(shadow_xml):
 
 @pytest.mark.slow
 def test_paper_hand_spheres_against_mj_geom_distance(tmp_path):
-    path = tmp_path / "paper.xml"
-    mjcf.write_hand(hand.paper_hand(), path)
-    # the written hand's geoms collide with the world only (conaffinity 0, for the physics
-    # check); made to collide with each other too, so that the hand read back has
-    # self-collision pairs
-    lines = path.read_text().splitlines()
-    path.write_text(
-        "\n".join(
-            ln.replace('conaffinity="0"', 'conaffinity="1"') if 'contype="0"' not in ln else ln
-            for ln in lines
-        )
-    )
+    path = paper_hand_xml(tmp_path / "paper.xml")
     close = {"*/proximal_flexion": 1.0, "*/distal_flexion": 0.5}
     h = mjcf_hand.from_mjcf(path, contacts="*/c*", close=close, keyframe="init")
     check_spheres_against_mujoco(h, path, n_postures=4, n_points=60)

@@ -16,6 +16,7 @@ import jax
 import mujoco
 import numpy as np
 import pytest
+from conftest import paper_hand_xml
 
 from atr_jax import (
     cli,
@@ -131,7 +132,6 @@ def test_every_mujoco_contact_is_tested_or_listed(name):
         assert counts["dropped"] > 0
 
 
-@pytest.mark.slow
 def test_shadow_hand_contacts_tested_or_listed(tmp_path):
     import importlib.util
 
@@ -176,6 +176,23 @@ def test_barrett_palm_knuckle_pairs_dropped_with_exclude_lines(tmp_path):
         ValueError, match=r"^hand\.mjcf: no legal posture: self-collision in all 2000"
     ):
         _quiet(mjcf_hand.check, _spec("barrett", keep_pairs=[["palm", "*_proximal"]]))
+
+
+def test_paper_hand_read_back_drops_its_always_touching_links(tmp_path):
+    """The paper hand's MJCF read back as a user's hand: each proximal twist link overlaps the
+    palm and the distal twist link at every posture (joint bodies without geometry between
+    them, so MuJoCo's parent filter does not apply); the matrix drops exactly those."""
+    path = paper_hand_xml(tmp_path / "paper.xml")
+    close = {"*/proximal_flexion": 1.0, "*/distal_flexion": 0.5}
+    spec = mjcf_hand.HandSpec(path, contacts="*/c*", close=close, keyframe="init")
+    with pytest.warns(UserWarning, match="<exclude body1="):
+        m = mjcf_hand.collision_matrix(spec)
+    always = {m.pairs[k] for k, r in enumerate(m.reason) if r == "always in contact"}
+    fingers = ("left", "middle", "right", "opposing")
+    assert always == {("palm", f"{f}/proximal_twist") for f in fingers} | {
+        (f"{f}/proximal_twist", f"{f}/distal_twist") for f in fingers
+    }
+    assert ("left/distal_twist", "middle/distal_twist") in m.tested and m.n_legal > 0
 
 
 def test_contype_conaffinity_and_explicit_pairs_honoured(tmp_path):
