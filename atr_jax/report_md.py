@@ -198,6 +198,68 @@ def hand_markdown(report) -> str:
     return f"- hand: {h.get('name') or 'MJCF hand'} ({n} DOFs{where})\n"
 
 
+def self_collision_markdown(report) -> str:
+    """The hand's self-collision matrix (an MJCF hand; "" for the paper hand): the pairs left
+    out of the legality test and why, and the count of tested ones; the full matrix is
+    ``self_collision.csv``."""
+    m = _matrix(report)
+    if not m:
+        return ""
+    pairs = m["pairs"]
+    tested = [p for p in pairs if p["tested"]]
+    lines = [
+        "## Self-collision matrix",
+        "",
+        f"{len(tested)} of {len(pairs)} body pairs tested for self-collision; "
+        f"{m['n_legal']} of {m['n_samples']} random postures (seed {m['seed']}) are free of "
+        "tested contacts. Full matrix: [self_collision.csv](self_collision.csv).",
+        "",
+        "| body pair | in contact (random postures) | tested | why not |",
+        "|---|---|---|---|",
+    ]
+    rows = [p for p in pairs if p["reason"] not in ("", "one rigid body", "parent and child")]
+    if not rows:  # the ordinary cases only: tested, or filtered by MuJoCo's kinematic rules
+        return (
+            "\n".join(lines[:4])
+            + "\nNo pair is left out beyond one rigid body and parent and child.\n\n"
+        )
+    for p in rows:
+        frac = "-" if p["fraction"] is None else f"{p['fraction']:.0%}"
+        lines.append(
+            f"| {p['bodies'][0]} / {p['bodies'][1]} | {frac} | "
+            f"{'yes' if p['tested'] else 'no'} | {p['reason']} |"
+        )
+    return "\n".join(lines) + "\n\n"
+
+
+def self_collision_csv(report) -> str:
+    """The self-collision matrix as CSV text ("" without one): ``body1, body2, contact,
+    fraction, at_init, tested, reason``."""
+    pairs = (_matrix(report) or {}).get("pairs")
+    if not pairs:
+        return ""
+    return "".join(
+        ["body1,body2,contact,fraction,at_init,tested,reason\n"]
+        + [
+            ",".join(
+                [
+                    *p["bodies"],
+                    p["contact"],
+                    "" if p["fraction"] is None else f"{p['fraction']:.6g}",
+                ]
+                + [str(int(p["at_init"])), str(int(p["tested"])), p["reason"]]
+            )
+            + "\n"
+            for p in pairs
+        ]
+    )
+
+
+def _matrix(report) -> dict | None:
+    """The report's self-collision matrix (an MJCF hand's), or ``None``."""
+    return (report.get("hand") or {}).get("self_collision")
+
+
 def _paper_table3(report) -> str:
     """The paper's Table III section (the paper hand only: another hand's DOFs differ)."""
     if not table3.layout(report).is_paper:
@@ -260,7 +322,7 @@ memory check); the small ones (ranking, demotion) in the first iteration of each
 ![Fig. 9](fig9_energy_quality.png)
 ![Table III](table3_heatmap.png)
 
-## Hand models
+{self_collision_markdown(report)}## Hand models
 
 {", ".join(f"[hand_iter{r.index:02d}.xml](hand_iter{r.index:02d}.xml)" for r in rows)}
 
@@ -276,6 +338,8 @@ memory check); the small ones (ranking, demotion) in the first iteration of each
 __all__ = [
     "STAGES",
     "hand_markdown",
+    "self_collision_csv",
+    "self_collision_markdown",
     "hold_markdown",
     "metrics_markdown",
     "stage_seconds",

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from conftest import PROBE, probe_model
+from conftest import PROBE, paper_hand_xml, probe_model
 
 from atr_jax import hand, kinematics, mjcf, mjcf_hand
 
@@ -137,13 +137,14 @@ BAD = [
         "hand.mjcf: tendon 't' couples 'f0_prox', 'f0_dist'",
     ),
     ({}, ("<mujoco model", "<mujoco modl"), "hand.mjcf: cannot load"),
+    (dict(collision_samples=0), None, "hand.collision_samples: expected an integer >= 1"),
+    (dict(collision_seed=-1), None, "hand.collision_seed: expected an integer >= 0"),
+    (dict(drop_pairs=[["palm"]]), None, "hand.drop_pairs: expected [[body glob, body glob]"),
+    (dict(drop_pairs=[["palm", "f9*"]]), None, "hand.drop_pairs: ['palm', 'f9*'] matches no"),
     (
-        {},
-        (
-            '<body name="f0_distal" pos="0 0 0.05">',
-            '<body name="f0_distal" pos="0 0 0.05"><joint name="extra" axis="1 0 0" range="0 1"/>',
-        ),
-        "hand.mjcf: body 'f0_distal' has 2 joints",
+        dict(drop_pairs=[["f0_*", "f1_*"]], keep_pairs=[["f0_distal", "f1_distal"]]),
+        None,
+        "hand.keep_pairs: ['f0_distal', 'f1_distal'] is in hand.drop_pairs too",
     ),
 ]
 
@@ -205,7 +206,7 @@ def test_slide_joints_and_joint_refs_follow_mujoco(tmp_path):
         '<joint name="f0_prox" type="hinge" axis="0 -1 0" range="-0.3 1.4"/>',
         '<joint name="f0_prox" type="hinge" axis="0 -1 0" range="-0.3 1.4" ref="0.4"/>',
     )
-    path.write_text(text.replace("0.2 0.3  0.2 0.3  0.2 0.3", "0.2 0.3  0.2 0.3  0.2 0.01"))
+    path.write_text(text.replace("0.1 0.2  0.1 0.2  0.1 0.2", "0.1 0.2  0.1 0.2  0.1 0.01"))
     design = mjcf_hand.check(path, close=CLOSE)
     np.testing.assert_allclose(np.asarray(design.init)[[0, 5]], [0.4, 0.005], atol=1e-7)
     model = mujoco.MjModel.from_xml_path(str(path))
@@ -223,7 +224,9 @@ def _fk_errors(model, palm, joints, sites, dtype, n=16, seed=0):
     adr = [
         model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, j)] for j in joints
     ]
-    ids = np.arange(kin.n_bodies) + kin.body_id_offset
+    # a body with several joints is a chain of entries: its last one is the body's frame
+    real = [i for i, n in enumerate(kin.body_names) if n == model.body(kin.body_mjid[i]).name]
+    ids = np.asarray(kin.body_mjid)[real]
     sids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, s) for s in sites]
     err = np.zeros(4)
     for _ in range(n):
@@ -251,8 +254,8 @@ def _fk_errors(model, palm, joints, sites, dtype, n=16, seed=0):
         err = np.maximum(
             err,
             [
-                np.abs(np.asarray(xpos) - data.xpos[ids]).max(),
-                np.abs(np.asarray(xmat) - data.xmat[ids].reshape(-1, 3, 3)).max(),
+                np.abs(np.asarray(xpos)[real] - data.xpos[ids]).max(),
+                np.abs(np.asarray(xmat)[real] - data.xmat[ids].reshape(-1, 3, 3)).max(),
                 np.abs(np.asarray(spos) - data.site_xpos[sids]).max(),
                 np.abs(np.asarray(snorm) - data.site_xmat[sids].reshape(-1, 3, 3)[:, :, 2]).max(),
             ],
@@ -392,8 +395,7 @@ def test_shadow_hand_spheres_against_mj_geom_distance(shadow_xml):
 
 @pytest.mark.slow
 def test_paper_hand_spheres_against_mj_geom_distance(tmp_path):
-    path = tmp_path / "paper.xml"
-    mjcf.write_hand(hand.paper_hand(), path)
+    path = paper_hand_xml(tmp_path / "paper.xml")
     close = {"*/proximal_flexion": 1.0, "*/distal_flexion": 0.5}
     h = mjcf_hand.from_mjcf(path, contacts="*/c*", close=close, keyframe="init")
     check_spheres_against_mujoco(h, path, n_postures=4, n_points=60)
