@@ -11,7 +11,10 @@ axis points, at the same place:
   out of the palm plane).
 
 Each file is the Original design of Table I (the built-in hand's MJCF, :mod:`atr_jax.mjcf`)
-with only the four ``*/base_rotation`` joint axes changed, plus the ``[hand]`` config that
+with only the four ``*/base_rotation`` joint axes changed and its geoms made to collide with
+each other (the built-in hand tests self-collision itself; an MJCF hand's pairs come from
+MuJoCo's filters and the self-collision matrix, which drops the pairs that touch at every
+posture: each palm-proximal and proximal-distal pair), plus the ``[hand]`` config that
 runs it (``base_<axis>.toml``: the paper preset's counts, the Original design only, the
 built-in hand's contacts and closing velocities)::
 
@@ -33,6 +36,7 @@ AXES = {"normal": "0 0 1", "radial": "1 0 0", "tangential": "0 1 0"}
 CONFIG = """# The paper hand with its base rotations about the {axis} axis (examples/base_rotation/make.py).
 preset = "paper"
 max_iterations = 0
+hold_check = false
 
 [hand]
 mjcf = "paper_{axis}.xml"
@@ -41,6 +45,7 @@ contacts = "*/c[0-9]*"
 approach = [0, 0, 1]
 close = {{ "*/proximal_flexion" = 1.0, "*/distal_flexion" = 0.5 }}
 keyframe = "atr_init"
+sag = 0.005                 # m: legality spheres about as fine as the built-in hand's layout
 """
 
 
@@ -54,6 +59,9 @@ def hand_xml(axis: str) -> str:
         raise RuntimeError(f"expected 4 base-rotation joints, found {len(joints)}")
     for j in joints:
         j.set("axis", AXES[axis])
+    for g in root.iter("geom"):  # hand geoms collide with each other too (MuJoCo's filters
+        if g.get("contype", "1") != "0":  # decide the self-collision pairs of an MJCF hand)
+            g.set("conaffinity", "1")
     for key in root.iter("key"):  # the keyframe an MJCF hand's initial posture is read from
         key.set("name", "atr_init")
     return ET.tostring(root, encoding="unicode") + "\n"
