@@ -13,8 +13,8 @@ axis points, at the same place:
 Each file is the Original design of Table I (the built-in hand's MJCF, :mod:`atr_jax.mjcf`)
 with only the four ``*/base_rotation`` joint axes changed and its geoms made to collide with
 each other (the built-in hand tests self-collision itself; an MJCF hand's pairs come from
-MuJoCo's filters and the self-collision matrix, which drops the pairs that touch at every
-posture: each palm-proximal and proximal-distal pair), plus the ``[hand]`` config that
+MuJoCo's filters), with ``<exclude>`` lines for the pairs that touch at every posture (each
+palm-proximal and proximal-distal pair, where the links meet), plus the ``[hand]`` config that
 runs it (``base_<axis>.toml``: the paper preset's counts, the Original design only, the
 built-in hand's contacts and closing velocities)::
 
@@ -62,6 +62,12 @@ def hand_xml(axis: str) -> str:
     for g in root.iter("geom"):  # hand geoms collide with each other too (MuJoCo's filters
         if g.get("contype", "1") != "0":  # decide the self-collision pairs of an MJCF hand)
             g.set("conaffinity", "1")
+    contact = root.find("contact")
+    if contact is None:
+        contact = ET.SubElement(root, "contact")
+    for f in hand.FINGERS:  # the pairs that touch at every posture (where the links meet)
+        for a, b in (("palm", f"{f}/proximal_twist"), (f"{f}/proximal_twist", f"{f}/distal_twist")):
+            ET.SubElement(contact, "exclude", body1=a, body2=b)
     for key in root.iter("key"):  # the keyframe an MJCF hand's initial posture is read from
         key.set("name", "atr_init")
     return ET.tostring(root, encoding="unicode") + "\n"
