@@ -4,7 +4,9 @@ Ingber's "very fast simulated re-annealing" exactly as GraspIt's ``SimAnn`` runs
 chain (:mod:`atr_jax.planner` runs thousands at once):
 
 * state: wrist pose in GraspIt's axis-angle space relative to the object frame
-  ``(Tx, Ty, Tz, theta, phi, alpha)`` followed by the 24 joint angles (:func:`search_space`);
+  ``(Tx, Ty, Tz, theta, phi, alpha)`` followed by one posture variable per DOF: the joint
+  angle (GraspIt's ``POSE_DOF``) or an identity eigengrasp's amplitude (``POSE_EIGEN``), see
+  :func:`search_space`;
 * cooling ``T(c, d, k) = T0 exp(-c k^(1/d))`` with a per-chain counter ``k`` that starts at
   ``K0`` and advances only on iterations that found a legal neighbour;
 * Ingber neighbour on every free variable at once, out-of-limit values redrawn (circular
@@ -15,8 +17,9 @@ chain (:mod:`atr_jax.planner` runs thousands at once):
   until it has drawn ``max_draws`` neighbours (default ``n_tries * n_steps``, the most that
   ``n_steps`` iterations can draw), so a chain stuck in illegal space still ends.
 
-The energy is generic: ``energy_fn(x) -> (energy (), legal () bool)`` for ONE state ``x (n,)``.
-A non-finite energy counts as illegal, so it is never accepted and never becomes best.
+The energy is generic: ``energy_fn(q) -> (energy (), legal () bool)`` for ONE configuration
+``q (n,)`` (wrist pose and joint angles), called on :meth:`SearchSpace.configuration` of the
+state. A non-finite energy counts as illegal, so it is never accepted and never becomes best.
 
 API (pure, key first), for ONE chain: :func:`init` -> :class:`AnnealState`, :func:`step` (one
 loop turn: the chain's next ``tries_per_turn`` neighbours), :func:`run` (the loop until the
@@ -63,11 +66,20 @@ def _f32(x) -> jax.Array:
 class SearchSpace:
     """GraspIt ``SearchVariable`` table, all ``(n,)`` arrays (``n = 30`` for the paper hand).
 
+    The annealer moves the variables; the energy is evaluated on the *configuration* they map
+    to, :meth:`configuration` ``(x) = clip(offset + x, clamp_lower, clamp_upper)``: the wrist
+    pose and the joint angles. In GraspIt's per-DOF posture space (``POSE_DOF``) that map is
+    the identity (``offset = 0``, clamps = the limits); in its identity-eigengrasp space
+    (``POSE_EIGEN``) a joint's variable is an amplitude about the DOF's mid-range, clamped to
+    the joint limits (:func:`search_space`).
+
     Attributes:
       lower, upper: variable limits; ``lower == upper`` means locked (never perturbed).
       max_jump: GraspIt ``maxJump``: a neighbour moves a variable by ``y * max_jump``, |y| <= 1.
       circular: bool; circular variables wrap around instead of being redrawn.
       default: GraspIt's initial value of every variable.
+      offset: the configuration of variable value 0 (GraspIt's eigengrasp origin).
+      clamp_lower, clamp_upper: the configuration's limits (``checkSetDOFVals``' clamp).
     """
 
     lower: jax.Array
@@ -75,11 +87,18 @@ class SearchSpace:
     max_jump: jax.Array
     circular: jax.Array
     default: jax.Array
+    offset: jax.Array
+    clamp_lower: jax.Array
+    clamp_upper: jax.Array
 
     @property
     def free(self) -> jax.Array:
         """``(n,)`` bool: variables that the neighbour function perturbs."""
         return self.upper > self.lower
+
+    def configuration(self, x: jax.Array) -> jax.Array:
+        """The configuration ``(n,)`` (wrist pose, joint angles) of a state ``x (n,)``."""
+        return jnp.clip(self.offset + x, self.clamp_lower, self.clamp_upper)
 
     def replace(self, **changes) -> SearchSpace:
         return dataclasses.replace(self, **changes)
@@ -88,7 +107,7 @@ class SearchSpace:
         """Check shapes and values eagerly (outside jit); raise ``ValueError`` naming the field."""
         lo = np.asarray(self.lower, np.float64)
         n = lo.shape[0] if lo.ndim == 1 else -1
-        for field in ("lower", "upper", "max_jump", "circular", "default"):
+        for field in _SPACE_FIELDS:
             value = np.asarray(getattr(self, field), np.float64)
             if value.ndim != 1 or value.shape[0] != n:
                 raise ValueError(f"SearchSpace.{field}: expected shape ({n},), got {value.shape}")
@@ -96,8 +115,9 @@ class SearchSpace:
             if bad.any():
                 i = int(np.argmax(bad))
                 raise ValueError(f"SearchSpace.{field}[{i}]: not finite ({value[i]})")
-        hi, mj, x0 = (
-            np.asarray(getattr(self, f), np.float64) for f in ("upper", "max_jump", "default")
+        hi, mj, x0, c_lo, c_hi = (
+            np.asarray(getattr(self, f), np.float64)
+            for f in ("upper", "max_jump", "default", "clamp_lower", "clamp_upper")
         )
         for i in range(n):
             if lo[i] > hi[i]:
@@ -110,42 +130,76 @@ class SearchSpace:
                 raise ValueError(
                     f"SearchSpace.max_jump[{i}]: {mj[i]} must be > 0 for a free variable"
                 )
+            if c_lo[i] > c_hi[i]:
+                raise ValueError(
+                    f"SearchSpace.clamp_lower[{i}]: {c_lo[i]} > clamp_upper {c_hi[i]}"
+                )
         return self
 
 
-def search_space(design: HandDesign, translation_scale: float = 1.0) -> SearchSpace:
+_SPACE_FIELDS = tuple(f.name for f in dataclasses.fields(SearchSpace))
+POSTURES = ("dof", "graspit_eigen")
+EIGEN_AMPLITUDE = 4.0  # GraspIt's eigengrasp amplitude limits when none are given: [-4, 4]
+
+
+def search_space(
+    design: HandDesign, translation_scale: float = 1.0, posture: str = "dof"
+) -> SearchSpace:
     """GraspIt's axis-angle state space for a hand design (GRASPIT.md Sec. 2, "State space").
 
     Wrist pose (metres, radians), then one variable per DOF:
     Tx, Ty in (-0.25, 0.25), default 0, maxJump 0.15; Tz in (-0.25, 0.35), default 0.35,
     maxJump 0.15; theta in (0, pi), default 0, maxJump pi/5; phi in (-pi, pi) circular,
-    default 0, maxJump pi/2; alpha in (0, pi), default pi/2, maxJump pi/2. Joints: the design's
-    limits, default = lower limit, maxJump = half the range (0 for a locked DOF).
+    default 0, maxJump pi/2; alpha in (0, pi), default pi/2, maxJump pi/2. The joints' variables
+    depend on ``posture``:
+
+    * ``"dof"`` (GraspIt's ``POSE_DOF``): the joint angle itself, within the design's limits,
+      default = lower limit, maxJump = half the range (0 for a locked DOF).
+    * ``"graspit_eigen"`` (``POSE_EIGEN`` with identity eigengrasps, what GraspIt's EGPlanner
+      uses when the hand has no eigengrasp file): an amplitude in [-4, 4], maxJump
+      (4 - -4) / 4 = 2, whose DOF value is the DOF's mid-range plus the amplitude, clamped to
+      its limits; default amplitude = lower - mid (the DOF at its lower limit, as in ``"dof"``).
+      A locked DOF (zero range) has amplitude 0, not free.
 
     Args:
       design: joint limits (24,).
       translation_scale: multiplies the translation limits, defaults and jumps (GraspIt's
         mm ranges are for human-scale objects; 1.0 = GraspIt's 250/350/150 mm).
+      posture: ``"dof"`` or ``"graspit_eigen"`` (:data:`POSTURES`).
 
     Returns:
       a validated :class:`SearchSpace` with ``n = 30`` float32 variables.
     """
+    if posture not in POSTURES:
+        raise ValueError(f"search_space: posture must be one of {POSTURES}, got {posture!r}")
     s = float(translation_scale)
     pi = math.pi
-    pose_lo = [-0.25 * s, -0.25 * s, -0.25 * s, 0.0, -pi, 0.0]
-    pose_hi = [0.25 * s, 0.25 * s, 0.35 * s, pi, pi, pi]
+    pose_lo = _f32([-0.25 * s, -0.25 * s, -0.25 * s, 0.0, -pi, 0.0])
+    pose_hi = _f32([0.25 * s, 0.25 * s, 0.35 * s, pi, pi, pi])
     pose_mj = [0.15 * s, 0.15 * s, 0.15 * s, pi / 5, pi / 2, pi / 2]
     pose_x0 = [0.0, 0.0, 0.35 * s, 0.0, 0.0, pi / 2]
     lo_j = _f32(design.lower)
     hi_j = jnp.maximum(_f32(design.upper), lo_j)  # a locked DOF: upper == lower
+    if posture == "dof":
+        var_lo, var_hi, mj_j, x0_j = lo_j, hi_j, 0.5 * (hi_j - lo_j), lo_j
+        offset_j = jnp.zeros_like(lo_j)
+    else:
+        free = hi_j > lo_j
+        amp = jnp.where(free, EIGEN_AMPLITUDE, 0.0).astype(jnp.float32)
+        offset_j = jnp.where(free, 0.5 * (lo_j + hi_j), lo_j)
+        var_lo, var_hi, mj_j = -amp, amp, 0.5 * amp  # maxJump = (max - min) / 4
+        x0_j = jnp.where(free, jnp.clip(lo_j - offset_j, -amp, amp), 0.0)
     space = SearchSpace(
-        lower=jnp.concatenate([_f32(pose_lo), lo_j]),
-        upper=jnp.concatenate([_f32(pose_hi), hi_j]),
-        max_jump=jnp.concatenate([_f32(pose_mj), 0.5 * (hi_j - lo_j)]),
+        lower=jnp.concatenate([pose_lo, var_lo]),
+        upper=jnp.concatenate([pose_hi, var_hi]),
+        max_jump=jnp.concatenate([_f32(pose_mj), mj_j]),
         circular=jnp.concatenate(
             [jnp.asarray([False, False, False, False, True, False]), jnp.zeros(lo_j.shape, bool)]
         ),
-        default=jnp.concatenate([_f32(pose_x0), lo_j]),
+        default=jnp.concatenate([_f32(pose_x0), x0_j]),
+        offset=jnp.concatenate([jnp.zeros(N_POSE, jnp.float32), offset_j]),
+        clamp_lower=jnp.concatenate([pose_lo, lo_j]),
+        clamp_upper=jnp.concatenate([pose_hi, hi_j]),
     )
     return space.validate()
 
@@ -283,12 +337,18 @@ def initial_state(key: jax.Array, space: SearchSpace, init: str = "default") -> 
 
     ``"default"`` is GraspIt's behaviour (and this module's default); ``"random"`` spreads
     thousands of parallel chains over the space. Locked variables are at ``lower`` either way.
+    ``"random"`` draws the *configuration* uniformly within its clamp limits and takes the
+    variables that map to it (``configuration - offset``, within the variables' limits): the
+    variables themselves where the map is the identity, and in the eigengrasp space joint
+    values uniform within the joint limits (amplitudes uniform in [-4, 4] would leave most DOFs
+    clamped at a limit).
     """
     if init == "default":
         return jnp.where(space.free, space.default, space.lower)
     if init == "random":
         u = jax.random.uniform(key, space.lower.shape, dtype=jnp.float32)
-        x = space.lower + u * (space.upper - space.lower)
+        q = space.clamp_lower + u * (space.clamp_upper - space.clamp_lower)
+        x = q - space.offset
         return jnp.where(space.free, jnp.clip(x, space.lower, space.upper), space.lower)
     raise ValueError(f"init must be one of {INIT_MODES}, got {init!r}")
 
@@ -382,8 +442,9 @@ class AnnealState(NamedTuple):
     """State of ONE chain (add a leading chain axis under vmap).
 
     Attributes:
-      x: current state (n,); energy: its energy (+inf before the first accepted neighbour,
-        GraspIt uses 1e8; both make the first legal neighbour always accepted).
+      x: current state (n,), the search variables (:meth:`SearchSpace.configuration` maps it
+        to the wrist pose and joints); energy: its energy (+inf before the first accepted
+        neighbour, GraspIt uses 1e8; both make the first legal neighbour always accepted).
       k: GraspIt step counter (int32), K0 + number of legal iterations.
       best_x, best_energy: lowest-energy accepted state (+inf if none).
       n_legal, n_accept: iterations that found a legal neighbour / accepted it.
@@ -427,7 +488,7 @@ def init(
         cands = jax.vmap(lambda j: initial_state(jax.random.fold_in(key, j), space, "random"))(
             jnp.arange(N_INIT_DRAWS)
         )
-        _, legal = jax.vmap(lambda c: _evaluate(energy_fn, c))(cands)
+        _, legal = jax.vmap(lambda c: _evaluate(energy_fn, space, c))(cands)
         first = jnp.argmax(legal)
         x = jnp.where(jnp.any(legal), cands[first], initial_state(key, space, "default"))
     else:
@@ -449,8 +510,8 @@ def init(
     )
 
 
-def _evaluate(energy_fn, x):
-    energy, legal = energy_fn(x)
+def _evaluate(energy_fn, space: SearchSpace, x):
+    energy, legal = energy_fn(space.configuration(x))
     energy = jnp.asarray(energy, jnp.float32)
     # a non-finite energy is treated as illegal: never accepted, never best.
     return energy, jnp.asarray(legal, bool) & jnp.isfinite(energy)
@@ -500,14 +561,14 @@ def step(
     log_ty, log_th = log_temperatures(params, state.k)
     if m == 1:
         x_try = neighbour(jax.random.fold_in(key_nbr, j), state.x, space, log_ty)
-        e_try, ok = _evaluate(energy_fn, x_try)
+        e_try, ok = _evaluate(energy_fn, space, x_try)
         draws = j + 1
     else:
         js = j + jnp.arange(m, dtype=jnp.int32)
         xs = jax.vmap(lambda i: neighbour(jax.random.fold_in(key_nbr, i), state.x, space, log_ty))(
             js
         )
-        es, oks = jax.vmap(functools.partial(_evaluate, energy_fn))(xs)
+        es, oks = jax.vmap(functools.partial(_evaluate, energy_fn, space))(xs)
         oks = oks & (js < n_tries)  # the last turn of an iteration may overshoot n_tries
         first = jnp.argmax(oks)
         x_try, e_try, ok = xs[first], es[first], oks[first]
@@ -609,6 +670,7 @@ def run(
 __all__ = [
     "K0",
     "POSE_NAMES",
+    "POSTURES",
     "AnnealParams",
     "AnnealState",
     "ChainSettings",

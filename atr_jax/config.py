@@ -17,7 +17,7 @@ from typing import get_type_hints
 import numpy as np
 
 from atr_jax import mjcf_hand
-from atr_jax.anneal import K0
+from atr_jax.anneal import K0, POSTURES
 from atr_jax.hand import N_DOF as PAPER_N_DOF
 from atr_jax.mjcf_hand import HandSpec
 from atr_jax.objects import NAMES as OBJECT_NAMES
@@ -80,6 +80,14 @@ class RunConfig:
       max_iterations: design iterations after the original, at most.
       init: the chains' initial state, "random_legal" (uniform in the limits, first legal of
         32 draws), "random" or "default" (GraspIt's).
+      posture: the planner's posture space, "dof" (default: one variable per joint angle,
+        GraspIt's POSE_DOF) or "graspit_eigen" (GraspIt's POSE_EIGEN, what its EGPlanner
+        uses: identity eigengrasps, an amplitude in [-4, 4] per DOF about its mid-range with
+        a maximum jump of 2, the DOF clamped to its joint limits;
+        :func:`atr_jax.anneal.search_space`). Both planners; the kept solutions are joint
+        values either way. With "random_legal" (and "random") a chain starts from joint
+        values uniform in the limits, as in "dof"; each report row counts the chains that
+        never found a legal state (``n_no_legal_state``). A resumed run must keep it.
       solution: joint values a kept grasp contributes, "grasp" (after autograsp) or "preshape".
       friction: overrides every object's friction (0 = keep the objects' own, 1.0).
       batch_objects: plan every object's chains in one program (vmapped object axis): on a
@@ -130,6 +138,7 @@ class RunConfig:
     utility_variant: str = "range"
     max_iterations: int = 5
     init: str = "random_legal"
+    posture: str = "dof"
     solution: str = "grasp"
     friction: float = 0.0
     batch_objects: bool = False
@@ -184,6 +193,7 @@ class RunConfig:
             chunk_size=self.chunk_size or "auto",
             memory_budget=self.memory_budget,
             planner=planner.resolve_planner(self.planner, mesh),
+            posture=self.posture,
         )
 
     @property
@@ -232,6 +242,7 @@ class RunConfig:
             ("utility_variant", self.utility_variant in ("range", "spread")),
             ("max_iterations", 0 <= self.max_iterations <= n_dof),
             ("init", self.init in ("random_legal", "random", "default")),
+            ("posture", self.posture in POSTURES),
             ("solution", self.solution in ("grasp", "preshape")),
             ("friction", self.friction >= 0),
             ("tries_per_turn", 0 <= self.tries_per_turn <= 11),

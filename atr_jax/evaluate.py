@@ -304,9 +304,9 @@ def _entries_energy_fn(scenes, lowers, uppers) -> jax.tree_util.Partial:
     return energy_fn(scene_lib.stack_scenes(scenes), jnp.asarray(lowers), jnp.asarray(uppers))
 
 
-def _entry_spaces(lowers, uppers) -> anneal.SearchSpace:
+def _entry_spaces(lowers, uppers, posture: str = "dof") -> anneal.SearchSpace:
     """Every entry's search space, stacked (each field ``(E, n)``)."""
-    spaces = [_space(lo, hi) for lo, hi in zip(lowers, uppers, strict=True)]
+    spaces = [_space(lo, hi, posture) for lo, hi in zip(lowers, uppers, strict=True)]
     return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *spaces)
 
 
@@ -325,7 +325,7 @@ def check_memory(scenes, lower, upper, config: EvalConfig, mesh=None, batch_obje
     space = None
     if batch_objects and jnp.ndim(lower) == 2:  # entries: per-entry limits
         fn = _entries_energy_fn(scenes, lower, upper)
-        space = _entry_spaces(lower, upper)
+        space = _entry_spaces(lower, upper, settings.posture)
         lower, upper = jnp.asarray(lower)[0], jnp.asarray(upper)[0]
         key = jax.random.split(key, len(scenes))
     elif batch_objects:
@@ -333,7 +333,7 @@ def check_memory(scenes, lower, upper, config: EvalConfig, mesh=None, batch_obje
         key = jax.random.split(key, len(scenes))
     else:
         fn = energy_fn(scenes[0], lower, upper)
-    space = _space(lower, upper) if space is None else space
+    space = _space(lower, upper, settings.posture) if space is None else space
     chunk = planner.plan_chunk_size(key, fn, space, settings, mesh)
     x = jnp.zeros((settings.n_chains, anneal.N_POSE + lower.shape[-1]), jnp.float32)
     grasp_chunk = _grasp_chunk(
@@ -364,13 +364,14 @@ def evaluate_object(
     """Plan, grasp, score, prune and rank for one object (see the module docstring)."""
     t0 = time.perf_counter()
     fn = energy_fn(scene, lower, upper)
-    res = planner.plan(key, fn, _space(lower, upper), config.plan, mesh, params=anneal_params)
+    space = _space(lower, upper, config.plan.posture)
+    res = planner.plan(key, fn, space, config.plan, mesh, params=anneal_params)
     jax.block_until_ready(res.best_x)
     return _finish(scene, res, lower, upper, config, grasp_params, time.perf_counter() - t0)
 
 
-def _space(lower, upper) -> anneal.SearchSpace:
-    return anneal.search_space(_LimitsView(lower, upper))
+def _space(lower, upper, posture: str) -> anneal.SearchSpace:
+    return anneal.search_space(_LimitsView(lower, upper), posture=posture)
 
 
 def evaluate_objects(
@@ -391,7 +392,7 @@ def evaluate_objects(
     n_obj = len(scenes)
     t0 = time.perf_counter()
     fn = _objects_energy_fn(scenes, lower, upper)
-    space = _space(lower, upper)
+    space = _space(lower, upper, config.plan.posture)
     res = planner.plan(jnp.stack(keys), fn, space, config.plan, mesh, params=anneal_params)
     jax.block_until_ready(res.best_x)
     share = (time.perf_counter() - t0) / n_obj
@@ -441,7 +442,7 @@ def evaluate_entries(
     thresholds = [base.plan.threshold if c is None else c.plan.threshold for c in configs]
     t0 = time.perf_counter()
     fn = _entries_energy_fn(scenes, lowers, uppers)
-    space = _entry_spaces(lowers, uppers)
+    space = _entry_spaces(lowers, uppers, base.plan.posture)
     res = planner.plan(
         jnp.stack(keys),
         fn,

@@ -404,8 +404,19 @@ def _scene_args(energy_fn):
 
 
 def space_blob(space: anneal.SearchSpace) -> jax.Array:
-    """``(6 n,)``: lower, upper, max_jump, default, free, circular (``csrc/chain.h`` Space)."""
-    parts = (space.lower, space.upper, space.max_jump, space.default, space.free, space.circular)
+    """``(9 n,)``: lower, upper, max_jump, default, free, circular, offset, clamp_lower,
+    clamp_upper (``csrc/chain.h`` Space)."""
+    parts = (
+        space.lower,
+        space.upper,
+        space.max_jump,
+        space.default,
+        space.free,
+        space.circular,
+        space.offset,
+        space.clamp_lower,
+        space.clamp_upper,
+    )
     return jnp.concatenate([jnp.asarray(p, jnp.float32) for p in parts], axis=-1)
 
 
@@ -428,8 +439,9 @@ def run(key, energy_fn, space, params, threshold, settings: anneal.ChainSettings
     """:func:`atr_jax.anneal.run` of ONE chain as one native call (callers ``vmap``; one custom
     call runs every chain of the batch, each chain's whole loop in one go: ``csrc/chain.h``).
 
-    The same algorithm, keys and random numbers (JAX's threefry, bit for bit); an iteration's
-    first legal try wins. The CPU draws the tries one after another; CUDA evaluates
+    The same algorithm, keys and random numbers (JAX's threefry, bit for bit), the energy on
+    the same configuration of each state (:meth:`atr_jax.anneal.SearchSpace.configuration`);
+    an iteration's first legal try wins. The CPU draws the tries one after another; CUDA evaluates
     :func:`cuda_lanes` ``(settings.tries_per_turn)`` of them at once, one per thread of the
     chain. Returns ``(AnnealState, trace)`` as :func:`atr_jax.anneal.run` does.
 

@@ -58,6 +58,10 @@ class PlanSettings:
         ``"fused"`` (:func:`atr_jax.native.run`: each chain's whole loop in one native call,
         the energy function's scene evaluated by the native kernel; same keys, draws and
         decisions up to float rounding). :func:`resolve_planner` turns ``"auto"`` into one.
+      posture: the posture space of the search space that :mod:`atr_jax.evaluate` builds for
+        :func:`plan` (:func:`atr_jax.anneal.search_space`): ``"dof"`` (GraspIt's
+        ``POSE_DOF``) or ``"graspit_eigen"`` (``POSE_EIGEN``, identity eigengrasps).
+        :func:`plan` itself runs the space it is given.
     """
 
     n_chains: int
@@ -66,6 +70,7 @@ class PlanSettings:
     chunk_size: int | str | None = None
     memory_budget: int | None = None
     planner: str = "xla"
+    posture: str = "dof"
 
     def __post_init__(self):
         def is_int(v):
@@ -95,6 +100,7 @@ class PlanSettings:
                 "None or an int > 0 (bytes)",
             ),
             ("planner", self.planner in PLANNERS, f"one of {PLANNERS}"),
+            ("posture", self.posture in anneal.POSTURES, f"one of {anneal.POSTURES}"),
         )
         for name, ok, want in checks:
             if not ok:
@@ -109,7 +115,9 @@ class PlanSettings:
 class PlanResult(NamedTuple):
     """Per-chain results of :func:`plan`, leading axis C = n_chains (``(O, C)`` for O objects).
 
-    best_x (C, n), best_energy (C,) (+inf if no legal state was found), final_x (C, n),
+    best_x (C, n) (the configuration: wrist pose and joint angles, whatever the posture space
+    searched, :meth:`atr_jax.anneal.SearchSpace.configuration`), best_energy (C,) (+inf if no
+    legal state was found), final_x (C, n) (a configuration too),
     final_energy (C,), accept_rate (C,) = accepted / legal iterations, legal_rate (C,) =
     legal / all iterations, steps_to_threshold (C,) int32 (the legal iteration, 1-based, after
     which best_energy first fell below threshold; ``n_steps``, the budget, where it never
@@ -170,9 +178,9 @@ def _plan_chunk_body(keys, fn_dynamic, space, params, threshold, *, fn_static, c
     state, trace = jax.vmap(one, in_axes=(0, None, None, None))(keys, space, params, threshold)
     reached = state.steps_to_threshold >= 0
     return PlanResult(
-        best_x=state.best_x,
+        best_x=jax.vmap(space.configuration)(state.best_x),
         best_energy=state.best_energy,
-        final_x=state.x,
+        final_x=jax.vmap(space.configuration)(state.x),
         final_energy=state.energy,
         accept_rate=state.n_accept.astype(jnp.float32)
         / jnp.maximum(state.n_legal, 1).astype(jnp.float32),

@@ -40,7 +40,8 @@ below the threshold, the budget where it never did, mean over all chains),
 per iteration of the budget, summed over the objects) and ``"reached_threshold_fraction"``;
 ``"budget": {"legal_iterations", "mean_legal_iterations", "mean_iterations", "mean_draws",
 "n_capped"}`` (GraspIt's budget per chain: legal iterations, iterations run including failed
-ones, neighbours drawn, chains ended by the draw cap); the report's ``"setup_seconds"``
+ones, neighbours drawn, chains ended by the draw cap); ``"n_no_legal_state"`` (chains, of
+``n_planned``, that never found a legal state: no planned grasp; per object too); the report's ``"setup_seconds"``
 (scenes, grids, compilation) and ``"provenance"`` (:func:`atr_jax.provenance.provenance` of
 the call that wrote it; ``"provenance_calls"``: of every call of a resumed run); with
 ``hold_check`` a row's ``"hold"``
@@ -188,6 +189,8 @@ def _check_iteration(it, i: int, names: tuple[str, ...]) -> None:
         _check_real(it["median_steps_to_threshold"], f"{w}.median_steps_to_threshold", lo=0.0)
     n_planned = _check_int(it["n_planned"], f"{w}.n_planned", 0)
     _check_int(it["n_force_closure"], f"{w}.n_force_closure", 0, n_planned)
+    if it.get("n_no_legal_state") is not None:
+        _check_int(it["n_no_legal_state"], f"{w}.n_no_legal_state", 0, n_planned)
     demoted = _as_list(it["demoted"], f"{w}.demoted")
     for k, d in enumerate(demoted):
         _check_int(d, f"{w}.demoted[{k}]", 0, n_dof - 1)

@@ -187,6 +187,25 @@ def threshold_markdown(report) -> str:
     )
 
 
+POSTURE_NAMES = {
+    "dof": "one variable per joint angle, GraspIt's POSE_DOF",
+    "graspit_eigen": "identity eigengrasps, GraspIt's POSE_EIGEN",
+}
+
+
+def posture_markdown(report) -> str:
+    """The run header's posture line: the planner's posture space (a config without one is
+    "dof") and, per design, the chains that never found a legal state (where recorded)."""
+    posture = (report.get("config") or {}).get("posture", "dof")
+    line = f"- posture space: {posture} ({POSTURE_NAMES.get(posture, 'unknown')})"
+    counts = [it.get("n_no_legal_state") for it in report.get("iterations", [])]
+    if counts and all(c is not None for c in counts):
+        line += "; chains that never found a legal state, per design: " + ", ".join(
+            str(int(c)) for c in counts
+        )
+    return line + "\n"
+
+
 def hand_markdown(report) -> str:
     """The run header's hand line ("" for the paper hand, so its report.md is as before):
     the hand's name, DOF count and MJCF file."""
@@ -222,7 +241,7 @@ def write(report, out_dir) -> Path:
 
 - device: {report["device"]}
 - jax: {report["jax_version"]}
-{hand_markdown(report)}- total time: {float(report["seconds_total"]):.1f} s (the iterations){setup}
+{hand_markdown(report)}{posture_markdown(report)}- total time: {float(report["seconds_total"]):.1f} s (the iterations){setup}
 - stopped because: {report["stopped_because"]}
 {threshold_markdown(report)}{prov_md}
 ## Paper (Hammond et al., Sec. V) vs this run
@@ -278,6 +297,7 @@ __all__ = [
     "hand_markdown",
     "hold_markdown",
     "metrics_markdown",
+    "posture_markdown",
     "stage_seconds",
     "stage_seconds_markdown",
     "write",

@@ -60,7 +60,8 @@ ATR_HD float uniform(Key k, uint32_t i) {
 // ------------------------------------------------------------------ the search space
 
 // Per-entry search space (anneal.SearchSpace) as a float blob: lower, upper, max_jump,
-// default, free (0/1), circular (0/1), each n floats.
+// default, free (0/1), circular (0/1), offset, clamp_lower, clamp_upper, each n floats.
+constexpr int kSpaceFields = 9;
 struct Space {
   const float* lower;
   const float* upper;
@@ -68,10 +69,20 @@ struct Space {
   const float* deflt;
   const float* free;
   const float* circular;
+  const float* offset;
+  const float* clamp_lower;
+  const float* clamp_upper;
 };
 
 ATR_HD Space space_of(const float* blob, int64_t n) {
-  return {blob, blob + n, blob + 2 * n, blob + 3 * n, blob + 4 * n, blob + 5 * n};
+  return {blob,         blob + n,     blob + 2 * n, blob + 3 * n, blob + 4 * n,
+          blob + 5 * n, blob + 6 * n, blob + 7 * n, blob + 8 * n};
+}
+
+// anneal.SearchSpace.configuration: the wrist pose and joints clip(offset + x) of a state x.
+ATR_HD void configuration(const Space& sp, const float* x, int64_t n, float* q) {
+  for (int64_t i = 0; i < n; ++i) q[i] = clampf(sp.offset[i] + x[i], sp.clamp_lower[i],
+                                                sp.clamp_upper[i]);
 }
 
 // GraspIt's annealing constants (anneal.AnnealParams), 8 floats in field order.
@@ -216,10 +227,12 @@ ATR_HD void neighbour(Key key, const float* x, const Space& sp, float log_ty, in
   }
 }
 
-// anneal.initial_state "random" (uniform within the limits) and "default".
+// anneal.initial_state "random" (the configuration uniform within its clamp limits, less the
+// offset) and "default".
 ATR_HD void random_state(Key key, const Space& sp, int64_t n, float* out) {
   for (int64_t i = 0; i < n; ++i) {
-    float v = sp.lower[i] + uniform(key, (uint32_t)i) * (sp.upper[i] - sp.lower[i]);
+    const float lo = sp.clamp_lower[i], hi = sp.clamp_upper[i];
+    float v = (lo + uniform(key, (uint32_t)i) * (hi - lo)) - sp.offset[i];
     out[i] = sp.free[i] != 0.0f ? clampf(v, sp.lower[i], sp.upper[i]) : sp.lower[i];
   }
 }
@@ -251,8 +264,12 @@ struct ChainOut {  // anneal.AnnealState (tries is 0 at the end) and the trace
   float* trace;
 };
 
-ATR_HD bool legal_energy(const Scene& sc, const float* x, float* e, int32_t* hint) {
-  Result r = evaluate(sc, x, false, hint);
+// The energy and legality of state x's configuration (n values).
+ATR_HD bool legal_energy(const Scene& sc, const Space& sp, const float* x, int64_t n, float* e,
+                         int32_t* hint) {
+  float q[kMaxState];
+  configuration(sp, x, n, q);
+  Result r = evaluate(sc, q, false, hint);
   *e = r.energy;
   return r.legal;
 }
@@ -288,7 +305,7 @@ ATR_HD void run_chain(const Group& g, Key key, const Scene& sc, const Space& sp,
       if (j < kInitDraws) {
         random_state(fold_in(key_init, (uint32_t)j), sp, n, cand);
         float e;
-        legal = legal_energy(sc, cand, &e, &hint);
+        legal = legal_energy(sc, sp, cand, n, &e, &hint);
       }
       const int src = g.first(legal);
       if (src >= 0) {
@@ -327,7 +344,7 @@ ATR_HD void run_chain(const Group& g, Key key, const Scene& sc, const Space& sp,
       float e = 0.0f;
       if (j < cs.n_tries) {
         neighbour(fold_in(key_nbr, (uint32_t)j), x, sp, log_ty, n, cand);
-        legal = legal_energy(sc, cand, &e, &hint);
+        legal = legal_energy(sc, sp, cand, n, &e, &hint);
       }
       src = g.first(legal);
       if (src >= 0) {
@@ -415,7 +432,7 @@ inline const char* plan_operands(const Dims& kd, const Dims& fd, const Dims& gd,
   po->n = kPose + sizes->n_dof;
   po->lay = layout(*sizes);
   if (kd[rank] != 2 || fd[rank] != po->lay.n_float || n_int != po->lay.n_int ||
-      sd[rank] != 6 * po->n || pd[rank] != 8 || po->n > kMaxState ||
+      sd[rank] != kSpaceFields * po->n || pd[rank] != 8 || po->n > kMaxState ||
       sizes->n_bodies > kMaxBodies || (cs->n_blocks > 0 && cs->record_every <= 0)) {
     return "atr_native_plan: table sizes do not match the scene";
   }
