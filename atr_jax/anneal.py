@@ -131,9 +131,7 @@ class SearchSpace:
                     f"SearchSpace.max_jump[{i}]: {mj[i]} must be > 0 for a free variable"
                 )
             if c_lo[i] > c_hi[i]:
-                raise ValueError(
-                    f"SearchSpace.clamp_lower[{i}]: {c_lo[i]} > clamp_upper {c_hi[i]}"
-                )
+                raise ValueError(f"SearchSpace.clamp_lower[{i}]: {c_lo[i]} > clamp_upper {c_hi[i]}")
         return self
 
 
@@ -187,7 +185,7 @@ def search_space(
         free = hi_j > lo_j
         amp = jnp.where(free, EIGEN_AMPLITUDE, 0.0).astype(jnp.float32)
         offset_j = jnp.where(free, 0.5 * (lo_j + hi_j), lo_j)
-        var_lo, var_hi, mj_j = -amp, amp, 0.5 * amp  # maxJump = (max - min) / 4
+        var_lo, var_hi, mj_j = jnp.where(free, -amp, 0.0), amp, 0.5 * amp  # maxJump: range / 4
         x0_j = jnp.where(free, jnp.clip(lo_j - offset_j, -amp, amp), 0.0)
     space = SearchSpace(
         lower=jnp.concatenate([pose_lo, var_lo]),

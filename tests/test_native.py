@@ -283,14 +283,16 @@ def test_random_numbers_are_jax_threefry_bit_for_bit():
         assert lib.atr_uniform(int(a), int(b), 0) == np.float32(u0)
 
 
-def test_neighbour_matches_the_jax_neighbour():
+@pytest.mark.parametrize("posture", anneal.POSTURES)
+def test_neighbour_matches_the_jax_neighbour(posture):
     """anneal.neighbour from the same key: equal up to float rounding of log1p/expm1, over
-    temperatures from GraspIt's hot start to its cold end, locked and circular variables."""
+    temperatures from GraspIt's hot start to its cold end, locked and circular variables, in
+    either posture space."""
     import ctypes
 
     lib = _hooks()
     d = hand.paper_hand()
-    space = anneal.search_space(d)
+    space = anneal.search_space(d, posture=posture)
     space = space.replace(upper=space.upper.at[16].set(space.lower[16]))  # one locked DOF
     blob = np.asarray(native.space_blob(space), np.float32)
     n = space.lower.shape[0]
@@ -348,8 +350,8 @@ def test_neighbour_expm1_and_log1p_are_correctly_rounded():
     assert np.isnan(e[0]) and np.isnan(lg[0])
 
 
-def _plans(sc, d, chains, steps, **chain_kw):
-    space = anneal.search_space(d)
+def _plans(sc, d, chains, steps, posture="dof", **chain_kw):
+    space = anneal.search_space(d, posture=posture)
     chain = anneal.ChainSettings(n_steps=steps, init="random_legal", **chain_kw)
     fn = evaluate.energy_fn(sc, d.lower, d.upper)
     out = []
@@ -359,13 +361,15 @@ def _plans(sc, d, chains, steps, **chain_kw):
     return out
 
 
-def test_fused_planner_makes_the_xla_planners_decisions(doorknob):
+@pytest.mark.parametrize("posture", anneal.POSTURES)
+def test_fused_planner_makes_the_xla_planners_decisions(doorknob, posture):
     """64 chains x 400 iterations (with a trace): per chain the same draws, legal and accepted
     iterations, counter and threshold step as the XLA planner for nearly every chain (an ulp
     of the C library's log1p/expm1 against XLA's may move one try across a boundary), and the
-    same best energies and states to float rounding where the decisions agree."""
+    same best energies and states (joint values, in either posture space) to float rounding
+    where the decisions agree."""
     sc, d = doorknob
-    a, b = _plans(sc, d, 64, 400, record_every=100)
+    a, b = _plans(sc, d, 64, 400, posture, record_every=100)
     fields = ("n_draws", "n_legal", "n_iterations", "k_final", "steps_to_threshold")
     same = np.all([np.asarray(getattr(a, f)) == np.asarray(getattr(b, f)) for f in fields], 0)
     assert same.mean() >= 0.9, f"only {same.mean():.2f} of the chains agree"
@@ -377,14 +381,16 @@ def test_fused_planner_makes_the_xla_planners_decisions(doorknob):
     assert np.asarray(b.trace).shape == (64, 4)
 
 
-def test_teacher_forced_replay_of_the_fused_planner(doorknob):
+@pytest.mark.parametrize("posture", anneal.POSTURES)
+def test_teacher_forced_replay_of_the_fused_planner(doorknob, posture):
     """Teacher forcing: the fused planner's own state after n legal iterations (64 chains, three
     n from hot to cooler) advanced by the JAX step (anneal.step with every try in one turn, on
     anneal.run's key schedule) until one more legal iteration must be, for every chain, the
     fused planner's state after n + 1: the same draws, iterations, acceptances, counter and
-    threshold step, the same state and energies to float rounding."""
+    threshold step, the same state and energies to float rounding (the state in the posture
+    space's own variables)."""
     sc, d = doorknob
-    space = anneal.search_space(d)
+    space = anneal.search_space(d, posture=posture)
     fn = evaluate.energy_fn(sc, d.lower, d.upper)
     params = anneal.AnnealParams()
     keys = jax.random.split(jax.random.key(11), 64)
