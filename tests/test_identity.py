@@ -17,6 +17,7 @@ only where they were re-made too, or delete them):
 from __future__ import annotations
 
 import json
+import math
 import re
 import sys
 from pathlib import Path
@@ -28,15 +29,16 @@ DATA = Path(__file__).parent / "data"
 # Report keys added after the records were made (any hand); for the paper hand they
 # must say so, and the rest of the report must be the record's.
 ADDED = ("dof_names", "hand", "energy_threshold")
-ADDED_CONFIG = ("hand",)
-ADDED_ROW = frozenset({"survival"})  # rows' and objects' survival statistics of planning time
+ADDED_CONFIG = ("hand", "posture")
+# rows' and objects' survival statistics of planning time, chains without a legal state
+ADDED_ROW = frozenset({"survival", "n_no_legal_state"})
 
 
 def _split_added(report: dict) -> tuple[dict, dict]:
     from atr_jax.report import without_keys
 
     report = dict(report)
-    added = {"survival": [it.get("survival") for it in report["iterations"]]}
+    added = {k: [it.get(k) for it in report["iterations"]] for k in ADDED_ROW}
     report["iterations"] = without_keys(report["iterations"], ADDED_ROW)
     added.update({k: report.pop(k) for k in ADDED if k in report})
     config = dict(report["config"])
@@ -117,6 +119,10 @@ def _check(preset: str, tmp_path: Path) -> None:
     assert added["dof_names"] == list(hand.DOF_NAMES)
     assert added["hand"]["mjcf"] is None and added["hand"]["name"] == "paper"
     assert added["config.hand"] is None
+    assert added["config.posture"] == "dof"  # the records' posture space
+    energies = got["energies"]
+    for it, n_none in zip(got["report"]["iterations"], added["n_no_legal_state"], strict=True):
+        assert n_none == sum(not math.isfinite(e) for e in energies[str(it["index"])])
     threshold = got["report"]["config"]["energy_threshold"]
     assert added["energy_threshold"] == {"setting": threshold, "value": threshold}
     for it, surv in zip(got["report"]["iterations"], added["survival"], strict=True):
