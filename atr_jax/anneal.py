@@ -214,7 +214,7 @@ def wrist_pose(x: jax.Array) -> tuple[jax.Array, jax.Array]:
 
 
 def joints(x: jax.Array) -> jax.Array:
-    """Joint angles of a state ``x (30,)``: ``(24,)``."""
+    """Joint angles of a configuration ``x (30,)`` (:meth:`SearchSpace.configuration`): ``(24,)``."""
     return x[N_POSE:]
 
 
