@@ -50,6 +50,7 @@ BAD = [
     ({"max_iterations": -1}, "max_iterations"),
     ({"max_iterations": 25}, "max_iterations"),
     ({"init": "zeros"}, "init"),
+    ({"posture": "eigen"}, "posture"),
     ({"solution": "final"}, "solution"),
     ({"friction": -1e-9}, "friction"),
     ({"tries_per_turn": -1}, "tries_per_turn"),
