@@ -163,7 +163,9 @@ def _ingber_cdf(y, t):
 
 def _one_var_space(lo, hi, circular=False):
     f = lambda v: jnp.asarray([v], jnp.float32)  # noqa: E731
-    return A.SearchSpace(f(lo), f(hi), f(1.0), jnp.asarray([circular]), f(0.5 * (lo + hi)))
+    return A.SearchSpace(
+        f(lo), f(hi), f(1.0), jnp.asarray([circular]), f(0.5 * (lo + hi)), f(0.0), f(lo), f(hi)
+    )
 
 
 def _draws(space, x, t, n=20000, seed=0):
