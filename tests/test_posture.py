@@ -197,41 +197,6 @@ def test_bad_posture_exits_2_naming_the_field_and_writes_nothing(tmp_path, capsy
     assert not out.exists()
 
 
-def _eigen_run(tmp_path, n_chains, n_steps, max_iterations):
-    cfg = tmp_path / "eigen.toml"
-    cfg.write_text(
-        "\n".join(
-            [
-                'preset = "smoke"',
-                'objects = ["two_liter_bottle"]',
-                f"n_chains = {n_chains}",
-                f"n_steps = {n_steps}",
-                "top_k = 2",
-                f"max_iterations = {max_iterations}",
-                "energy_threshold = 1000.0",  # every grasp counts: the loop demotes
-                "hold_check = false",
-                f"chunk_size = {n_chains}",  # no memory pre-check (it compiles the programs)
-                'posture = "graspit_eigen"',
-            ]
-        )
-        + "\n"
-    )
-    out = tmp_path / "run"
-    assert cli.main(["run", "--config", str(cfg), "--out", str(out), "--quiet"]) == 0
-    rep = json.loads((out / "report.json").read_text())
-    assert rep["config"]["posture"] == "graspit_eigen"
-    assert "- posture space: graspit_eigen" in (out / "report.md").read_text()
-    state = json.loads((out / "checkpoint.json").read_text())["state"]
-    for it in rep["iterations"]:
-        i = str(it["index"])
-        lo, hi = np.asarray(it["lower"]), np.asarray(it["upper"])
-        assert 0 <= it["n_no_legal_state"] <= it["n_planned"] == n_chains
-        for sol in (state["solutions"][i], state["preshapes"][i]):  # kept, in joint space
-            q = np.asarray(sol).reshape(-1, 24)
-            assert np.all((q >= lo - 1e-6) & (q <= hi + 1e-6))
-    return rep
-
-
 def test_plan_in_the_eigen_space_returns_joint_values():
     """:func:`atr_jax.planner.plan` in the eigengrasp space (the fused planner where it builds:
     it compiles in a second) returns configurations: wrist pose and joint values within the
@@ -274,9 +239,40 @@ def test_report_records_posture_and_chains_without_a_legal_state():
     )
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # ~40 s, most of it compiling the grasp program
 def test_run_in_graspit_eigen_space_smoke_sized(tmp_path):
-    """One object, 8 chains, 200 steps, one demotion: the report records the posture space and
-    the chains without a legal state, and the kept solutions lie within the joint limits."""
-    rep = _eigen_run(tmp_path, 8, 200, 1)
-    assert len(rep["iterations"]) == 2
+    """``atr-jax run`` in the eigengrasp space, one object, 8 chains, 200 steps, one demotion:
+    the report records the posture space and the chains without a legal state, and the kept
+    solutions (and their planned preshapes) lie within each design's joint limits."""
+    cfg = tmp_path / "eigen.toml"
+    cfg.write_text(
+        "\n".join(
+            [
+                'preset = "smoke"',
+                'objects = ["two_liter_bottle"]',
+                "n_chains = 8",
+                "n_steps = 200",
+                "top_k = 2",
+                "max_iterations = 1",
+                "energy_threshold = 1000.0",  # every grasp counts: the loop demotes
+                "hold_check = false",
+                "chunk_size = 8",  # no memory pre-check (it compiles the programs)
+                'posture = "graspit_eigen"',
+            ]
+        )
+        + "\n"
+    )
+    out = tmp_path / "run"
+    assert cli.main(["run", "--config", str(cfg), "--out", str(out), "--quiet"]) == 0
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["config"]["posture"] == "graspit_eigen" and len(rep["iterations"]) == 2
+    assert "- posture space: graspit_eigen" in (out / "report.md").read_text()
+    state = json.loads((out / "checkpoint.json").read_text())["state"]
+    for it in rep["iterations"]:
+        i = str(it["index"])
+        lo, hi = np.asarray(it["lower"]), np.asarray(it["upper"])
+        assert 0 <= it["n_no_legal_state"] <= it["n_planned"] == 8
+        for sol in (state["solutions"][i], state["preshapes"][i]):  # kept, in joint space
+            q = np.asarray(sol).reshape(-1, 24)
+            assert np.all((q >= lo - 1e-6) & (q <= hi + 1e-6))
+    assert sum(len(v) for v in state["solutions"].values()) > 0
