@@ -57,7 +57,7 @@ STATUS: dict = {"out": None, "stage": "starting", "done": 0}
 _CHAIN_FIELDS = ("steps_to_threshold", "reached_threshold", "n_draws", "n_legal", "n_iterations")
 
 
-def _n_no_legal_state(results) -> int:
+def n_no_legal_state(results) -> int:
     """Chains that never found a legal state (planner energy +inf) over ``results``."""
     return int(sum(int((~np.isfinite(r.planner_energies)).sum()) for r in results))
 
@@ -86,7 +86,7 @@ def iteration_row(
             "quality_fraction": float(np.mean(r.energies < threshold)),
             "n_force_closure": int(r.force_closure.sum()),
             "n_kept": int(r.kept_mask.sum()),
-            "n_no_legal_state": _n_no_legal_state([r]),
+            "n_no_legal_state": n_no_legal_state([r]),
             "timings": r.timings,
             "survival": checkpoint.survival_of(checkpoint.chain_records([r]), budget),
         }
@@ -129,7 +129,7 @@ def iteration_row(
         "draws_per_iteration": {"mean": float(draws.mean()), "max": float(draws.max())},
         "n_planned": int(len(energies)),
         # chains whose start and every neighbour were illegal (no planned grasp)
-        "n_no_legal_state": _n_no_legal_state(results),
+        "n_no_legal_state": n_no_legal_state(results),
         "n_force_closure": int(sum(int(r.force_closure.sum()) for r in results)),
         "demoted": [int(i) for i in demoted],
         "objects": per_object,
@@ -471,6 +471,7 @@ __all__ = [
     "run",
     "iteration_row",
     "build_report",
+    "n_no_legal_state",
     "DemotionParams",
     "demote",
     "levels",

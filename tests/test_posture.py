@@ -229,7 +229,7 @@ def test_report_records_posture_and_chains_without_a_legal_state():
         types.SimpleNamespace(planner_energies=np.asarray([1.0, np.inf, 3.0])),
         types.SimpleNamespace(planner_energies=np.asarray([np.inf, np.inf])),
     ]
-    assert atr._n_no_legal_state(results) == 3
+    assert atr.n_no_legal_state(results) == 3
     rep = {"config": {"posture": "graspit_eigen"}, "iterations": [{"n_no_legal_state": 3}]}
     line = report_md.posture_markdown(rep)
     assert line.startswith("- posture space: graspit_eigen (identity eigengrasps")
