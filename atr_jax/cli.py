@@ -249,7 +249,7 @@ def _cmd_analyse(args) -> int:
     if args.threshold is not None:  # checked before anything is read or written
         from atr_jax import config as config_lib
 
-        config_lib.threshold_setting(args.threshold, "--threshold")
+        config_lib.threshold_setting(args.threshold, "--threshold", text_numbers=True)
     # verified like a resumed one; checkpoints from before the content hash are read too
     saved = checkpoint.load(d / "checkpoint.json", require_hash=False)
     if (d / "report.json").is_file():

@@ -372,11 +372,14 @@ def _check_once(spec: HandSpec, mtime_ns: int):
 QUANTILE_PREFIX = "quantile:"
 
 
-def parse_threshold(value, field: str = "config.energy_threshold") -> float | tuple[str, float]:
+def parse_threshold(
+    value, field: str = "config.energy_threshold", text_numbers: bool = False
+) -> float | tuple[str, float]:
     """An energy threshold setting: a finite number > 0 (returned as a float), or the text
-    ``"quantile:Q"`` with 0 < Q < 1 (returned as ``("quantile", Q)``); a number given as text
-    (``"12.5"``, from the command line) is read as the number. Anything else raises
-    ``ValueError`` naming ``field`` and the value."""
+    ``"quantile:Q"`` with 0 < Q < 1 (returned as ``("quantile", Q)``); with ``text_numbers``
+    (the command line) a number given as text (``"12.5"``) is read as the number, else it is
+    refused as a config file's string would be. Anything else raises ``ValueError`` naming
+    ``field`` and the value."""
     if isinstance(value, str):
         text = value.strip()
         if text.lower().startswith(QUANTILE_PREFIX):
@@ -391,6 +394,8 @@ def parse_threshold(value, field: str = "config.energy_threshold") -> float | tu
                 )
             return ("quantile", q)
         try:
+            if not text_numbers:
+                raise ValueError
             value = float(text)
         except ValueError:
             raise ValueError(
@@ -400,14 +405,17 @@ def parse_threshold(value, field: str = "config.energy_threshold") -> float | tu
         raise ValueError(
             f"{field}: invalid value {value!r} (expected a number > 0 or 'quantile:Q')"
         )
-    if not (math.isfinite(value) and value > 0):
+    if not (_finite(value) and value > 0):
         raise ValueError(f"{field}: invalid value {value!r} (expected a finite number > 0)")
     return float(value)
 
 
-def threshold_setting(value, field: str = "config.energy_threshold") -> float | str:
-    """The canonical form of a threshold setting: a float, or ``"quantile:Q"``."""
-    q = parse_threshold(value, field)
+def threshold_setting(
+    value, field: str = "config.energy_threshold", text_numbers: bool = False
+) -> float | str:
+    """The canonical form of a threshold setting (:func:`parse_threshold`): a float, or
+    ``"quantile:Q"``."""
+    q = parse_threshold(value, field, text_numbers)
     return f"{QUANTILE_PREFIX}{q[1]:g}" if isinstance(q, tuple) else q
 
 

@@ -48,7 +48,7 @@ def reapply(report: dict, state: dict, setting) -> dict:
     another reason at the same place), "report"}``: ``report`` is the run's report cut after the
     stopping row, with quality fractions at the new threshold (for Table III and the paper
     comparison)."""
-    canonical = config_lib.threshold_setting(setting, "--threshold")
+    canonical = config_lib.threshold_setting(setting, "--threshold", text_numbers=True)
     cfg = report["config"]
     min_fraction = float(cfg.get("min_fraction", 0.6))
     rows = report["iterations"]

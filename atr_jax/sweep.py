@@ -85,7 +85,7 @@ def parse_seeds(text: str) -> tuple[int, ...]:
 
 def _parse_value(name: str, kind, text: str):
     text = text.strip()
-    if callable(kind) and kind not in (bool, int, float, str):  # a field's own parser
+    if kind not in (bool, int, float, str):  # a field's own parser
         return kind(text, f"--set {name}")
     try:
         if kind is bool:
@@ -124,7 +124,7 @@ def parse_set(text: str) -> tuple[str, tuple]:
         raise ValueError(f"--set {name}: not sweepable ({NOT_SWEEPABLE[name]})")
     kind = hints[name]
     if name == "energy_threshold":  # a number or "quantile:Q"
-        kind = config_lib.threshold_setting
+        kind = lambda text, field: config_lib.threshold_setting(text, field, text_numbers=True)  # noqa: E731
     elif kind not in (bool, int, float, str):
         raise ValueError(f"--set {name}: not sweepable (not a single value)")
     parsed = tuple(_parse_value(name, kind, v) for v in values.split(","))

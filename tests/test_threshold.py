@@ -37,11 +37,15 @@ def _load(d: Path):
     ],
 )
 def test_parse_threshold(value, want):
-    assert config_lib.parse_threshold(value) == want
+    assert config_lib.parse_threshold(value, text_numbers=True) == want
+    if isinstance(value, str) and not value.strip().lower().startswith("quantile"):
+        with pytest.raises(ValueError, match="invalid value '12.5'"):  # a config file's string
+            config_lib.parse_threshold(value)
 
 
 @pytest.mark.parametrize(
-    "bad", ["eigen", "quantile:1.5", "quantile:0", "quantile:", float("nan"), -3, 0, True, [15]]
+    "bad",
+    ["eigen", "quantile:1.5", "quantile:0", "quantile:", float("nan"), -3, 0, True, [15], 10**400],
 )
 def test_bad_threshold_names_field_and_value(bad):
     with pytest.raises(ValueError, match=r"config\.energy_threshold: invalid value"):
