@@ -277,6 +277,30 @@ def _cmd_analyse(args) -> int:
     return 0
 
 
+def _cmd_check(args) -> int:
+    from atr_jax import config as config_lib
+    from atr_jax import preflight
+
+    if args.preset not in config_lib.PRESETS:
+        raise UsageError(
+            f"--preset: unknown preset {args.preset!r}; expected one of {config_lib.PRESET_NAMES}"
+        )
+    if not 1 <= args.placements <= 100_000:
+        raise UsageError(f"--placements: expected 1..100000, got {args.placements}")
+    base = config_lib.PRESETS[args.preset]
+    cfg = config_lib.load(args.config, base) if args.config else base
+    result = preflight.check(cfg, args.placements)
+    print(preflight.markdown(result))
+    if result["failing"]:
+        name = result["failing"][0]
+        raise UsageError(
+            f"check: object {name!r}: no legal hand state in {args.placements} random "
+            "placements (the hand overlaps the object or its obstacles everywhere: its size "
+            "or units?)"
+        )
+    return 0
+
+
 def _cmd_variants(args) -> int:
     from atr_jax import variants
 
@@ -429,6 +453,18 @@ def build_parser() -> argparse.ArgumentParser:
         "(no re-planning) and write rethreshold_<X>.md/.json beside the run's tables",
     )
     a.set_defaults(fn=_cmd_analyse)
+    c = sub.add_parser(
+        "check", help="can this hand and these objects be planned with? (before a long run)"
+    )
+    c.add_argument("--preset", default="cpu", help="smoke | cpu | paper (default cpu)")
+    c.add_argument("--config", default=None, help="TOML (or JSON) file overriding the preset")
+    c.add_argument(
+        "--placements",
+        type=int,
+        default=256,
+        help="random states of the search space tried per object",
+    )
+    c.set_defaults(fn=_cmd_check)
     v = sub.add_parser(
         "variants",
         help="the first demotion of recorded runs under modelling variants (solution, utility)",
