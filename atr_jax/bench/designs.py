@@ -1,5 +1,4 @@
-"""Two or more designs of a recorded run re-planned in one process: their planning times compared
-on one machine.
+"""Designs of a recorded run re-planned in one process, their planning times on one machine.
 
 A run's rows may have been planned on different machines (a resumed run), so their seconds do
 not compare. :func:`bench_designs` re-plans the chosen designs of a run folder with the run's
