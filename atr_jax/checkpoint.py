@@ -84,6 +84,10 @@ def load(path, require_hash: bool = True) -> dict:
         raise CheckpointError(f"checkpoint {str(path)!r}: cannot read it ({e})") from None
     try:
         doc = json.loads(text)
+    except RecursionError:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r}: nested too deeply (not a checkpoint)"
+        ) from None
     except json.JSONDecodeError as e:
         raise CheckpointError(
             f"checkpoint {str(path)!r}: not valid JSON (truncated or edited?): {e}"

@@ -25,13 +25,32 @@ class UsageError(ValueError):
     """Bad input: exit code 2."""
 
 
+PLATFORMS = ("cpu", "cuda", "gpu", "rocm", "tpu")
+
+
 def _set_device_flags(args) -> None:
+    """``--cpu-devices`` and ``--platform`` as XLA's and JAX's settings, checked: a count out of
+    range, an unknown platform or one this machine does not have raises :class:`UsageError`."""
     n = getattr(args, "cpu_devices", None)
-    if n:
+    if n is not None:
+        if not 1 <= n <= 4096:
+            raise UsageError(f"--cpu-devices: expected 1..4096, got {n}")
         flags = os.environ.get("XLA_FLAGS", "")
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={int(n)}".strip()
-    if getattr(args, "platform", None):
-        os.environ["JAX_PLATFORMS"] = args.platform
+    platform = getattr(args, "platform", None)
+    if platform:
+        if platform not in PLATFORMS:
+            raise UsageError(
+                f"--platform: unknown platform {platform!r}; expected one of {PLATFORMS}"
+            )
+        os.environ["JAX_PLATFORMS"] = platform
+        import jax
+
+        try:
+            jax.devices()
+        except RuntimeError as e:
+            first = str(e).splitlines()[0] if str(e) else type(e).__name__
+            raise UsageError(f"--platform: {platform!r} is not available here ({first})") from None
 
 
 EXIT_PAUSED = 3  # `atr-jax run --time-limit`: paused at an iteration boundary, resumable
@@ -253,7 +272,14 @@ def _cmd_analyse(args) -> int:
     # verified like a resumed one; checkpoints from before the content hash are read too
     saved = checkpoint.load(d / "checkpoint.json", require_hash=False)
     if (d / "report.json").is_file():
-        report = json.loads((d / "report.json").read_text())
+        from atr_jax import report as report_lib
+
+        try:
+            report = json.loads((d / "report.json").read_text())
+            report_lib.validate_report(report)
+        except (ValueError, TypeError, KeyError, RecursionError) as e:
+            msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+            raise UsageError(f"analyse: {d / 'report.json'}: not a valid report ({msg})") from None
     else:  # a killed or still-running run: report what its checkpoint holds
         from atr_jax import config as config_lib
 
@@ -546,9 +572,10 @@ def main(argv=None) -> int:
     parser = build_parser()
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
-    _set_device_flags(args)
-    undo = _catch_ctrl_c(args, argv) if args.fn in (_cmd_run, _cmd_sweep) else None
+    undo = None
     try:
+        _set_device_flags(args)
+        undo = _catch_ctrl_c(args, argv) if args.fn in (_cmd_run, _cmd_sweep) else None
         return args.fn(args)
     except (UsageError, ValueError, OSError) as e:
         if isinstance(e, OSError) and e.filename is not None:

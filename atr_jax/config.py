@@ -236,7 +236,7 @@ class RunConfig:
             ("step_reading", self.step_reading in STEP_READINGS),
             ("top_k", 1 <= self.top_k <= self.n_chains),
             ("chunk_size", self.chunk_size >= 0),
-            ("memory_budget_gb", self.memory_budget_gb >= 0),
+            ("memory_budget_gb", 0 <= self.memory_budget_gb <= MAX_MEMORY_GB),
             ("min_fraction", 0 <= self.min_fraction <= 1),
             ("n_demote", 1 <= self.n_demote <= n_dof),
             ("utility_variant", self.utility_variant in ("range", "spread")),
@@ -370,6 +370,7 @@ def _check_once(spec: HandSpec, mtime_ns: int):
 
 
 QUANTILE_PREFIX = "quantile:"
+MAX_MEMORY_GB = 1 << 20  # GiB: a memory budget above a pebibyte is a typo, not a machine
 
 
 def parse_threshold(
@@ -611,6 +612,8 @@ def load(path: str | Path, base: RunConfig | None = None) -> RunConfig:
             d = tomllib.loads(text)
     except (tomllib.TOMLDecodeError, json.JSONDecodeError) as e:
         raise ValueError(f"config: cannot parse {str(path)!r}: {e}") from None
+    except RecursionError:
+        raise ValueError(f"config: cannot parse {str(path)!r}: nested too deeply") from None
     return from_dict(d, base, base_dir=path.parent)
 
 

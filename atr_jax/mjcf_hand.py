@@ -72,6 +72,7 @@ from atr_jax import hand as hand_lib
 from atr_jax import kinematics, self_collision
 
 DEFAULT_SAG = 0.002  # m: the target sag of the legality spheres
+MIN_SAG, MAX_SAG = 2e-4, 0.05  # m: finer covers need millions of spheres; coarser covers nothing
 _REACH = 5.0 / 6.0  # greedy cover: every surface sample within _REACH * sag of a sphere
 _DELTA = 1.0 / 6.0  # surface samples' covering radius, in units of sag
 _GT = mujoco.mjtGeom
@@ -778,8 +779,16 @@ def _spec(spec, fields) -> HandSpec:
 
 
 def _read(spec: HandSpec):
-    if not (isinstance(spec.sag, float | int) and math.isfinite(spec.sag) and spec.sag > 0):
-        raise ValueError(f"hand.sag: must be positive and finite, got {spec.sag!r}")
+    if not (
+        isinstance(spec.sag, float | int)
+        and not isinstance(spec.sag, bool)
+        and math.isfinite(spec.sag)
+        and MIN_SAG <= spec.sag <= MAX_SAG
+    ):
+        raise ValueError(
+            f"hand.sag: must be a length in [{MIN_SAG}, {MAX_SAG}] m (the legality spheres' "
+            f"sag; finer needs too many spheres), got {spec.sag!r}"
+        )
     approach = _approach(spec.approach)
     model = _load(spec.mjcf)
     root = _palm(model, spec.palm)

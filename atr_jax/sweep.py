@@ -54,6 +54,9 @@ NOT_SWEEPABLE = {
 # ----------------------------------------------------------------------------- parsing
 
 
+MAX_SEEDS = 10_000  # replicates of one sweep
+
+
 def parse_seeds(text: str) -> tuple[int, ...]:
     """``"0-4"`` -> (0, 1, 2, 3, 4); ``"0,2,5"``; mixed ``"0-2,7"``. Seeds are 64-bit
     (``0 <= seed < 2**64``); an empty list, a reversed range or a repeated seed is an error
@@ -66,9 +69,13 @@ def parse_seeds(text: str) -> tuple[int, ...]:
                 a, b = (int(x) for x in part.split("-", 1))
                 if b < a:
                     raise ValueError
+                if b - a + 1 + len(seeds) > MAX_SEEDS:
+                    raise OverflowError
                 seeds.extend(range(a, b + 1))
             else:
                 seeds.append(int(part))
+        except OverflowError:
+            raise ValueError(f"--seeds: {text!r}: more than {MAX_SEEDS} seeds") from None
         except ValueError:
             raise ValueError(
                 f"--seeds: bad seed or range {part!r} in {text!r} (e.g. 0-4 or 0,2,5)"
@@ -78,8 +85,8 @@ def parse_seeds(text: str) -> tuple[int, ...]:
             raise ValueError(f"--seeds: seed {s} out of range (0 <= seed < 2**64)")
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"--seeds: a seed is repeated in {text!r}")
-    if len(seeds) > 10_000:
-        raise ValueError(f"--seeds: {len(seeds)} seeds; at most 10000")
+    if len(seeds) > MAX_SEEDS:
+        raise ValueError(f"--seeds: {len(seeds)} seeds; at most {MAX_SEEDS}")
     return tuple(seeds)
 
 
@@ -219,6 +226,21 @@ def check_same_sweep(saved, reps: list[Replicate], where: str) -> None:
     that change only speed and memory, :data:`atr_jax.config.SPEED_ONLY`, may differ)."""
     if not isinstance(saved, dict) or saved.get("format") != FORMAT:
         raise ValueError(f"resume: {where} is not an atr-jax sweep manifest")
+    reps_saved = saved.get("replicates")
+    if not (
+        isinstance(reps_saved, list)
+        and all(
+            isinstance(r, dict)
+            and isinstance(r.get("name"), str)
+            and isinstance(r.get("config"), dict)
+            for r in reps_saved
+        )
+        and isinstance(saved.get("done", []), list)
+        and all(isinstance(n, str) for n in saved.get("done", []))
+    ):
+        raise ValueError(
+            f"resume: {where}: malformed manifest (replicates or done of the wrong type)"
+        )
     old = [r.get("name") for r in saved.get("replicates", [])]
     now = [r.name for r in reps]
     if old != now:
@@ -281,7 +303,10 @@ def run(spec: SweepSpec, out_dir, options: SweepOptions = SweepOptions()) -> dic
     try:
         doc = new
         if options.resume:
-            saved = json.loads((out_dir / MANIFEST).read_text())
+            try:
+                saved = json.loads((out_dir / MANIFEST).read_text())
+            except (ValueError, RecursionError, UnicodeDecodeError) as e:
+                raise ValueError(f"resume: {out_dir / MANIFEST}: not valid JSON ({e})") from None
             check_same_sweep(saved, reps, str(out_dir / MANIFEST))
             names = {r.name for r in reps}
             doc = {**new, "done": [n for n in saved.get("done", []) if n in names]}

@@ -102,7 +102,7 @@ BAD = [
     (dict(keyframe="open"), None, "hand.keyframe: no keyframe 'open' in gripper.xml"),
     (dict(approach=(0, 0, 0)), None, "hand.approach: [0.0, 0.0, 0.0] is not a direction"),
     (dict(approach=(0, 1)), None, "hand.approach: expected 3 numbers"),
-    (dict(sag=0.0), None, "hand.sag: must be positive and finite"),
+    (dict(sag=0.0), None, "hand.sag: must be a length in"),
     (
         {},
         (
