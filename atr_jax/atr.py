@@ -233,8 +233,9 @@ def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
         )
     key = config_lib.prng_key(config.seed)
     design = checkpoint.state_design(state, setup.design.names)
-    if checkpoint.threshold_of(state, config) is not None:
-        setup = with_threshold(setup, config, checkpoint.threshold_of(state, config))
+    threshold = checkpoint.threshold_of(state, config)  # None: "quantile:Q" before iteration 0
+    if threshold is not None:
+        setup = with_threshold(setup, config, threshold)
     bar = _progress_bar(config, state, opts.progress)
     paused, done_here = False, 0  # iterations completed by this call
     while state["stopped_because"] is None:
@@ -243,7 +244,7 @@ def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
             break
         i = len(state["rows"])
         STATUS.update(stage=f"iteration {i}", done=i)
-        if checkpoint.threshold_of(state, config) is None:  # "quantile:Q" before iteration 0
+        if checkpoint.threshold_of(state, config) is None:
             setup = _calibrate(state, jax.random.fold_in(key, i), design, setup, config, opts)
         t_iter = time.perf_counter()
         results = plan_and_rank(
@@ -281,14 +282,14 @@ def _calibrate(state: dict, key, design, setup: SetUp, config: RunConfig, opts) 
     plan iteration 0 once, take the quantile (recorded as ``state["energy_threshold"]``) and
     return the set-up that plans with it. The caller plans iteration 0 again with the same
     keys, which gives the same states (planning does not read the threshold; only the chains'
-    steps to it change)."""
+    steps to it change); its time counts as this call's set-up."""
     t0 = time.perf_counter()
     opts.log(f"energy_threshold = {config.energy_threshold!r}: planning iteration 0 to resolve it")
     results = plan_and_rank(key, design, setup, config, opts.mesh, opts.progress)
     energies = np.concatenate([r.energies for r in results])
     threshold = config.resolve_threshold(energies)
     state["energy_threshold"] = threshold
-    state["calibration_seconds"] = time.perf_counter() - t0
+    state["setup_seconds"][-1] += time.perf_counter() - t0
     opts.log(f"energy_threshold = {config.energy_threshold} resolves to {threshold:.4g}")
     return with_threshold(setup, config, threshold)
 

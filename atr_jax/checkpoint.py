@@ -300,22 +300,17 @@ def stop_reason(
 def demotion_params(cfg: config_lib.RunConfig, threshold: float | None = None):
     """The :class:`~atr_jax.atr_step.DemotionParams` of ``cfg`` (its stopping rule), with
     ``threshold`` the resolved energy threshold (default: ``cfg``'s number; a quantile not
-    yet resolved gives 15.0 until :func:`threshold_of` knows it)."""
+    yet resolved gives :attr:`~atr_jax.config.RunConfig.provisional_threshold`)."""
     import jax.numpy as jnp
 
     from atr_jax import atr_step
 
     if threshold is None:
-        threshold = _static_threshold(cfg)
+        threshold = cfg.provisional_threshold
     return atr_step.DemotionParams().replace(
         energy_threshold=jnp.float32(threshold),
         min_fraction=jnp.float32(cfg.min_fraction),
     )
-
-
-def _static_threshold(cfg: config_lib.RunConfig) -> float:
-    """``cfg``'s threshold when it is a number (15.0 for a quantile not yet resolved)."""
-    return 15.0 if cfg.threshold_quantile is not None else float(cfg.energy_threshold)
 
 
 def threshold_label(cfg: config_lib.RunConfig, threshold: float) -> str:
@@ -735,7 +730,7 @@ def _verified_threshold(state: dict, cfg: config_lib.RunConfig, rows: list, ener
         return float(cfg.energy_threshold)
     if not rows:
         _need(recorded is None, "state.energy_threshold: resolved with no iteration planned")
-        return _static_threshold(cfg)
+        return cfg.provisional_threshold
     _need(
         isinstance(energies, dict) and isinstance(energies.get("0"), list),
         f"state.energies[0]: needed to resolve energy_threshold = {cfg.energy_threshold!r}",

@@ -166,6 +166,12 @@ class RunConfig:
         q = parse_threshold(self.energy_threshold)
         return q[1] if isinstance(q, tuple) else None
 
+    @property
+    def provisional_threshold(self) -> float:
+        """The threshold before iteration 0: the number, or 15.0 (the paper's) for a quantile
+        not yet resolved (the chains are timed against it only in the resolving pass)."""
+        return 15.0 if self.threshold_quantile is not None else float(self.energy_threshold)
+
     def resolve_threshold(self, energies) -> float:
         """The energy threshold in force: the number, or the quantile of ``energies`` (the
         original design's planned energies) for ``"quantile:Q"`` (:func:`resolve_threshold`)."""
@@ -180,8 +186,7 @@ class RunConfig:
         from atr_jax import anneal, planner
 
         if threshold is None:
-            q = parse_threshold(self.energy_threshold)
-            threshold = 15.0 if isinstance(q, tuple) else q
+            threshold = self.provisional_threshold
 
         tries = self.tries_per_turn or planner.auto_tries_per_turn(mesh)
         return planner.PlanSettings(

@@ -22,7 +22,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from atr_jax import atr_step, checkpoint, hand_model
+from atr_jax import atr_step, checkpoint
 from atr_jax.fileio import atomic_write, json_default
 
 SOLUTIONS = ("grasp", "preshape")
@@ -75,7 +75,7 @@ def original_design(run_dir) -> dict:
     state = saved["state"]
     if not state["rows"]:
         raise ValueError(f"variants: {str(run_dir)!r} has no completed iteration")
-    base = hand_model.load(cfg.hand).design
+    base = cfg.hand_design()
     design = checkpoint.design_at(state["rows"][0], base)
     pools = {"grasp": state["solutions"]["0"], "preshape": (state.get("preshapes") or {}).get("0")}
     recorded = cfg.solution  # the checkpoint's "solutions" are the run's own solution setting

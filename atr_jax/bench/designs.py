@@ -17,7 +17,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from atr_jax import atr, checkpoint, hand_model, provenance
+from atr_jax import atr, checkpoint, provenance
 from atr_jax import config as config_lib
 
 
@@ -57,7 +57,7 @@ def bench_designs(run_dir, iterations: str, repeats: int = 2, log=print) -> list
     setup = atr.set_up(cfg)
     setup = atr.with_threshold(setup, cfg, checkpoint.threshold_of(state, cfg))
     log(f"set-up {time.perf_counter() - t0:.1f} s (compiled before timing)")
-    base = hand_model.load(cfg.hand).design
+    base = cfg.hand_design()
     key = config_lib.prng_key(cfg.seed)
     best: dict[int, tuple] = {}
     for round_ in range(repeats):
