@@ -298,6 +298,14 @@ def test_random_numbers_are_jax_threefry_bit_for_bit():
         assert lib.atr_uniform(int(a), int(b), 0) == np.float32(u0)
 
 
+# The whole-planner comparisons in GraspIt's posture space take ~25 s more; the quick suite
+# keeps the per-DOF ones and the eigen neighbour law (the kernel's only posture-specific step).
+QUICK_DOF_SLOW_EIGEN = [
+    "dof",
+    pytest.param("graspit_eigen", marks=pytest.mark.slow),
+]
+
+
 @pytest.mark.parametrize("posture", anneal.POSTURES)
 def test_neighbour_matches_the_jax_neighbour(posture):
     """anneal.neighbour from the same key: equal up to float rounding of log1p/expm1, over
@@ -376,7 +384,7 @@ def _plans(sc, d, chains, steps, posture="dof", **chain_kw):
     return out
 
 
-@pytest.mark.parametrize("posture", anneal.POSTURES)
+@pytest.mark.parametrize("posture", QUICK_DOF_SLOW_EIGEN)
 def test_fused_planner_makes_the_xla_planners_decisions(doorknob, posture):
     """64 chains x 400 iterations (with a trace): per chain the same draws, legal and accepted
     iterations, counter and threshold step as the XLA planner for nearly every chain (an ulp
@@ -396,7 +404,7 @@ def test_fused_planner_makes_the_xla_planners_decisions(doorknob, posture):
     assert np.asarray(b.trace).shape == (64, 4)
 
 
-@pytest.mark.parametrize("posture", anneal.POSTURES)
+@pytest.mark.parametrize("posture", QUICK_DOF_SLOW_EIGEN)
 def test_teacher_forced_replay_of_the_fused_planner(doorknob, posture):
     """Teacher forcing: the fused planner's own state after n legal iterations (64 chains, three
     n from hot to cooler) advanced by the JAX step (anneal.step with every try in one turn, on
