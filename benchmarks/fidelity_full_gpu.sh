@@ -4,7 +4,8 @@
 # batched sweep, on one CUDA machine with atr-jax importable:
 #   OUT=DIR T=SECONDS THRESHOLD=X bash benchmarks/fidelity_full_gpu.sh
 # The sweep pauses at an iteration boundary before T and resumes where runs/eigen_full holds a
-# paused sweep (unpack a returned $OUT/eigen_full.tgz into runs/ first). THRESHOLD is the 72nd
+# paused sweep (unpack a returned $OUT/eigen_full.tgz into runs/ first). KILL (default T)
+# bounds the sweep's process; a run killed mid-iteration resumes from its last checkpoint. THRESHOLD is the 72nd
 # percentile of the original design's planned energies in GraspIt's posture space (atr-jax
 # analyse RUN --threshold quantile:0.72 on the variant study's eigen runs gives 11.75-11.99).
 T=${T:-560}
@@ -18,7 +19,7 @@ nvidia-smi --query-gpu=name --format=csv,noheader | tee -a "$L"
 resume=()
 [ -f runs/eigen_full/sweep.json ] && resume=(--resume)
 s=$(date +%s)
-python3 -m atr_jax.cli sweep --preset paper --set posture=graspit_eigen \
+timeout "${KILL:-$T}" python3 -m atr_jax.cli sweep --preset paper --set posture=graspit_eigen \
   --set "energy_threshold=$THRESHOLD" --seeds "$SEEDS" --quiet --time-limit $((T - 40)) \
   --out runs/eigen_full "${resume[@]}" > "$OUT/eigen_full.log" 2>&1
 echo "eigen_full rc $? wall $(( $(date +%s) - s )) s ${resume[*]}" | tee -a "$L"
