@@ -250,10 +250,13 @@ def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
         results = plan_and_rank(
             jax.random.fold_in(key, i), design, setup, config, opts.mesh, opts.progress
         )
-        design = _advance(state, design, results, setup, config, time.perf_counter() - t_iter)
+        on_grasps = outputs.grasps_writer(out_dir, setup.objects, setup.hand) if primary else None
+        design = _advance(
+            state, design, results, setup, config, time.perf_counter() - t_iter, on_grasps
+        )
         row = state["rows"][-1]
         state = _from_process_0(lambda state=state: state)  # the same state on every process
-        if primary:
+        if primary:  # after the iteration's grasps file (outputs.grasps_writer)
             checkpoint.save(out_dir / checkpoint.CHECKPOINT, config, state)
         STATUS.update(done=len(state["rows"]))
         done_here += 1
@@ -294,16 +297,24 @@ def _calibrate(state: dict, key, design, setup: SetUp, config: RunConfig, opts) 
     return with_threshold(setup, config, threshold)
 
 
-def _advance(state: dict, design, results, setup: SetUp, config: RunConfig, seconds: float):
+def _advance(
+    state: dict, design, results, setup: SetUp, config: RunConfig, seconds: float, on_grasps=None
+):
     """Everything an iteration does after planning (``results``: one per object; ``seconds``
     spent on them): measure (:func:`_measure`), record the row into ``state``, apply the
     stopping rule and, unless it stops, demote. Returns the design of the next iteration
     (``design`` itself when the run stops). One replicate's step of a batched sweep too
-    (:mod:`atr_jax.replicates`)."""
+    (:mod:`atr_jax.replicates`). ``on_grasps(index, design, results, holds)``, when given,
+    receives the evaluated design's planned grasps (``holds``: per object the physics
+    check's ``(top_k,)`` mask of the kept grasps, or ``None``)."""
     i = len(state["rows"])
     t_measure = time.perf_counter()
     threshold = checkpoint.threshold_of(state, config)
-    row, use = _measure(i, design, results, setup, config, state["pending_demoted"], threshold)
+    row, use, holds = _measure(
+        i, design, results, setup, config, state["pending_demoted"], threshold
+    )
+    if on_grasps is not None:
+        on_grasps(i, design, results, holds)
     row["seconds"] = seconds + time.perf_counter() - t_measure
     row["device"] = provenance.device_label()  # provenance: a resumed run may change machines
     row["machine"] = provenance.machine_label()  # seconds compare only on the same machine
@@ -377,9 +388,10 @@ def plan_and_rank(
 
 def _measure(i, design, results, setup: SetUp, config: RunConfig, demoted, threshold) -> tuple:
     """The iteration's report row and, per object, the kept grasps that enter the utility
-    index (all kept ones; with ``hold_prune`` only those that hold)."""
+    index (all kept ones; with ``hold_prune`` only those that hold), and the physics check's
+    masks of the kept grasps (``None`` without ``hold_check``)."""
     row = iteration_row(i, design, results, config, demoted, setup.params, threshold)
-    use = [r.kept_mask for r in results]
+    use, holds = [r.kept_mask for r in results], None
     if config.hold_check:  # physics check of the kept grasps (atr_jax.hold)
         from atr_jax import hold
 
@@ -388,7 +400,7 @@ def _measure(i, design, results, setup: SetUp, config: RunConfig, demoted, thres
         )
         if config.hold_prune:
             use = [m & h for m, h in zip(use, holds, strict=True)]
-    return row, use
+    return row, use, holds
 
 
 def _out_of_time(state: dict, t_start: float, time_limit, ran_one: bool) -> bool:

@@ -100,6 +100,9 @@ class ObjectResult(NamedTuple):
     kept_index (top_k,) indices into the N planned grasps (-1: empty slot);
     preshape_x (N, 30) planned states; grasp_q (N, 24) closed joint values;
     grasp_wrist (N, 3, 4) closed wrist poses [rot | pos]; n_contacts (N,) int;
+    contact_pos (N, S, 3) contact points on the object, contact_normal (N, S, 3) inward
+    object normals, contact_valid (N, S) bool, object frame (S slots: the hand's links, then
+    the palm sectors; :class:`atr_jax.autograsp.Grasp`);
     n_draws (N,) int neighbours each chain drew, n_legal (N,) int its legal iterations (the
     budget unless the draw cap ended it), n_iterations (N,) int its iterations, failed ones
     included (:class:`atr_jax.planner.PlanResult`);
@@ -119,6 +122,9 @@ class ObjectResult(NamedTuple):
     grasp_q: np.ndarray
     grasp_wrist: np.ndarray
     n_contacts: np.ndarray
+    contact_pos: np.ndarray
+    contact_normal: np.ndarray
+    contact_valid: np.ndarray
     n_draws: np.ndarray
     n_legal: np.ndarray
     n_iterations: np.ndarray
@@ -514,6 +520,9 @@ def _finish(
         grasp_q=q_grasp,
         grasp_wrist=wrist,
         n_contacts=np.asarray(grasps.contact_valid).sum(axis=1),
+        contact_pos=np.asarray(grasps.contact_pos, np.float64),
+        contact_normal=np.asarray(grasps.contact_normal, np.float64),
+        contact_valid=np.asarray(grasps.contact_valid, bool),
         n_draws=np.asarray(plan.n_draws),
         n_legal=np.asarray(plan.n_legal),
         n_iterations=np.asarray(plan.n_iterations),

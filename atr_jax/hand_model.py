@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import warnings
 from pathlib import Path
 
@@ -54,12 +55,14 @@ import numpy as np
 
 from atr_jax import hand as hand_lib
 from atr_jax import kinematics, self_collision
+from atr_jax.fileio import atomic_write
 from atr_jax import mjcf_hand as mjcf_lib
 
 SELF_SAG_FACTOR = 4.0  # self-collision spheres: sag = this x the hand's sag
 PAPER_PROXIMAL_VELOCITY = 1.0  # the paper hand's closing velocities (GraspIt's autograsp:
 PAPER_DISTAL_VELOCITY = 0.5  # distal joints at 50 % of the proximal, GRASPIT.md section 3)
 N_PALM_SECTORS = 4  # palm contact slots: quadrants about the palm origin
+ASSETS = "assets"  # a run folder's copies of an MJCF hand's asset files (portable_assets)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -453,6 +456,36 @@ def absolute_asset_dirs(spec: mujoco.MjSpec, folder: Path) -> None:
         setattr(spec, attr, str((folder / d).resolve()) if d else str(folder.resolve()))
 
 
+def portable_assets(spec: mujoco.MjSpec, out_dir: Path) -> None:
+    """Copy every mesh, height-field and texture file of ``spec`` (its ``meshdir`` /
+    ``texturedir`` absolute, as :meth:`HandModel.spec <atr_jax.hand_model.HandModel.spec>`
+    makes them) into ``out_dir/assets/`` and point ``spec`` at the copies, relatively."""
+    dest = Path(out_dir) / ASSETS
+    used: dict[str, str] = {}  # copied name -> sha256 of its content
+    kinds = (
+        (spec.meshes, spec.meshdir),
+        (spec.hfields, spec.meshdir),
+        (spec.textures, spec.texturedir),
+    )
+    for items, folder in kinds:
+        for item in items:
+            if not item.file:
+                continue
+            src = Path(item.file)
+            src = src if src.is_absolute() else Path(folder or spec.modelfiledir) / src
+            data = src.read_bytes()
+            digest = hashlib.sha256(data).hexdigest()
+            name = src.name
+            if used.get(name, digest) != digest:  # two files of one name: keep both
+                name = f"{digest[:8]}_{src.name}"
+            used[name] = digest
+            target = dest / name
+            if not target.is_file() or hashlib.sha256(target.read_bytes()).hexdigest() != digest:
+                atomic_write(target, data)
+            item.file = name
+    spec.meshdir = spec.texturedir = ASSETS
+
+
 def set_ranges(spec: mujoco.MjSpec, names, lower, upper) -> None:
     """Set the range of each joint of ``names`` to ``[lower, upper]`` (radians or metres,
     float64; a locked DOF, ``upper - lower < 2 LOCK_EPS``, gets ``+-LOCK_EPS`` about its
@@ -550,7 +583,9 @@ __all__ = [
     "Layout",
     "N_PALM_SECTORS",
     "SELF_SAG_FACTOR",
+    "ASSETS",
     "absolute_asset_dirs",
+    "portable_assets",
     "from_spec",
     "init_qpos",
     "load",

@@ -306,12 +306,12 @@ def hold_spec(
     body.explicitinertial = True
     body.mass = float(obj.mass)
     body.ipos = np.asarray(obj.com, np.float64)
-    body.fullinertia = _inertia(obj)
+    body.fullinertia = object_inertia(obj)
     scene_lib.add_pieces(spec, body, obj, condim=params.condim, mass=0.0)
     return spec
 
 
-def _inertia(obj) -> list[float]:
+def object_inertia(obj) -> list[float]:
     """Full inertia ``[ixx, iyy, izz, ixy, ixz, iyz]`` about the centre of mass: the envelope's
     uniform-density inertia scaled to the object's mass."""
     mesh = obj.mesh

@@ -7,8 +7,9 @@ The MJCF of a hand design (``hand_iterNN.xml`` of a run): loadable by
   :func:`atr_jax.hand.build_hand_spec` with the design's ranges, a free joint ``wrist`` and a
   keyframe ``init`` (the design's initial posture).
 * **A user's MJCF hand**: the user's own file, read with :class:`mujoco.MjSpec`
-  (includes resolved, ``meshdir``/``texturedir`` made absolute so the file loads from
-  anywhere), with each DOF joint's range set to the design's (``limited="true"``) and a
+  (includes resolved; :func:`write_hand` copies its asset files into ``assets/`` beside the
+  written file and references them relatively, so a run folder moves whole; :func:`hand_xml`
+  without ``out_dir`` makes ``meshdir``/``texturedir`` absolute instead), with each DOF joint's range set to the design's (``limited="true"``) and a
   keyframe ``atr_init`` added (replacing one of that name): the model's ``qpos0`` with the
   DOF joints at the design's initial posture. Everything else (other joints, a wrist or arm,
   actuators, sensors, the user's keyframes, model name) is the user's, as
@@ -82,13 +83,15 @@ def _paper_xml(design_arrays, geometry, name) -> str:
     return ET.tostring(root, encoding="unicode") + "\n"
 
 
-def _user_xml(design_arrays, h: hand_model.HandModel) -> str:
+def _user_xml(design_arrays, h: hand_model.HandModel, out_dir=None) -> str:
     """The user's MJCF with the design's ranges (see the module docstring)."""
     names = h.dof_names
     lo, hi, q0 = _arrays(design_arrays, len(names))
     path = Path(h.source.spec.mjcf).absolute()
     spec = mujoco.MjSpec.from_file(str(path))
     hand_model.absolute_asset_dirs(spec, path.parent)
+    if out_dir is not None:  # asset files copied beside the file, referenced relatively
+        hand_model.portable_assets(spec, Path(out_dir))
     try:
         hand_model.set_ranges(spec, names, lo, hi)
     except ValueError as e:
@@ -123,6 +126,7 @@ def hand_xml(
     geometry: hand_lib.HandGeometry | None = None,
     name="atr_hand",
     hand: hand_model.HandModel | None = None,
+    out_dir=None,
 ) -> str:
     """MJCF text of a design (see the module docstring).
 
@@ -137,18 +141,22 @@ def hand_xml(
       geometry: the paper hand's dimensions (default the paper's; the paper hand only).
       name: the paper hand's model name (an MJCF hand keeps its own).
       hand: the hand (:class:`~atr_jax.hand_model.HandModel`; ``None``: the paper hand).
+      out_dir: the folder the file will be in: an MJCF hand's asset files are copied into its
+        ``assets/`` and referenced relatively (``None``: ``meshdir`` made absolute).
     """
     if hand is None or hand.is_paper:
         if geometry is None and hand is not None:
             geometry = hand.geometry
         return _paper_xml(design_arrays, geometry, name)
-    return _user_xml(design_arrays, hand)
+    return _user_xml(design_arrays, hand, out_dir)
 
 
 def write_hand(design_arrays, path, geometry=None, name="atr_hand", hand=None) -> Path:
     """Write a design's MJCF (see :func:`hand_xml`) atomically; loadable by
-    ``mujoco.MjModel.from_xml_path`` (the paper hand: ``nq == 31``, free wrist + 24 hinges)."""
-    return atomic_write(path, hand_xml(design_arrays, geometry, name, hand))
+    ``mujoco.MjModel.from_xml_path`` (the paper hand: ``nq == 31``, free wrist + 24 hinges);
+    an MJCF hand's asset files are copied into ``assets/`` beside it (portable)."""
+    path = Path(path)
+    return atomic_write(path, hand_xml(design_arrays, geometry, name, hand, path.parent))
 
 
 __all__ = ["INIT_KEY", "hand_xml", "write_hand"]

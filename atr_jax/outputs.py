@@ -21,9 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
-from atr_jax import analysis, checkpoint, fileio, render, table3
+from atr_jax import analysis, checkpoint, fileio, render, sim, table3
+from atr_jax import grasps as grasps_lib
 from atr_jax import config as config_lib
 from atr_jax import report as report_lib
+from atr_jax.atr_step import RANGE_TOL
 
 
 def _hand(report: dict):
@@ -64,6 +66,56 @@ def write(report: dict, state: dict, out_dir: Path) -> None:
     if 0 in usable and report["minimum_complexity_iteration"] in usable:
         analysis.write_analysis(report, usable, out_dir)
     fileio.atomic_json(out_dir / "grasps.json", state["grasps"])
+    if h is not None:
+        write_simulation(report, out_dir, h, usable)
 
 
-__all__ = ["write"]
+def grasps_writer(out_dir: Path, objs, hand):
+    """``(index, design, results, holds) -> None``: write a design's ``grasps_iterNN.npz``
+    (:func:`atr_jax.grasps.write_grasps`) into ``out_dir``; the loop calls it before each
+    iteration's checkpoint."""
+
+    def write(index, design, results, holds):
+        grasps_lib.write_grasps(out_dir, index, design, results, holds, objs, hand)
+
+    return write
+
+
+def run_objects(report: dict) -> list:
+    """The :class:`~atr_jax.objects.GraspObject` of every object of the report's run."""
+    from atr_jax import objects as objects_lib
+
+    cfg = report["config"]
+    entries = config_lib.parse_objects(list(cfg.get("objects", [])))
+    return [objects_lib.load_entry(o, friction=cfg.get("friction") or None) for o in entries]
+
+
+def write_simulation(report: dict, out_dir: Path, hand, solutions=None, compliant=False) -> dict:
+    """Every design's simulation files (:mod:`atr_jax.sim`): ``sim_hand_iterNN.xml``, a
+    ``scene_iterNN_<object>.xml`` per object with a keyframe per kept grasp (read from the
+    design's ``grasps_iterNN.npz``; without one, e.g. a run older than those files, the scene
+    has no keyframes) and, where ``solutions`` (``{iteration: kept grasps (m, n)}``) give
+    coupling suggestions, ``coupling_iterNN.xml``. Returns ``{file name: path}``."""
+    objs = run_objects(report)
+    names = list(hand.dof_names)
+    written = {}
+    for it in report["iterations"]:
+        i = int(it["index"])
+        design = checkpoint.design_at(it, hand.design)
+        try:
+            g = grasps_lib.load_grasps(out_dir, i)
+        except grasps_lib.GraspsError as e:
+            warnings.warn(f"scene_iter{i:02d}_*.xml written without keyframes: {e}", stacklevel=2)
+            g = None
+        written.update(sim.write_iteration(out_dir, i, design, hand, objs, g, compliant=compliant))
+        sols = (solutions or {}).get(i)
+        if sols is not None:
+            rng = np.asarray(it["upper"], np.float64) - np.asarray(it["lower"], np.float64)
+            coup = analysis.coupling_suggestions(sols, rng > RANGE_TOL, names=names)
+            path = sim.write_coupling(out_dir, i, coup.suggestions, sols, names)
+            if path is not None:
+                written[path.name] = path
+    return written
+
+
+__all__ = ["grasps_writer", "run_objects", "write", "write_simulation"]

@@ -115,3 +115,97 @@ def extracted_runs(tmp_path_factory, archive, pattern: str, n: int) -> list:
     dirs = sorted(out.glob(pattern))
     assert len(dirs) == n, f"{archive}: {len(dirs)} folders match {pattern!r}, expected {n}"
     return dirs
+
+
+def grasp_contact_misses(model, g, k, quat=None, tol=1.5e-3) -> int:
+    """Replay grasp ``k`` of ``g`` (:class:`atr_jax.Grasps`) from the file's values in a
+    scene ``model`` with a probe (:func:`probe_model` of a ``scene_iterNN_<object>.xml``: palm
+    at ``wrist_pos`` / ``quat``, default the file's ``wrist_quat``; joints at ``q``;
+    ``mj_forward``) and count the file's valid contacts that MuJoCo does not confirm: the
+    slot's body has no contact with the object, or none of its geoms passes within ``tol``
+    metres of the file's contact point (autograsp's point: on the object, nearest the closest
+    legality sphere, which touches within 0.2 mm)."""
+    import mujoco
+    import numpy as np
+
+    model, probe = model
+    d = mujoco.MjData(model)
+    d.mocap_pos[0] = g.wrist_pos[k]
+    d.mocap_quat[0] = g.wrist_quat[k] if quat is None else quat
+    for name, value in zip(g.joint_names, g.q[k], strict=True):
+        j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        if j >= 0:
+            d.qpos[model.jnt_qposadr[j]] = value
+    mujoco.mj_forward(model, d)
+    obj = model.body("object").id
+    touching = set()
+    for c in d.contact[: d.ncon]:
+        b1, b2 = model.geom_bodyid[c.geom1], model.geom_bodyid[c.geom2]
+        if obj in (b1, b2):
+            touching.add(int(b2 if b1 == obj else b1))
+    misses = 0
+    for s in np.flatnonzero(g.contact_valid[k]):
+        body = model.body(g.contact_body[s]).id
+        assert body == g.contact_body_id[s], (g.contact_body[s], body)
+        d.mocap_pos[1] = g.contact_pos[k, s]
+        mujoco.mj_kinematics(model, d)
+        geoms = [i for i in np.flatnonzero(model.geom_bodyid == body) if model.geom_contype[i]]
+        gap = min(mujoco.mj_geomDistance(model, d, probe, i, 0.05, None) for i in geoms)
+        if body not in touching or gap > tol:
+            misses += 1
+    return misses
+
+
+def check_simulation_files(run_dir, tmp_path) -> None:
+    """A run folder's exports, after the folder is copied and the copy's source deleted: every
+    ``scene_iterNN_*.xml``, ``sim_hand_iterNN.xml`` and ``hand_iterNN.xml`` compiles; every
+    scene keyframe is a contact state between hand and object; each kept grasp replayed from
+    ``grasps_iterNN.npz`` touches the object where the file says, and not with the quaternion
+    read in the wrong order; a coupling include compiles inside its scene."""
+    import shutil
+
+    import mujoco
+    import numpy as np
+
+    import atr_jax
+
+    first, moved = tmp_path / "first", tmp_path / "moved"
+    shutil.copytree(run_dir, first)
+    shutil.copytree(first, moved)
+    shutil.rmtree(first)  # the run folder moved: nothing may point at the old place
+    scenes = sorted(moved.glob("scene_iter*_*.xml"))
+    assert scenes and sorted(moved.glob("sim_hand_iter*.xml"))
+    for path in sorted(moved.glob("*hand_iter*.xml")):
+        mujoco.MjModel.from_xml_path(str(path))
+    assert "meshdir=\"/" not in "".join(p.read_text() for p in moved.glob("*.xml"))
+    n_keys = n_checked = 0
+    for it in sorted({int(p.name[10:12]) for p in scenes}):
+        g = atr_jax.load_grasps(moved, it)
+        for o, name in enumerate(g.object_names):
+            path = moved / f"scene_iter{it:02d}_{name}.xml"
+            m = mujoco.MjModel.from_xml_path(str(path))
+            kept = np.flatnonzero(g.kept & (g.object_index == o))
+            assert m.nkey == len(kept), (path.name, m.nkey, len(kept))
+            obj = m.body("object").id
+            for key in range(m.nkey):  # each keyframe touches the object
+                d = mujoco.MjData(m)
+                mujoco.mj_resetDataKeyframe(m, d, key)
+                mujoco.mj_forward(m, d)
+                bodies = {(m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]) for c in d.contact}
+                assert any(obj in pair and 0 not in pair for pair in bodies), (path.name, key)
+                n_keys += 1
+            for k in kept:
+                if g.contact_valid[k].sum() < 2:
+                    continue
+                pm = probe_model(path)
+                assert grasp_contact_misses(pm, g, k) == 0, (path.name, k)
+                xyzw = np.roll(g.wrist_quat[k], -1)  # x y z w read as w x y z
+                assert grasp_contact_misses(pm, g, k, quat=xyzw) > 0, (path.name, k)
+                n_checked += 1
+        coupling = moved / f"coupling_iter{it:02d}.xml"
+        if coupling.is_file():
+            scene = moved / f"scene_iter{it:02d}_{g.object_names[0]}.xml"
+            include = f'<include file="{coupling.name}"/></mujoco>'
+            (moved / "with_coupling.xml").write_text(scene.read_text().replace("</mujoco>", include))
+            assert mujoco.MjModel.from_xml_path(str(moved / "with_coupling.xml")).neq > 0
+    assert n_keys > 0 and n_checked > 0

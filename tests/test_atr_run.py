@@ -28,6 +28,10 @@ FILES = [
     "hand_iter00.xml",
     "hand_iter01.xml",
     "checkpoint.json",
+    "grasps_iter00.npz",
+    "grasps_iter01.npz",
+    "sim_hand_iter01.xml",
+    "scene_iter01_two_liter_bottle.xml",
 ]
 
 
@@ -231,3 +235,57 @@ def test_ctrl_c_during_an_iteration_keeps_the_checkpoint(tmp_path, strip_timings
     a = json.loads((whole / "report.json").read_text())
     b = json.loads((out / "report.json").read_text())
     assert strip_timings(a["iterations"]) == strip_timings(b["iterations"])
+
+
+def test_every_planned_grasp_is_in_its_iterations_file(smoke_run):
+    """grasps_iterNN.npz against the report: every chain of every object, the kept grasps
+    and their ranks, epsilon and force closure, the physics check of the kept ones."""
+    import atr_jax
+
+    rep = json.loads((smoke_run / "report.json").read_text())
+    cfg = rep["config"]
+    assert atr_jax.load_grasps(smoke_run).iteration == rep["minimum_complexity_iteration"]
+    for it in rep["iterations"]:
+        g = atr_jax.load_grasps(smoke_run, it["index"])
+        assert len(g) == cfg["n_chains"] * len(cfg["objects"]) and g.meta["quaternion"] == "w x y z"
+        assert g.joint_names == tuple(rep["dof_names"]) and g.object_names == tuple(cfg["objects"])
+        np.testing.assert_array_equal(g.force_closure, g.epsilon > 0)
+        np.testing.assert_allclose(np.linalg.norm(g.wrist_quat, axis=1), 1.0, atol=1e-12)
+        assert g.q.shape == g.preshape_q.shape == (len(g), 24) and not g.q.flags.writeable
+        for o, name in enumerate(g.object_names):
+            mine = g.object_index == o
+            assert int((g.kept & mine).sum()) == it["objects"][name]["n_kept"]
+            assert sorted(g.rank[g.kept & mine]) == list(range(it["objects"][name]["n_kept"]))
+            assert (g.force_closure[g.kept]).all()
+            holds = it["hold"]["objects"][name]["holds"]  # in rank order
+            ranked = np.flatnonzero(g.kept & mine)[np.argsort(g.rank[g.kept & mine])]
+            assert g.hold_checked[ranked].all() and g.hold[ranked].tolist() == holds
+        assert not g.hold_checked[~g.kept].any()
+        np.testing.assert_array_equal(g.lower, it["lower"])
+
+
+def test_grasps_replay_in_the_exported_scenes_of_a_moved_run_folder(smoke_run, tmp_path):
+    from conftest import check_simulation_files
+
+    check_simulation_files(smoke_run, tmp_path)
+
+
+def test_a_grasps_file_the_checkpoint_does_not_hold_is_refused(smoke_run, tmp_path):
+    """A file left by a run killed between the grasps file and the checkpoint (its energies
+    are not the checkpoint's) is refused; so is a missing one."""
+    import atr_jax
+
+    out = tmp_path / "run"
+    shutil.copytree(smoke_run, out)
+    path = out / "grasps_iter01.npz"
+    with np.load(path) as z:
+        data = {k: z[k] for k in z.files}
+    data["energy"] = data["energy"] + 1.0
+    np.savez(path, **data)
+    with pytest.raises(ValueError, match="does not match the checkpoint's iteration 1"):
+        atr_jax.load_grasps(out, 1)
+    path.unlink()
+    with pytest.raises(ValueError, match="grasps_iter01.npz' is missing"):
+        atr_jax.load_grasps(out, 1)
+    with pytest.raises(ValueError, match="iteration 7 is not in"):
+        atr_jax.load_grasps(out, 7)
