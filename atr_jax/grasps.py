@@ -11,40 +11,33 @@ resumed run plans that iteration again and replaces the file.
 The schema (``G`` planned grasps: ``n_chains`` per object, objects in config order; ``n``
 DOFs; ``S`` contact slots: one per hand link, then the palm's sectors):
 
-========================  ==============  =====================================================
-array                     shape, dtype    what
-========================  ==============  =====================================================
-``meta``                  () str          JSON: format, version, iteration, frame, quaternion
-                                          convention, units
-``joint_names``           (n,) str        the hand's DOFs (the order of every joint array)
-``object_names``          (O,) str        the run's object keys (config order)
-``object_index``          (G,) int        each grasp's object (into ``object_names``)
-``chain``                 (G,) int        its chain within the object (0 .. n_chains - 1)
-``found``                 (G,) bool       the chain found a legal state (else: no grasp; the
-                                          other values of the row are placeholders)
-``wrist_pos``             (G, 3) float    the closed grasp's palm position (m) ...
-``wrist_quat``            (G, 4) float    ... and orientation, MuJoCo's ``w x y z``
-``preshape_wrist_pos``    (G, 3) float    the planned (preshape) palm pose before the approach
-``preshape_wrist_quat``   (G, 4) float
-``preshape_q``            (G, n) float    planned joint values (rad; m for slides)
-``q``                     (G, n) float    closed joint values after autograsp
-``energy``                (G,) float      contact energy, GraspIt's mm units (inf: not found)
-``epsilon``               (G,) float      Ferrari-Canny epsilon (-1: not found)
-``force_closure``         (G,) bool       ``epsilon > 0``
-``kept``                  (G,) bool       among the design's top-k of its object
-``rank``                  (G,) int        rank among the kept grasps of its object (0 best;
-                                          -1: not kept)
-``hold``                  (G,) bool       the physics check held it (valid where
-                                          ``hold_checked``)
-``hold_checked``          (G,) bool       the physics check ran on it (kept grasps of a run
-                                          with ``hold_check``)
-``contact_pos``           (G, S, 3) float contact points on the object surface (m)
-``contact_normal``        (G, S, 3) float inward object normals at them
-``contact_valid``         (G, S) bool     the slot touches (the mask of the two above)
-``contact_body``          (S,) str        the hand body of each slot (palm sectors: the palm)
-``contact_body_id``       (S,) int        its body id in the ``scene_iterNN_*.xml`` files
-``lower``, ``upper``      (n,) float      the design's joint limits
-========================  ==============  =====================================================
+| array | shape, dtype | what |
+|---|---|---|
+| ``meta`` | () str | JSON: format, version, iteration, frame, quaternion convention, units |
+| ``joint_names`` | (n,) str | the hand's DOFs (the order of every joint array) |
+| ``object_names`` | (O,) str | the run's object keys (config order) |
+| ``object_index`` | (G,) int | each grasp's object (into ``object_names``) |
+| ``chain`` | (G,) int | its chain within the object (0 .. n_chains - 1) |
+| ``found`` | (G,) bool | the chain found a legal state (else: no grasp; the other values of the row are placeholders) |
+| ``wrist_pos`` | (G, 3) float | the closed grasp's palm position (m) ... |
+| ``wrist_quat`` | (G, 4) float | ... and orientation, MuJoCo's ``w x y z`` |
+| ``preshape_wrist_pos`` | (G, 3) float | the planned (preshape) palm pose before the approach |
+| ``preshape_wrist_quat`` | (G, 4) float |  |
+| ``preshape_q`` | (G, n) float | planned joint values (rad; m for slides) |
+| ``q`` | (G, n) float | closed joint values after autograsp |
+| ``energy`` | (G,) float | contact energy, GraspIt's mm units (inf: not found) |
+| ``epsilon`` | (G,) float | Ferrari-Canny epsilon (-1: not found) |
+| ``force_closure`` | (G,) bool | ``epsilon > 0`` |
+| ``kept`` | (G,) bool | among the design's top-k of its object |
+| ``rank`` | (G,) int | rank among the kept grasps of its object (0 best; -1: not kept) |
+| ``hold`` | (G,) bool | the physics check held it (valid where ``hold_checked``) |
+| ``hold_checked`` | (G,) bool | the physics check ran on it (kept grasps of a run with ``hold_check``) |
+| ``contact_pos`` | (G, S, 3) float | contact points on the object surface (m) |
+| ``contact_normal`` | (G, S, 3) float | inward object normals at them |
+| ``contact_valid`` | (G, S) bool | the slot touches (the mask of the two above) |
+| ``contact_body`` | (S,) str | the hand body of each slot (palm sectors: the palm) |
+| ``contact_body_id`` | (S,) int | its body id in the ``scene_iterNN_*.xml`` files |
+| ``lower``, ``upper`` | (n,) float | the design's joint limits |
 
 Frame: the *object frame* (the object's mesh coordinates), which is the world frame of the
 run's ``scene_iterNN_<object>.xml``; the wrist pose is the pose of the hand's palm body (the
@@ -58,6 +51,7 @@ import io
 import json
 import math
 import re
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -340,7 +334,7 @@ def load_grasps(run_dir, iteration: int | None = None) -> Grasps:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
         meta = json.loads(str(data.pop("meta")))
-    except (OSError, ValueError, KeyError, EOFError) as e:
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
         raise GraspsError(f"load_grasps: {str(path)!r} cannot be read ({e})") from None
     if meta.get("format") != FORMAT or meta.get("version") != VERSION:
         raise GraspsError(

@@ -484,6 +484,7 @@ def portable_assets(spec: mujoco.MjSpec, out_dir: Path) -> None:
                 atomic_write(target, data)
             item.file = name
     spec.meshdir = spec.texturedir = ASSETS
+    spec.modelfiledir = str(Path(out_dir).resolve()) + "/"  # later compiles find the copies
 
 
 def set_ranges(spec: mujoco.MjSpec, names, lower, upper) -> None:

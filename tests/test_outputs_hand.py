@@ -32,6 +32,7 @@ from atr_jax import (
     outputs,
     render,
     report_md,
+    sim,
     sweep,
     table3,
 )
@@ -299,8 +300,10 @@ def test_hand_mjcf_reads_back_as_the_design(written, report):
 
 
 def test_hand_mjcf_mesh_files_resolve_from_anywhere(gripper, tmp_path, monkeypatch):
-    """A hand whose meshes are files under a relative meshdir: the written MJCF loads from
-    another folder (meshdir made absolute)."""
+    """A hand whose meshes are files under a relative meshdir: the written MJCF and the
+    reduced hand load from another folder, and still once the hand's own folder has moved
+    and the run folder was copied elsewhere (the meshes copied into its assets/, referenced
+    relatively); :func:`mjcf.hand_xml` without a folder makes meshdir absolute."""
     src = tmp_path / "hand"
     (src / "meshes").mkdir(parents=True)
     verts = "v -0.02 -0.02 -0.024\nv 0.02 -0.02 -0.024\nv 0.02 0.02 -0.024\nv -0.02 0.02 -0.024\n"
@@ -320,13 +323,23 @@ def test_hand_mjcf_mesh_files_resolve_from_anywhere(gripper, tmp_path, monkeypat
     out = tmp_path / "elsewhere"
     out.mkdir()
     path = mjcf.write_hand(design, out / "hand_iter01.xml", hand=h)
-    monkeypatch.chdir(out)
-    shutil.move(str(src), str(tmp_path / "moved_later"))  # only the meshdir must stay: moved
+    sim_files = sim.write_iteration(out, 1, design, h, [], None)
+    absolute = mjcf.hand_xml(design, hand=h)
+    assert f'meshdir="{(src / "meshes").resolve()}' in absolute
+    shutil.move(str(src), str(tmp_path / "moved_later"))  # the hand's folder moved away
     with pytest.raises(ValueError):
-        mujoco.MjModel.from_xml_path(path.name)
-    shutil.move(str(tmp_path / "moved_later"), str(src))
-    m = mujoco.MjModel.from_xml_path(path.name)
-    assert m.nmesh == 1 and m.mesh_vertnum[0] >= 7
+        mujoco.MjModel.from_xml_string(absolute)
+    copy = tmp_path / "copied_run"
+    shutil.copytree(out, copy)
+    shutil.rmtree(out)
+    monkeypatch.chdir(tmp_path)
+    assert (copy / "assets" / "plate.obj").is_file()
+    for name in (path.name, *sim_files):
+        text = (copy / name).read_text()
+        assert 'meshdir="assets' in text and str(tmp_path) not in text, name
+        m = mujoco.MjModel.from_xml_path(str(copy / name))
+        assert m.nmesh == 1 and m.mesh_vertnum[0] >= 7
+    m = mujoco.MjModel.from_xml_path(str(copy / path.name))
     np.testing.assert_allclose(_joint_ranges(m)[:, 0], np.asarray(design.lower), atol=0)
 
 
