@@ -142,7 +142,12 @@ def matrix_to_quat(rot) -> np.ndarray:
         tr = m[0, 0] + m[1, 1] + m[2, 2]
         if tr > 0:
             s = math.sqrt(tr + 1.0) * 2
-            q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+            q = [
+                0.25 * s,
+                (m[2, 1] - m[1, 2]) / s,
+                (m[0, 2] - m[2, 0]) / s,
+                (m[1, 0] - m[0, 1]) / s,
+            ]
         else:
             i = int(np.argmax(np.diag(m)))
             j, k = (i + 1) % 3, (i + 2) % 3

@@ -55,8 +55,8 @@ import numpy as np
 
 from atr_jax import hand as hand_lib
 from atr_jax import kinematics, self_collision
-from atr_jax.fileio import atomic_write
 from atr_jax import mjcf_hand as mjcf_lib
+from atr_jax.fileio import atomic_write
 
 SELF_SAG_FACTOR = 4.0  # self-collision spheres: sag = this x the hand's sag
 PAPER_PROXIMAL_VELOCITY = 1.0  # the paper hand's closing velocities (GraspIt's autograsp:

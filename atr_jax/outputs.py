@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from atr_jax import analysis, checkpoint, fileio, render, sim, table3
-from atr_jax import grasps as grasps_lib
 from atr_jax import config as config_lib
+from atr_jax import grasps as grasps_lib
 from atr_jax import report as report_lib
 from atr_jax.atr_step import RANGE_TOL
 

@@ -139,19 +139,24 @@ def add_object(spec: mujoco.MjSpec, obj: GraspObject) -> None:
     """Add ``obj``'s convex pieces and its obstacles to ``spec`` as static geoms (world frame =
     object frame)."""
     add_pieces(spec, spec.worldbody.add_body(name="object"), obj)
+    add_obstacles(spec, obj)
+
+
+def add_obstacles(spec: mujoco.MjSpec, obj: GraspObject, **geom_kw) -> None:
+    """Add ``obj``'s obstacles to ``spec``'s world body as static convex mesh geoms
+    ``obstacle{k}``; ``geom_kw`` adds or overrides geom attributes (e.g. contact bits)."""
     for k, obstacle in enumerate(obj.obstacles):
         name = f"obstacle{k}"
         # MJX collides meshes as convex hulls; obstacles are convex by construction.
         hull = obstacle.convex_hull
         spec.add_mesh(name=name, uservert=np.asarray(hull.vertices, np.float64).ravel().tolist())
-        spec.worldbody.add_geom(
-            name=name,
-            type=mujoco.mjtGeom.mjGEOM_MESH,
-            meshname=name,
-            rgba=[0.7, 0.3, 0.3, 0.35],
-            contype=hand_lib.WORLD_CONTYPE,
-            conaffinity=hand_lib.WORLD_CONAFFINITY,
-        )
+        kw = {
+            "rgba": [0.7, 0.3, 0.3, 0.35],
+            "contype": hand_lib.WORLD_CONTYPE,
+            "conaffinity": hand_lib.WORLD_CONAFFINITY,
+            **geom_kw,
+        }
+        spec.worldbody.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, **kw)
 
 
 @functools.cache

@@ -44,11 +44,12 @@ import mujoco
 import numpy as np
 
 from atr_jax import grasps as grasps_lib
-from atr_jax import hand_model
 from atr_jax import hand as hand_lib
+from atr_jax import hand_model
 from atr_jax import scene as scene_lib
 from atr_jax.fileio import atomic_write
 from atr_jax.hand_model import ASSETS  # the run folder's copies of a hand's asset files
+
 CONTACT_MARGIN = 1e-3  # m: the object's geoms report contacts this close (margin = gap)
 FLEXURE_MAX_DEG = 30.0  # Sec. VI-A: DOFs with at most this much motion could be flexures
 KP = 2.0  # N m / rad: position-actuator gain (the physics check's, atr_jax.hold)
@@ -204,18 +205,7 @@ def add_free_object(spec: mujoco.MjSpec, obj) -> None:
         margin=CONTACT_MARGIN,
         gap=CONTACT_MARGIN,
     )
-    for k, obstacle in enumerate(obj.obstacles):
-        hull = obstacle.convex_hull
-        name = f"obstacle{k}"
-        spec.add_mesh(name=name, uservert=np.asarray(hull.vertices, np.float64).ravel().tolist())
-        spec.worldbody.add_geom(
-            name=name,
-            type=mujoco.mjtGeom.mjGEOM_MESH,
-            meshname=name,
-            rgba=[0.7, 0.3, 0.3, 0.35],
-            contype=_OBSTACLE_CONTYPE,
-            conaffinity=_OBSTACLE_CONAFFINITY,
-        )
+    scene_lib.add_obstacles(spec, obj, contype=_OBSTACLE_CONTYPE, conaffinity=_OBSTACLE_CONAFFINITY)
 
 
 def grasp_keyframe(model: mujoco.MjModel, g: grasps_lib.Grasps, k: int) -> dict:

@@ -177,7 +177,7 @@ def check_simulation_files(run_dir, tmp_path) -> None:
     assert scenes and sorted(moved.glob("sim_hand_iter*.xml"))
     for path in sorted(moved.glob("*hand_iter*.xml")):
         mujoco.MjModel.from_xml_path(str(path))
-    assert "meshdir=\"/" not in "".join(p.read_text() for p in moved.glob("*.xml"))
+    assert 'meshdir="/' not in "".join(p.read_text() for p in moved.glob("*.xml"))
     n_keys = n_checked = 0
     for it in sorted({int(p.name[10:12]) for p in scenes}):
         g = atr_jax.load_grasps(moved, it)
@@ -206,6 +206,8 @@ def check_simulation_files(run_dir, tmp_path) -> None:
         if coupling.is_file():
             scene = moved / f"scene_iter{it:02d}_{g.object_names[0]}.xml"
             include = f'<include file="{coupling.name}"/></mujoco>'
-            (moved / "with_coupling.xml").write_text(scene.read_text().replace("</mujoco>", include))
+            (moved / "with_coupling.xml").write_text(
+                scene.read_text().replace("</mujoco>", include)
+            )
             assert mujoco.MjModel.from_xml_path(str(moved / "with_coupling.xml")).neq > 0
     assert n_keys > 0 and n_checked > 0

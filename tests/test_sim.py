@@ -81,8 +81,9 @@ def test_a_locked_joint_that_is_not_first_on_its_body_is_fixed_by_an_equality(tm
     text = GRIPPER.read_text()
     # a second (twist) joint after f0_prox on its body
     text = text.replace(
-        '<joint name="f0_prox"', '<joint name="f0_twist" axis="0 0 1" range="-0.3 0.3"/>\n'
-        '        <joint name="f0_prox"', 1
+        '<joint name="f0_prox"',
+        '<joint name="f0_twist" axis="0 0 1" range="-0.3 0.3"/>\n        <joint name="f0_prox"',
+        1,
     )
     (tmp_path / "g.xml").write_text(text)
     spec = mjcf_hand.HandSpec(tmp_path / "g.xml", close={"*_prox": 1.0, "*_dist": 0.5}, sag=0.004)
@@ -105,7 +106,9 @@ def test_compliant_option_makes_small_range_dofs_passive_stiff_joints():
     rigid = np.asarray(h.design.upper) - np.asarray(h.design.lower) < 2 * hand.LOCK_EPS
     assert m.nu == int((~passive).sum()) and m.nq == h.n_dof - int((passive & rigid).sum())
     j = m.joint("left/distal_twist")
-    assert m.jnt_stiffness[j.id] == sim.STIFFNESS and m.qpos_spring[j.qposadr[0]] == pytest.approx(0.05)
+    assert m.jnt_stiffness[j.id] == sim.STIFFNESS and m.qpos_spring[j.qposadr[0]] == pytest.approx(
+        0.05
+    )
     assert j.range[1] - j.range[0] > np.deg2rad(sim.FLEXURE_MAX_DEG) / 2  # no longer locked
 
 
@@ -113,7 +116,9 @@ def test_quaternions_are_mujocos_w_x_y_z():
     rng = np.random.default_rng(1)
     axes = rng.normal(size=(128, 3))
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)
-    angles = np.concatenate([rng.uniform(-3.1, 3.1, 120), [np.pi, -np.pi, 0.0, 3.14159, 1e-9, 2, 3, 3.1]])
+    angles = np.concatenate(
+        [rng.uniform(-3.1, 3.1, 120), [np.pi, -np.pi, 0.0, 3.14159, 1e-9, 2, 3, 3.1]]
+    )
     rots = grasps.axis_angle_matrix(axes, angles)
     quats = grasps.matrix_to_quat(rots)
     for r, q in zip(rots, quats, strict=True):
@@ -129,7 +134,9 @@ def test_quaternions_are_mujocos_w_x_y_z():
 
 def test_preshape_pose_is_the_planners():
     rng = np.random.default_rng(2)
-    x = np.concatenate([rng.normal(size=(16, 3)) * 0.1, rng.uniform(0, 3, (16, 3)), rng.normal(size=(16, 24))], 1)
+    x = np.concatenate(
+        [rng.normal(size=(16, 3)) * 0.1, rng.uniform(0, 3, (16, 3)), rng.normal(size=(16, 24))], 1
+    )
     com = np.array([0.01, -0.02, 0.1])
     pos, rot = grasps.preshape_pose(x, com)
     for i in range(len(x)):
