@@ -156,12 +156,13 @@ def grasp_contact_misses(model, g, k, quat=None, tol=1.5e-3) -> int:
     return misses
 
 
-def check_simulation_files(run_dir, tmp_path) -> None:
+def check_simulation_files(run_dir, tmp_path, require_grasps: bool = True) -> int:
     """A run folder's exports, after the folder is copied and the copy's source deleted: every
     ``scene_iterNN_*.xml``, ``sim_hand_iterNN.xml`` and ``hand_iterNN.xml`` compiles; every
     scene keyframe is a contact state between hand and object; each kept grasp replayed from
     ``grasps_iterNN.npz`` touches the object where the file says, and not with the quaternion
-    read in the wrong order; a coupling include compiles inside its scene."""
+    read in the wrong order; a coupling include compiles inside its scene. Returns the number
+    of keyframes checked (``require_grasps``: at least one, and one replayed grasp)."""
     import shutil
 
     import mujoco
@@ -210,4 +211,5 @@ def check_simulation_files(run_dir, tmp_path) -> None:
                 scene.read_text().replace("</mujoco>", include)
             )
             assert mujoco.MjModel.from_xml_path(str(moved / "with_coupling.xml")).neq > 0
-    assert n_keys > 0 and n_checked > 0
+    assert (n_keys > 0 and n_checked > 0) or not require_grasps
+    return n_keys

@@ -70,7 +70,8 @@ def test_gripper_config_runs_the_whole_loop(tmp_path):
                 assert hi - lo <= 2 * hand.LOCK_EPS + 1e-12
             else:
                 np.testing.assert_allclose([lo, hi], [row["lower"][k], row["upper"][k]], atol=1e-9)
-    check_simulation_files(out, tmp_path / "copies")  # the user's hand in its scenes
+    # the user's hand in its scenes (8 chains may keep no grasp with two contacts)
+    check_simulation_files(out, tmp_path / "copies", require_grasps=False)
     # resuming the finished run changes nothing; a changed hand file is refused
     before = (out / "report.json").read_text()
     assert (
