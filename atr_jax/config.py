@@ -22,8 +22,10 @@ from atr_jax.hand import N_DOF as PAPER_N_DOF
 from atr_jax.mjcf_hand import HandSpec
 from atr_jax.objects import NAMES as OBJECT_NAMES
 from atr_jax.objects import MeshObject
+from atr_jax.planner import SEARCHES
 
 PRESET_NAMES = ("smoke", "cpu", "paper")
+REFINE_FIELDS = ("refine_steps", "refine_learning_rate")  # unused by search = "anneal"
 STEP_READINGS = ("graspit", "iterations")
 # Seeds are 64-bit: each one below 2**64 has its own PRNG stream (see prng_key).
 SEED_LIMIT = 1 << 64
@@ -88,6 +90,19 @@ class RunConfig:
         values either way. With "random_legal" (and "random") a chain starts from joint
         values uniform in the limits, as in "dof"; each report row counts the chains that
         never found a legal state (``n_no_legal_state``). A resumed run must keep it.
+      search: what each chain does with its budget of ``n_steps`` steps: "anneal" (default:
+        GraspIt's simulated annealing), "anneal+refine" (annealing for ``n_steps -
+        refine_steps`` iterations, then ``refine_steps`` projected Adam steps on the contact
+        energy from the chain's best state; the result is kept only where it is legal and
+        lower) or "refine" (multi-start gradient descent: ``n_steps // refine_steps`` descents
+        of ``refine_steps`` steps from random legal states, the best kept). A gradient step
+        counts as one step of the budget (one energy-and-gradient evaluation);
+        :mod:`atr_jax.refine`, ``docs/planners.md``. The gradient steps run as XLA programs
+        with either planner. A resumed run must keep it.
+      refine_steps: gradient steps per descent (searches "anneal+refine" and "refine"; below
+        the budget, at most equal to it for "refine").
+      refine_learning_rate: Adam's initial step in radians (translations: 0.1 m per radian),
+        decayed to 0 along a cosine over each descent; in (0, 1].
       solution: joint values a kept grasp contributes, "grasp" (after autograsp) or "preshape".
       friction: overrides every object's friction (0 = keep the objects' own, 1.0).
       batch_objects: plan every object's chains in one program (vmapped object axis): on a
@@ -139,6 +154,9 @@ class RunConfig:
     max_iterations: int = 5
     init: str = "random_legal"
     posture: str = "dof"
+    search: str = "anneal"
+    refine_steps: int = 100
+    refine_learning_rate: float = 0.01
     solution: str = "grasp"
     friction: float = 0.0
     batch_objects: bool = False
@@ -183,7 +201,7 @@ class RunConfig:
         ``mesh`` (default: JAX's), ``chunk_size = 0`` as ``"auto"``. ``threshold``: the
         resolved energy threshold the chains are timed against (default: ``energy_threshold``,
         or 15.0 for a quantile not yet resolved; a traced value: no recompilation)."""
-        from atr_jax import anneal, planner
+        from atr_jax import anneal, planner, refine
 
         if threshold is None:
             threshold = self.provisional_threshold
@@ -199,6 +217,10 @@ class RunConfig:
             memory_budget=self.memory_budget,
             planner=planner.resolve_planner(self.planner, mesh),
             posture=self.posture,
+            search=self.search,
+            refine=refine.RefineSettings(
+                n_steps=self.refine_steps, learning_rate=float(self.refine_learning_rate)
+            ),
         )
 
     @property
@@ -231,6 +253,7 @@ class RunConfig:
             if hints[f.name] is float and not _finite(v):
                 raise ValueError(f"config.{f.name}: must be a finite number, got {v!r}")
         parse_threshold(self.energy_threshold)
+        self._check_search()
         n_dof = self._n_dof(files)
         if self.seed >= SEED_LIMIT:
             raise ValueError(f"config.seed: must be below 2**64, got {self.seed}")
@@ -292,6 +315,26 @@ class RunConfig:
         if canonical != self.energy_threshold or type(canonical) is not type(self.energy_threshold):
             return dataclasses.replace(self, energy_threshold=canonical)
         return self
+
+    def _check_search(self) -> None:
+        """``search``, ``refine_steps`` and ``refine_learning_rate`` (``ValueError`` naming the
+        field)."""
+        if self.search not in SEARCHES:
+            raise ValueError(
+                f"config.search: invalid value {self.search!r} (expected one of "
+                f"{', '.join(SEARCHES)})"
+            )
+        if not 0 < self.refine_learning_rate <= 1:
+            raise ValueError(
+                f"config.refine_learning_rate: invalid value {self.refine_learning_rate!r} "
+                "(expected a number in (0, 1])"
+            )
+        n, r = self.n_iterations, self.refine_steps
+        if r < 1 or (self.search == "anneal+refine" and r >= n) or (self.search == "refine" and r > n):
+            raise ValueError(
+                f"config.refine_steps: invalid value {r!r} (expected >= 1, below the "
+                f"{n} iterations of n_steps for 'anneal+refine', at most them for 'refine')"
+            )
 
     def _n_dof(self, files: bool) -> int:
         """The hand's DOF count, which bounds ``n_demote`` and ``max_iterations``. An MJCF
@@ -535,10 +578,13 @@ def result_differences(saved: dict, config: RunConfig, mesh=None) -> list[str]:
         return planner.resolve_planner(name, mesh) if name == "auto" else name
 
     old["planner"], now["planner"] = resolved(old["planner"]), resolved(now["planner"])
+    ignored = set(SPEED_ONLY)
+    if old["search"] == now["search"] == "anneal":  # the gradient steps' settings are unused
+        ignored |= set(REFINE_FIELDS)
     return [
         f"{k}: {old.get(k)!r} -> {now.get(k)!r}"
         for k in sorted(set(old) | set(now))
-        if k not in SPEED_ONLY and old.get(k) != now.get(k)
+        if k not in ignored and old.get(k) != now.get(k)
     ]
 
 

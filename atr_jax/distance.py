@@ -124,8 +124,15 @@ def grid_distance(grid: DistanceGrid, p: jax.Array) -> jax.Array:
     """``()`` signed distance of ``p (3,)`` (trilinear inside the box, continued outside)."""
     g, gc, f, c = _corners(grid, p)
     value, _ = _trilinear(f, c[:, 0])
-    out = jnp.sqrt(jnp.sum(((g - gc) / grid.inv_spacing) ** 2))
-    return value + out
+    return value + outside_distance(g, gc, grid.inv_spacing)
+
+
+def outside_distance(g: jax.Array, gc: jax.Array, inv_spacing: jax.Array) -> jax.Array:
+    """``()`` distance (m) from grid coordinates ``g`` to their clamp ``gc`` into the box: 0
+    inside, with a zero (not NaN) gradient there."""
+    sq = jnp.sum(((g - gc) / inv_spacing) ** 2)
+    inside = sq <= 0
+    return jnp.where(inside, 0.0, jnp.sqrt(jnp.where(inside, 1.0, sq)))
 
 
 def grid_distance_and_normal(grid: DistanceGrid, p: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -332,4 +339,4 @@ def cell_distance(grid: CellGrid, p: jax.Array) -> jax.Array:
     i0 = i0.astype(jnp.int32)
     c = grid.corners[(i0[0] * (ny - 1) + i0[1]) * (nz - 1) + i0[2]].astype(p.dtype)
     value, _ = _trilinear(f, c)
-    return value + jnp.sqrt(jnp.sum(((g - gc) / grid.inv_spacing) ** 2))
+    return value + outside_distance(g, gc, grid.inv_spacing)

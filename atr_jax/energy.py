@@ -139,20 +139,38 @@ class Legality(NamedTuple):
         return self.penetration & self.self_collision & self.limits
 
 
-def legality(scene, points: HandPoints, q, lower, upper) -> Legality:
-    """Legality of one configuration (see the module docstring)."""
+class Gaps(NamedTuple):
+    """Clearances (m) of the legality tests of one configuration: each entry is a distance minus
+    the distance it must reach, so a state passes the geometric tests when every gap is >= 0."""
+
+    sphere: jax.Array  # (P,) sphere centre to object/obstacles minus the sphere's radius
+    capsule: jax.Array  # (K,) finger-finger capsule pairs: axis distance minus both radii
+    palm: jax.Array  # (D,) distal spheres to the palm minus their radii
+
+
+def legality_gaps(scene, points: HandPoints) -> Gaps:
+    """The :class:`Gaps` of one configuration (the geometric half of :func:`legality`)."""
     sd = jax.vmap(collide_distance, in_axes=(None, 0))(scene, points.sphere_pos)
-    penetration_ok = jnp.all(sd >= scene.sphere_radius)
     i, j = np.asarray(scene.capsule_pairs, np.int64).reshape(-1, 2).T
     seg = jax.vmap(segment_distance)(
         points.capsule_a[i], points.capsule_b[i], points.capsule_a[j], points.capsule_b[j]
     )
-    fingers_ok = jnp.all(seg >= scene.capsule_radius[i] + scene.capsule_radius[j])
     distal = np.asarray(scene.distal_spheres, np.int64)
     pd = palm_distance(scene, points.palm_pos, points.palm_rot, points.sphere_pos[distal])
-    palm_ok = jnp.all(pd >= scene.sphere_radius[distal])
+    return Gaps(
+        sphere=sd - scene.sphere_radius,
+        capsule=seg - (scene.capsule_radius[i] + scene.capsule_radius[j]),
+        palm=pd - jnp.asarray(scene.sphere_radius)[distal],
+    )
+
+
+def legality(scene, points: HandPoints, q, lower, upper) -> Legality:
+    """Legality of one configuration (see the module docstring)."""
+    gaps = legality_gaps(scene, points)
     limits_ok = jnp.all((q >= lower - LIMIT_TOL) & (q <= upper + LIMIT_TOL))
-    return Legality(penetration_ok, fingers_ok & palm_ok, limits_ok)
+    return Legality(
+        jnp.all(gaps.sphere >= 0), jnp.all(gaps.capsule >= 0) & jnp.all(gaps.palm >= 0), limits_ok
+    )
 
 
 def energy_and_legality(scene, wrist_pos, wrist_rot, q, lower, upper):

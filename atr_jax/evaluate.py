@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from atr_jax import anneal, autograsp, energy, planner, quality
+from atr_jax import anneal, autograsp, energy, planner, quality, refine
 
 
 def state_energy(scene, lower, upper, x):
@@ -48,6 +48,13 @@ def energy_fn(scene, lower, upper) -> jax.tree_util.Partial:
     """``x -> (energy, legal)`` as a :class:`jax.tree_util.Partial`, so its arrays are traced
     and a new scene or design of the same shapes reuses the compiled planner."""
     return jax.tree_util.Partial(state_energy, scene, lower, upper)
+
+
+def objective_for(fn: jax.tree_util.Partial, settings: planner.PlanSettings):
+    """The gradient searches' objective over the same scene and limits as the energy function
+    ``fn`` (:func:`energy_fn`): :func:`atr_jax.refine.objective_fn`, or None for
+    ``search="anneal"``."""
+    return None if settings.search == "anneal" else refine.objective_fn(*fn.args)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -334,7 +341,9 @@ def check_memory(scenes, lower, upper, config: EvalConfig, mesh=None, batch_obje
     else:
         fn = energy_fn(scenes[0], lower, upper)
     space = _space(lower, upper, settings.posture) if space is None else space
-    chunk = planner.plan_chunk_size(key, fn, space, settings, mesh)
+    chunk = planner.plan_chunk_size(
+        key, fn, space, settings, mesh, objective_fn=objective_for(fn, settings)
+    )
     x = jnp.zeros((settings.n_chains, anneal.N_POSE + lower.shape[-1]), jnp.float32)
     grasp_chunk = _grasp_chunk(
         scenes[0], x, lower, upper, autograsp.AutograspParams(), "auto", settings.memory_budget
@@ -365,7 +374,15 @@ def evaluate_object(
     t0 = time.perf_counter()
     fn = energy_fn(scene, lower, upper)
     space = _space(lower, upper, config.plan.posture)
-    res = planner.plan(key, fn, space, config.plan, mesh, params=anneal_params)
+    res = planner.plan(
+        key,
+        fn,
+        space,
+        config.plan,
+        mesh,
+        params=anneal_params,
+        objective_fn=objective_for(fn, config.plan),
+    )
     jax.block_until_ready(res.best_x)
     return _finish(scene, res, lower, upper, config, grasp_params, time.perf_counter() - t0)
 
@@ -393,7 +410,15 @@ def evaluate_objects(
     t0 = time.perf_counter()
     fn = _objects_energy_fn(scenes, lower, upper)
     space = _space(lower, upper, config.plan.posture)
-    res = planner.plan(jnp.stack(keys), fn, space, config.plan, mesh, params=anneal_params)
+    res = planner.plan(
+        jnp.stack(keys),
+        fn,
+        space,
+        config.plan,
+        mesh,
+        params=anneal_params,
+        objective_fn=objective_for(fn, config.plan),
+    )
     jax.block_until_ready(res.best_x)
     share = (time.perf_counter() - t0) / n_obj
     return [
@@ -451,6 +476,7 @@ def evaluate_entries(
         mesh,
         params=anneal_params,
         thresholds=jnp.asarray(thresholds, jnp.float32),
+        objective_fn=objective_for(fn, base.plan),
     )
     jax.block_until_ready(res.best_x)
     share = (time.perf_counter() - t0) / len(scenes)
@@ -541,6 +567,7 @@ __all__ = [
     "evaluate_entries",
     "energy_fn",
     "grasp_and_score",
+    "objective_for",
     "rank",
     "state_energy",
 ]

@@ -33,9 +33,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from atr_jax import anneal, native, parallel
+from atr_jax import anneal, native, parallel, refine
 
 PLANNERS = ("xla", "fused")  # PlanSettings.planner; configs also take "auto"
+SEARCHES = ("anneal", "anneal+refine", "refine")  # PlanSettings.search
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,6 +63,17 @@ class PlanSettings:
         :func:`plan` (:func:`atr_jax.anneal.search_space`): ``"dof"`` (GraspIt's
         ``POSE_DOF``) or ``"graspit_eigen"`` (``POSE_EIGEN``, identity eigengrasps).
         :func:`plan` itself runs the space it is given.
+      search: what a chain does with its budget of ``chain.n_steps`` steps: ``"anneal"``
+        (GraspIt's annealing, ``n_steps`` legal iterations), ``"anneal+refine"`` (annealing
+        for ``n_steps - refine.n_steps`` legal iterations, then :func:`atr_jax.refine.refine`
+        of its best state for ``refine.n_steps`` gradient steps) or ``"refine"``
+        (:func:`atr_jax.refine.multistart`: ``n_steps // refine.n_steps`` gradient descents
+        from random legal states). A gradient step counts as one step of the budget (it costs
+        one energy-and-gradient evaluation). The refining searches need :func:`plan`'s
+        ``objective_fn`` and run on the XLA planner's programs (with ``planner="fused"`` the
+        annealing of ``"anneal+refine"`` is the native kernel's, the refinement XLA's).
+      refine: the gradient steps' :class:`atr_jax.refine.RefineSettings` (unused by
+        ``"anneal"``).
     """
 
     n_chains: int
@@ -71,6 +83,8 @@ class PlanSettings:
     memory_budget: int | None = None
     planner: str = "xla"
     posture: str = "dof"
+    search: str = "anneal"
+    refine: refine.RefineSettings = refine.RefineSettings()
 
     def __post_init__(self):
         def is_int(v):
@@ -101,11 +115,29 @@ class PlanSettings:
             ),
             ("planner", self.planner in PLANNERS, f"one of {PLANNERS}"),
             ("posture", self.posture in anneal.POSTURES, f"one of {anneal.POSTURES}"),
+            ("search", self.search in SEARCHES, f"one of {SEARCHES}"),
+            (
+                "refine",
+                isinstance(self.refine, refine.RefineSettings),
+                "a refine.RefineSettings",
+            ),
         )
         for name, ok, want in checks:
             if not ok:
                 raise ValueError(
                     f"PlanSettings.{name}: must be {want}, got {getattr(self, name)!r}"
+                )
+        if self.search != "anneal":
+            n, r = self.chain.n_steps, self.refine.n_steps
+            if (self.search == "anneal+refine" and r >= n) or r > n:
+                raise ValueError(
+                    f"PlanSettings.refine: {r} gradient steps do not fit the budget of {n} "
+                    f"steps of search {self.search!r}"
+                )
+            if self.chain.record_every:
+                raise ValueError(
+                    f"PlanSettings.chain.record_every: the trace is recorded by search "
+                    f"'anneal' only, got {self.chain.record_every!r} with {self.search!r}"
                 )
 
     def replace(self, **changes) -> PlanSettings:
@@ -164,12 +196,21 @@ def _combine(dynamic, static):
     return jax.tree_util.tree_unflatten(treedef, [next(it) if s is _ARRAY else s for s in leaves])
 
 
-_STATIC = ("fn_static", "chain", "fused")
+_STATIC = ("fn_static", "chain", "fused", "search", "refine_settings")
 
 
-def _plan_chunk_body(keys, fn_dynamic, space, params, threshold, *, fn_static, chain, fused):
-    energy_fn = _combine(fn_dynamic, fn_static)
+def _plan_chunk_body(
+    keys, fn_dynamic, space, params, threshold, *, fn_static, chain, fused, search, refine_settings
+):
+    fns = _combine(fn_dynamic, fn_static)
+    energy_fn, objective_fn = fns if search != "anneal" else (fns, None)
+    if search == "refine":
+        return _multistart_chunk(
+            keys, energy_fn, objective_fn, space, threshold, chain, refine_settings
+        )
     run = native.run if fused else anneal.run
+    if search == "anneal+refine":  # the budget's last refine_settings.n_steps steps refine
+        chain = chain.replace(n_steps=chain.n_steps - refine_settings.n_steps)
 
     def one(key, space, params, threshold):
         return run(key, energy_fn, space, params, threshold, chain)
@@ -177,7 +218,7 @@ def _plan_chunk_body(keys, fn_dynamic, space, params, threshold, *, fn_static, c
     # the one place where the chain axis is added.
     state, trace = jax.vmap(one, in_axes=(0, None, None, None))(keys, space, params, threshold)
     reached = state.steps_to_threshold >= 0
-    return PlanResult(
+    res = PlanResult(
         best_x=jax.vmap(space.configuration)(state.best_x),
         best_energy=state.best_energy,
         final_x=jax.vmap(space.configuration)(state.x),
@@ -194,26 +235,100 @@ def _plan_chunk_body(keys, fn_dynamic, space, params, threshold, *, fn_static, c
         n_legal=state.n_legal,
         n_iterations=state.step,
     )
+    if search == "anneal+refine":
+        res = _refine_chunk(res, energy_fn, objective_fn, space, threshold, chain, refine_settings)
+    return res
+
+
+def _refine_chunk(res: PlanResult, energy_fn, objective_fn, space, threshold, chain, settings):
+    """The annealed chains of ``res`` refined (:func:`atr_jax.refine.refine`): their best
+    states and energies, and the threshold step where the refinement reached it first."""
+
+    def one(x, e, threshold):
+        return refine.refine(energy_fn, objective_fn, x, e, space, settings, threshold)
+
+    d = jax.vmap(one, in_axes=(0, 0, None))(res.best_x, res.best_energy, threshold)
+    late = ~res.reached_threshold & (d.steps_to_threshold >= 0)
+    n = settings.n_steps
+    budget = chain.n_steps + n  # the annealing's steps, then the refinement's
+    steps = jnp.where(res.reached_threshold, res.steps_to_threshold, budget)
+    return res._replace(
+        best_x=d.best_x,
+        best_energy=d.best_energy,
+        steps_to_threshold=jnp.where(late, chain.n_steps + d.steps_to_threshold, steps),
+        reached_threshold=res.reached_threshold | late,
+        n_draws=res.n_draws + n + 1,  # the refinement's steps and its re-check
+        n_legal=res.n_legal + n,
+        n_iterations=res.n_iterations + n,
+    )
+
+
+def _multistart_chunk(keys, energy_fn, objective_fn, space, threshold, chain, settings):
+    """:func:`atr_jax.refine.multistart` for every chain of a chunk, as a :class:`PlanResult`."""
+
+    def one(key, threshold):
+        return refine.multistart(
+            key, energy_fn, objective_fn, space, chain.n_steps, settings, threshold
+        )
+
+    d, n_eval = jax.vmap(one, in_axes=(0, None))(keys, threshold)
+    reached = d.steps_to_threshold >= 0
+    steps = refine.n_restarts(chain.n_steps, settings) * settings.n_steps
+    count = jnp.full(keys.shape, steps, jnp.int32)
+    ones = jnp.ones(keys.shape, jnp.float32)
+    return PlanResult(
+        best_x=d.best_x,
+        best_energy=d.best_energy,
+        final_x=d.best_x,
+        final_energy=d.best_energy,
+        accept_rate=ones,
+        legal_rate=ones,
+        steps_to_threshold=jnp.where(reached, d.steps_to_threshold, chain.n_steps),
+        reached_threshold=reached,
+        k_final=count + jnp.asarray(anneal.K0, jnp.int32),
+        trace=jnp.zeros((*keys.shape, 0), jnp.float32),
+        n_draws=n_eval,
+        n_legal=count,
+        n_iterations=count,
+    )
 
 
 _plan_chunk = jax.jit(_plan_chunk_body, static_argnames=_STATIC)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
-def _plan_chunk_objects(keys, fn_dynamic, space, params, threshold, *, fn_static, chain, fused):
+def _plan_chunk_objects(
+    keys, fn_dynamic, space, params, threshold, *, fn_static, chain, fused, search, refine_settings
+):
     # The object axis: every array of the energy function (the stacked scenes) and the keys
     # carry a leading object axis; one program plans the chains of every object at once.
-    body = functools.partial(_plan_chunk_body, fn_static=fn_static, chain=chain, fused=fused)
+    body = functools.partial(
+        _plan_chunk_body,
+        fn_static=fn_static,
+        chain=chain,
+        fused=fused,
+        search=search,
+        refine_settings=refine_settings,
+    )
     return jax.vmap(body, in_axes=(0, 0, None, None, None))(
         keys, fn_dynamic, space, params, threshold
     )
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
-def _plan_chunk_entries(keys, fn_dynamic, space, params, threshold, *, fn_static, chain, fused):
+def _plan_chunk_entries(
+    keys, fn_dynamic, space, params, threshold, *, fn_static, chain, fused, search, refine_settings
+):
     # The entry axis: as the object axis, and each entry has its own search space (its
     # design's joint limits) and threshold, e.g. (replicate, object) pairs of a batched sweep.
-    body = functools.partial(_plan_chunk_body, fn_static=fn_static, chain=chain, fused=fused)
+    body = functools.partial(
+        _plan_chunk_body,
+        fn_static=fn_static,
+        chain=chain,
+        fused=fused,
+        search=search,
+        refine_settings=refine_settings,
+    )
     return jax.vmap(body, in_axes=(0, 0, 0, None, 0))(keys, fn_dynamic, space, params, threshold)
 
 
@@ -259,8 +374,23 @@ def _entry_threshold(key, space, settings: PlanSettings, thresholds):
     return jnp.broadcast_to(jnp.asarray(t, jnp.float32), (n_obj,))
 
 
-def _prepare(key, energy_fn, space, settings: PlanSettings, mesh, params=None, thresholds=None):
+def _prepare(
+    key,
+    energy_fn,
+    space,
+    settings: PlanSettings,
+    mesh,
+    params=None,
+    thresholds=None,
+    objective_fn=None,
+):
     """Keys, placement and the chunk choice of :func:`plan` (same arguments)."""
+    if settings.search != "anneal":
+        if objective_fn is None:
+            raise ValueError(
+                f"plan: search {settings.search!r} needs objective_fn (refine.objective_fn)"
+            )
+        energy_fn = (energy_fn, objective_fn)
     n_chains = settings.n_chains
     objects = _n_objects(key) is not None
     entry_threshold = _entry_threshold(key, space, settings, thresholds)
@@ -284,7 +414,13 @@ def _prepare(key, energy_fn, space, settings: PlanSettings, mesh, params=None, t
         chain_sharding = NamedSharding(
             mesh, PartitionSpec(None, parallel.AXIS) if objects else PartitionSpec(parallel.AXIS)
         )
-    static = dict(fn_static=fn_static, chain=settings.chain, fused=settings.planner == "fused")
+    static = dict(
+        fn_static=fn_static,
+        chain=settings.chain,
+        fused=settings.planner == "fused",
+        search=settings.search,
+        refine_settings=settings.refine,
+    )
     ax = 1 if objects else 0  # the chain axis
     fn = _plan_chunk_objects if objects else _plan_chunk
     if entry_threshold is not None:
@@ -333,8 +469,10 @@ def plan(
     *,
     params: anneal.AnnealParams | None = None,
     thresholds: jax.Array | None = None,
+    objective_fn=None,
 ) -> PlanResult:
-    """Run ``settings.n_chains`` independent GraspIt annealing chains (:func:`atr_jax.anneal.run`).
+    """Run ``settings.n_chains`` independent GraspIt annealing chains (:func:`atr_jax.anneal.run`),
+    or the gradient searches of ``settings.search``.
 
     Args:
       key: a typed key, or a ``(O,)`` batch of them to plan O objects in ONE program (on a GPU
@@ -355,12 +493,15 @@ def plan(
         entry its own joint limits, e.g. the (replicate, object) pairs of a batched sweep),
         each entry's threshold ``(O,)`` (default: ``settings.threshold`` for all). Entry ``o``
         gets the chains of a one-object call with its key, space and threshold.
+      objective_fn: for ``settings.search`` other than ``"anneal"``: the differentiable
+        ``x -> (value, (energy, legal))`` that the gradient steps descend, closing over the same
+        scene(s) as ``energy_fn`` (:func:`atr_jax.refine.objective_fn`).
 
     Returns:
       :class:`PlanResult` with leading axis ``n_chains`` (``(O, n_chains)`` for O objects),
       the same on every process of a multi-process mesh.
     """
-    p = _prepare(key, energy_fn, space, settings, mesh, params, thresholds)
+    p = _prepare(key, energy_fn, space, settings, mesh, params, thresholds, objective_fn)
     outs = []
     ax = p.axis
     for start in range(0, settings.n_chains, p.chunk):
@@ -382,12 +523,14 @@ def plan(
     return res
 
 
-def plan_chunk_size(key: jax.Array, energy_fn, space, settings: PlanSettings, mesh=None) -> int:
+def plan_chunk_size(
+    key: jax.Array, energy_fn, space, settings: PlanSettings, mesh=None, objective_fn=None
+) -> int:
     """The chunk :func:`plan` would use with the same arguments (the annealing parameters do
     not change it), without running anything (``chunk_size="auto"`` compiles the program to
     measure it; the compilation is cached). Raises :class:`atr_jax.parallel.DoesNotFit` where
     :func:`plan` would."""
-    return _prepare(key, energy_fn, space, settings, mesh).chunk
+    return _prepare(key, energy_fn, space, settings, mesh, objective_fn=objective_fn).chunk
 
 
 def resolve_planner(planner: str = "auto", mesh: Any = None) -> str:
@@ -427,6 +570,7 @@ def auto_tries_per_turn(mesh: Any = None, n_tries: int = 11) -> int:
 
 
 __all__ = [
+    "SEARCHES",
     "PlanResult",
     "PlanSettings",
     "auto_tries_per_turn",

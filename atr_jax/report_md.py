@@ -206,6 +206,27 @@ def posture_markdown(report) -> str:
     return line + "\n"
 
 
+SEARCH_NAMES = {
+    "anneal": "GraspIt's simulated annealing",
+    "anneal+refine": "annealing, then Adam steps on the contact energy",
+    "refine": "multi-start Adam descents from random legal states",
+}
+
+
+def search_markdown(report) -> str:
+    """The run header's search line ("" for annealing, the default, so such a report.md is as
+    before): the planner's search and its gradient steps."""
+    cfg = report.get("config") or {}
+    search = cfg.get("search", "anneal")
+    if search == "anneal":
+        return ""
+    return (
+        f"- search: {search} ({SEARCH_NAMES.get(search, 'unknown')}; "
+        f"{cfg.get('refine_steps')} steps per descent, learning rate "
+        f"{cfg.get('refine_learning_rate')})\n"
+    )
+
+
 def hand_markdown(report) -> str:
     """The run header's hand line ("" for the paper hand, so its report.md is as before):
     the hand's name, DOF count and MJCF file."""
@@ -303,7 +324,7 @@ def write(report, out_dir) -> Path:
 
 - device: {report["device"]}
 - jax: {report["jax_version"]}
-{hand_markdown(report)}{posture_markdown(report)}- total time: {float(report["seconds_total"]):.1f} s (the iterations){setup}
+{hand_markdown(report)}{posture_markdown(report)}{search_markdown(report)}- total time: {float(report["seconds_total"]):.1f} s (the iterations){setup}
 - stopped because: {report["stopped_because"]}
 {threshold_markdown(report)}{prov_md}
 ## Paper (Hammond et al., Sec. V) vs this run
@@ -362,6 +383,7 @@ __all__ = [
     "hold_markdown",
     "metrics_markdown",
     "posture_markdown",
+    "search_markdown",
     "stage_seconds",
     "stage_seconds_markdown",
     "write",
