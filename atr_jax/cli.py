@@ -239,6 +239,8 @@ def _cmd_bench(args) -> int:
         return 0
     if args.run_dir:
         raise UsageError(f"bench {args.what}: takes no RUN_DIR (only bench designs does)")
+    if args.what == "planners":
+        return _bench_planners(args)
     if args.what == "suite":
         out = args.out or str(Path("benchmarks") / "results" / args.size)
         options = bench.SuiteOptions(
@@ -256,6 +258,32 @@ def _cmd_bench(args) -> int:
     )
     if not args.json:
         print(bench.format_table(rows))
+    return 0
+
+
+def _bench_planners(args) -> int:
+    """``atr-jax bench planners``: the three searches at equal budgets (a markdown table;
+    with ``--out`` also planners.json and planners.png there)."""
+    from atr_jax.bench import planners
+
+    budgets = args.budgets or [400, 1600]
+    if any(b < 2 for b in budgets):
+        raise UsageError(f"--budgets: steps per chain must be >= 2, got {budgets}")
+    chains = (args.batch or [16])[0]
+    if chains < 1:
+        raise UsageError(f"--batch: chains must be >= 1, got {chains}")
+    rows = planners.bench_planners(
+        budgets=budgets,
+        n_chains=chains,
+        object_name=args.object,
+        log=lambda m: print(m, file=sys.stderr),
+    )
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "planners.json").write_text(json.dumps(rows, indent=1))
+        planners.write_figure(rows, out / "planners.png")
+    print(json.dumps(rows) if args.json else planners.planners_table(rows))
     return 0
 
 
@@ -449,7 +477,17 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="kernel benchmarks (table, or --json lines)")
     b.add_argument(
         "what",
-        choices=("energy", "anneal", "quality", "autograsp", "hold", "all", "suite", "designs"),
+        choices=(
+            "energy",
+            "anneal",
+            "quality",
+            "autograsp",
+            "hold",
+            "all",
+            "suite",
+            "designs",
+            "planners",
+        ),
     )
     b.add_argument("run_dir", nargs="?", default=None, help="bench designs: a run folder")
     b.add_argument(
@@ -459,6 +497,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     b.add_argument("--batch", type=int, nargs="+", default=None, help="batch sizes")
     b.add_argument("--steps", type=int, default=None, help="annealing steps (bench anneal)")
+    b.add_argument(
+        "--budgets", type=int, nargs="+", default=None, help="bench planners: steps per chain"
+    )
     b.add_argument(
         "--repeats", type=int, default=2, help="bench designs: interleaved rounds (least kept)"
     )

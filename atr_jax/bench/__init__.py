@@ -1,4 +1,4 @@
-"""Benchmarks of atr-jax: ``atr-jax bench energy|anneal|quality|autograsp|hold|all|suite|designs``.
+"""Benchmarks of atr-jax: ``atr-jax bench energy|anneal|quality|autograsp|hold|all|suite|designs|planners``.
 
 The package imports the library and nothing in the library imports it (only the CLI does).
 One concern a module:
@@ -8,6 +8,8 @@ One concern a module:
 * :mod:`~atr_jax.bench.iteration` - one whole ATR iteration, cold and warm.
 * :mod:`~atr_jax.bench.designs` - designs of a recorded run re-planned in one process
   (``atr-jax bench designs RUN_DIR --iterations 0,K``: their planning times on one machine).
+* :mod:`~atr_jax.bench.planners` - the searches (annealing, annealing then gradient steps,
+  multi-start gradient descent) at equal budgets (``atr-jax bench planners``).
 * :mod:`~atr_jax.bench.suite` - the sizes and the runner of the whole suite
   (:func:`run_suite`: ``atr-jax bench suite`` / ``python benchmarks/suite.py``).
 * :mod:`~atr_jax.bench.machine` - the machine facts recorded with a suite run.
