@@ -330,7 +330,11 @@ class RunConfig:
                 "(expected a number in (0, 1])"
             )
         n, r = self.n_iterations, self.refine_steps
-        if r < 1 or (self.search == "anneal+refine" and r >= n) or (self.search == "refine" and r > n):
+        if (
+            r < 1
+            or (self.search == "anneal+refine" and r >= n)
+            or (self.search == "refine" and r > n)
+        ):
             raise ValueError(
                 f"config.refine_steps: invalid value {r!r} (expected >= 1, below the "
                 f"{n} iterations of n_steps for 'anneal+refine', at most them for 'refine')"

@@ -196,12 +196,20 @@ def _combine(dynamic, static):
     return jax.tree_util.tree_unflatten(treedef, [next(it) if s is _ARRAY else s for s in leaves])
 
 
-_STATIC = ("fn_static", "chain", "fused", "search", "refine_settings")
+_STATIC = ("fn_static", "program")
 
 
-def _plan_chunk_body(
-    keys, fn_dynamic, space, params, threshold, *, fn_static, chain, fused, search, refine_settings
-):
+class _Program(NamedTuple):
+    """The static settings of a chunk program (hashable)."""
+
+    chain: anneal.ChainSettings
+    fused: bool
+    search: str
+    refine: refine.RefineSettings
+
+
+def _plan_chunk_body(keys, fn_dynamic, space, params, threshold, *, fn_static, program):
+    chain, fused, search, refine_settings = program
     fns = _combine(fn_dynamic, fn_static)
     energy_fn, objective_fn = fns if search != "anneal" else (fns, None)
     if search == "refine":
@@ -297,38 +305,20 @@ _plan_chunk = jax.jit(_plan_chunk_body, static_argnames=_STATIC)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
-def _plan_chunk_objects(
-    keys, fn_dynamic, space, params, threshold, *, fn_static, chain, fused, search, refine_settings
-):
+def _plan_chunk_objects(keys, fn_dynamic, space, params, threshold, *, fn_static, program):
     # The object axis: every array of the energy function (the stacked scenes) and the keys
     # carry a leading object axis; one program plans the chains of every object at once.
-    body = functools.partial(
-        _plan_chunk_body,
-        fn_static=fn_static,
-        chain=chain,
-        fused=fused,
-        search=search,
-        refine_settings=refine_settings,
-    )
+    body = functools.partial(_plan_chunk_body, fn_static=fn_static, program=program)
     return jax.vmap(body, in_axes=(0, 0, None, None, None))(
         keys, fn_dynamic, space, params, threshold
     )
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
-def _plan_chunk_entries(
-    keys, fn_dynamic, space, params, threshold, *, fn_static, chain, fused, search, refine_settings
-):
+def _plan_chunk_entries(keys, fn_dynamic, space, params, threshold, *, fn_static, program):
     # The entry axis: as the object axis, and each entry has its own search space (its
     # design's joint limits) and threshold, e.g. (replicate, object) pairs of a batched sweep.
-    body = functools.partial(
-        _plan_chunk_body,
-        fn_static=fn_static,
-        chain=chain,
-        fused=fused,
-        search=search,
-        refine_settings=refine_settings,
-    )
+    body = functools.partial(_plan_chunk_body, fn_static=fn_static, program=program)
     return jax.vmap(body, in_axes=(0, 0, 0, None, 0))(keys, fn_dynamic, space, params, threshold)
 
 
@@ -414,13 +404,10 @@ def _prepare(
         chain_sharding = NamedSharding(
             mesh, PartitionSpec(None, parallel.AXIS) if objects else PartitionSpec(parallel.AXIS)
         )
-    static = dict(
-        fn_static=fn_static,
-        chain=settings.chain,
-        fused=settings.planner == "fused",
-        search=settings.search,
-        refine_settings=settings.refine,
+    program = _Program(
+        settings.chain, settings.planner == "fused", settings.search, settings.refine
     )
+    static = dict(fn_static=fn_static, program=program)
     ax = 1 if objects else 0  # the chain axis
     fn = _plan_chunk_objects if objects else _plan_chunk
     if entry_threshold is not None:

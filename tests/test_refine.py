@@ -144,9 +144,7 @@ def test_refine_never_illegal_never_worse_and_locked_dofs_fixed(bottle):
     efn = evaluate.energy_fn(bottle, design.lower, design.upper)
     ofn = refine.objective_fn(bottle, design.lower, design.upper)
     settings = refine.RefineSettings(n_steps=60, learning_rate=0.02)
-    d = jax.jit(jax.vmap(lambda a, b: refine.refine(efn, ofn, a, b, space, settings, 15.0)))(
-        x0, e0
-    )
+    d = jax.jit(jax.vmap(lambda a, b: refine.refine(efn, ofn, a, b, space, settings, 15.0)))(x0, e0)
     xr, er = np.asarray(d.best_x), np.asarray(d.best_energy)
     e_chk, legal = jax.jit(jax.vmap(efn))(d.best_x)
     n = len(x)

@@ -7,9 +7,9 @@ object with the same keys and reports the best contact energy reached (the lowes
 median over the chains, the planner's grid field, GraspIt's mm units), the share of chains
 below the hand's threshold, the mean energy evaluations per chain (every annealing try and
 gradient step, each descent's start draws and re-check) and the wall time of the planning
-call, compiled beforehand (a first call of the same program). Annealing runs on both
-planners where the native kernel builds (``fused``, what ``planner = "auto"`` takes on a CPU,
-and ``xla``); the gradient steps are XLA programs. :func:`write_figure` draws best energy
+call, compiled beforehand (a first call of the same program). Annealing runs on the fused
+planner where the native kernel builds (what ``planner = "auto"`` takes on a CPU; also on the
+XLA one with ``xla_anneal``); the gradient steps are XLA programs. :func:`write_figure` draws best energy
 against wall time and against evaluations.
 """
 
@@ -42,9 +42,12 @@ def hand_scene(hand: str, object_name: str):
     return model.design, sc
 
 
-def _variants() -> list[tuple[str, str]]:
-    """``(search, planner)`` pairs to run here: annealing on each planner that builds."""
-    anneal_planners = ["fused", "xla"] if native.available() else ["xla"]
+def _variants(xla_anneal: bool) -> list[tuple[str, str]]:
+    """``(search, planner)`` pairs to run here: annealing on the fused planner where it builds
+    (and on the XLA one with ``xla_anneal`` or where it does not)."""
+    anneal_planners = ["fused"] if native.available() else []
+    if xla_anneal or not anneal_planners:
+        anneal_planners.append("xla")
     return [
         *[("anneal", p) for p in anneal_planners],
         ("anneal+refine", anneal_planners[0]),
@@ -58,8 +61,8 @@ def bench_planners(
     object_name: str = "two_liter_bottle",
     hands=("paper", "gripper"),
     refine_steps: int = 100,
-    learning_rate: float = 0.01,
     seed: int = 0,
+    xla_anneal: bool = False,
     log=print,
 ) -> list[dict]:
     """One row per (hand, search, planner, budget); see the module docstring."""
@@ -71,16 +74,14 @@ def bench_planners(
         ofn = refine.objective_fn(sc, design.lower, design.upper)
         threshold = THRESHOLDS[hand]
         for budget in budgets:
-            for search, kind in _variants():
+            for search, kind in _variants(xla_anneal):
                 settings = planner.PlanSettings(
                     n_chains=n_chains,
                     chain=anneal.ChainSettings(n_steps=int(budget), init="random_legal"),
                     threshold=threshold,
                     planner=kind,
                     search=search,
-                    refine=refine.RefineSettings(
-                        n_steps=min(refine_steps, int(budget) // 2), learning_rate=learning_rate
-                    ),
+                    refine=refine.RefineSettings(n_steps=min(refine_steps, int(budget) // 2)),
                 )
                 key = jax.random.key(seed)
                 t0 = time.perf_counter()
