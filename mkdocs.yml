@@ -41,6 +41,7 @@ nav:
   - Configuration reference: configuration.md
   - Outputs and file schemas: outputs.md
   - Planners and performance: performance.md
+  - "Searches: annealing and gradients": planners.md
   - Reliability: reliability.md
   - Fidelity: fidelity.md
   - Architecture: architecture.md
