@@ -30,6 +30,7 @@ from atr_jax import (
     evaluate,
     fileio,
     hand_model,
+    mjcf,
     objects,
     outputs,
     provenance,
@@ -203,6 +204,7 @@ def run(
     """
     config = config.validate()
     objects.check_entries(config.objects)  # a mesh that cannot work stops the run here
+    mjcf.no_log_file()
     out_dir = Path(out_dir)
     locks: list[fileio.DirLock] = []
     _from_process_0(lambda: locks.append(checkpoint.claim_out_dir(out_dir, resume)))

@@ -575,6 +575,9 @@ def main(argv=None) -> int:
     undo = None
     try:
         _set_device_flags(args)
+        from atr_jax import mjcf
+
+        mjcf.no_log_file()
         undo = _catch_ctrl_c(args, argv) if args.fn in (_cmd_run, _cmd_sweep) else None
         return args.fn(args)
     except (UsageError, ValueError, OSError) as e:

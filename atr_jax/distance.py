@@ -22,13 +22,13 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import os
 import pathlib
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from atr_jax import cache as cache_lib
 from atr_jax.kinematics import matmul
 
 GRID_SHAPE = (96, 96, 192)  # nodes; the object's longest extent lies along the last axis
@@ -177,8 +177,8 @@ def grid_nodes(rot, origin, spacing, shape=GRID_SHAPE) -> np.ndarray:
 
 
 def cache_dir() -> pathlib.Path:
-    """``$ATR_JAX_CACHE`` or ``~/.cache/atr_jax``."""
-    return pathlib.Path(os.environ.get("ATR_JAX_CACHE", pathlib.Path.home() / ".cache" / "atr_jax"))
+    """:func:`atr_jax.cache.cache_dir`: ``$ATR_JAX_CACHE`` (``~`` expanded) or ``~/.cache/atr_jax``."""
+    return cache_lib.cache_dir()
 
 
 def build_grid(
@@ -203,38 +203,32 @@ def build_grid(
       key: a string that identifies the geometry (hashed with the grid settings for the cache).
       shape, padding: grid nodes and the margin around the box.
       chunk: points per call of ``sdf_points``.
-      cache: read/write ``<cache_dir()>/grid-<sha256>.npz``.
+      cache: read/write ``<cache_dir()>/grid-<sha256>.npz`` (verified on read:
+        :func:`atr_jax.cache.load_grid`; one that does not verify is rebuilt).
     """
     rot, origin, spacing = grid_frame(lo, hi, shape, padding)
-    digest = hashlib.sha256(
-        repr(
-            (
-                key,
-                tuple(shape),
-                float(padding),
-                np.round(rot, 9).tolist(),
-                np.round(origin, 9).tolist(),
-                np.round(spacing, 12).tolist(),
-            )
-        ).encode()
-    ).hexdigest()[:24]
+    ident = repr(
+        (
+            key,
+            tuple(shape),
+            float(padding),
+            np.round(rot, 9).tolist(),
+            np.round(origin, 9).tolist(),
+            np.round(spacing, 12).tolist(),
+        )
+    )
+    digest = hashlib.sha256(ident.encode()).hexdigest()[:24]
     path = cache_dir() / f"grid-{digest}.npz"
-    values = None
-    if cache and path.exists():
-        try:
-            values = np.load(path)["values"]
-        except (OSError, ValueError, KeyError):
-            values = None
-    if values is None or values.ndim != 2 or values.shape[0] != int(np.prod(shape)):
+    values = cache_lib.load_grid(path, ident) if cache else None
+    if values is not None and (values.ndim != 2 or values.shape[0] != int(np.prod(shape))):
+        values = None
+    if values is None:
         nodes = grid_nodes(rot, origin, spacing, shape).astype(np.float32)
         parts = [np.asarray(sdf_points(nodes[i : i + chunk])) for i in range(0, len(nodes), chunk)]
         values = np.concatenate(parts).astype(np.float32)
         values = values.reshape(len(nodes), -1)
         if cache:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
-            np.savez(tmp, values=values)
-            os.replace(tmp, path)
+            cache_lib.save_grid(path, values, ident)
     return DistanceGrid(
         rot=jnp.asarray(rot, jnp.float32),
         origin=jnp.asarray(origin, jnp.float32),

@@ -17,9 +17,10 @@ from pathlib import Path
 import numpy as np
 
 
-def atomic_write(path, data: str | bytes) -> Path:
-    """Write ``data`` to a temp file beside ``path``, fsync, then ``os.replace`` (atomic on
-    POSIX): readers never see a half-written file, and a failure leaves no temp file."""
+def atomic_write(path, data: str | bytes, mode: int = 0o644) -> Path:
+    """Write ``data`` to a temp file beside ``path`` (its own per process: a random name),
+    fsync, set ``mode``, then ``os.replace`` (atomic on POSIX): readers never see a
+    half-written file, and a failure leaves no temp file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -28,7 +29,7 @@ def atomic_write(path, data: str | bytes) -> Path:
             f.write(data.encode("utf-8") if isinstance(data, str) else data)
             f.flush()
             os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600 files
+        os.chmod(tmp, mode)  # mkstemp makes 0600 files
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

@@ -36,6 +36,14 @@ from atr_jax.fileio import atomic_write
 INIT_KEY = "atr_init"  # the keyframe holding the design's initial posture (MJCF hands)
 
 
+def no_log_file() -> None:
+    """MuJoCo's warnings to the console only: no ``MUJOCO_LOG.TXT`` written into the working
+    directory (MuJoCo's default) by a run, which stays inside ``--out`` and the cache."""
+    cfg = mujoco.MjLogConfig()
+    cfg.logto_console, cfg.logto_file = True, False
+    cfg.set()
+
+
 def _fmt_floats(values) -> str:
     return " ".join(repr(float(v)) for v in values)
 
@@ -151,4 +159,4 @@ def write_hand(design_arrays, path, geometry=None, name="atr_hand", hand=None) -
     return atomic_write(path, hand_xml(design_arrays, geometry, name, hand))
 
 
-__all__ = ["INIT_KEY", "hand_xml", "write_hand"]
+__all__ = ["INIT_KEY", "hand_xml", "no_log_file", "write_hand"]

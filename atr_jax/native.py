@@ -19,8 +19,10 @@ and ``csrc/cuda.cu`` (one thread per state or chain).
 There is nothing to install: the handlers are compiled on first use with the host's C++
 compiler (``$CXX``, else ``c++``) or CUDA's ``nvcc`` (``$NVCC``, else on ``PATH``) against
 the headers of the installed ``jaxlib`` (:func:`jax.ffi.include_dir`), into
-:func:`atr_jax.distance.cache_dir` ``/native``, keyed by the sources, the compiler and jax's
-version. Where no compiler is found, :func:`available` is False and the JAX kernel is the
+:func:`atr_jax.distance.cache_dir` ``/native``, keyed by the sources, the compiler, jax's
+version and the machine type (:func:`machine_type`), and loaded only after its SHA-256 matches
+the one recorded at the build (:func:`verify_library`); one that fails to load is rebuilt
+once, then the XLA planner is used (one warning line). Where no compiler is found, :func:`available` is False and the JAX kernel is the
 one to use (it is always the reference: ``tests/test_native.py`` compares the two on 1e5
 random and planner states).
 
@@ -35,8 +37,10 @@ import ctypes
 import functools
 import hashlib
 import itertools
+import json
 import os
 import pathlib
+import platform as platform_lib
 import shlex
 import shutil
 import subprocess
@@ -46,7 +50,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from atr_jax import anneal, distance
+from atr_jax import anneal, cache, distance, fileio
 
 TARGET = "atr_native_energy"
 PLAN_TARGET = "atr_native_plan"
@@ -134,10 +138,87 @@ def _version(cmd: str) -> str:
     return out.stdout + out.stderr
 
 
-def library_path(platform: str) -> pathlib.Path:
+@functools.cache
+def machine_type(platform: str, compiler: str) -> str:
+    """What the build targets on this machine, part of the cache key: on a CPU what
+    ``-march=native`` resolves to (``compiler -march=native -Q --help=target``, GCC; else the
+    target CPU and features of ``-###``, clang; else the CPU model and flags of
+    ``/proc/cpuinfo``), on CUDA the GPUs' kinds. A library built on another machine type (a
+    shared home or ``$ATR_JAX_CACHE`` on a cluster) has another key, so it is never loaded
+    here (it would die of SIGILL)."""
+    if platform != "cpu":
+        return "cuda: " + ", ".join(sorted({d.device_kind for d in jax.devices()}))
+    for args in (
+        ["-march=native", "-Q", "--help=target"],
+        ["-march=native", "-###", "-x", "c++", "-c", os.devnull],
+    ):
+        try:
+            res = subprocess.run([compiler, *args], capture_output=True, text=True, timeout=60)
+        except (OSError, subprocess.SubprocessError):
+            break
+        text = res.stdout + res.stderr
+        if res.returncode == 0 and ("-march=" in res.stdout or "-target-cpu" in text):
+            lines = [
+                ln.strip()
+                for ln in text.splitlines()
+                if "-march=" in ln or "[enabled]" in ln or "-target-cpu" in ln
+            ]
+            return "cpu: " + " | ".join(lines)
+    info = {}
+    try:
+        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
+            k, _, v = line.partition(":")
+            if k.strip() in ("model name", "flags") and k.strip() not in info:
+                info[k.strip()] = " ".join(v.split())
+    except OSError:
+        pass
+    return f"cpu: {platform_lib.machine()} {info.get('model name', '')} [{info.get('flags', '')}]"
+
+
+def _compile(cmd: list[str], platform: str) -> None:
+    """Run the compile command ``cmd``; raises :class:`NativeUnavailable` with its message."""
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        tail = "\n".join((res.stderr or res.stdout).strip().splitlines()[-20:])
+        raise NativeUnavailable(f"native: building the {platform} kernel failed:\n{tail}")
+
+
+def record_path(lib: pathlib.Path) -> pathlib.Path:
+    """The build record beside a cached library: its SHA-256 and the machine type it is for."""
+    return lib.with_name(lib.name + ".json")
+
+
+def verify_library(lib, machine: str) -> str | None:
+    """Why the cached library ``lib`` must not be loaded for ``machine`` (None: it may): it or
+    its record is missing, :func:`atr_jax.cache.untrusted_reason`, the record is for another
+    machine type, or the file's SHA-256 is not the recorded one (truncated, replaced)."""
+    lib = pathlib.Path(lib)
+    rec = record_path(lib)
+    if not rec.is_file():
+        return "no build record"
+    why = cache.untrusted_reason(lib) or cache.untrusted_reason(rec)
+    if why is not None:
+        return why
+    try:
+        meta = json.loads(rec.read_text())
+        want, built_for = meta["sha256"], meta["machine"]
+    except (OSError, ValueError, KeyError, TypeError, RecursionError):
+        return "unreadable build record"
+    if built_for != machine:
+        return "built for another machine type"
+    if cache.sha256_file(lib) != want:
+        return "its SHA-256 is not the recorded one"
+    return None
+
+
+def library_path(platform: str, rebuild: bool = False) -> pathlib.Path:
     """Build (once; cached) and return the shared library of ``platform``'s handler.
 
-    Raises :class:`NativeUnavailable` with the compiler's message when it cannot be built."""
+    The cache key holds the sources, the compiler and its flags, jax's version and
+    :func:`machine_type`; the build's SHA-256 is recorded beside it (:func:`record_path`) and a
+    cached library is returned only when :func:`verify_library` passes: otherwise (or with
+    ``rebuild``) it is built again, with a warning line naming the file. Raises
+    :class:`NativeUnavailable` with the compiler's message when it cannot be built."""
     head = _compiler(platform)
     if head is None:
         what = "a C++ compiler (c++ or $CXX)" if platform == "cpu" else "nvcc (or $NVCC)"
@@ -149,29 +230,67 @@ def library_path(platform: str) -> pathlib.Path:
     h.update(" ".join(head).encode())
     h.update(_version(head[0]).encode())
     h.update(jax.__version__.encode())
+    machine = machine_type(platform, head[0])
+    h.update(machine.encode())
     out_dir = distance.cache_dir() / "native" / h.hexdigest()[:16]
     lib = out_dir / f"libatr_native_{platform}.so"
-    if lib.exists():
-        return lib
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if lib.exists() and not rebuild:
+        why = verify_library(lib, machine)
+        if why is None:
+            return lib
+        cache.warn(f"cached native library {lib} not used ({why}); rebuilding it")
+    cache.private_dir(out_dir)
     with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
         tmp_lib = pathlib.Path(tmp) / lib.name
-        cmd = [*head, f"-I{jax.ffi.include_dir()}", f"-I{_csrc()}", str(src), "-o", str(tmp_lib)]
-        res = subprocess.run(cmd, capture_output=True, text=True)
-        if res.returncode != 0:
-            tail = "\n".join((res.stderr or res.stdout).strip().splitlines()[-20:])
-            raise NativeUnavailable(f"native: building the {platform} kernel failed:\n{tail}")
-        os.replace(tmp_lib, lib)  # atomic: a concurrent build leaves one complete file
+        _compile(
+            [*head, f"-I{jax.ffi.include_dir()}", f"-I{_csrc()}", str(src), "-o", str(tmp_lib)],
+            platform,
+        )
+        os.chmod(tmp_lib, 0o700)
+        meta = {"sha256": cache.sha256_file(tmp_lib), "machine": machine, "compiler": head}
+        # atomic: a concurrent build leaves one complete file (a reader that meets a record
+        # of the other build fails the check and builds again)
+        os.replace(tmp_lib, lib)
+        fileio.atomic_write(record_path(lib), json.dumps(meta, indent=1), mode=0o600)
     return lib
 
 
+def _load(platform: str):
+    """dlopen ``platform``'s verified library; a load failure rebuilds it once."""
+    lib = library_path(platform)
+    try:
+        handle = ctypes.cdll.LoadLibrary(str(lib))
+    except OSError:
+        lib = library_path(platform, rebuild=True)
+        try:
+            handle = ctypes.cdll.LoadLibrary(str(lib))
+        except OSError as e:
+            raise NativeUnavailable(f"native: cannot load {lib} ({e})") from None
+    cache.record("native library", lib, json.loads(record_path(lib).read_text())["sha256"])
+    return handle
+
+
 @functools.cache
-def _register(platform: str) -> None:
-    """Build, load and register ``platform``'s handler with XLA, once per process."""
-    lib = ctypes.cdll.LoadLibrary(str(library_path(platform)))
+def _registered(platform: str) -> str | None:
+    """Build, load and register ``platform``'s handler with XLA, once per process; None when
+    done, else why not. A library that exists but does not load even after a rebuild gives
+    one warning line (the planner falls back to XLA's)."""
+    try:
+        lib = _load(platform)
+    except NativeUnavailable as e:
+        if "cannot load" in str(e):
+            cache.warn(f"{e}; the XLA planner is used instead")
+        return str(e)
     where = "CUDA" if platform == "cuda" else "cpu"
     jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(lib.AtrNativeEnergy), platform=where)
     jax.ffi.register_ffi_target(PLAN_TARGET, jax.ffi.pycapsule(lib.AtrNativePlan), platform=where)
+    return None
+
+
+def _register(platform: str) -> None:
+    why = _registered(platform)
+    if why is not None:
+        raise NativeUnavailable(why)
 
 
 def _platform(backend: str | None = None) -> str:
@@ -191,10 +310,9 @@ def available(backend: str | None = None) -> bool:
 def why_unavailable(backend: str | None = None) -> str | None:
     """None where :func:`available`, else the reason (the compiler's message)."""
     try:
-        _register(_platform(backend))
+        return _registered(_platform(backend))
     except NativeUnavailable as e:
         return str(e)
-    return None
 
 
 # ----------------------------------------------------------------------------- the tables
@@ -528,6 +646,9 @@ __all__ = [
     "cuda_lanes",
     "energy_fn",
     "library_path",
+    "machine_type",
+    "record_path",
+    "verify_library",
     "params_blob",
     "run",
     "space_blob",

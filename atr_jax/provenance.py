@@ -20,6 +20,7 @@ from pathlib import Path
 import jax
 
 import atr_jax
+from atr_jax import cache
 
 # Versions recorded with every result (distribution names).
 PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "scipy", "trimesh")
@@ -118,6 +119,8 @@ def provenance() -> dict:
         "device": device_label(),
         "hostname": platform.node(),
         "versions": versions(),
+        # the cached distance grids and native library this process used, with their digests
+        "caches": cache.used(),
     }
 
 

@@ -22,13 +22,14 @@ import dataclasses
 import functools
 import hashlib
 import math
-import os
 import pathlib
 from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from atr_jax import cache as cache_lib
 
 # Static pad sizes shared by every built-in object and obstacle field (see objects.py: the
 # most primitives: the wrench, 5; most edges: the cup, 36 (bowl 35, bowl plug 22)).
@@ -290,8 +291,8 @@ def _grid_signed_distance(grid: GridField, p: jax.Array) -> jax.Array:
 
 
 def grid_cache_dir() -> pathlib.Path:
-    """``$ATR_JAX_CACHE`` or ``~/.cache/atr_jax``."""
-    return pathlib.Path(os.environ.get("ATR_JAX_CACHE", "~/.cache/atr_jax")).expanduser()
+    """:func:`atr_jax.cache.cache_dir`: ``$ATR_JAX_CACHE`` (``~`` expanded) or ``~/.cache/atr_jax``."""
+    return cache_lib.cache_dir()
 
 
 def triangle_table(vertices: np.ndarray, faces: np.ndarray) -> dict[str, jax.Array]:
@@ -602,7 +603,8 @@ def grid_from_mesh(
       spacing: grid step (m); if None, the bounding box's longest side (plus padding) is split
         into ``resolution - 1`` steps.
       padding: margin (m) around the bounding box.
-      cache: reuse ``<grid_cache_dir()>/<sha256>.npz`` keyed by vertices, faces, spacing, padding.
+      cache: reuse ``<grid_cache_dir()>/<sha256>.npz`` keyed by vertices, faces, spacing,
+        padding, verified on read (:func:`atr_jax.cache.load_grid`; else rebuilt).
 
     From :data:`FAST_MIN_FACES` faces on, the distances come from the block-culled pass
     (:func:`culled_distance`: the same values as the brute force :func:`mesh_signed_distance`,
@@ -625,9 +627,10 @@ def grid_from_mesh(
     for part in (vertices, faces, np.array([spacing, padding]), np.array(shape)):
         key.update(np.ascontiguousarray(part).tobytes())
     path = grid_cache_dir() / f"grid_{key.hexdigest()[:32]}.npz"
-    if cache and path.exists():
-        values = np.load(path)["values"]
-    else:
+    values = cache_lib.load_grid(path, key.hexdigest(), "mesh grid") if cache else None
+    if values is not None and values.shape != shape:
+        values = None
+    if values is None:
         axes = [lo[i] + spacing * np.arange(shape[i]) for i in range(3)]
         if len(faces) >= FAST_MIN_FACES:  # the same values, in seconds instead of minutes
             dist = culled_distance(vertices, faces, lo, spacing, shape)
@@ -638,10 +641,7 @@ def grid_from_mesh(
         inside = inside_by_columns_culled(vertices, faces, axes, jitter)
         values = np.where(inside, -dist, dist).astype(np.float32)
         if cache:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(".tmp.npz")
-            np.savez_compressed(tmp, values=values)
-            os.replace(tmp, path)
+            cache_lib.save_grid(path, values, key.hexdigest(), "mesh grid")
     return GridField(
         origin=jnp.asarray(lo, jnp.float32),
         spacing=jnp.asarray(spacing, jnp.float32),
