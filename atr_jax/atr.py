@@ -227,8 +227,10 @@ def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
     setup = set_up(config, opts.mesh)
     state = saved or checkpoint.new_state(setup.design, checkpoint.run_digests(config))
     state = checkpoint.begin_call(state, time.perf_counter() - t_start)
-    if primary and saved is None:
+    if primary and not checkpoint.has_marker(out_dir):
         out_dir.mkdir(parents=True, exist_ok=True)
+        checkpoint.write_marker(out_dir)
+    if primary and saved is None:
         fileio.atomic_json(
             out_dir / "config.json",
             {"config": config.to_dict(), "provenance": state["provenance"][-1]},

@@ -379,25 +379,37 @@ def next_design(design, kept: np.ndarray, cfg: config_lib.RunConfig, params):
 # ----------------------------------------------------------------------------- the run folder
 
 
-def _only_config_json(out_dir: Path, names: list[str]) -> bool:
-    """True when ``out_dir`` holds just a run's ``config.json``: a run stopped before its first
-    checkpoint (killed in iteration 0), which left no results."""
-    if names != ["config.json"]:
-        return False
+MARKER = ".atr-jax-run"  # a run folder's own marker, written when the run starts
+MARKER_FORMAT = "atr-jax run folder"
+
+
+def write_marker(out_dir: Path) -> None:
+    """Mark ``out_dir`` as an atr-jax run's folder (:data:`MARKER`, with the version)."""
+    import atr_jax
+
+    fileio.atomic_json(
+        Path(out_dir) / MARKER, {"format": MARKER_FORMAT, "version": atr_jax.__version__}
+    )
+
+
+def has_marker(out_dir: Path) -> bool:
+    """Whether ``out_dir`` holds a run's :data:`MARKER` (what :func:`write_marker` writes)."""
     try:
-        d = json.loads((out_dir / "config.json").read_text())
-    except (OSError, ValueError):
+        d = json.loads((Path(out_dir) / MARKER).read_text())
+    except (OSError, ValueError, RecursionError):
         return False
-    if isinstance(d, dict) and set(d) == {"config", "provenance"}:
-        d = d["config"]  # this version's config.json; older ones held the config alone
-    return isinstance(d, dict) and set(d) <= set(config_lib.RunConfig().to_dict())
+    return isinstance(d, dict) and d.get("format") == MARKER_FORMAT
 
 
 def check_out_dir(out_dir: Path, resume: bool) -> None:
     """Refuse an output directory that another run holds (its lock), or a non-empty one
-    unless resuming (nothing is written on error). A folder holding only a run's
-    ``config.json`` (killed before its first checkpoint), the lock file or temp files of cut
-    writes holds no results: a fresh run and ``resume`` both start the run there."""
+    unless resuming (nothing is written on error). A run's folder is known by its own
+    :data:`MARKER`, not by what its other files hold: a marked folder holding only the
+    run's ``config.json`` (killed before its first checkpoint), or only the lock file or
+    temp files of cut writes, holds no results, so a fresh run and ``resume`` both start the
+    run there. An unmarked folder with any file (e.g. someone's ``config.json``) is refused,
+    except for ``resume`` with a ``checkpoint.json`` (a run of a version before the marker;
+    the checkpoint is verified)."""
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"out: {str(out_dir)!r} exists and is not a directory")
@@ -412,13 +424,20 @@ def check_out_dir(out_dir: Path, resume: bool) -> None:
             "to end or choose another --out"
         )
     names = sorted(p.name for p in out_dir.iterdir() if not fileio.is_scratch(p.name))
-    if not names or _only_config_json(out_dir, names):
+    marked = has_marker(out_dir)
+    rest = [n for n in names if not (marked and n == MARKER)]
+    if not rest or (marked and rest == ["config.json"]):
         return
     if resume:
-        if CHECKPOINT not in names:
+        if CHECKPOINT not in rest:
             raise ValueError(f"resume: no {CHECKPOINT} in {str(out_dir)!r}")
-    else:
+    elif marked:
         raise ValueError(f"out: {str(out_dir)!r} is not empty (use --resume to continue a run)")
+    else:
+        raise ValueError(
+            f"out: {str(out_dir)!r} is not empty and not an atr-jax run's folder (no {MARKER}); "
+            "choose another --out"
+        )
 
 
 def claim_out_dir(out_dir: Path, resume: bool) -> fileio.DirLock:

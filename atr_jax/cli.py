@@ -260,17 +260,32 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_analyse(args) -> int:
-    from atr_jax import atr, checkpoint, outputs
+    from atr_jax import fileio
 
     d = Path(args.dir)
     if not (d / "checkpoint.json").is_file():
         raise UsageError(f"analyse: no checkpoint.json in {str(d)!r} (not a finished atr-jax run)")
+    lock = fileio.lock_dir(d)  # analyse writes into the folder: not while a run holds it
+    try:
+        return _analyse(args, d)
+    finally:
+        lock.release()
+
+
+def _analyse(args, d: Path) -> int:
+    from atr_jax import atr, checkpoint, outputs
+
     if args.threshold is not None:  # checked before anything is read or written
         from atr_jax import config as config_lib
 
         config_lib.threshold_setting(args.threshold, "--threshold", text_numbers=True)
     # verified like a resumed one; checkpoints from before the content hash are read too
     saved = checkpoint.load(d / "checkpoint.json", require_hash=False)
+    if not checkpoint.has_marker(d) and saved["state"]["stopped_because"] is None:
+        raise UsageError(  # a folder of a version before the marker: its finished runs only
+            f"analyse: {str(d)!r} is not marked as an atr-jax run's folder ({checkpoint.MARKER})"
+            " and its checkpoint is of an unfinished run"
+        )
     if (d / "report.json").is_file():
         from atr_jax import report as report_lib
 

@@ -194,8 +194,10 @@ def _slots(reps: list, out_dir: Path, options, resume: dict, t_start: float) -> 
             setup.design, checkpoint.run_digests(r.config)
         )
         state = checkpoint.begin_call(state, share)
-        if saved[r.name] is None:
+        if not checkpoint.has_marker(sub):
             sub.mkdir(parents=True, exist_ok=True)
+            checkpoint.write_marker(sub)
+        if saved[r.name] is None:
             fileio.atomic_json(
                 sub / "config.json",
                 {"config": r.config.to_dict(), "provenance": state["provenance"][-1]},

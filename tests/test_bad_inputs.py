@@ -104,3 +104,38 @@ def test_malformed_sweep_manifest_on_resume(tmp_path, capsys):
     (sw / "sweep.json").write_text("{")
     assert cli.main(argv) == 2
     _one_line(capsys, "sweep.json", "not valid JSON")
+
+
+@pytest.mark.parametrize("text", ["{}", '{"seed": 3}', "not json"])
+def test_foreign_config_json_is_refused_untouched(tmp_path, capsys, text):
+    """A folder is a run's by its own marker: someone's config.json is never taken over."""
+    out = tmp_path / "theirs"
+    out.mkdir()
+    (out / "config.json").write_text(text)
+    for extra in ([], ["--resume"]):
+        argv = ["run", "--preset", "smoke", "--out", str(out), "--quiet", *extra]
+        assert cli.main(argv) == 2
+        _one_line(capsys, str(out))
+        assert sorted(p.name for p in out.iterdir()) == ["config.json"]
+        assert (out / "config.json").read_text() == text
+
+
+def test_analyse_takes_the_folder_lock(tmp_path, capsys):
+    from atr_jax import fileio
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "checkpoint.json").write_text("{}")
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from atr_jax import fileio; "
+         "fileio.lock_dir(sys.argv[1]); print('locked', flush=True); time.sleep(60)", str(run)],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        assert cli.main(["analyse", str(run)]) == 2
+        _one_line(capsys, str(run), f"pid {holder.pid}")
+    finally:
+        holder.kill()
+        holder.wait()
+    assert fileio.lock_holder(run) is None

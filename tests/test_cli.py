@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from atr_jax import cli, config
+from atr_jax import checkpoint, cli, config
 
 
 def _run(args, tmp_path):
@@ -264,8 +264,10 @@ def test_run_killed_in_iteration_0_is_not_a_non_empty_folder(tmp_path):
 
     out = tmp_path / "D"
     out.mkdir()
-    # what a run killed in iteration 0 leaves: its config, a stale lock, a cut atomic write
-    (out / "config.json").write_text(json.dumps(config.PRESETS["smoke"].to_dict()))
+    # what a run killed in iteration 0 leaves: its marker and config, a stale lock, a cut write
+    checkpoint.write_marker(out)
+    cfg_doc = {"config": config.PRESETS["smoke"].to_dict(), "provenance": {"git_commit": "x"}}
+    (out / "config.json").write_text(json.dumps(cfg_doc))
     (out / fileio.LOCK_NAME).write_text("pid 1 on nowhere\n")
     (out / ".checkpoint.json.abc123.tmp").write_text("{")
     checkpoint.check_out_dir(out, resume=False)  # a fresh run starts
@@ -276,13 +278,16 @@ def test_run_killed_in_iteration_0_is_not_a_non_empty_folder(tmp_path):
     with pytest.raises(ValueError, match="resume: no checkpoint.json"):
         checkpoint.check_out_dir(out, resume=True)
     (out / "report.md").unlink()
-    # this version's config.json: the config with its provenance
-    cfg_doc = {"config": config.PRESETS["smoke"].to_dict(), "provenance": {"git_commit": "x"}}
-    (out / "config.json").write_text(json.dumps(cfg_doc))
-    checkpoint.check_out_dir(out, resume=False)
-    checkpoint.check_out_dir(out, resume=True)
-    (out / "config.json").write_text("my own notes")  # not a run's config: kept, refused
-    with pytest.raises(ValueError, match="not empty"):
+    # without the marker a config.json is anybody's, whatever it holds: refused
+    (out / checkpoint.MARKER).unlink()
+    for text in (json.dumps(cfg_doc), "{}", "my own notes"):
+        (out / "config.json").write_text(text)
+        with pytest.raises(ValueError, match="not an atr-jax run's folder"):
+            checkpoint.check_out_dir(out, resume=False)
+        with pytest.raises(ValueError, match="resume: no checkpoint.json"):
+            checkpoint.check_out_dir(out, resume=True)
+    (out / checkpoint.MARKER).write_text("{}")  # a marker file that is not one
+    with pytest.raises(ValueError, match="not an atr-jax run's folder"):
         checkpoint.check_out_dir(out, resume=False)
 
 
@@ -341,6 +346,7 @@ def test_folder_of_a_run_killed_in_iteration_0_starts_the_run(tmp_path):
     for resume in (False, True):
         out = tmp_path / f"D{int(resume)}"
         out.mkdir()
+        checkpoint.write_marker(out)
         (out / "config.json").write_text(json.dumps(cfg.to_dict()))
         args = ["run", "--config", "tiny.toml", "--out", str(out), "--quiet"]
         r = _run([*args, "--resume"] if resume else args, tmp_path)
