@@ -4,8 +4,8 @@ Bad input (unknown config key, wrong type, unknown object, a non-empty output di
 without ``--resume``, an output folder another run holds or that cannot be written, a bad
 checkpoint, ...) prints one line ``atr-jax: error: ...`` naming the field and exits with code
 2, writing nothing. Ctrl-C stops ``run`` at once with one line (where it stopped, how to
-resume) and exit code 130; the checkpoint, written atomically, stays whole. JAX is imported
-only after device flags are set.
+resume) and exit code 130 (SIGTERM: 143, SIGHUP: 129, the same way); the checkpoint, written
+atomically, stays whole. JAX is imported only after device flags are set.
 """
 
 from __future__ import annotations
@@ -55,6 +55,15 @@ def _set_device_flags(args) -> None:
 
 EXIT_PAUSED = 3  # `atr-jax run --time-limit`: paused at an iteration boundary, resumable
 EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT), as shells report it
+# the signals that stop a run as Ctrl-C does (a batch system's preemption sends SIGTERM, a
+# closed terminal SIGHUP): each exits 128 + its number, as shells report a signal's end
+STOP_SIGNALS = {
+    signal.SIGINT: "interrupted",
+    signal.SIGTERM: "terminated",
+    signal.SIGHUP: "hung up",
+}
+EXIT_TERMINATED = 128 + signal.SIGTERM  # 143
+EXIT_HUNG_UP = 128 + signal.SIGHUP  # 129
 
 
 def _config(args, **changes):
@@ -520,8 +529,9 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _interrupted_line(args, argv: list[str]) -> str:
-    """The one line Ctrl-C prints: where ``run`` stopped and the command that continues it."""
+def _interrupted_line(args, argv: list[str], word: str = "interrupted") -> str:
+    """The one line Ctrl-C (or SIGTERM, SIGHUP: ``word``) prints: where ``run`` stopped and
+    the command that continues it."""
     atr = sys.modules.get("atr_jax.atr")  # no import here: this runs on the watcher thread
     status = dict(atr.STATUS) if atr is not None else {"stage": "starting", "done": 0}
     out = getattr(args, "out_resolved", None)
@@ -534,43 +544,45 @@ def _interrupted_line(args, argv: list[str]) -> str:
         else "no iteration was complete"
     )
     if out is None:
-        return f"atr-jax: interrupted during {status['stage']}; nothing was written"
+        return f"atr-jax: {word} during {status['stage']}; nothing was written"
     cont = list(argv)
     if "--resume" not in cont:
         cont.append("--resume")
     if args.out is None:
         cont += ["--out", str(out)]
-    return f"atr-jax: interrupted during {status['stage']}; {kept}; continue with: " + shlex.join(
+    return f"atr-jax: {word} during {status['stage']}; {kept}; continue with: " + shlex.join(
         ["atr-jax", *cont]
     )
 
 
 def _catch_ctrl_c(args, argv: list[str]):
-    """Ctrl-C for ``run``: SIGINT is blocked in this (main) thread and so in every thread made
-    after (JAX's and XLA's), and one watcher thread waits for it; on Ctrl-C it prints
-    :func:`_interrupted_line` and ends the process with ``os._exit(130)`` at once. No
-    KeyboardInterrupt is ever raised inside JAX tracing or XLA's compiler (which crashed),
-    and every file is written atomically, so the checkpoint stays whole. Returns the function
-    that undoes it (None where it cannot be set up: not the main thread). A suspended and
+    """Ctrl-C, SIGTERM and SIGHUP for ``run`` (:data:`STOP_SIGNALS`): they are blocked in this
+    (main) thread and so in every thread made after (JAX's and XLA's), and one watcher thread
+    waits for them; on one it prints :func:`_interrupted_line` and ends the process with
+    ``os._exit(128 + signal)`` at once (130, 143, 129). No KeyboardInterrupt is ever raised
+    inside JAX tracing or XLA's compiler (which crashed), and every file is written
+    atomically, so the checkpoint stays whole and the run resumes. Returns the function that
+    undoes it (None where it cannot be set up: not the main thread). A suspended and
     continued run (SIGSTOP/SIGCONT) goes on."""
     if threading.current_thread() is not threading.main_thread():
         return None
-    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    signals = set(STOP_SIGNALS)
+    signal.pthread_sigmask(signal.SIG_BLOCK, signals)
     stop = threading.Event()
 
     def watch():
         while not stop.is_set():
-            got = signal.sigtimedwait({signal.SIGINT}, 0.2)
+            got = signal.sigtimedwait(signals, 0.2)
             # CPython returns an uninitialised siginfo, not None, when the wait is interrupted
             # (EINTR) past its deadline, e.g. by SIGSTOP/SIGCONT (Ctrl-Z then fg, a batch
-            # system's suspend): only a real SIGINT ends the run
-            if got is not None and got.si_signo == signal.SIGINT:
+            # system's suspend): only a real stop signal ends the run
+            if got is not None and got.si_signo in STOP_SIGNALS:
                 try:
-                    line = _interrupted_line(args, argv)
+                    line = _interrupted_line(args, argv, STOP_SIGNALS[got.si_signo])
                 except Exception:  # never fail to exit
-                    line = "atr-jax: interrupted"
+                    line = f"atr-jax: {STOP_SIGNALS[got.si_signo]}"
                 os.write(2, ("\n" + line + "\n").encode())
-                os._exit(EXIT_INTERRUPTED)
+                os._exit(128 + got.si_signo)
 
     t = threading.Thread(target=watch, name="atr-jax-ctrl-c", daemon=True)
     t.start()
@@ -578,7 +590,7 @@ def _catch_ctrl_c(args, argv: list[str]):
     def undo():
         stop.set()
         t.join()
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, signals)
 
     return undo
 
@@ -590,10 +602,11 @@ def main(argv=None) -> int:
     undo = None
     try:
         _set_device_flags(args)
+        # the stop signals are blocked before any import that starts threads (numpy's BLAS)
+        undo = _catch_ctrl_c(args, argv) if args.fn in (_cmd_run, _cmd_sweep) else None
         from atr_jax import mjcf
 
         mjcf.no_log_file()
-        undo = _catch_ctrl_c(args, argv) if args.fn in (_cmd_run, _cmd_sweep) else None
         return args.fn(args)
     except (UsageError, ValueError, OSError) as e:
         if isinstance(e, OSError) and e.filename is not None:

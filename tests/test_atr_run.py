@@ -198,9 +198,13 @@ def test_time_limit_pauses_at_iteration_boundary_then_resumes(smoke_run, tmp_pat
 
 
 @pytest.mark.slow
-def test_ctrl_c_during_an_iteration_keeps_the_checkpoint(tmp_path, strip_timings):
+@pytest.mark.parametrize(
+    "signame, word", [("SIGINT", "interrupted"), ("SIGTERM", "terminated"), ("SIGHUP", "hung up")]
+)
+def test_ctrl_c_during_an_iteration_keeps_the_checkpoint(tmp_path, strip_timings, signame, word):
     """The XLA planner: its smoke iteration lasts seconds, so a Ctrl-C 1 s after iteration 0's
-    checkpoint lands inside iteration 1 (the fused planner's lasts about half a second)."""
+    checkpoint lands inside iteration 1 (the fused planner's lasts about half a second).
+    SIGTERM (a batch system's preemption) and SIGHUP take the same path."""
     from atr_jax import checkpoint
 
     xla = ["--planner", "xla", "--quiet"]
@@ -220,11 +224,11 @@ def test_ctrl_c_during_an_iteration_keeps_the_checkpoint(tmp_path, strip_timings
         assert proc.poll() is None and time.time() - t0 < 600, "the run ended before iteration 1"
         time.sleep(0.2)
     time.sleep(1.0)  # inside iteration 1
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(getattr(signal, signame))
     _, err = proc.communicate(timeout=60)
     lines = [line for line in err.splitlines() if line.strip()]
-    assert proc.returncode == 130, err
-    assert len(lines) == 1 and lines[0].startswith("atr-jax: interrupted during iteration 1"), err
+    assert proc.returncode == 128 + getattr(signal, signame), err
+    assert len(lines) == 1 and lines[0].startswith(f"atr-jax: {word} during iteration 1"), err
     assert "checkpoint.json holds iterations 0-0" in lines[0] and "--resume" in lines[0]
     assert len(checkpoint.load(ckpt)["state"]["rows"]) == 1  # whole and verified
     assert cli.main(["run", "--preset", "smoke", "--out", str(out), "--resume", *xla]) == 0

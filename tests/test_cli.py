@@ -324,6 +324,32 @@ def test_ctrl_c_during_set_up_is_one_line_and_exit_130(tmp_path):
     checkpoint.check_out_dir(out, resume=True)  # the printed command may continue it
 
 
+@pytest.mark.parametrize(
+    "signame, code, word",
+    [("SIGTERM", cli.EXIT_TERMINATED, "terminated"), ("SIGHUP", cli.EXIT_HUNG_UP, "hung up")],
+)
+def test_sigterm_and_sighup_take_the_ctrl_c_path(tmp_path, signame, code, word):
+    """A batch system's preemption (SIGTERM) or a closed terminal (SIGHUP): one line, the
+    signal's own exit code, and the run continues with --resume."""
+    import signal
+    import time
+
+    from atr_jax import checkpoint, fileio
+
+    (tmp_path / "tiny.toml").write_text(TINY)
+    out = tmp_path / "D"
+    proc = _start(["run", "--config", "tiny.toml", "--out", str(out), "--quiet"], tmp_path)
+    _wait_for(out / fileio.LOCK_NAME, proc)
+    time.sleep(1.0)  # in atr.run's set-up
+    proc.send_signal(getattr(signal, signame))
+    _, err = proc.communicate(timeout=60)
+    err = [line for line in err.splitlines() if line.strip()]
+    assert proc.returncode == code == 128 + getattr(signal, signame), (proc.returncode, err)
+    assert len(err) == 1 and err[0].startswith(f"atr-jax: {word} during "), err
+    assert "continue with: atr-jax run --config tiny.toml --out" in err[0] and "--resume" in err[0]
+    checkpoint.check_out_dir(out, resume=True)  # the printed command may continue it
+
+
 @pytest.mark.slow
 def test_large_seeds_run_their_own_streams(tmp_path):
     (tmp_path / "tiny.toml").write_text(TINY)
