@@ -227,8 +227,10 @@ def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
     setup = set_up(config, opts.mesh)
     state = saved or checkpoint.new_state(setup.design, checkpoint.run_digests(config))
     state = checkpoint.begin_call(state, time.perf_counter() - t_start)
-    if primary and not checkpoint.has_marker(out_dir):
+    if primary:  # before iteration 0: an output folder that cannot take the outputs
         out_dir.mkdir(parents=True, exist_ok=True)
+        fileio.check_free_space(out_dir)
+    if primary and not checkpoint.has_marker(out_dir):
         checkpoint.write_marker(out_dir)
     if primary and saved is None:
         fileio.atomic_json(

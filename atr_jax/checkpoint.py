@@ -452,6 +452,7 @@ def claim_out_dir(out_dir: Path, resume: bool) -> fileio.DirLock:
         raise ValueError(f"out: cannot write to {str(out_dir)!r} ({e.strerror or e})") from None
     try:
         check_out_dir(out_dir, resume)
+        fileio.check_free_space(out_dir)  # a full disk: stop before the set-up, naming it
     except BaseException:
         lock.release()
         raise
@@ -506,7 +507,7 @@ def check_planner(state: dict, cfg, mesh=None) -> None:
     used = {r.get("planner", "xla") for r in state["rows"]}
     if not used:
         return
-    now = planner_lib.resolve_planner(cfg.planner, mesh)
+    now = planner_lib.resolve_planner(cfg.planner, mesh, cfg.hand)
     if used != {now}:
         raise ValueError(
             f"resume: the iterations so far were planned with planner {sorted(used)}, but "

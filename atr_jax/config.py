@@ -197,7 +197,7 @@ class RunConfig:
             threshold=float(threshold),
             chunk_size=self.chunk_size or "auto",
             memory_budget=self.memory_budget,
-            planner=planner.resolve_planner(self.planner, mesh),
+            planner=planner.resolve_planner(self.planner, mesh, self.hand),
             posture=self.posture,
         )
 
@@ -532,7 +532,7 @@ def result_differences(saved: dict, config: RunConfig, mesh=None) -> list[str]:
     old = {**defaults, "planner": "xla", **saved}
 
     def resolved(name):  # "auto" as it resolves here; an explicit planner as it is
-        return planner.resolve_planner(name, mesh) if name == "auto" else name
+        return planner.resolve_planner(name, mesh, config.hand) if name == "auto" else name
 
     old["planner"], now["planner"] = resolved(old["planner"]), resolved(now["planner"])
     return [

@@ -6,10 +6,12 @@ a run owns its output folder."""
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import io
 import json
 import os
+import shutil
 import socket
 import tempfile
 from pathlib import Path
@@ -31,11 +33,29 @@ def atomic_write(path, data: str | bytes, mode: int = 0o644) -> Path:
             os.fsync(f.fileno())
         os.chmod(tmp, mode)  # mkstemp makes 0600 files
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        if isinstance(e, OSError) and e.filename is None:  # e.g. ENOSPC: name the file
+            raise OSError(e.errno, e.strerror or str(e), str(path)) from None
         raise
     return path
+
+
+MIN_FREE_BYTES = 64 << 20  # a run's outputs (checkpoint, reports, figures) take a few MiB
+
+
+def check_free_space(folder, need: int = MIN_FREE_BYTES) -> None:
+    """Raise ``OSError`` (ENOSPC, naming ``folder``) when the disk holding ``folder`` has less
+    than ``need`` bytes free: checked before the compute whose results would be lost."""
+    free = shutil.disk_usage(folder).free
+    if free < need:
+        raise OSError(
+            errno.ENOSPC,
+            f"only {free / 2**20:.1f} MiB free on its disk (a run needs {need / 2**20:.0f} MiB "
+            "for its checkpoint and reports)",
+            str(folder),
+        )
 
 
 def json_default(o):

@@ -73,6 +73,10 @@ from atr_jax import kinematics, self_collision
 
 DEFAULT_SAG = 0.002  # m: the target sag of the legality spheres
 MIN_SAG, MAX_SAG = 2e-4, 0.05  # m: finer covers need millions of spheres; coarser covers nothing
+# bounds of what a hand's numbers can mean (beyond them the hold simulation turns NaN)
+MAX_HINGE = 4 * math.pi  # rad: a hinge's limits, two turns either way
+MAX_SLIDE = 1.0  # m: a slide joint's limits (a hand-sized travel)
+MAX_CLOSE_VELOCITY = 100.0  # |closing velocity| (rad/s or m/s) of a joint
 _REACH = 5.0 / 6.0  # greedy cover: every surface sample within _REACH * sag of a sphere
 _DELTA = 1.0 / 6.0  # surface samples' covering radius, in units of sag
 _GT = mujoco.mjtGeom
@@ -376,6 +380,14 @@ def _design(model, joints: list[int], keyframe: str | None, path: Path) -> hand_
     names = tuple(model.joint(j).name for j in joints)
     rng = np.asarray(model.jnt_range[joints], np.float64)
     lo, hi = rng[:, 0].copy(), rng[:, 1].copy()
+    for i, j in enumerate(joints):
+        slide = model.jnt_type[j] == mujoco.mjtJoint.mjJNT_SLIDE
+        bound, unit = (MAX_SLIDE, "m") if slide else (MAX_HINGE, "rad")
+        if not (abs(lo[i]) <= bound and abs(hi[i]) <= bound):
+            raise ValueError(
+                f"hand.mjcf: joint {names[i]!r} has range [{lo[i]:g}, {hi[i]:g}] {unit}, outside "
+                f"[-{bound:g}, {bound:g}] {unit} in {path.name}"
+            )
     locked = hi - lo < 2 * hand_lib.LOCK_EPS * (1 + 1e-6)
     mid = 0.5 * (lo + hi)
     lo, hi = np.where(locked, mid, lo), np.where(locked, mid, hi)
@@ -421,8 +433,11 @@ def _close(names: tuple[str, ...], close: tuple[tuple[str, float], ...]) -> np.n
     vel = np.zeros(len(names))
     done = np.zeros(len(names), bool)
     for glob, v in close:
-        if not math.isfinite(v):
-            raise ValueError(f"hand.close: {glob!r} = {v} is not finite")
+        if not (math.isfinite(v) and abs(v) <= MAX_CLOSE_VELOCITY):
+            raise ValueError(
+                f"hand.close: {glob!r} = {v} is not a closing velocity in "
+                f"[-{MAX_CLOSE_VELOCITY:g}, {MAX_CLOSE_VELOCITY:g}]"
+            )
         hit = np.array([fnmatch.fnmatchcase(n, glob) for n in names])
         if not hit.any():
             raise ValueError(f"hand.close: no joint matches {glob!r}")

@@ -315,6 +315,24 @@ def why_unavailable(backend: str | None = None) -> str | None:
         return str(e)
 
 
+def hand_too_big(hand) -> str | None:
+    """Why the native kernels cannot take the hand of ``hand`` (a
+    :class:`~atr_jax.mjcf_hand.HandSpec`, None for the paper hand), or None when they can:
+    a state of at most :data:`MAX_STATE` variables (the pose and the DOFs) and at most
+    :data:`MAX_BODIES` bodies."""
+    if hand is None:
+        return None
+    from atr_jax import hand_model
+
+    model = hand_model.load(hand)
+    n_bodies = len(model.source.body_ids) if model.source is not None else 0
+    if model.n_dof + anneal.N_POSE > MAX_STATE:
+        return f"takes at most {MAX_STATE - anneal.N_POSE} DOFs (the hand has {model.n_dof})"
+    if n_bodies > MAX_BODIES:
+        return f"takes at most {MAX_BODIES} bodies (the hand has {n_bodies})"
+    return None
+
+
 # ----------------------------------------------------------------------------- the tables
 
 
@@ -645,6 +663,7 @@ __all__ = [
     "available",
     "cuda_lanes",
     "energy_fn",
+    "hand_too_big",
     "library_path",
     "machine_type",
     "record_path",

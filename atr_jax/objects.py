@@ -716,6 +716,14 @@ def _checked_mesh(path_or_mesh, name, scale, max_faces) -> tuple[trimesh.Trimesh
         )
     if not mesh.is_watertight:
         raise ValueError(f"path_or_mesh: mesh {name!r} is not watertight")
+    centred = np.asarray(mesh.vertices, np.float64) - np.asarray(mesh.vertices).mean(0)
+    flat = np.linalg.svd(centred, compute_uv=False)[-1] <= 1e-9 * extent * np.sqrt(len(centred))
+    if flat or not abs(float(mesh.volume)) > (1e-6 * extent) ** 3:
+        where = "" if isinstance(path_or_mesh, trimesh.Trimesh) else f" ({str(path_or_mesh)!r})"
+        raise ValueError(
+            f"path_or_mesh: mesh {name!r}{where} encloses no volume (watertight but flat: "
+            f"volume {float(mesh.volume):.3g} m^3)"
+        )
     return mesh, name
 
 

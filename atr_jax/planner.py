@@ -390,14 +390,16 @@ def plan_chunk_size(key: jax.Array, energy_fn, space, settings: PlanSettings, me
     return _prepare(key, energy_fn, space, settings, mesh).chunk
 
 
-def resolve_planner(planner: str = "auto", mesh: Any = None) -> str:
+def resolve_planner(planner: str = "auto", mesh: Any = None, hand: Any = None) -> str:
     """``"xla"`` or ``"fused"`` for a config's ``planner`` on the devices of ``mesh`` (default:
     JAX's). ``"auto"`` is ``"fused"`` on a CPU where the native kernel builds (measured 5-7x
     faster there: ``benchmarks/RESULTS.md``) and ``"xla"`` elsewhere: on a GPU the fused
     kernel is opt-in until it has been measured against the XLA planner on one, and a mesh of
     several devices shards only the XLA planner. ``"fused"``
     where the kernel cannot build raises :class:`atr_jax.native.NativeUnavailable` with the
-    reason."""
+    reason. A hand (``hand``: a :class:`~atr_jax.mjcf_hand.HandSpec`, None for the paper
+    hand) too big for the native kernel (:func:`atr_jax.native.hand_too_big`) plans with
+    ``"xla"`` under ``"auto"``, and ``"fused"`` is refused for it (``ValueError``)."""
     if planner not in (*PLANNERS, "auto"):
         raise ValueError(f"planner: must be one of {(*PLANNERS, 'auto')}, got {planner!r}")
     backend = (jax.devices()[0] if mesh is None else np.ravel(mesh.devices)[0]).platform
@@ -408,6 +410,11 @@ def resolve_planner(planner: str = "auto", mesh: Any = None) -> str:
             "custom call would run every chain on every device); use planner = 'xla' there"
         )
     if planner == "xla" or (planner == "auto" and (backend != "cpu" or sharded)):
+        return "xla"
+    too_big = native.hand_too_big(hand)
+    if too_big is not None:
+        if planner == "fused":
+            raise ValueError(f"planner: 'fused' {too_big}; use planner = 'xla' for this hand")
         return "xla"
     why = native.why_unavailable(backend)
     if planner == "fused" and why is not None:

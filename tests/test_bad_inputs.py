@@ -139,3 +139,112 @@ def test_analyse_takes_the_folder_lock(tmp_path, capsys):
         holder.kill()
         holder.wait()
     assert fileio.lock_holder(run) is None
+
+
+def test_zero_volume_watertight_mesh(tmp_path, capsys):
+    """A closed but flat surface (a tetrahedron squashed into a plane): refused before set-up,
+    naming the file (it once passed the checks and failed in qhull)."""
+    flat = tmp_path / "flat.off"
+    flat.write_text(
+        "OFF\n4 4 0\n0 0 0\n0.05 0 0\n0 0.05 0\n0.01 0.01 0\n3 0 2 1\n3 0 1 3\n3 1 2 3\n3 2 0 3\n"
+    )
+    out = tmp_path / "out"
+    assert cli.main(["run", "--objects", str(flat), "--out", str(out), "--quiet"]) == 2
+    _one_line(capsys, "config.objects[0].mesh", str(flat), "encloses no volume")
+    assert not out.exists()
+
+
+def _gripper_config(tmp_path, xml_edit=None, close='{ "*_prox" = 1.0 }'):
+    gripper = ROOT / "examples" / "gripper" / "gripper.xml"
+    if xml_edit is not None:
+        text = gripper.read_text()
+        (tmp_path / "g.xml").write_text(text.replace(*xml_edit))
+        gripper = tmp_path / "g.xml"
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(
+        f'preset = "smoke"\n[hand]\nmjcf = "{gripper}"\npalm = "palm"\n'
+        f'contacts = "contact*"\nclose = {close}\n'
+    )
+    return cfg
+
+
+@pytest.mark.parametrize("velocity", ["1e308", "-1e6"])
+def test_closing_velocity_is_bounded(tmp_path, capsys, velocity):
+    cfg = _gripper_config(tmp_path, close=f'{{ "*_prox" = {velocity} }}')
+    assert cli.main(["run", "--config", str(cfg), "--out", str(tmp_path / "r"), "--quiet"]) == 2
+    _one_line(capsys, "hand.close", "[-100, 100]")
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("rng", ["-1e6 1.4", "-0.3 1e6"])
+def test_joint_range_is_bounded(tmp_path, capsys, rng):
+    edit = ('name="f0_prox" type="hinge" axis="0 -1 0" range="-0.3 1.4"',
+            f'name="f0_prox" type="hinge" axis="0 -1 0" range="{rng}"')  # fmt: skip
+    cfg = _gripper_config(tmp_path, edit)
+    assert cli.main(["run", "--config", str(cfg), "--out", str(tmp_path / "r"), "--quiet"]) == 2
+    _one_line(capsys, "hand.mjcf", "'f0_prox'", "rad")
+    assert not (tmp_path / "r").exists()
+
+
+def test_full_disk_is_named_before_the_set_up(tmp_path, capsys, monkeypatch):
+    import collections
+
+    from atr_jax import fileio
+
+    usage = collections.namedtuple("usage", "total used free")
+    monkeypatch.setattr(fileio.shutil, "disk_usage", lambda p: usage(1 << 30, 1 << 30, 1 << 20))
+    out = tmp_path / "out"
+    assert cli.main(["run", "--preset", "smoke", "--out", str(out), "--quiet"]) == 2
+    _one_line(capsys, str(out), "MiB free")
+    assert not out.exists()
+
+
+def test_write_errors_name_the_file(tmp_path, monkeypatch):
+    import errno
+    import os as os_lib
+
+    from atr_jax import fileio
+
+    def no_space(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(fileio.os, "fsync", no_space)
+    target = tmp_path / "checkpoint.json"
+    with pytest.raises(OSError) as e:
+        fileio.atomic_write(target, "{}")
+    assert e.value.filename == str(target) and e.value.errno == errno.ENOSPC
+    assert os_lib.listdir(tmp_path) == []  # no temp file left
+
+
+def _many_dof_hand(tmp_path, n=70):
+    links = "".join(
+        f'<body name="l{i}" pos="{0.02 * (i % 10) - 0.09} {0.02 * (i // 10) - 0.07} 0.01"><joint name="j{i}" type="hinge" axis="0 1 0" '
+        f'range="-0.5 0.5"/><geom type="sphere" size="0.004"/>'
+        f'<site name="contact{i}" pos="0 0 0.002"/></body>'
+        for i in range(n)
+    )
+    xml = (
+        '<mujoco><worldbody><body name="palm"><geom type="box" size="0.1 0.08 0.003"/>'
+        f"{links}</body></worldbody></mujoco>"
+    )
+    (tmp_path / "big.xml").write_text(xml)
+    cfg = tmp_path / "big.toml"
+    cfg.write_text(
+        f'preset = "smoke"\nplanner = "PLANNER"\n[hand]\nmjcf = "{tmp_path / "big.xml"}"\n'
+        'palm = "palm"\ncontacts = "contact*"\nclose = { "*" = 1.0 }\n'
+    )
+    return cfg
+
+
+@pytest.mark.slow
+def test_hand_too_big_for_the_native_planner(tmp_path):
+    """70 DOFs: "auto" plans with XLA, "fused" is refused naming the limit."""
+    from atr_jax import config, planner
+
+    cfg = _many_dof_hand(tmp_path)
+    text = cfg.read_text()
+    cfg.write_text(text.replace("PLANNER", "auto"))
+    hand = config.load(cfg).hand
+    assert planner.resolve_planner("auto", None, hand) == "xla"
+    with pytest.raises(ValueError, match="planner: 'fused' takes at most 66 DOFs .*70"):
+        planner.resolve_planner("fused", None, hand)
