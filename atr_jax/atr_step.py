@@ -260,6 +260,23 @@ def demote(
     if not isinstance(n_demote, int) or isinstance(n_demote, bool) or n_demote < 0:
         raise ValueError(f"demote: n_demote must be a static int >= 0, got {n_demote!r}")
     p = _params(params)
+    args = (design, solutions, mask, p)
+    if not any(isinstance(a, jax.core.Tracer) for a in jax.tree_util.tree_leaves(args)):
+        # called eagerly: the rows padded to a power of two >= 8 (masked), bounded programs
+        from atr_jax import parallel
+
+        x = jnp.asarray(solutions, design.lower.dtype)
+        n = x.shape[0]
+        rows = max(8, 1 << max(n - 1, 0).bit_length())
+        valid = _valid_mask(n, mask)
+        x = jnp.concatenate([x, jnp.zeros((rows - n, x.shape[1]), x.dtype)])
+        valid = jnp.concatenate([valid, jnp.zeros((rows - n,), bool)])
+        parallel.bound_programs(_demote_jit)
+        return _demote_jit(design, x, n_demote, valid, variant, p)
+    return _demote(design, solutions, n_demote, mask, variant, p)
+
+
+def _demote(design, solutions, n_demote, mask, variant, p):
     dtype = design.lower.dtype
     x = jnp.asarray(solutions, dtype)
     mean, std, n_valid = solution_mean_std(x, mask)
@@ -291,6 +308,9 @@ def demote(
         init=jnp.where(demoted, init, design.init),
     )
     return new_design, demoted
+
+
+_demote_jit = jax.jit(_demote, static_argnames=("n_demote", "variant"))
 
 
 def demoted_indices(demoted) -> tuple[int, ...]:

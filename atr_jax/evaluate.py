@@ -272,7 +272,12 @@ def _grasp_chunk(scene, x, lower, upper, params, chunk_size, memory_budget) -> i
 def grasp_in_chunks(scene, x, lower, upper, params, chunk_size=None, memory_budget=None):
     """:func:`grasp_and_score` over ``x (N, 30)`` in chunks of ``chunk_size`` rows (None: all;
     "auto": the largest chunk whose compiled program fits ``memory_budget`` bytes, default
-    90 % of the free device memory). The last chunk is padded, so one compilation serves all."""
+    90 % of the free device memory). The last chunk is padded, so one compilation serves all;
+    over many shapes the compiled programs kept alive are bounded
+    (:func:`atr_jax.parallel.bound_programs`)."""
+    from atr_jax import parallel
+
+    parallel.bound_programs(grasp_and_score)
     n = x.shape[0]
     chunk = _grasp_chunk(scene, x, lower, upper, params, chunk_size, memory_budget)
     if chunk >= n:

@@ -73,6 +73,22 @@ def memory_maps() -> tuple[int, int]:
         return 0, 0
 
 
+MAX_LIVE_PROGRAMS = 16  # compiled programs a public kernel keeps alive in one process
+
+
+def bound_programs(*jitted, max_live: int = MAX_LIVE_PROGRAMS) -> None:
+    """The compiled-program guard of the public kernels called eagerly: drop the compiled
+    programs of the ``jax.jit`` functions ``jitted`` once they hold ``max_live`` together, or
+    once the process holds over half of Linux's memory maps (:func:`memory_maps`). A
+    long-lived process (a notebook, a user's pipeline) calling them on many shapes then
+    recompiles instead of running out of memory maps (a segmentation fault)."""
+    live = sum(f._cache_size() for f in jitted)
+    n, limit = memory_maps()
+    if live >= max_live or (limit and n > limit // 2):
+        for f in jitted:
+            f.clear_cache()
+
+
 def program_bytes(compiled) -> int:
     """Peak device bytes of a compiled program (per device for a sharded one): arguments +
     outputs + temporaries - aliased, from XLA's ``memory_analysis()``."""

@@ -359,7 +359,11 @@ def plan(
     Returns:
       :class:`PlanResult` with leading axis ``n_chains`` (``(O, n_chains)`` for O objects),
       the same on every process of a multi-process mesh.
+
+    Called with many shapes in one process, it keeps a bounded number of compiled programs
+    alive (:func:`atr_jax.parallel.bound_programs`).
     """
+    parallel.bound_programs(_plan_chunk, _plan_chunk_objects, _plan_chunk_entries)
     p = _prepare(key, energy_fn, space, settings, mesh, params, thresholds)
     outs = []
     ax = p.axis

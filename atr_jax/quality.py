@@ -486,7 +486,9 @@ def epsilon(
     returns -1 there).
 
     A pure kernel for one grasp: callers add the batch axis
-    (:func:`atr_jax.evaluate.epsilons`, which also bounds the compilations of eager calls).
+    (:func:`atr_jax.evaluate.epsilons`, which also bounds the compilations of eager calls:
+    called eagerly, this function goes through it, so any number of shapes compiles a
+    bounded number of programs).
 
     Args:
       wrenches: ``(K, 6)`` wrenches (e.g. from :func:`grasp_wrenches`).
@@ -513,6 +515,13 @@ def epsilon(
         raise ValueError(f"wrenches: expected shape (K, 6), got {wrenches.shape}")
     if mask.shape != wrenches.shape[:-1]:
         raise ValueError(f"mask: expected shape {wrenches.shape[:-1]}, got {mask.shape}")
+    if not (isinstance(wrenches, jax.core.Tracer) or isinstance(mask, jax.core.Tracer)):
+        # called eagerly: one bucketed, bounded program (evaluate.epsilons) instead of a
+        # compilation per shape of every operation (a long-lived process ran out of memory)
+        from atr_jax import evaluate
+
+        options = dict(n_group=n_group, n_starts=n_starts, n_hops=n_hops, n_wolfe=n_wolfe)
+        return evaluate.epsilons(wrenches[None], mask[None], **options)[0]
     return _epsilon_one(wrenches, mask, n_group, n_starts, n_hops, n_wolfe)
 
 
