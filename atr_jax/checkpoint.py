@@ -8,7 +8,10 @@ one line and exits 2) naming the file and the first inconsistency found:
 
 * the file: readable, valid JSON (a truncated file is not), an object with ``config`` and
   ``state``;
-* the content hash (a hand-edited metric or limit changes it);
+* the content hash (a hand-edited metric or limit changes it), and the keyed hash: an
+  HMAC-SHA256 by the run's secret (``.atr-jax-key`` beside the checkpoint, 0600), so a
+  checkpoint edited and re-hashed by someone without the key is refused (the force closures,
+  epsilons and hold results of the kept grasps are not recomputed);
 * the schema: the config is a valid :class:`~atr_jax.config.RunConfig`, every state field and
   report row has its type and shape;
 * the history: row 0 is the original hand (Table I), and every later design is re-derived
@@ -25,8 +28,10 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import hmac
 import json
 import math
+import secrets
 from pathlib import Path
 
 import numpy as np
@@ -57,8 +62,33 @@ def content_hash(config: dict, state: dict) -> str:
     return hashlib.sha256(_canonical({"config": config, "state": state})).hexdigest()
 
 
+KEY_NAME = ".atr-jax-key"  # the run's secret (0600) beside its checkpoint
+
+
+def run_key(folder, create: bool = False) -> bytes | None:
+    """The run's secret: 32 random bytes in ``folder/.atr-jax-key`` (readable by its owner
+    only), made with ``create`` when missing; None when there is none."""
+    path = Path(folder) / KEY_NAME
+    try:
+        return bytes.fromhex(path.read_text().strip())
+    except FileNotFoundError:
+        if not create:
+            return None
+    except (OSError, ValueError) as e:
+        raise CheckpointError(f"run key {str(path)!r}: cannot read it ({e})") from None
+    key = secrets.token_bytes(32)
+    atomic_write(path, key.hex() + "\n", mode=0o600)
+    return key
+
+
+def keyed_hash(key: bytes, config: dict, state: dict) -> str:
+    """HMAC-SHA256 (hex) with the run's secret of the canonical JSON of the checkpoint."""
+    return hmac.new(key, _canonical({"config": config, "state": state}), hashlib.sha256).hexdigest()
+
+
 def save(path, config: config_lib.RunConfig | dict, state: dict) -> None:
-    """Write the checkpoint of ``config`` and ``state`` atomically, with its content hash."""
+    """Write the checkpoint of ``config`` and ``state`` atomically, with its content hash and
+    its :func:`keyed_hash` by the run's secret (:func:`run_key`, made at the first save)."""
     cfg = config.to_dict() if isinstance(config, config_lib.RunConfig) else config
     # the hash is of the JSON values (numpy scalars become numbers), which load() reads back
     plain = json.loads(json.dumps({"config": cfg, "state": state}, default=json_default))
@@ -67,6 +97,7 @@ def save(path, config: config_lib.RunConfig | dict, state: dict) -> None:
         "format": FORMAT,
         "version": VERSION,
         "sha256": content_hash(cfg, state),
+        "hmac": keyed_hash(run_key(Path(path).parent, create=True), cfg, state),
         "config": cfg,
         "state": state,
     }
@@ -100,7 +131,26 @@ def load(path, require_hash: bool = True) -> dict:
         raise CheckpointError(
             f"checkpoint {str(path)!r}: malformed content ({type(e).__name__}: {e})"
         ) from None
+    _check_keyed(path, doc)
     return {"config": doc["config"], "state": doc["state"]}
+
+
+def _check_keyed(path: Path, doc: dict) -> None:
+    """A checkpoint of a folder with a run key must carry that key's hash; one with a keyed
+    hash needs the key. Neither: a checkpoint of a version before the keys (accepted)."""
+    key = run_key(path.parent)
+    mac = doc.get("hmac")
+    if key is None and mac is None:
+        return
+    where = f"checkpoint {str(path)!r}"
+    if key is None:
+        raise CheckpointError(f"{where}: keyed, but its run key {KEY_NAME} is missing")
+    if not isinstance(mac, str):
+        raise CheckpointError(f"{where}: not signed with its run's key {KEY_NAME} (replaced?)")
+    if not hmac.compare_digest(mac, keyed_hash(key, doc["config"], doc["state"])):
+        raise CheckpointError(
+            f"{where}: keyed hash mismatch: the file was changed after the run wrote it"
+        )
 
 
 def _need(ok, msg: str) -> None:
@@ -425,7 +475,7 @@ def check_out_dir(out_dir: Path, resume: bool) -> None:
         )
     names = sorted(p.name for p in out_dir.iterdir() if not fileio.is_scratch(p.name))
     marked = has_marker(out_dir)
-    rest = [n for n in names if not (marked and n == MARKER)]
+    rest = [n for n in names if not (marked and n in (MARKER, KEY_NAME))]
     if not rest or (marked and rest == ["config.json"]):
         return
     if resume:

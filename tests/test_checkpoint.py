@@ -187,3 +187,33 @@ def test_wrong_types_anywhere_are_one_error(tmp_path, paper_doc, path, value):
         return
     with pytest.raises(checkpoint.CheckpointError, match=r"^checkpoint '"):
         checkpoint.load(p)
+
+
+def test_keyed_hash_refuses_a_forged_checkpoint(tmp_path, paper_doc):
+    """A checkpoint edited and given a new content hash, without the run's secret, is refused;
+    the key file is private, and a keyed checkpoint without its key is refused too."""
+    import os
+    import stat
+
+    out = tmp_path / "run"
+    out.mkdir()
+    ckpt = out / "checkpoint.json"
+    checkpoint.save(ckpt, paper_doc["config"], paper_doc["state"])
+    key = out / checkpoint.KEY_NAME
+    assert stat.S_IMODE(os.stat(key).st_mode) == 0o600
+    assert len(checkpoint.load(ckpt)["state"]["rows"]) == len(paper_doc["state"]["rows"])
+    doc = json.loads(ckpt.read_text())
+    forged = copy.deepcopy(doc)
+    forged["state"]["seconds"] = float(forged["state"]["seconds"]) + 1.0  # edited ...
+    forged["sha256"] = checkpoint.content_hash(forged["config"], forged["state"])  # re-hashed
+    ckpt.write_text(json.dumps(forged))
+    with pytest.raises(checkpoint.CheckpointError, match="keyed hash mismatch"):
+        checkpoint.load(ckpt)
+    del forged["hmac"]
+    ckpt.write_text(json.dumps(forged))
+    with pytest.raises(checkpoint.CheckpointError, match="not signed"):
+        checkpoint.load(ckpt)
+    ckpt.write_text(json.dumps(doc))
+    key.unlink()
+    with pytest.raises(checkpoint.CheckpointError, match="run key .* is missing"):
+        checkpoint.load(ckpt)
