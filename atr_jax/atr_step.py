@@ -271,12 +271,13 @@ def demote(
         valid = _valid_mask(n, mask)
         x = jnp.concatenate([x, jnp.zeros((rows - n, x.shape[1]), x.dtype)])
         valid = jnp.concatenate([valid, jnp.zeros((rows - n,), bool)])
-        parallel.bound_programs(_demote_jit)
-        return _demote_jit(design, x, n_demote, valid, variant, p)
-    return _demote(design, solutions, n_demote, mask, variant, p)
+        parallel.bound_programs(demote_program)
+        return demote_program(design, x, n_demote, valid, variant, p)
+    return demote_kernel(design, solutions, n_demote, mask, variant, p)
 
 
-def _demote(design, solutions, n_demote, mask, variant, p):
+def demote_kernel(design, solutions, n_demote, mask, variant, p):
+    """:func:`demote` traced at the given shapes (``p``: the :class:`DemotionParams`)."""
     dtype = design.lower.dtype
     x = jnp.asarray(solutions, dtype)
     mean, std, n_valid = solution_mean_std(x, mask)
@@ -310,7 +311,7 @@ def _demote(design, solutions, n_demote, mask, variant, p):
     return new_design, demoted
 
 
-_demote_jit = jax.jit(_demote, static_argnames=("n_demote", "variant"))
+demote_program = jax.jit(demote_kernel, static_argnames=("n_demote", "variant"))
 
 
 def demoted_indices(demoted) -> tuple[int, ...]:
@@ -362,6 +363,8 @@ __all__ = [
     "UTILITY_VARIANTS",
     "DemotionParams",
     "demote",
+    "demote_kernel",
+    "demote_program",
     "demoted_indices",
     "level_of_std",
     "levels",

@@ -271,7 +271,7 @@ def _load(platform: str):
 
 
 @functools.cache
-def _registered(platform: str) -> str | None:
+def register_handlers(platform: str) -> str | None:
     """Build, load and register ``platform``'s handler with XLA, once per process; None when
     done, else why not. A library that exists but does not load even after a rebuild gives
     one warning line (the planner falls back to XLA's)."""
@@ -288,7 +288,7 @@ def _registered(platform: str) -> str | None:
 
 
 def _register(platform: str) -> None:
-    why = _registered(platform)
+    why = register_handlers(platform)
     if why is not None:
         raise NativeUnavailable(why)
 
@@ -310,7 +310,7 @@ def available(backend: str | None = None) -> bool:
 def why_unavailable(backend: str | None = None) -> str | None:
     """None where :func:`available`, else the reason (the compiler's message)."""
     try:
-        return _registered(_platform(backend))
+        return register_handlers(_platform(backend))
     except NativeUnavailable as e:
         return str(e)
 
@@ -667,6 +667,7 @@ __all__ = [
     "library_path",
     "machine_type",
     "record_path",
+    "register_handlers",
     "verify_library",
     "params_blob",
     "run",

@@ -76,13 +76,18 @@ def memory_maps() -> tuple[int, int]:
 MAX_LIVE_PROGRAMS = 16  # compiled programs a public kernel keeps alive in one process
 
 
+def live_programs(*jitted) -> int:
+    """The compiled programs the ``jax.jit`` functions ``jitted`` keep alive, together."""
+    return sum(f._cache_size() for f in jitted)
+
+
 def bound_programs(*jitted, max_live: int = MAX_LIVE_PROGRAMS) -> None:
     """The compiled-program guard of the public kernels called eagerly: drop the compiled
     programs of the ``jax.jit`` functions ``jitted`` once they hold ``max_live`` together, or
     once the process holds over half of Linux's memory maps (:func:`memory_maps`). A
     long-lived process (a notebook, a user's pipeline) calling them on many shapes then
     recompiles instead of running out of memory maps (a segmentation fault)."""
-    live = sum(f._cache_size() for f in jitted)
+    live = live_programs(*jitted)
     n, limit = memory_maps()
     if live >= max_live or (limit and n > limit // 2):
         for f in jitted:

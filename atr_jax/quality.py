@@ -47,11 +47,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from atr_jax import parallel
 from atr_jax.kinematics import matmul as _mm
 
 __all__ = [
     "grasp_wrenches",
     "epsilon",
+    "epsilon_program",
+    "EAGER_PROGRAMS",
     "random_wrench_sets",
     "qhull_epsilon",
 ]
@@ -486,9 +489,9 @@ def epsilon(
     returns -1 there).
 
     A pure kernel for one grasp: callers add the batch axis
-    (:func:`atr_jax.evaluate.epsilons`, which also bounds the compilations of eager calls:
-    called eagerly, this function goes through it, so any number of shapes compiles a
-    bounded number of programs).
+    (:func:`atr_jax.evaluate.epsilons`, which also bounds the compilations of eager calls).
+    Called eagerly it pads the wrench count to a power of two (masked), so any number of
+    shapes compiles a few programs, at most :data:`EAGER_PROGRAMS` alive.
 
     Args:
       wrenches: ``(K, 6)`` wrenches (e.g. from :func:`grasp_wrenches`).
@@ -516,13 +519,20 @@ def epsilon(
     if mask.shape != wrenches.shape[:-1]:
         raise ValueError(f"mask: expected shape {wrenches.shape[:-1]}, got {mask.shape}")
     if not (isinstance(wrenches, jax.core.Tracer) or isinstance(mask, jax.core.Tracer)):
-        # called eagerly: one bucketed, bounded program (evaluate.epsilons) instead of a
-        # compilation per shape of every operation (a long-lived process ran out of memory)
-        from atr_jax import evaluate
-
-        options = dict(n_group=n_group, n_starts=n_starts, n_hops=n_hops, n_wolfe=n_wolfe)
-        return evaluate.epsilons(wrenches[None], mask[None], **options)[0]
+        # called eagerly: the wrench count padded (masked) to a power of two >= 8 and one
+        # jitted program per bucket, at most EAGER_PROGRAMS alive, instead of a compilation
+        # per shape of every operation (a long-lived process ran out of memory maps)
+        k = wrenches.shape[0]
+        kb = max(8, 1 << max(k - 1, 0).bit_length())
+        w = jnp.concatenate([wrenches, jnp.zeros((kb - k, 6), wrenches.dtype)])
+        m = jnp.concatenate([mask, jnp.zeros((kb - k,), bool)])
+        parallel.bound_programs(epsilon_program, max_live=EAGER_PROGRAMS)
+        return epsilon_program(w, m, n_group, n_starts, n_hops, n_wolfe)
     return _epsilon_one(wrenches, mask, n_group, n_starts, n_hops, n_wolfe)
+
+
+EAGER_PROGRAMS = 8  # compiled programs of eager epsilon calls kept alive
+epsilon_program = jax.jit(_epsilon_one, static_argnums=(2, 3, 4, 5))
 
 
 # ----------------------------------------------------------------------------------------------

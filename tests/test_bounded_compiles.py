@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from atr_jax import atr_step, evaluate, hand, parallel, quality
+from atr_jax import atr_step, hand, parallel, quality
 
 
 def test_guard_bounds_a_jitted_function_over_many_shapes():
@@ -16,7 +16,7 @@ def test_guard_bounds_a_jitted_function_over_many_shapes():
     for n in range(1, 41):
         parallel.bound_programs(f, max_live=4)
         assert float(f(jnp.ones(n))) == n
-        most = max(most, f._cache_size())
+        most = max(most, parallel.live_programs(f))
     assert most <= 4
 
 
@@ -26,14 +26,16 @@ def test_guard_bounds_a_jitted_function_over_many_shapes():
 def test_demote_over_many_pool_sizes_compiles_a_bounded_number_of_programs(sizes):
     d = hand.paper_hand()
     rng = np.random.default_rng(0)
-    atr_step._demote_jit.clear_cache()
+    atr_step.demote_program.clear_cache()
     seen = 0
     for n in sizes:
         x = jnp.asarray(rng.uniform(d.lower, d.upper, (n, 24)), jnp.float32)
         new, demoted = atr_step.demote(d, x)
-        seen = max(seen, atr_step._demote_jit._cache_size())
+        seen = max(seen, parallel.live_programs(atr_step.demote_program))
         if n in (1, 20, 200):  # the padded program gives the unpadded kernel's answer
-            ref, ref_demoted = atr_step._demote(d, x, 4, None, "range", atr_step._params(None))
+            ref, ref_demoted = atr_step.demote_kernel(
+                d, x, 4, None, "range", atr_step.DemotionParams()
+            )
             np.testing.assert_array_equal(np.asarray(demoted), np.asarray(ref_demoted))
             np.testing.assert_allclose(np.asarray(new.lower), np.asarray(ref.lower), atol=1e-6)
             np.testing.assert_allclose(np.asarray(new.upper), np.asarray(ref.upper), atol=1e-6)
@@ -43,17 +45,13 @@ def test_demote_over_many_pool_sizes_compiles_a_bounded_number_of_programs(sizes
 @pytest.mark.slow
 def test_epsilon_over_200_shapes_stays_bounded():
     """quality.epsilon on 200 wrench counts (7 .. 206): bucketed into a few programs, at most
-    evaluate's live limit alive, the same values as the kernel traced at the exact shape."""
-    key = jax.random.key(0)
+    EAGER_PROGRAMS alive, the same values as the kernel traced at the exact shape."""
     opts = dict(n_starts=4, n_hops=2, n_wolfe=4)  # a small program: cheap to compile
-    w_all, m_all = quality.random_wrench_sets(key, 1, 208, kind="gauss")
-    before = evaluate.epsilon_compilations()["compiled"]
+    w_all, m_all = quality.random_wrench_sets(jax.random.key(0), 1, 208, kind="gauss")
+    quality.epsilon_program.clear_cache()
     for k in range(7, 207):
-        eps = quality.epsilon(w_all[0, :k], m_all[0, :k], **opts)
-        assert np.isfinite(float(eps))
-        stats = evaluate.epsilon_compilations()
-        assert stats["live"] <= stats["max_live"]
-    assert evaluate.epsilon_compilations()["compiled"] - before <= 11  # buckets 8 .. 256
+        assert np.isfinite(float(quality.epsilon(w_all[0, :k], m_all[0, :k], **opts)))
+        assert parallel.live_programs(quality.epsilon_program) <= quality.EAGER_PROGRAMS
     exact = jax.jit(lambda w, m: quality.epsilon(w, m, **opts))(w_all[0, :50], m_all[0, :50])
     np.testing.assert_allclose(
         float(quality.epsilon(w_all[0, :50], m_all[0, :50], **opts)), float(exact), rtol=1e-5
@@ -61,10 +59,10 @@ def test_epsilon_over_200_shapes_stays_bounded():
 
 
 def test_epsilon_over_many_shapes_quick():
-    """The quick suite's loop: 16 wrench counts, 3 programs."""
+    """The quick suite's loop: 24 wrench counts (9 .. 32), 2 programs (16 and 32 wrenches)."""
     opts = dict(n_starts=4, n_hops=2, n_wolfe=4)
     w_all, m_all = quality.random_wrench_sets(jax.random.key(1), 1, 64, kind="gauss")
-    before = evaluate.epsilon_compilations()["compiled"]
-    for k in range(9, 25):  # buckets 12, 16, 24: at most 3 programs
+    quality.epsilon_program.clear_cache()
+    for k in range(9, 33):
         quality.epsilon(w_all[0, :k], m_all[0, :k], **opts)
-    assert evaluate.epsilon_compilations()["compiled"] - before <= 3
+    assert parallel.live_programs(quality.epsilon_program) == 2

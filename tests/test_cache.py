@@ -179,10 +179,8 @@ def native_cache(tmp_path, monkeypatch):
 def test_library_key_holds_the_machine_type(native_cache, monkeypatch):
     builds, _ = native_cache
     here = native.library_path("cpu")
-    assert (
-        native.verify_library(here, native.machine_type("cpu", native._compiler("cpu")[0])) is None
-    )
     meta = json.loads(native.record_path(here).read_text())
+    assert native.verify_library(here, meta["machine"]) is None
     assert meta["machine"].startswith("cpu: ") and len(meta["machine"]) > 10
     # another machine type (e.g. AVX-512) has another key: its library is never this one
     monkeypatch.setattr(native, "machine_type", lambda p, c: "cpu: -march= skylake-avx512")
@@ -242,7 +240,7 @@ def test_library_that_does_not_load_rebuilds_once_then_falls_back(tmp_path, monk
 
     monkeypatch.setattr(native, "_compile", bad_compile)
     capfd.readouterr()
-    why = native._registered.__wrapped__("cpu")
+    why = native.register_handlers.__wrapped__("cpu")
     assert len(builds) == 2 and "cannot load" in why
     err = capfd.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "XLA planner" in err[0]
