@@ -41,7 +41,8 @@ def cache_dir() -> pathlib.Path:
 
 
 def private_dir(path) -> pathlib.Path:
-    """``path`` created (with its parents) as a private folder (0700); an existing one is kept."""
+    """``path`` created (with its parents) as a private folder (0700); an existing one of ours
+    that group or others can write is made private."""
     path = pathlib.Path(path)
     missing = []
     p = path
@@ -51,6 +52,10 @@ def private_dir(path) -> pathlib.Path:
     for p in reversed(missing):  # every folder made here is private
         p.mkdir(mode=0o700, exist_ok=True)
         os.chmod(p, 0o700)  # mkdir's mode is masked by the umask
+    st = os.stat(path)
+    shared = st.st_mode & (stat.S_IWGRP | stat.S_IWOTH)
+    if st.st_uid == os.geteuid() and shared and not st.st_mode & stat.S_ISVTX:
+        os.chmod(path, 0o700)  # ours but shared (made under a umask of 002); not a /tmp
     return path
 
 

@@ -107,6 +107,15 @@ def test_grid_of_other_code_is_rebuilt(tmp_path, monkeypatch, capfd):
     assert cache.load_grid(path, "test-sphere") is None
 
 
+def test_shared_cache_folder_of_ours_is_made_private(tmp_path, monkeypatch):
+    monkeypatch.setenv("ATR_JAX_CACHE", str(tmp_path / "c"))
+    (tmp_path / "c").mkdir()
+    os.chmod(tmp_path / "c", 0o777)
+    _grid()
+    assert stat.S_IMODE(os.stat(tmp_path / "c").st_mode) == 0o700
+    assert cache.trusted(_only_file(tmp_path / "c"))
+
+
 def test_grid_writable_by_others_is_refused(tmp_path, monkeypatch, capfd):
     monkeypatch.setenv("ATR_JAX_CACHE", str(tmp_path))
     true = np.asarray(_grid().values)

@@ -336,7 +336,7 @@ def test_resume_skips_finished_and_resumes_partial(smoke_sweep, tmp_path, strip_
     before = fingerprint(out / "n_demote=2+seed=3")
     # the second replicate "killed" after its checkpoint, before its final outputs
     for p in (out / "n_demote=2+seed=3").iterdir():
-        if p.name not in ("checkpoint.json", "config.json"):
+        if p.name not in ("checkpoint.json", "config.json", ".atr-jax-run", ".atr-jax-key"):
             p.unlink()
     doc = json.loads((out / "sweep.json").read_text())
     doc["done"] = doc["done"][:1]
