@@ -30,6 +30,7 @@ from atr_jax import (
     evaluate,
     fileio,
     hand_model,
+    mjcf,
     objects,
     outputs,
     provenance,
@@ -203,6 +204,7 @@ def run(
     """
     config = config.validate()
     objects.check_entries(config.objects)  # a mesh that cannot work stops the run here
+    mjcf.no_log_file()
     out_dir = Path(out_dir)
     locks: list[fileio.DirLock] = []
     _from_process_0(lambda: locks.append(checkpoint.claim_out_dir(out_dir, resume)))
@@ -225,8 +227,12 @@ def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
     setup = set_up(config, opts.mesh)
     state = saved or checkpoint.new_state(setup.design, checkpoint.run_digests(config))
     state = checkpoint.begin_call(state, time.perf_counter() - t_start)
-    if primary and saved is None:
+    if primary:  # before iteration 0: an output folder that cannot take the outputs
         out_dir.mkdir(parents=True, exist_ok=True)
+        fileio.check_free_space(out_dir)
+    if primary and not checkpoint.has_marker(out_dir):
+        checkpoint.write_marker(out_dir)
+    if primary and saved is None:
         fileio.atomic_json(
             out_dir / "config.json",
             {"config": config.to_dict(), "provenance": state["provenance"][-1]},

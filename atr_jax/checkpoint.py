@@ -8,7 +8,10 @@ one line and exits 2) naming the file and the first inconsistency found:
 
 * the file: readable, valid JSON (a truncated file is not), an object with ``config`` and
   ``state``;
-* the content hash (a hand-edited metric or limit changes it);
+* the content hash (a hand-edited metric or limit changes it), and the keyed hash: an
+  HMAC-SHA256 by the run's secret (``.atr-jax-key`` beside the checkpoint, 0600), so a
+  checkpoint edited and re-hashed by someone without the key is refused (the force closures,
+  epsilons and hold results of the kept grasps are not recomputed);
 * the schema: the config is a valid :class:`~atr_jax.config.RunConfig`, every state field and
   report row has its type and shape;
 * the history: row 0 is the original hand (Table I), and every later design is re-derived
@@ -25,8 +28,10 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import hmac
 import json
 import math
+import secrets
 from pathlib import Path
 
 import numpy as np
@@ -57,8 +62,33 @@ def content_hash(config: dict, state: dict) -> str:
     return hashlib.sha256(_canonical({"config": config, "state": state})).hexdigest()
 
 
+KEY_NAME = ".atr-jax-key"  # the run's secret (0600) beside its checkpoint
+
+
+def run_key(folder, create: bool = False) -> bytes | None:
+    """The run's secret: 32 random bytes in ``folder/.atr-jax-key`` (readable by its owner
+    only), made with ``create`` when missing; None when there is none."""
+    path = Path(folder) / KEY_NAME
+    try:
+        return bytes.fromhex(path.read_text().strip())
+    except FileNotFoundError:
+        if not create:
+            return None
+    except (OSError, ValueError) as e:
+        raise CheckpointError(f"run key {str(path)!r}: cannot read it ({e})") from None
+    key = secrets.token_bytes(32)
+    atomic_write(path, key.hex() + "\n", mode=0o600)
+    return key
+
+
+def keyed_hash(key: bytes, config: dict, state: dict) -> str:
+    """HMAC-SHA256 (hex) with the run's secret of the canonical JSON of the checkpoint."""
+    return hmac.new(key, _canonical({"config": config, "state": state}), hashlib.sha256).hexdigest()
+
+
 def save(path, config: config_lib.RunConfig | dict, state: dict) -> None:
-    """Write the checkpoint of ``config`` and ``state`` atomically, with its content hash."""
+    """Write the checkpoint of ``config`` and ``state`` atomically, with its content hash and
+    its :func:`keyed_hash` by the run's secret (:func:`run_key`, made at the first save)."""
     cfg = config.to_dict() if isinstance(config, config_lib.RunConfig) else config
     # the hash is of the JSON values (numpy scalars become numbers), which load() reads back
     plain = json.loads(json.dumps({"config": cfg, "state": state}, default=json_default))
@@ -67,6 +97,7 @@ def save(path, config: config_lib.RunConfig | dict, state: dict) -> None:
         "format": FORMAT,
         "version": VERSION,
         "sha256": content_hash(cfg, state),
+        "hmac": keyed_hash(run_key(Path(path).parent, create=True), cfg, state),
         "config": cfg,
         "state": state,
     }
@@ -100,7 +131,26 @@ def load(path, require_hash: bool = True) -> dict:
         raise CheckpointError(
             f"checkpoint {str(path)!r}: malformed content ({type(e).__name__}: {e})"
         ) from None
+    _check_keyed(path, doc)
     return {"config": doc["config"], "state": doc["state"]}
+
+
+def _check_keyed(path: Path, doc: dict) -> None:
+    """A checkpoint of a folder with a run key must carry that key's hash; one with a keyed
+    hash needs the key. Neither: a checkpoint of a version before the keys (accepted)."""
+    key = run_key(path.parent)
+    mac = doc.get("hmac")
+    if key is None and mac is None:
+        return
+    where = f"checkpoint {str(path)!r}"
+    if key is None:
+        raise CheckpointError(f"{where}: keyed, but its run key {KEY_NAME} is missing")
+    if not isinstance(mac, str):
+        raise CheckpointError(f"{where}: not signed with its run's key {KEY_NAME} (replaced?)")
+    if not hmac.compare_digest(mac, keyed_hash(key, doc["config"], doc["state"])):
+        raise CheckpointError(
+            f"{where}: keyed hash mismatch: the file was changed after the run wrote it"
+        )
 
 
 def _need(ok, msg: str) -> None:
@@ -379,25 +429,37 @@ def next_design(design, kept: np.ndarray, cfg: config_lib.RunConfig, params):
 # ----------------------------------------------------------------------------- the run folder
 
 
-def _only_config_json(out_dir: Path, names: list[str]) -> bool:
-    """True when ``out_dir`` holds just a run's ``config.json``: a run stopped before its first
-    checkpoint (killed in iteration 0), which left no results."""
-    if names != ["config.json"]:
-        return False
+MARKER = ".atr-jax-run"  # a run folder's own marker, written when the run starts
+MARKER_FORMAT = "atr-jax run folder"
+
+
+def write_marker(out_dir: Path) -> None:
+    """Mark ``out_dir`` as an atr-jax run's folder (:data:`MARKER`, with the version)."""
+    import atr_jax
+
+    fileio.atomic_json(
+        Path(out_dir) / MARKER, {"format": MARKER_FORMAT, "version": atr_jax.__version__}
+    )
+
+
+def has_marker(out_dir: Path) -> bool:
+    """Whether ``out_dir`` holds a run's :data:`MARKER` (what :func:`write_marker` writes)."""
     try:
-        d = json.loads((out_dir / "config.json").read_text())
-    except (OSError, ValueError):
+        d = json.loads((Path(out_dir) / MARKER).read_text())
+    except (OSError, ValueError, RecursionError):
         return False
-    if isinstance(d, dict) and set(d) == {"config", "provenance"}:
-        d = d["config"]  # this version's config.json; older ones held the config alone
-    return isinstance(d, dict) and set(d) <= set(config_lib.RunConfig().to_dict())
+    return isinstance(d, dict) and d.get("format") == MARKER_FORMAT
 
 
 def check_out_dir(out_dir: Path, resume: bool) -> None:
     """Refuse an output directory that another run holds (its lock), or a non-empty one
-    unless resuming (nothing is written on error). A folder holding only a run's
-    ``config.json`` (killed before its first checkpoint), the lock file or temp files of cut
-    writes holds no results: a fresh run and ``resume`` both start the run there."""
+    unless resuming (nothing is written on error). A run's folder is known by its own
+    :data:`MARKER`, not by what its other files hold: a marked folder holding only the
+    run's ``config.json`` (killed before its first checkpoint), or only the lock file or
+    temp files of cut writes, holds no results, so a fresh run and ``resume`` both start the
+    run there. An unmarked folder with any file (e.g. someone's ``config.json``) is refused,
+    except for ``resume`` with a ``checkpoint.json`` (a run of a version before the marker;
+    the checkpoint is verified)."""
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"out: {str(out_dir)!r} exists and is not a directory")
@@ -412,13 +474,20 @@ def check_out_dir(out_dir: Path, resume: bool) -> None:
             "to end or choose another --out"
         )
     names = sorted(p.name for p in out_dir.iterdir() if not fileio.is_scratch(p.name))
-    if not names or _only_config_json(out_dir, names):
+    marked = has_marker(out_dir)
+    rest = [n for n in names if not (marked and n in (MARKER, KEY_NAME))]
+    if not rest or (marked and rest == ["config.json"]):
         return
     if resume:
-        if CHECKPOINT not in names:
+        if CHECKPOINT not in rest:
             raise ValueError(f"resume: no {CHECKPOINT} in {str(out_dir)!r}")
-    else:
+    elif marked:
         raise ValueError(f"out: {str(out_dir)!r} is not empty (use --resume to continue a run)")
+    else:
+        raise ValueError(
+            f"out: {str(out_dir)!r} is not empty and not an atr-jax run's folder (no {MARKER}); "
+            "choose another --out"
+        )
 
 
 def claim_out_dir(out_dir: Path, resume: bool) -> fileio.DirLock:
@@ -433,6 +502,7 @@ def claim_out_dir(out_dir: Path, resume: bool) -> fileio.DirLock:
         raise ValueError(f"out: cannot write to {str(out_dir)!r} ({e.strerror or e})") from None
     try:
         check_out_dir(out_dir, resume)
+        fileio.check_free_space(out_dir)  # a full disk: stop before the set-up, naming it
     except BaseException:
         lock.release()
         raise
@@ -487,7 +557,7 @@ def check_planner(state: dict, cfg, mesh=None) -> None:
     used = {r.get("planner", "xla") for r in state["rows"]}
     if not used:
         return
-    now = planner_lib.resolve_planner(cfg.planner, mesh)
+    now = planner_lib.resolve_planner(cfg.planner, mesh, cfg.hand)
     if used != {now}:
         raise ValueError(
             f"resume: the iterations so far were planned with planner {sorted(used)}, but "

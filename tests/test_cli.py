@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from atr_jax import cli, config
+from atr_jax import checkpoint, cli, config
 
 
 def _run(args, tmp_path):
@@ -264,8 +264,10 @@ def test_run_killed_in_iteration_0_is_not_a_non_empty_folder(tmp_path):
 
     out = tmp_path / "D"
     out.mkdir()
-    # what a run killed in iteration 0 leaves: its config, a stale lock, a cut atomic write
-    (out / "config.json").write_text(json.dumps(config.PRESETS["smoke"].to_dict()))
+    # what a run killed in iteration 0 leaves: its marker and config, a stale lock, a cut write
+    checkpoint.write_marker(out)
+    cfg_doc = {"config": config.PRESETS["smoke"].to_dict(), "provenance": {"git_commit": "x"}}
+    (out / "config.json").write_text(json.dumps(cfg_doc))
     (out / fileio.LOCK_NAME).write_text("pid 1 on nowhere\n")
     (out / ".checkpoint.json.abc123.tmp").write_text("{")
     checkpoint.check_out_dir(out, resume=False)  # a fresh run starts
@@ -276,13 +278,16 @@ def test_run_killed_in_iteration_0_is_not_a_non_empty_folder(tmp_path):
     with pytest.raises(ValueError, match="resume: no checkpoint.json"):
         checkpoint.check_out_dir(out, resume=True)
     (out / "report.md").unlink()
-    # this version's config.json: the config with its provenance
-    cfg_doc = {"config": config.PRESETS["smoke"].to_dict(), "provenance": {"git_commit": "x"}}
-    (out / "config.json").write_text(json.dumps(cfg_doc))
-    checkpoint.check_out_dir(out, resume=False)
-    checkpoint.check_out_dir(out, resume=True)
-    (out / "config.json").write_text("my own notes")  # not a run's config: kept, refused
-    with pytest.raises(ValueError, match="not empty"):
+    # without the marker a config.json is anybody's, whatever it holds: refused
+    (out / checkpoint.MARKER).unlink()
+    for text in (json.dumps(cfg_doc), "{}", "my own notes"):
+        (out / "config.json").write_text(text)
+        with pytest.raises(ValueError, match="not an atr-jax run's folder"):
+            checkpoint.check_out_dir(out, resume=False)
+        with pytest.raises(ValueError, match="resume: no checkpoint.json"):
+            checkpoint.check_out_dir(out, resume=True)
+    (out / checkpoint.MARKER).write_text("{}")  # a marker file that is not one
+    with pytest.raises(ValueError, match="not an atr-jax run's folder"):
         checkpoint.check_out_dir(out, resume=False)
 
 
@@ -319,6 +324,32 @@ def test_ctrl_c_during_set_up_is_one_line_and_exit_130(tmp_path):
     checkpoint.check_out_dir(out, resume=True)  # the printed command may continue it
 
 
+@pytest.mark.parametrize(
+    "signame, code, word",
+    [("SIGTERM", cli.EXIT_TERMINATED, "terminated"), ("SIGHUP", cli.EXIT_HUNG_UP, "hung up")],
+)
+def test_sigterm_and_sighup_take_the_ctrl_c_path(tmp_path, signame, code, word):
+    """A batch system's preemption (SIGTERM) or a closed terminal (SIGHUP): one line, the
+    signal's own exit code, and the run continues with --resume."""
+    import signal
+    import time
+
+    from atr_jax import checkpoint, fileio
+
+    (tmp_path / "tiny.toml").write_text(TINY)
+    out = tmp_path / "D"
+    proc = _start(["run", "--config", "tiny.toml", "--out", str(out), "--quiet"], tmp_path)
+    _wait_for(out / fileio.LOCK_NAME, proc)
+    time.sleep(1.0)  # in atr.run's set-up
+    proc.send_signal(getattr(signal, signame))
+    _, err = proc.communicate(timeout=60)
+    err = [line for line in err.splitlines() if line.strip()]
+    assert proc.returncode == code == 128 + getattr(signal, signame), (proc.returncode, err)
+    assert len(err) == 1 and err[0].startswith(f"atr-jax: {word} during "), err
+    assert "continue with: atr-jax run --config tiny.toml --out" in err[0] and "--resume" in err[0]
+    checkpoint.check_out_dir(out, resume=True)  # the printed command may continue it
+
+
 @pytest.mark.slow
 def test_large_seeds_run_their_own_streams(tmp_path):
     (tmp_path / "tiny.toml").write_text(TINY)
@@ -341,6 +372,7 @@ def test_folder_of_a_run_killed_in_iteration_0_starts_the_run(tmp_path):
     for resume in (False, True):
         out = tmp_path / f"D{int(resume)}"
         out.mkdir()
+        checkpoint.write_marker(out)
         (out / "config.json").write_text(json.dumps(cfg.to_dict()))
         args = ["run", "--config", "tiny.toml", "--out", str(out), "--quiet"]
         r = _run([*args, "--resume"] if resume else args, tmp_path)
