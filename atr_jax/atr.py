@@ -1,4 +1,4 @@
-"""The ATR loop (paper Sec. II, IV, V): plan -> evaluate -> pool -> utility -> demote -> stop?
+"""The ATR loop's driver (paper Sec. II, IV, V): plan -> evaluate -> pool -> utility -> demote.
 
 :func:`run` iterates over hand designs. Each iteration evaluates the current design on every
 object (:func:`atr_jax.evaluate.evaluate_object`: N planned grasps, top k kept), pools the kept
@@ -9,7 +9,10 @@ when fewer than ``min_fraction`` of the iteration's planned grasps reach contact
 met the criterion. Every completed iteration is checkpointed atomically, so a killed run
 resumes (``resume=True``) and ends with the same report as an uninterrupted one.
 
-The pure step functions live in :mod:`atr_jax.atr_step` and are re-exported here.
+:func:`drive` is the one loop: a run is one :class:`Replica` of it, the sweep's batched
+replicates (:mod:`atr_jax.replicates`) are many with their own planning of a turn. The state
+and its pure transitions live in :mod:`atr_jax.loop`, the pure array steps in
+:mod:`atr_jax.atr_step` (re-exported here).
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from atr_jax import (
     evaluate,
     fileio,
     hand_model,
+    loop,
     objects,
     outputs,
     provenance,
@@ -45,7 +49,6 @@ from atr_jax.atr_step import (  # noqa: F401  (re-exported API)
     should_stop,
     utility_index,
 )
-from atr_jax.checkpoint import CHECKPOINT  # noqa: F401  (the run folder's checkpoint file)
 from atr_jax.config import RunConfig
 from atr_jax.fileio import json_default as _json_default
 
@@ -82,13 +85,13 @@ def iteration_row(
     threshold = float(threshold)
     per_object = {
         name: {
-            "mean_energy": checkpoint.finite_mean(r.energies),
-            "quality_fraction": float(np.mean(r.energies < threshold)),
+            "mean_energy": loop.finite_mean(r.energies),
+            "quality_fraction": loop.quality_share(r.energies, threshold),
             "n_force_closure": int(r.force_closure.sum()),
             "n_kept": int(r.kept_mask.sum()),
             "n_no_legal_state": n_no_legal_state([r]),
             "timings": r.timings,
-            "survival": checkpoint.survival_of(checkpoint.chain_records([r]), budget),
+            "survival": loop.survival_of(loop.chain_records([r]), budget),
         }
         for name, r in zip(config.object_names, results, strict=True)
     }
@@ -100,8 +103,8 @@ def iteration_row(
         "init": np.asarray(design.init, np.float64).tolist(),
         "aggregate_range_rad": float(rng.sum()),
         "active_dofs": int((rng > atr_step.RANGE_TOL).sum()),
-        "mean_energy": checkpoint.finite_mean(energies),
-        "quality_fraction": float(np.mean(energies < threshold)),
+        "mean_energy": loop.finite_mean(energies),
+        "quality_fraction": loop.quality_share(energies, threshold),
         "planning_seconds": float(sum(r.timings["plan"] for r in results)),
         # the paper's planning time: legal iterations until a chain's best energy first fell
         # below the threshold (the budget where it never did), in seconds at the object's
@@ -114,7 +117,7 @@ def iteration_row(
         "median_steps_to_threshold": float(np.median(reached)) if len(reached) else None,
         # planning time as survival data (atr_jax.survival): the reached share, the
         # Kaplan-Meier median and restricted mean over all chains, draws per legal iteration
-        "survival": checkpoint.survival_of(checkpoint.chain_records(results), budget),
+        "survival": loop.survival_of(loop.chain_records(results), budget),
         # GraspIt's budget per chain: legal iterations (the counter), iterations run (failed
         # ones too), neighbours drawn, and the chains that the draw cap ended early
         "budget": {
@@ -163,15 +166,16 @@ def _from_process_0(fn):
 
 
 @dataclasses.dataclass(frozen=True)
-class _Options:
-    """How :func:`run` runs (not what it computes)."""
+class RunOptions:
+    """How a run goes (not what it computes): resume its folder, show progress bars, write the
+    final outputs, the device ``mesh``, ``log`` for messages and the ``time_limit`` (s)."""
 
-    resume: bool
-    progress: bool
-    write_outputs: bool
-    mesh: Any
-    log: Callable
-    time_limit: float | None
+    resume: bool = False
+    progress: bool = True
+    write_outputs: bool = True
+    mesh: Any = None
+    log: Callable = print
+    time_limit: float | None = None
 
 
 def run(
@@ -208,63 +212,156 @@ def run(
     _from_process_0(lambda: locks.append(checkpoint.claim_out_dir(out_dir, resume)))
     STATUS.update(out=str(out_dir), stage="checking the output folder", done=0)
     try:
-        opts = _Options(resume, progress, write_outputs, mesh, log, time_limit)
-        return _loop(config, out_dir, opts)
+        opts = RunOptions(resume, progress, write_outputs, mesh, log, time_limit)
+        return _run_one(config, out_dir, opts)
     finally:
         for lock in locks:
             lock.release()
 
 
-def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
-    """The ATR loop: plan -> acquire -> rank -> utility -> demote -> stop, one design each."""
+def _run_one(config: RunConfig, out_dir: Path, opts: RunOptions) -> dict:
+    """One run: the loop (:func:`drive`) over one :class:`Replica`."""
     t_start = time.perf_counter()
-    primary = jax.process_index() == 0  # the only process that reads or writes out_dir
     # a resumed checkpoint is verified before the set-up: a bad one stops the run at once
-    saved = _from_process_0(lambda: checkpoint.resume_state(out_dir, config, opts.resume, opts.log))
+    saved = _from_process_0(
+        lambda: _json_of(checkpoint.resume_state(out_dir, config, opts.resume, opts.log))
+    )
+    saved = None if saved is None else checkpoint.state_from_json(saved)
     STATUS.update(stage="set-up (objects, distance grids, compiling the programs)")
     setup = set_up(config, opts.mesh)
-    state = saved or checkpoint.new_state(setup.design, checkpoint.run_digests(config))
-    state = checkpoint.begin_call(state, time.perf_counter() - t_start)
-    if primary and saved is None:
+    replica = start(config, out_dir, setup, saved, time.perf_counter() - t_start, opts.log)
+    reports, paused = drive([replica], plan_replicas, opts, t_start)
+    return reports[replica.name]
+
+
+def _json_of(state: loop.LoopState | None):
+    return None if state is None else checkpoint.state_to_json(state)
+
+
+def _shared(state: loop.LoopState) -> loop.LoopState:
+    """Process 0's ``state`` on every process (all of them plan the same designs)."""
+    if jax.process_count() == 1:
+        return state
+    return checkpoint.state_from_json(_from_process_0(lambda: _json_of(state)))
+
+
+@dataclasses.dataclass
+class Replica:
+    """One run inside the loop (:func:`drive`): its name, config, output folder, set-up, log,
+    the loop state and the design its next iteration plans with. The state is replaced, never
+    changed, by the loop's transitions (:mod:`atr_jax.loop`)."""
+
+    name: str
+    config: RunConfig
+    out_dir: Path
+    setup: SetUp
+    state: loop.LoopState
+    design: hand_lib.HandDesign
+    log: Callable = print
+
+    @property
+    def live(self) -> bool:
+        return self.state.live
+
+    def key(self):
+        """The key of this replica's next iteration (its objects' streams fold into it)."""
+        return jax.random.fold_in(config_lib.prng_key(self.config.seed), self.state.n_done)
+
+
+def start(config: RunConfig, out_dir: Path, setup: SetUp, saved, setup_seconds: float, log=print):
+    """A :class:`Replica` that resumes the verified state ``saved`` or starts a new run (its
+    ``config.json`` written), this call's ``setup_seconds`` and provenance recorded; a
+    resolved threshold applies to its set-up."""
+    state = saved or loop.new_state(setup.design, checkpoint.run_digests(config))
+    state = loop.begin_call(state, setup_seconds, provenance.provenance())
+    if saved is None and jax.process_index() == 0:
         out_dir.mkdir(parents=True, exist_ok=True)
         fileio.atomic_json(
             out_dir / "config.json",
-            {"config": config.to_dict(), "provenance": state["provenance"][-1]},
+            {"config": config.to_dict(), "provenance": state.provenance[-1]},
         )
-    key = config_lib.prng_key(config.seed)
-    design = checkpoint.state_design(state, setup.design.names)
-    threshold = checkpoint.threshold_of(state, config)  # None: "quantile:Q" before iteration 0
+    threshold = loop.threshold_of(state, config)  # None: "quantile:Q" before iteration 0
     if threshold is not None:
         setup = with_threshold(setup, config, threshold)
-    bar = _progress_bar(config, state, opts.progress)
-    paused, done_here = False, 0  # iterations completed by this call
-    while state["stopped_because"] is None:
-        if _out_of_time(state, t_start, opts.time_limit, done_here > 0):
-            paused = True
-            break
-        i = len(state["rows"])
-        STATUS.update(stage=f"iteration {i}", done=i)
-        if checkpoint.threshold_of(state, config) is None:
-            setup = _calibrate(state, jax.random.fold_in(key, i), design, setup, config, opts)
-        t_iter = time.perf_counter()
-        results = plan_and_rank(
-            jax.random.fold_in(key, i), design, setup, config, opts.mesh, opts.progress
-        )
-        design = _advance(state, design, results, setup, config, time.perf_counter() - t_iter)
-        row = state["rows"][-1]
-        state = _from_process_0(lambda state=state: state)  # the same state on every process
-        if primary:
-            checkpoint.save(out_dir / checkpoint.CHECKPOINT, config, state)
-        STATUS.update(done=len(state["rows"]))
-        done_here += 1
-        bar.update(1)
-        bar.set_postfix(
-            q=f"{row['quality_fraction']:.2f}",
-            E=f"{row['mean_energy']:.1f}",
-            dofs=row["active_dofs"],
-        )
+    design = loop.state_design(state, setup.design)
+    return Replica(str(out_dir.name), config, out_dir, setup, state, design, log)
+
+
+def plan_replicas(replicas: list[Replica], opts: RunOptions) -> list:
+    """One turn's planning of each live replica, one after another (:func:`plan_and_rank`):
+    per replica ``(results, seconds)``, None for a stopped one."""
+    out = []
+    for r in replicas:
+        if not r.live:
+            out.append(None)
+            continue
+        t0 = time.perf_counter()
+        res = plan_and_rank(r.key(), r.design, r.setup, r.config, opts.mesh, opts.progress)
+        out.append((res, time.perf_counter() - t0))
+    return out
+
+
+def drive(
+    replicas: list[Replica], plan: Callable, opts: RunOptions, t_start: float, on_done=None
+) -> tuple:
+    """THE ATR loop, over one or many replicas: each turn plans every live replica
+    (``plan(replicas, opts)``: per replica ``(results, seconds)`` or None), then records,
+    stops or demotes each (:func:`advance`), saves its checkpoint and, once it stops, writes
+    its final outputs (then ``on_done(name, report)``). ``opts.time_limit`` pauses before a
+    turn that, estimated by the last one, would end past it (one turn at least). Returns
+    ``({name: report}, paused)``: a paused replica's report says ``"paused"``."""
+    reports: dict[str, dict] = {}
+
+    def done(r: Replica) -> None:
+        reports[r.name] = finish(r, opts, False, t_start)
+        if on_done is not None:
+            on_done(r.name, reports[r.name])
+
+    for r in replicas:
+        if not r.live:  # resumed after it stopped: only its final outputs were missing
+            done(r)
+    bar = _progress_bar(replicas, opts.progress)
+    paused, last = False, None
+    while any(r.live for r in replicas):
+        if opts.time_limit is not None and last is not None:
+            if time.perf_counter() - t_start + last > opts.time_limit:
+                paused = True
+                break
+        _report_stage(replicas)
+        t_turn = time.perf_counter()
+        for r in replicas:
+            if r.live and loop.threshold_of(r.state, r.config) is None:
+                _calibrate(r, opts)
+        for r, planned in zip(replicas, plan(replicas, opts), strict=True):
+            if planned is None:
+                continue
+            r.state, r.design = advance(r.state, r.design, *planned, r.setup, r.config)
+            r.state = _shared(r.state)
+            if jax.process_index() == 0:
+                checkpoint.save(r.out_dir / checkpoint.CHECKPOINT, r.config, r.state)
+            STATUS.update(done=r.state.n_done)
+            if not r.live:
+                done(r)
+        last = time.perf_counter() - t_turn
+        _update_bar(bar, replicas)
     bar.close()
-    return _finish(config, state, out_dir, opts, paused, t_start)
+    for r in replicas:
+        if paused and r.live:
+            reports[r.name] = finish(r, opts, True, t_start)
+    return reports, paused
+
+
+def _report_stage(replicas: list[Replica]) -> None:
+    """:data:`STATUS` at the start of a turn: the live replica furthest behind."""
+    live = [r for r in replicas if r.live]
+    first = min(live, key=lambda r: r.state.n_done)
+    i = first.state.n_done
+    stage = (
+        f"iteration {i}"
+        if len(replicas) == 1
+        else f"batched iteration ({len(live)} of {len(replicas)} replicates live)"
+    )
+    STATUS.update(out=str(first.out_dir), stage=stage, done=i)
 
 
 def with_threshold(setup: SetUp, config: RunConfig, threshold: float) -> SetUp:
@@ -273,56 +370,43 @@ def with_threshold(setup: SetUp, config: RunConfig, threshold: float) -> SetUp:
     plan = setup.eval_config.plan.replace(threshold=float(threshold))
     return setup._replace(
         eval_config=setup.eval_config.replace(plan=plan),
-        params=checkpoint.demotion_params(config, threshold),
+        params=loop.demotion_params(config, threshold),
     )
 
 
-def _calibrate(state: dict, key, design, setup: SetUp, config: RunConfig, opts) -> SetUp:
+def _calibrate(r: Replica, opts: RunOptions) -> None:
     """Resolve ``energy_threshold = "quantile:Q"`` from the original design's planned energies:
-    plan iteration 0 once, take the quantile (recorded as ``state["energy_threshold"]``) and
-    return the set-up that plans with it. The caller plans iteration 0 again with the same
-    keys, which gives the same states (planning does not read the threshold; only the chains'
-    steps to it change); its time counts as this call's set-up."""
+    plan iteration 0 once, take the quantile (recorded in the state) and plan with it. The
+    turn plans iteration 0 again with the same keys, which gives the same states (planning
+    does not read the threshold; only the chains' steps to it change); its time counts as
+    this call's set-up."""
     t0 = time.perf_counter()
-    opts.log(f"energy_threshold = {config.energy_threshold!r}: planning iteration 0 to resolve it")
-    results = plan_and_rank(key, design, setup, config, opts.mesh, opts.progress)
-    energies = np.concatenate([r.energies for r in results])
-    threshold = config.resolve_threshold(energies)
-    state["energy_threshold"] = threshold
-    state["setup_seconds"][-1] += time.perf_counter() - t0
-    opts.log(f"energy_threshold = {config.energy_threshold} resolves to {threshold:.4g}")
-    return with_threshold(setup, config, threshold)
+    setting = r.config.energy_threshold
+    r.log(f"energy_threshold = {setting!r}: planning iteration 0 to resolve it")
+    results = plan_and_rank(r.key(), r.design, r.setup, r.config, opts.mesh, opts.progress)
+    threshold = r.config.resolve_threshold(np.concatenate([x.energies for x in results]))
+    r.state = loop.with_resolved_threshold(r.state, threshold, time.perf_counter() - t0)
+    r.setup = with_threshold(r.setup, r.config, threshold)
+    r.log(f"energy_threshold = {setting} resolves to {threshold:.4g}")
 
 
-def _advance(state: dict, design, results, setup: SetUp, config: RunConfig, seconds: float):
+def advance(state: loop.LoopState, design, results, seconds: float, setup: SetUp, config):
     """Everything an iteration does after planning (``results``: one per object; ``seconds``
-    spent on them): measure (:func:`_measure`), record the row into ``state``, apply the
-    stopping rule and, unless it stops, demote. Returns the design of the next iteration
-    (``design`` itself when the run stops). One replicate's step of a batched sweep too
-    (:mod:`atr_jax.replicates`)."""
-    i = len(state["rows"])
+    spent on them): measure (:func:`measure`: the report row, the hold check), then the
+    loop's transitions :func:`atr_jax.loop.record` and :func:`atr_jax.loop.conclude` (stop,
+    or demote). Returns ``(state, the next iteration's design)``."""
     t_measure = time.perf_counter()
-    threshold = checkpoint.threshold_of(state, config)
-    row, use = _measure(i, design, results, setup, config, state["pending_demoted"], threshold)
+    threshold = loop.threshold_of(state, config)
+    row, use = measure(
+        state.n_done, design, results, setup, config, state.pending_demoted, threshold
+    )
     row["seconds"] = seconds + time.perf_counter() - t_measure
     row["device"] = provenance.device_label()  # provenance: a resumed run may change machines
     row["machine"] = provenance.machine_label()  # seconds compare only on the same machine
     row["planner"] = setup.eval_config.plan.planner  # "auto" resolved
-    kept = checkpoint.record(state, row, results, use, config.object_names)
-    energies = np.concatenate([r.energies for r in results])
-    stop = atr_step.should_stop(energies, threshold, setup.params.min_fraction)
-    if not bool(stop):
-        state["min_complexity"] = i
-    state["stopped_because"] = checkpoint.stop_reason(
-        not stop, row, len(kept), design, config, threshold
-    )
-    if state["stopped_because"] is None:
-        design, state["pending_demoted"] = checkpoint.next_design(
-            design, kept, config, setup.params
-        )
-        state["design"] = checkpoint.design_dict(design)
-    state["seconds"] += row["seconds"]
-    return design
+    state, kept = loop.record(state, row, results, use, config.object_names)
+    rule = loop.Rule(config, setup.params, threshold)
+    return loop.conclude(state, row, kept, design, rule)
 
 
 class SetUp(NamedTuple):
@@ -340,7 +424,7 @@ class SetUp(NamedTuple):
 def set_up(config: RunConfig, mesh=None) -> SetUp:
     """Objects, scenes (distance grids) and the evaluation settings; the memory pre-check
     compiles the programs (cached for the run) before anything is written."""
-    hand, objs, scenes = _scenes(config)
+    hand, objs, scenes = load_scenes(config)
     design = hand.design
     eval_cfg = evaluate.EvalConfig(
         config.plan_settings(mesh), top_k=config.top_k, solution=config.solution
@@ -348,10 +432,10 @@ def set_up(config: RunConfig, mesh=None) -> SetUp:
     eval_cfg = evaluate.check_memory(
         scenes, design.lower, design.upper, eval_cfg, mesh, config.batch_objects
     )
-    return SetUp(hand, design, objs, scenes, eval_cfg, checkpoint.demotion_params(config))
+    return SetUp(hand, design, objs, scenes, eval_cfg, loop.demotion_params(config))
 
 
-def _scenes(config: RunConfig) -> tuple:
+def load_scenes(config: RunConfig) -> tuple:
     """The hand, the objects and their compiled scenes (distance grids) of ``config``."""
     objs = [objects.load_entry(o, friction=config.friction or None) for o in config.objects]
     hand = hand_model.load(config.hand)
@@ -375,9 +459,9 @@ def plan_and_rank(
     return [evaluate.evaluate_object(k, sc, lo, hi, cfg, mesh=mesh) for k, sc in bar]
 
 
-def _measure(i, design, results, setup: SetUp, config: RunConfig, demoted, threshold) -> tuple:
-    """The iteration's report row and, per object, the kept grasps that enter the utility
-    index (all kept ones; with ``hold_prune`` only those that hold)."""
+def measure(i, design, results, setup: SetUp, config: RunConfig, demoted, threshold) -> tuple:
+    """The iteration's report row (:func:`iteration_row`) and, per object, the kept grasps
+    that enter the utility index (all kept ones; with ``hold_prune`` only those that hold)."""
     row = iteration_row(i, design, results, config, demoted, setup.params, threshold)
     use = [r.kept_mask for r in results]
     if config.hold_check:  # physics check of the kept grasps (atr_jax.hold)
@@ -391,38 +475,42 @@ def _measure(i, design, results, setup: SetUp, config: RunConfig, demoted, thres
     return row, use
 
 
-def _out_of_time(state: dict, t_start: float, time_limit, ran_one: bool) -> bool:
-    """Pause before an iteration that, estimated by the last one, would end past the limit
-    (at least one iteration runs per call; the checkpoint is already written)."""
-    if time_limit is None or not ran_one or not state["rows"]:
-        return False
-    return time.perf_counter() - t_start + state["rows"][-1]["seconds"] > time_limit
-
-
-def _progress_bar(config: RunConfig, state: dict, progress: bool):
+def _progress_bar(replicas: list[Replica], progress: bool):
     from tqdm.auto import tqdm
 
     return tqdm(
-        total=config.max_iterations + 1,
+        total=max(r.config.max_iterations + 1 for r in replicas),
         desc="ATR iterations",
         disable=not progress,
-        initial=len(state["rows"]),
+        initial=min(r.state.n_done for r in replicas),
     )
 
 
-def _finish(config, state, out_dir: Path, opts: _Options, paused: bool, t_start: float) -> dict:
-    """The report; with the run complete, its final outputs (:func:`atr_jax.outputs.write`)."""
-    report = build_report(config, state)
+def _update_bar(bar, replicas: list[Replica]) -> None:
+    bar.update(1)
+    if len(replicas) > 1:
+        bar.set_postfix(live=sum(r.live for r in replicas))
+        return
+    row = replicas[0].state.rows[-1]
+    bar.set_postfix(
+        q=f"{row['quality_fraction']:.2f}", E=f"{row['mean_energy']:.1f}", dofs=row["active_dofs"]
+    )
+
+
+def finish(r: Replica, opts: RunOptions, paused: bool, t_start: float) -> dict:
+    """The report of replica ``r``; with its run complete, its final outputs
+    (:func:`atr_jax.outputs.write`, unless ``opts.write_outputs`` is False)."""
+    report = build_report(r.config, r.state)
     report["wall_seconds_this_process"] = time.perf_counter() - t_start
     report["paused"] = paused
     if paused:
-        opts.log(
-            f"paused after iteration {len(state['rows']) - 1} (time limit {opts.time_limit:g} s); "
+        r.log(
+            f"paused after iteration {r.state.n_done - 1} (time limit {opts.time_limit:g} s); "
             f"continue with --resume"
         )
     elif opts.write_outputs and jax.process_index() == 0:
         STATUS["stage"] = "writing the final outputs"
-        outputs.write(report, state, out_dir)
+        outputs.write(report, r.state, r.out_dir)
     return report
 
 
@@ -444,42 +532,54 @@ def report_devices(rows: list[dict], current: str) -> str:
     return "; ".join(parts)
 
 
-def build_report(config: RunConfig, state: dict) -> dict:
-    """The report dict from a run's checkpoint state (a partial run reports what it has)."""
-    stopped = (
-        state["stopped_because"]
-        or f"interrupted after iteration {len(state['rows']) - 1} (partial)"
-    )
+def build_report(config: RunConfig, state: loop.LoopState) -> dict:
+    """The report dict from a run's loop state (a partial run reports what it has)."""
+    stopped = state.stopped_because or f"interrupted after iteration {state.n_done - 1} (partial)"
     hand = hand_model.load(config.hand).describe()
+    calls = list(state.provenance)
     return {
         "config": config.to_dict(),
         "dof_names": hand["dof_names"],
         "hand": hand,
-        "iterations": state["rows"],
-        "minimum_complexity_iteration": int(state["min_complexity"] or 0),
+        "iterations": list(state.rows),
+        "minimum_complexity_iteration": int(state.min_complexity or 0),
         # the stopping rule's energy threshold: the setting and the value in force
         "energy_threshold": {
             "setting": config.energy_threshold,
-            "value": checkpoint.threshold_of(state, config),
+            "value": loop.threshold_of(state, config),
         },
         "stopped_because": stopped
-        + ("" if state["min_complexity"] is not None else "; the original design already failed"),
-        "device": report_devices(state["rows"], provenance.device_label()),
+        + ("" if state.min_complexity is not None else "; the original design already failed"),
+        "device": report_devices(list(state.rows), provenance.device_label()),
         "jax_version": jax.__version__,
         # the code and machine of the call that wrote this report, and of every call
-        "provenance": (state.get("provenance") or [provenance.provenance()])[-1],
-        "provenance_calls": state.get("provenance", []),
-        "seconds_total": float(state["seconds"]),
+        "provenance": (calls or [provenance.provenance()])[-1],
+        "provenance_calls": calls,
+        "seconds_total": float(state.seconds),
         # set-up of every call that ran (scenes, distance grids, compiling the programs)
-        "setup_seconds": float(sum(state.get("setup_seconds", []))),
+        "setup_seconds": float(sum(state.setup_seconds)),
     }
 
 
 __all__ = [
-    "run",
-    "iteration_row",
+    "RunOptions",
+    "Replica",
+    "STATUS",
+    "SetUp",
+    "advance",
     "build_report",
+    "drive",
+    "finish",
+    "iteration_row",
+    "load_scenes",
+    "measure",
     "n_no_legal_state",
+    "plan_and_rank",
+    "plan_replicas",
+    "run",
+    "set_up",
+    "start",
+    "with_threshold",
     "DemotionParams",
     "demote",
     "levels",

@@ -48,14 +48,14 @@ N_PALM_SLOTS = hand_model.N_PALM_SECTORS  # palm contact slots; a hand has one p
 @dataclasses.dataclass(frozen=True)
 class AutograspParams:
     """Autograsp settings (metres / radians). Traced leaves, so a sweep can vmap them;
-    ``approach_iters`` and ``close_iters`` are static loop lengths."""
+    ``approach_iters`` and ``close_iters`` are static loop lengths. The joints' closing
+    velocities are the hand's (:attr:`atr_jax.hand_model.HandModel.close_velocity`)."""
 
     approach_step: jax.Array = dataclasses.field(default_factory=lambda: jnp.float32(0.01))
     approach_max: jax.Array = dataclasses.field(default_factory=lambda: jnp.float32(0.25))
     gap_tol: jax.Array = dataclasses.field(default_factory=lambda: jnp.float32(1e-4))
     contact_tol: jax.Array = dataclasses.field(default_factory=lambda: jnp.float32(2e-4))
     march_step: jax.Array = dataclasses.field(default_factory=lambda: jnp.float32(0.05))
-    distal_ratio: jax.Array = dataclasses.field(default_factory=lambda: jnp.float32(0.5))
     t_max: jax.Array = dataclasses.field(default_factory=lambda: jnp.float32(5.0))
     approach_iters: int = dataclasses.field(default=48, metadata=dict(static=True))
     close_iters: int = dataclasses.field(default=96, metadata=dict(static=True))

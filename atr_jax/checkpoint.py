@@ -11,11 +11,12 @@ one line and exits 2) naming the file and the first inconsistency found:
 * the content hash (a hand-edited metric or limit changes it);
 * the schema: the config is a valid :class:`~atr_jax.config.RunConfig`, every state field and
   report row has its type and shape;
-* the history: row 0 is the original hand (Table I), and every later design is re-derived
-  from its predecessor's kept solutions by the pure step :func:`atr_jax.atr_step.demote`
-  (limits, initial posture and demoted DOFs); each row's quality fraction, mean energy,
-  levels and counts are recomputed from its energies and design; the stopping rule holds
-  (only the last row may miss ``min_fraction``).
+* the history, replayed with the loop's own transitions (:mod:`atr_jax.loop`): row 0 is the
+  original hand (Table I), every later design is what :func:`atr_jax.loop.conclude` derives
+  from its predecessor's kept solutions (limits, initial posture and demoted DOFs), each
+  row's quality fraction, mean energy, levels and counts are recomputed from its energies and
+  design, and the stopping rule, the stopping point and the minimum-complexity design are the
+  replayed loop's.
 
 Checkpoints written before the hash existed (no ``version``) are read by ``atr-jax analyse``
 (``require_hash=False``: every other check still applies) but not resumed.
@@ -32,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from atr_jax import config as config_lib
-from atr_jax import fileio, provenance
+from atr_jax import fileio, loop
 from atr_jax.fileio import atomic_write, json_default
 
 CHECKPOINT = "checkpoint.json"  # in the run's output folder
@@ -41,7 +42,6 @@ VERSION = 2
 # Re-derived limits may differ from a checkpoint's by float32 rounding when the run was made
 # on another device (GPU vs CPU reductions); a changed design differs by far more.
 LIMIT_TOL = 1e-5
-_DESIGN_KEYS = ("lower", "upper", "init", "bound_lower", "bound_upper")
 
 
 class CheckpointError(ValueError):
@@ -57,9 +57,12 @@ def content_hash(config: dict, state: dict) -> str:
     return hashlib.sha256(_canonical({"config": config, "state": state})).hexdigest()
 
 
-def save(path, config: config_lib.RunConfig | dict, state: dict) -> None:
-    """Write the checkpoint of ``config`` and ``state`` atomically, with its content hash."""
+def save(path, config: config_lib.RunConfig | dict, state: loop.LoopState | dict) -> None:
+    """Write the checkpoint of ``config`` and ``state`` (a loop state or its JSON form)
+    atomically, with its content hash."""
     cfg = config.to_dict() if isinstance(config, config_lib.RunConfig) else config
+    if isinstance(state, loop.LoopState):
+        state = state_to_json(state)
     # the hash is of the JSON values (numpy scalars become numbers), which load() reads back
     plain = json.loads(json.dumps({"config": cfg, "state": state}, default=json_default))
     cfg, state = plain["config"], plain["state"]
@@ -194,186 +197,335 @@ def verify(doc, require_hash: bool = True) -> None:
     verify_state(doc["state"], cfg, require_energies="version" in doc)
 
 
-# ----------------------------------------------------------------------------- the run's state
-# The state is the loop's whole memory between iterations, as JSON values: the report rows,
-# each iteration's kept solutions, planned energies and one grasp per object, the design the
-# next iteration plans with and the DOFs its predecessor demoted, the stopping point, and the
-# time and provenance of every call that ran (a resumed run may change machines or code).
+# ----------------------------------------------------------------------------- the state's JSON
+# The checkpoint's ``state`` is :class:`atr_jax.loop.LoopState` as JSON values. Keys that
+# states written by older versions lack (energies, preshapes, chain records, digests, calls)
+# read as empty.
+
+_STATE_TYPES = (
+    ("rows", list),
+    ("solutions", dict),
+    ("grasps", dict),
+    ("design", dict),
+    ("pending_demoted", list),
+    ("min_complexity", int | type(None)),
+    ("stopped_because", str | type(None)),
+    ("seconds", int | float),
+)
+_OPTIONAL_TYPES = (
+    ("preshapes", dict),
+    ("chains", dict),
+    ("mesh_sha256", dict),
+    ("setup_seconds", list),
+    ("provenance", list),
+    ("energy_threshold", int | float),
+)
 
 
-def new_state(design, mesh_sha256: dict | None = None) -> dict:
-    """The state before iteration 0, planning with ``design``; ``mesh_sha256``: the digests of
-    the run's mesh and hand files (:func:`run_digests`), checked on resume."""
-    return {
-        "mesh_sha256": dict(mesh_sha256 or {}),
-        "rows": [],
-        "solutions": {},
-        "energies": {},
-        "grasps": {},
-        "design": design_dict(design),
-        "pending_demoted": [],
-        "min_complexity": None,
-        "stopped_because": None,
-        "seconds": 0.0,
-    }
+def state_to_json(state: loop.LoopState) -> dict:
+    """The JSON form of a loop state (the checkpoint's ``state``)."""
+    doc = {f.name: getattr(state, f.name) for f in dataclasses.fields(state)}
+    for k in ("rows", "pending_demoted", "setup_seconds", "provenance"):
+        doc[k] = list(doc[k])
+    for k in ("energy_threshold", "energies"):
+        if doc[k] is None:
+            del doc[k]
+    return doc
 
 
-def design_dict(d) -> dict:
-    """A design's limits, initial posture and bounds as JSON lists (float32 values exactly)."""
-    return {k: np.asarray(getattr(d, k), np.float64).tolist() for k in _DESIGN_KEYS}
+def state_from_json(doc, require_energies: bool = True) -> loop.LoopState:
+    """The loop state of a checkpoint's ``state`` (its fields' types checked; raises
+    :class:`CheckpointError` naming the first wrong one)."""
+    _need(isinstance(doc, dict), f"state: expected an object, got {type(doc).__name__}")
+    for k, types in (*_STATE_TYPES, *_OPTIONAL_TYPES):
+        required = (k, types) in _STATE_TYPES
+        _need(k in doc or not required, f"state: missing key {k!r}")
+        v = doc.get(k)
+        _need(
+            (v is None and not required) or (isinstance(v, types) and not isinstance(v, bool)),
+            f"state.{k}: unexpected type {type(v).__name__}",
+        )
+    energies = doc.get("energies")
+    if require_energies or energies is not None:
+        _need(isinstance(energies, dict), "state: missing key 'energies'")
+    return loop.LoopState(
+        rows=tuple(doc["rows"]),
+        design=doc["design"],
+        pending_demoted=tuple(doc["pending_demoted"]),
+        min_complexity=doc["min_complexity"],
+        stopped_because=doc["stopped_because"],
+        seconds=float(doc["seconds"]),
+        solutions=doc["solutions"],
+        preshapes=doc.get("preshapes") or {},
+        energies=energies,
+        chains=doc.get("chains") or {},
+        grasps=doc["grasps"],
+        energy_threshold=doc.get("energy_threshold"),
+        mesh_sha256=doc.get("mesh_sha256") or {},
+        setup_seconds=tuple(doc.get("setup_seconds") or ()),
+        provenance=tuple(doc.get("provenance") or ()),
+    )
 
 
-def state_design(state: dict, names: tuple[str, ...] | None = None):
-    """The design the state's next iteration plans with (``names``: the hand's DOF names,
-    default the paper hand's)."""
-    from atr_jax import hand as hand_lib
-
-    arrays = (state["design"][k] for k in _DESIGN_KEYS)
-    return hand_lib.design_from_arrays(*arrays, **({"names": names} if names else {}))
+def read(path, require_hash: bool = True) -> tuple[dict, loop.LoopState]:
+    """:func:`load` a checkpoint: its config (a dict, as saved) and its loop state."""
+    saved = load(path, require_hash=require_hash)
+    return saved["config"], state_from_json(saved["state"], require_energies=False)
 
 
-def begin_call(state: dict, setup_seconds: float) -> dict:
-    """``state`` with this call's set-up time and provenance appended."""
-    state["setup_seconds"] = [*state.get("setup_seconds", []), setup_seconds]
-    state["provenance"] = [*state.get("provenance", []), provenance.provenance()]
+# ----------------------------------------------------------------------------- verification
+
+
+def verify_state(doc, cfg: config_lib.RunConfig, require_energies: bool = True) -> loop.LoopState:
+    """Schema and history checks of a checkpoint's ``state`` against its config ``cfg``: the
+    loop's own transitions (:func:`atr_jax.loop.conclude`) are replayed over its rows from the
+    hand's original design, and every row and the state must be what they give."""
+    state = state_from_json(doc, require_energies)
+    base = cfg.hand_design()  # the original design (the paper hand: Table I)
+    _verify_fields(state, cfg, base)
+    threshold = _verified_threshold(state, cfg)
+    rule = loop.Rule(cfg, loop.demotion_params(cfg, threshold), threshold)
+    replay, expected = loop.new_state(base), base
+    for i, row in enumerate(state.rows):
+        _need(replay.live, f"state.rows[{i - 1}]: the run should have stopped here (stopping rule)")
+        design = _verify_row(row, i, expected, replay, base, rule)
+        _verify_energies(state, row, i, cfg, threshold)
+        kept = _verify_kept(state, row, i, cfg, len(base.names))
+        replay, expected = loop.conclude(replay, row, kept, design, rule)
+    _verify_end(state, replay, expected)
     return state
 
 
-def record(state: dict, row: dict, results, use, names) -> np.ndarray:
-    """Append an evaluated iteration to ``state``: its report ``row``, the kept solutions
-    (``use``: per object, the grasps that enter the utility index) and their preshapes, every
-    planned energy and chain record (:func:`chain_records`) and the best kept grasp of each
-    object. Returns the pooled kept solutions ``(n, n_dof)``."""
-    from atr_jax.anneal import N_POSE
-
-    i = str(row["index"])
-    kept = np.concatenate([r.kept_q[m] for r, m in zip(results, use, strict=True)])
-    pre = np.concatenate(
-        [
-            r.preshape_x[np.maximum(r.kept_index, 0)][m][:, N_POSE:]
-            for r, m in zip(results, use, strict=True)
-        ]
+def _verify_fields(state: loop.LoopState, cfg: config_lib.RunConfig, base) -> None:
+    """The state's next design and demoted DOFs have the hand's shape and bounds."""
+    n_dof = len(base.names)
+    for k in loop.DESIGN_KEYS:
+        _vec(state.design.get(k), f"state.design.{k}", n_dof)
+    _need(
+        all(isinstance(i, int) and 0 <= i < n_dof for i in state.pending_demoted),
+        f"state.pending_demoted: expected DOF indices 0..{n_dof - 1}",
     )
-    state["rows"].append(row)
-    state["solutions"][i] = kept.tolist()
-    # the same kept grasps' planned preshapes (the "preshape" solution) and every chain's
-    # planning-time record, for re-analysis without re-planning
-    state.setdefault("preshapes", {})[i] = pre.tolist()
-    state.setdefault("chains", {})[i] = chain_records(results)
-    state.setdefault("energies", {})[i] = np.concatenate([r.energies for r in results]).tolist()
-    state["grasps"][i] = {
-        name: {
-            "q": r.grasp_q[r.kept_index[0]].tolist(),
-            "wrist": r.grasp_wrist[r.kept_index[0]].tolist(),
-            "epsilon": float(r.epsilon[r.kept_index[0]]),
-            "energy": float(r.energies[r.kept_index[0]]),
-        }
-        for name, r in zip(names, results, strict=True)
-        if r.kept_index[0] >= 0
-    }
-    return kept
-
-
-def stop_reason(
-    met: bool, row: dict, n_kept: int, design, cfg: config_lib.RunConfig, threshold: float
-) -> str | None:
-    """Why the run stops after the iteration of report ``row`` (None: it goes on). ``met``:
-    its grasps met the quality criterion (:func:`atr_jax.atr_step.should_stop` is False);
-    ``threshold``: the energy threshold in force (:func:`threshold_of`)."""
-    from atr_jax import atr_step
-
-    i = row["index"]
-    if not met:
-        return (
-            f"quality fraction {row['quality_fraction']:.3f} < {cfg.min_fraction} "
-            f"(energy < {threshold_label(cfg, threshold)}) at iteration {i}"
+    for k in ("bound_lower", "bound_upper"):
+        _need(
+            _close(state.design[k], getattr(base, k)),
+            f"state.design.{k}: not the hand's joint bounds (Table I)",
         )
-    if i >= cfg.max_iterations:
-        return f"reached max_iterations = {cfg.max_iterations}"
-    if n_kept == 0:
-        return f"no force-closure grasp kept at iteration {i}"
-    if not np.any(np.asarray(design.motion_range) > atr_step.RANGE_TOL):
-        return "every DOF is locked"
-    return None
+    n_rows = len(state.rows)
+    _need(
+        n_rows <= cfg.max_iterations + 1,
+        f"state.rows: {n_rows} rows, more than max_iterations + 1 = {cfg.max_iterations + 1}",
+    )
+    _need(n_rows or state.live, "state.stopped_because: set with no rows")
 
 
-def demotion_params(cfg: config_lib.RunConfig, threshold: float | None = None):
-    """The :class:`~atr_jax.atr_step.DemotionParams` of ``cfg`` (its stopping rule), with
-    ``threshold`` the resolved energy threshold (default: ``cfg``'s number; a quantile not
-    yet resolved gives :attr:`~atr_jax.config.RunConfig.provisional_threshold`)."""
-    import jax.numpy as jnp
+_ROW_KEYS = (
+    "index",
+    "lower",
+    "upper",
+    "init",
+    "demoted",
+    "levels",
+    "quality_fraction",
+    "mean_energy",
+    "n_planned",
+    "n_force_closure",
+    "active_dofs",
+    "aggregate_range_rad",
+    "objects",
+)
 
+
+def _verify_row(row, i: int, expected, replay: loop.LoopState, base, rule: loop.Rule):
+    """Row ``i`` is the design the replayed loop plans next (``expected``, demoting
+    ``replay.pending_demoted``), with its levels and range sums. Returns the row's design."""
     from atr_jax import atr_step
 
-    if threshold is None:
-        threshold = cfg.provisional_threshold
-    return atr_step.DemotionParams().replace(
-        energy_threshold=jnp.float32(threshold),
-        min_fraction=jnp.float32(cfg.min_fraction),
+    where = f"state.rows[{i}]"
+    _need(isinstance(row, dict), f"{where}: expected an object")
+    for k in _ROW_KEYS:
+        _need(k in row, f"{where}: missing key {k!r}")
+    _need(row["index"] == i, f"{where}.index: expected {i}, got {row['index']!r}")
+    n_dof = len(base.names)
+    for k in ("lower", "upper", "init"):
+        got = _vec(row[k], f"{where}.{k}", n_dof)
+        off = int(np.argmax(np.abs(got - np.asarray(getattr(expected, k)))))
+        _need(
+            _close(got, getattr(expected, k)),
+            f"{where}.{k}: not the design "
+            + ("of Table I" if i == 0 else f"that demoting design {i - 1} gives")
+            + f" (DOF {off})",
+        )
+    want = list(replay.pending_demoted)
+    _need(
+        row["demoted"] == want,
+        f"{where}.demoted: {row['demoted']!r}, but demoting design {i - 1} demotes {want!r}"
+        if i
+        else f"{where}.demoted: expected [], got {row['demoted']!r}",
     )
-
-
-def threshold_label(cfg: config_lib.RunConfig, threshold: float) -> str:
-    """``15.0``, or ``quantile:0.72 = 10.21`` for a resolved quantile threshold."""
-    if cfg.threshold_quantile is None:
-        return f"{float(threshold)}"
-    return f"{cfg.energy_threshold} = {float(threshold):.4g}"
-
-
-def threshold_of(state: dict, cfg: config_lib.RunConfig) -> float | None:
-    """The energy threshold in force for a run's ``state``: ``cfg``'s number, or for
-    ``"quantile:Q"`` the value resolved from iteration 0's planned energies (recorded as
-    ``state["energy_threshold"]``; None before iteration 0)."""
-    if cfg.threshold_quantile is None:
-        return float(cfg.energy_threshold)
-    t = state.get("energy_threshold")
-    return None if t is None else float(t)
-
-
-def chain_records(results) -> dict:
-    """Every planned chain's planning-time record, in object order (JSON lists): ``steps``
-    (the legal iteration at which its best energy first fell below the threshold; -1 where it
-    never did), ``n_legal`` (legal iterations run: the budget unless the draw cap ended it)
-    and ``n_draws`` (neighbours drawn)."""
-    cat = lambda f: np.concatenate([np.asarray(getattr(r, f)) for r in results])  # noqa: E731
-    reached = cat("reached_threshold").astype(bool)
-    return {
-        "steps": np.where(reached, cat("steps_to_threshold"), -1).astype(int).tolist(),
-        "n_legal": cat("n_legal").astype(int).tolist(),
-        "n_draws": cat("n_draws").astype(int).tolist(),
-    }
-
-
-def survival_of(records: dict, budget: int) -> dict:
-    """:func:`atr_jax.survival.chain_statistics` of :func:`chain_records` ``records``."""
-    from atr_jax import survival
-
-    steps = np.asarray(records["steps"], np.int64)
-    return survival.chain_statistics(
-        steps, steps >= 0, records["n_legal"], records["n_draws"], budget
+    design = design_at(row, base)
+    rng = np.asarray(design.motion_range, np.float64)
+    levels = np.asarray(atr_step.levels(design, rule.params)).astype(int).tolist()
+    _need(row["levels"] == levels, f"{where}.levels: do not match the design's ranges")
+    _need(
+        row["active_dofs"] == int((rng > atr_step.RANGE_TOL).sum()),
+        f"{where}.active_dofs: does not match the design",
     )
+    _need(
+        _is_num(row["aggregate_range_rad"])
+        and _same_number(row["aggregate_range_rad"], float(rng.sum())),
+        f"{where}.aggregate_range_rad: does not match the design",
+    )
+    _need(_is_num(row["quality_fraction"]), f"{where}.quality_fraction: not a number")
+    return design
 
 
-def next_design(design, kept: np.ndarray, cfg: config_lib.RunConfig, params):
-    """The demoted design (:func:`atr_jax.atr_step.demote`) from an iteration's pooled kept
-    solutions, padded to the pool's static size (objects x top_k) with a mask; returns
-    ``(design, demoted DOF indices)``."""
-    import jax.numpy as jnp
+def _verify_energies(state: loop.LoopState, row: dict, i: int, cfg, threshold: float) -> None:
+    """Row ``i``'s quality fraction and mean energy, overall and per object, recomputed from
+    its planned energies (states written before energies were recorded are not checked)."""
+    if state.energies is None:
+        return
+    where, n = f"state.rows[{i}]", len(cfg.objects) * cfg.n_chains
+    e = state.energies.get(str(i))
+    _need(
+        isinstance(e, list) and len(e) == n and all(_is_num(v) for v in e),
+        f"state.energies[{i}]: expected {n} numbers",
+    )
+    e = np.asarray(e, np.float32)
+    _need(row["n_planned"] == n, f"{where}.n_planned: expected {n}")
+    _need(
+        _same_number(row["quality_fraction"], loop.quality_share(e, threshold)),
+        f"{where}.quality_fraction: {row['quality_fraction']!r} is not the fraction of "
+        f"its energies below {threshold}",
+    )
+    _need(
+        _is_num(row["mean_energy"]) and _same_number(row["mean_energy"], loop.finite_mean(e)),
+        f"{where}.mean_energy: {row['mean_energy']!r} is not the mean of its energies",
+    )
+    per = row["objects"]
+    _need(
+        isinstance(per, dict) and list(per) == list(cfg.object_names),
+        f"{where}.objects: expected the config's objects",
+    )
+    for j, name in enumerate(cfg.object_names):
+        eo, m = e[j * cfg.n_chains : (j + 1) * cfg.n_chains], per[name]
+        _need(
+            isinstance(m, dict)
+            and _is_num(m.get("quality_fraction"))
+            and _same_number(m["quality_fraction"], loop.quality_share(eo, threshold))
+            and _is_num(m.get("mean_energy"))
+            and _same_number(m["mean_energy"], loop.finite_mean(eo)),
+            f"{where}.objects.{name}: metrics do not match its energies",
+        )
 
-    from atr_jax import atr_step
 
+def _verify_kept(state: loop.LoopState, row: dict, i: int, cfg, n_dof: int) -> np.ndarray:
+    """Row ``i``'s kept solutions (at most the pool, as many as its objects' ``n_kept``) and
+    chain records; returns the kept solutions."""
+    sol = _matrix(state.solutions.get(str(i)), f"state.solutions[{i}]", n_dof)
     n_pool = len(cfg.objects) * cfg.top_k
-    pool = jnp.zeros((n_pool, kept.shape[1]), jnp.float32)
-    pool = pool.at[: len(kept)].set(jnp.asarray(kept, jnp.float32))
-    new, demoted = atr_step.demote(
-        design,
-        pool,
-        n_demote=cfg.n_demote,
-        mask=jnp.arange(n_pool) < len(kept),
-        variant=cfg.utility_variant,
-        params=params,
+    _need(len(sol) <= n_pool, f"state.solutions[{i}]: {len(sol)} rows, more than {n_pool}")
+    _need(isinstance(row["objects"], dict), f"state.rows[{i}].objects: expected an object")
+    n_kept = sum(m.get("n_kept", -1) for m in row["objects"].values() if isinstance(m, dict))
+    _need(
+        n_kept == len(sol),
+        f"state.rows[{i}].objects: n_kept sums to {n_kept}, "
+        f"but state.solutions[{i}] has {len(sol)} rows",
     )
-    return new, list(atr_step.demoted_indices(demoted))
+    _verify_records(state, row, i, cfg, len(sol), n_dof)
+    return sol
+
+
+def _verify_end(state: loop.LoopState, replay: loop.LoopState, expected) -> None:
+    """The state's stopping point, minimum-complexity design, next design and pending
+    demotions are the replayed loop's."""
+    if state.rows:
+        _need(
+            state.live == replay.live,
+            "state.stopped_because: "
+            + (
+                "set, but the stopping rule had not fired"
+                if replay.live
+                else "not set, but the stopping rule fired"
+            ),
+        )
+        _need(
+            state.min_complexity == replay.min_complexity,
+            f"state.min_complexity: {state.min_complexity!r}, expected {replay.min_complexity!r}",
+        )
+    for k in ("lower", "upper", "init"):
+        _need(
+            _close(state.design[k], getattr(expected, k)),
+            f"state.design.{k}: not the design that demoting the last row gives",
+        )
+    want = list(replay.pending_demoted)
+    _need(
+        list(state.pending_demoted) == want,
+        f"state.pending_demoted: {list(state.pending_demoted)!r}, expected {want!r}",
+    )
+    _need(
+        set(state.solutions) <= {str(i) for i in range(state.n_done)},
+        "state.solutions: an iteration with no row",
+    )
+
+
+def _verified_threshold(state: loop.LoopState, cfg: config_lib.RunConfig) -> float:
+    """The threshold the rows were judged by: ``cfg``'s number, or its quantile of iteration 0's
+    energies, which must be the recorded ``energy_threshold``."""
+    recorded = state.energy_threshold
+    if cfg.threshold_quantile is None:
+        _need(
+            recorded is None or _same_number(float(recorded), float(cfg.energy_threshold)),
+            f"state.energy_threshold: {recorded!r}, but the config's is {cfg.energy_threshold}",
+        )
+        return float(cfg.energy_threshold)
+    if not state.rows:
+        _need(recorded is None, "state.energy_threshold: resolved with no iteration planned")
+        return cfg.provisional_threshold
+    first = (state.energies or {}).get("0")
+    _need(
+        isinstance(first, list),
+        f"state.energies[0]: needed to resolve energy_threshold = {cfg.energy_threshold!r}",
+    )
+    want = cfg.resolve_threshold(np.asarray(first, np.float64))
+    _need(
+        _is_num(recorded) and _same_number(float(recorded), want),
+        f"state.energy_threshold: {recorded!r} is not the {cfg.energy_threshold} of iteration "
+        f"0's energies ({want!r})",
+    )
+    return want
+
+
+def _verify_records(state: loop.LoopState, row: dict, i: int, cfg, n_kept: int, n_dof: int):
+    """Row ``i``'s chain records and kept preshapes, where the state has them (states written
+    before they were recorded have neither): their shapes, and the row's survival statistics
+    recomputed from the records."""
+    pre = state.preshapes.get(str(i))
+    if pre is not None:
+        got = _matrix(pre, f"state.preshapes[{i}]", n_dof)
+        _need(len(got) == n_kept, f"state.preshapes[{i}]: {len(got)} rows, expected {n_kept}")
+    rec = state.chains.get(str(i))
+    if rec is None:
+        return
+    n = len(cfg.objects) * cfg.n_chains
+    _need(isinstance(rec, dict), f"state.chains[{i}]: expected an object")
+    for k in ("steps", "n_legal", "n_draws"):
+        v = rec.get(k)
+        _need(
+            isinstance(v, list) and len(v) == n and all(isinstance(x, int) for x in v),
+            f"state.chains[{i}].{k}: expected {n} integers",
+        )
+    steps, legal = np.asarray(rec["steps"]), np.asarray(rec["n_legal"])
+    _need(
+        bool(np.all((steps == -1) | ((steps >= 1) & (steps <= legal)))),
+        f"state.chains[{i}].steps: a step outside 1..n_legal",
+    )
+    if "survival" in row:
+        want = loop.survival_of(rec, max(cfg.n_iterations, 1))
+        _need(
+            isinstance(row["survival"], dict)
+            and all(_same_number(row["survival"].get(k), v) for k, v in want.items()),
+            f"state.rows[{i}].survival: does not match state.chains[{i}]",
+        )
 
 
 # ----------------------------------------------------------------------------- the run folder
@@ -439,13 +591,11 @@ def claim_out_dir(out_dir: Path, resume: bool) -> fileio.DirLock:
     return lock
 
 
-def check_mesh_files(state: dict, cfg: config_lib.RunConfig) -> None:
+def check_mesh_files(state: loop.LoopState, cfg: config_lib.RunConfig) -> None:
     """Raise ``ValueError`` naming the file when a mesh file of ``cfg``'s objects or its hand's
     MJCF file differs from the one the run started with (its digest in ``state``; states
     written before digests were recorded are not checked)."""
-    recorded = state.get("mesh_sha256")
-    if recorded is None:
-        return
+    recorded = state.mesh_sha256
     hand_file = None if cfg.hand is None else str(cfg.hand.mjcf)
     for path, digest in run_digests(cfg).items():
         if recorded.get(path, digest) != digest:
@@ -456,7 +606,9 @@ def check_mesh_files(state: dict, cfg: config_lib.RunConfig) -> None:
             )
 
 
-def resume_state(out_dir: Path, cfg: config_lib.RunConfig, resume: bool, log=print) -> dict | None:
+def resume_state(
+    out_dir: Path, cfg: config_lib.RunConfig, resume: bool, log=print
+) -> loop.LoopState | None:
     """The verified state of ``out_dir``'s checkpoint when resuming (None: start the run).
     Raises :class:`CheckpointError` for a bad checkpoint and ``ValueError`` for one written
     with a config whose results differ."""
@@ -472,19 +624,20 @@ def resume_state(out_dir: Path, cfg: config_lib.RunConfig, resume: bool, log=pri
         raise ValueError(
             "resume: the checkpoint was written with a different config (" + "; ".join(diff) + ")"
         )
-    check_mesh_files(saved["state"], cfg)
-    check_planner(saved["state"], cfg)
-    log(f"resuming after iteration {len(saved['state']['rows']) - 1}")
-    return saved["state"]
+    state = state_from_json(saved["state"])
+    check_mesh_files(state, cfg)
+    check_planner(state, cfg)
+    log(f"resuming after iteration {state.n_done - 1}")
+    return state
 
 
-def check_planner(state: dict, cfg, mesh=None) -> None:
+def check_planner(state: loop.LoopState, cfg, mesh=None) -> None:
     """Refuse to resume with another planner than the one the run's iterations so far used
     (their rows' ``planner``; rows before it was recorded were all planned by "xla"): a
     config's "auto" may resolve differently on another machine (a C++ compiler missing)."""
     from atr_jax import planner as planner_lib
 
-    used = {r.get("planner", "xla") for r in state["rows"]}
+    used = {r.get("planner", "xla") for r in state.rows}
     if not used:
         return
     now = planner_lib.resolve_planner(cfg.planner, mesh)
@@ -524,255 +677,3 @@ def run_digests(cfg: config_lib.RunConfig) -> dict[str, str]:
         path = str(cfg.hand.mjcf)
         digests[path] = hashlib.sha256(Path(path).read_bytes()).hexdigest()
     return digests
-
-
-def finite_mean(x: np.ndarray) -> float:
-    """Mean of the finite values (a row's mean energy; NaN when none is finite)."""
-    x = x[np.isfinite(x)]
-    return float(x.mean()) if len(x) else float("nan")
-
-
-def verify_state(state, cfg: config_lib.RunConfig, require_energies: bool = True) -> None:
-    """Schema and history checks of a checkpoint's ``state`` against its config ``cfg``."""
-    from atr_jax import atr_step
-
-    _need(isinstance(state, dict), f"state: expected an object, got {type(state).__name__}")
-    for k, types in (
-        ("rows", list),
-        ("solutions", dict),
-        ("grasps", dict),
-        ("design", dict),
-        ("pending_demoted", list),
-        ("min_complexity", int | type(None)),
-        ("stopped_because", str | type(None)),
-        ("seconds", int | float),
-    ):
-        _need(k in state, f"state: missing key {k!r}")
-        _need(
-            isinstance(state[k], types) and not isinstance(state[k], bool),
-            f"state.{k}: unexpected type {type(state[k]).__name__}",
-        )
-    rows = state["rows"]
-    energies = state.get("energies")
-    if require_energies or energies is not None:
-        _need(isinstance(energies, dict), "state: missing key 'energies'")
-    base = cfg.hand_design()  # the original design (the paper hand: Table I)
-    n_dof = len(base.names)
-    for k in _DESIGN_KEYS:
-        _vec(state["design"].get(k), f"state.design.{k}", n_dof)
-    _need(
-        all(isinstance(i, int) and 0 <= i < n_dof for i in state["pending_demoted"]),
-        f"state.pending_demoted: expected DOF indices 0..{n_dof - 1}",
-    )
-    for k in ("bound_lower", "bound_upper"):
-        _need(
-            _close(state["design"][k], getattr(base, k)),
-            f"state.design.{k}: not the hand's joint bounds (Table I)",
-        )
-    _need(
-        len(rows) <= cfg.max_iterations + 1,
-        f"state.rows: {len(rows)} rows, more than max_iterations + 1 = {cfg.max_iterations + 1}",
-    )
-    _need(rows or state["stopped_because"] is None, "state.stopped_because: set with no rows")
-    threshold = _verified_threshold(state, cfg, rows, energies)
-    params = demotion_params(cfg, threshold)
-    n_pool = len(cfg.objects) * cfg.top_k
-    expected = base  # the design row i must have
-    expected_demoted: list[int] = []
-    min_complexity = None
-    for i, row in enumerate(rows):
-        where = f"state.rows[{i}]"
-        _need(isinstance(row, dict), f"{where}: expected an object")
-        for k in (
-            "index",
-            "lower",
-            "upper",
-            "init",
-            "demoted",
-            "levels",
-            "quality_fraction",
-            "mean_energy",
-            "n_planned",
-            "n_force_closure",
-            "active_dofs",
-            "aggregate_range_rad",
-            "objects",
-        ):
-            _need(k in row, f"{where}: missing key {k!r}")
-        _need(row["index"] == i, f"{where}.index: expected {i}, got {row['index']!r}")
-        for k in ("lower", "upper", "init"):
-            got = _vec(row[k], f"{where}.{k}", n_dof)
-            _need(
-                _close(got, getattr(expected, k)),
-                f"{where}.{k}: not the design "
-                + ("of Table I" if i == 0 else f"that demoting design {i - 1} gives")
-                + f" (DOF {int(np.argmax(np.abs(got - np.asarray(getattr(expected, k)))))})",
-            )
-        _need(
-            row["demoted"] == expected_demoted,
-            f"{where}.demoted: {row['demoted']!r}, but demoting design {i - 1} demotes "
-            f"{expected_demoted!r}"
-            if i
-            else f"{where}.demoted: expected [], got {row['demoted']!r}",
-        )
-        design = design_at(row, base)
-        rng = np.asarray(design.motion_range, np.float64)
-        _need(
-            row["levels"] == np.asarray(atr_step.levels(design, params)).astype(int).tolist(),
-            f"{where}.levels: do not match the design's ranges",
-        )
-        _need(
-            row["active_dofs"] == int((rng > atr_step.RANGE_TOL).sum()),
-            f"{where}.active_dofs: does not match the design",
-        )
-        _need(
-            _is_num(row["aggregate_range_rad"])
-            and _same_number(row["aggregate_range_rad"], float(rng.sum())),
-            f"{where}.aggregate_range_rad: does not match the design",
-        )
-        if energies is not None:
-            e = energies.get(str(i))
-            n = len(cfg.objects) * cfg.n_chains
-            _need(
-                isinstance(e, list) and len(e) == n and all(_is_num(v) for v in e),
-                f"state.energies[{i}]: expected {n} numbers",
-            )
-            e = np.asarray(e, np.float32)
-            _need(row["n_planned"] == n, f"{where}.n_planned: expected {n}")
-            _need(
-                _is_num(row["quality_fraction"])
-                and _same_number(row["quality_fraction"], float(np.mean(e < threshold))),
-                f"{where}.quality_fraction: {row['quality_fraction']!r} is not the fraction of "
-                f"its energies below {threshold}",
-            )
-            _need(
-                _is_num(row["mean_energy"]) and _same_number(row["mean_energy"], finite_mean(e)),
-                f"{where}.mean_energy: {row['mean_energy']!r} is not the mean of its energies",
-            )
-            per = row["objects"]
-            _need(
-                isinstance(per, dict) and list(per) == list(cfg.object_names),
-                f"{where}.objects: expected the config's objects",
-            )
-            for j, name in enumerate(cfg.object_names):
-                eo = e[j * cfg.n_chains : (j + 1) * cfg.n_chains]
-                m = per[name]
-                _need(
-                    isinstance(m, dict)
-                    and _is_num(m.get("quality_fraction"))
-                    and _same_number(m["quality_fraction"], float(np.mean(eo < threshold)))
-                    and _is_num(m.get("mean_energy"))
-                    and _same_number(m["mean_energy"], finite_mean(eo)),
-                    f"{where}.objects.{name}: metrics do not match its energies",
-                )
-        sol = _matrix(state["solutions"].get(str(i)), f"state.solutions[{i}]", n_dof)
-        _need(len(sol) <= n_pool, f"state.solutions[{i}]: {len(sol)} rows, more than {n_pool}")
-        n_kept = sum(m.get("n_kept", -1) for m in row["objects"].values() if isinstance(m, dict))
-        _need(
-            n_kept == len(sol),
-            f"{where}.objects: n_kept sums to {n_kept}, "
-            f"but state.solutions[{i}] has {len(sol)} rows",
-        )
-        _need(_is_num(row["quality_fraction"]), f"{where}.quality_fraction: not a number")
-        met = row["quality_fraction"] >= cfg.min_fraction
-        last = i == len(rows) - 1
-        if met:
-            min_complexity = i
-        _verify_records(state, row, i, cfg, len(sol), n_dof)
-        going_on = stop_reason(met, row, len(sol), design, cfg, threshold) is None
-        if not last:
-            _need(going_on, f"{where}: the run should have stopped here (stopping rule)")
-        if going_on:
-            expected, expected_demoted = next_design(design, sol, cfg, params)
-        else:
-            expected = design
-        if last:
-            stopped = state["stopped_because"] is not None
-            _need(
-                stopped != going_on,
-                "state.stopped_because: "
-                + (
-                    "set, but the stopping rule had not fired"
-                    if stopped
-                    else "not set, but the stopping rule fired"
-                ),
-            )
-    if rows:
-        _need(
-            state["min_complexity"] == min_complexity,
-            f"state.min_complexity: {state['min_complexity']!r}, expected {min_complexity!r}",
-        )
-    for k in ("lower", "upper", "init"):
-        _need(
-            _close(state["design"][k], getattr(expected, k)),
-            f"state.design.{k}: not the design that demoting the last row gives",
-        )
-    _need(
-        state["pending_demoted"] == expected_demoted,
-        f"state.pending_demoted: {state['pending_demoted']!r}, expected {expected_demoted!r}",
-    )
-    n_rows = len(rows)
-    _need(
-        set(state["solutions"]) <= {str(i) for i in range(n_rows)},
-        "state.solutions: an iteration with no row",
-    )
-
-
-def _verified_threshold(state: dict, cfg: config_lib.RunConfig, rows: list, energies) -> float:
-    """The threshold the rows were judged by: ``cfg``'s number, or its quantile of iteration 0's
-    energies, which must be the recorded ``state["energy_threshold"]``."""
-    recorded = state.get("energy_threshold")
-    if cfg.threshold_quantile is None:
-        _need(
-            recorded is None or _same_number(float(recorded), float(cfg.energy_threshold)),
-            f"state.energy_threshold: {recorded!r}, but the config's is {cfg.energy_threshold}",
-        )
-        return float(cfg.energy_threshold)
-    if not rows:
-        _need(recorded is None, "state.energy_threshold: resolved with no iteration planned")
-        return cfg.provisional_threshold
-    _need(
-        isinstance(energies, dict) and isinstance(energies.get("0"), list),
-        f"state.energies[0]: needed to resolve energy_threshold = {cfg.energy_threshold!r}",
-    )
-    want = cfg.resolve_threshold(np.asarray(energies["0"], np.float64))
-    _need(
-        _is_num(recorded) and _same_number(float(recorded), want),
-        f"state.energy_threshold: {recorded!r} is not the {cfg.energy_threshold} of iteration "
-        f"0's energies ({want!r})",
-    )
-    return want
-
-
-def _verify_records(state: dict, row: dict, i: int, cfg, n_kept: int, n_dof: int) -> None:
-    """Row ``i``'s chain records and kept preshapes, where the state has them (states written
-    before they were recorded have neither): their shapes, and the row's survival statistics
-    recomputed from the records."""
-    where = f"state.rows[{i}]"
-    pre = (state.get("preshapes") or {}).get(str(i))
-    if pre is not None:
-        got = _matrix(pre, f"state.preshapes[{i}]", n_dof)
-        _need(len(got) == n_kept, f"state.preshapes[{i}]: {len(got)} rows, expected {n_kept}")
-    rec = (state.get("chains") or {}).get(str(i))
-    if rec is None:
-        return
-    n = len(cfg.objects) * cfg.n_chains
-    _need(isinstance(rec, dict), f"state.chains[{i}]: expected an object")
-    for k in ("steps", "n_legal", "n_draws"):
-        v = rec.get(k)
-        _need(
-            isinstance(v, list) and len(v) == n and all(isinstance(x, int) for x in v),
-            f"state.chains[{i}].{k}: expected {n} integers",
-        )
-    steps, legal = np.asarray(rec["steps"]), np.asarray(rec["n_legal"])
-    _need(
-        bool(np.all((steps == -1) | ((steps >= 1) & (steps <= legal)))),
-        f"state.chains[{i}].steps: a step outside 1..n_legal",
-    )
-    if "survival" in row:
-        want = survival_of(rec, max(cfg.n_iterations, 1))
-        _need(
-            isinstance(row["survival"], dict)
-            and all(_same_number(row["survival"].get(k), v) for k, v in want.items()),
-            f"{where}.survival: does not match state.chains[{i}]",
-        )

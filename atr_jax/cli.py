@@ -270,7 +270,7 @@ def _cmd_analyse(args) -> int:
 
         config_lib.threshold_setting(args.threshold, "--threshold", text_numbers=True)
     # verified like a resumed one; checkpoints from before the content hash are read too
-    saved = checkpoint.load(d / "checkpoint.json", require_hash=False)
+    saved, state = checkpoint.read(d / "checkpoint.json", require_hash=False)
     if (d / "report.json").is_file():
         from atr_jax import report as report_lib
 
@@ -283,12 +283,12 @@ def _cmd_analyse(args) -> int:
     else:  # a killed or still-running run: report what its checkpoint holds
         from atr_jax import config as config_lib
 
-        report = atr.build_report(config_lib.from_dict(saved["config"]), saved["state"])
+        report = atr.build_report(config_lib.from_dict(saved), state)
         print(f"no report.json: partial report ({report['stopped_because']})")
     if args.threshold is not None:
         from atr_jax import rethreshold
 
-        result = rethreshold.reapply(report, saved["state"], args.threshold)
+        result = rethreshold.reapply(report, state, args.threshold)
         md, _ = rethreshold.write(result, d)
         mc = result["minimum_complexity_iteration"]
         print(
@@ -298,7 +298,7 @@ def _cmd_analyse(args) -> int:
             + f"; wrote {md}"
         )
         return 0
-    outputs.write(report, saved["state"], d)
+    outputs.write(report, state, d)
     print(f"rebuilt reports and figures in {d}/")
     return 0
 

@@ -36,15 +36,16 @@ def _hand(report: dict):
         return None
 
 
-def write(report: dict, state: dict, out_dir: Path) -> None:
+def write(report: dict, state, out_dir: Path) -> None:
     """Report files (Table III, figures, MJCF, report.md/json), the design analysis (PCA,
     coupling, compliance) and pictures of the minimum-complexity hand (Fig. 6: initial, fully
-    open, fully closed) and of one kept grasp per object with it (Fig. 7)."""
+    open, fully closed) and of one kept grasp per object with it (Fig. 7); ``state``: the
+    run's :class:`~atr_jax.loop.LoopState`."""
     h = _hand(report)
     report_lib.write_all(report, out_dir, hand=h, hand_mjcf=h is not None)
     final = report["minimum_complexity_iteration"]
     n_dof = len(table3.dof_names(report))
-    grasps = state["grasps"].get(str(final), {})
+    grasps = state.grasps.get(str(final), {})
     if h is not None:
         design = checkpoint.design_at(report["iterations"][final], h.design)
         geometry = None if h.is_paper else h  # the paper hand: its own hand-made geometry
@@ -58,12 +59,12 @@ def write(report: dict, state: dict, out_dir: Path) -> None:
             shown = {n: {**g, "object": objs[n]} if n in objs else g for n, g in grasps.items()}
             render.render_grasps(shown, design, out_dir / "fig7_grasps.png", geometry=geometry)
     sols = {
-        int(k): np.asarray(v, np.float64).reshape(-1, n_dof) for k, v in state["solutions"].items()
+        int(k): np.asarray(v, np.float64).reshape(-1, n_dof) for k, v in state.solutions.items()
     }
     usable = {k: v for k, v in sols.items() if len(v) >= 3}
     if 0 in usable and report["minimum_complexity_iteration"] in usable:
         analysis.write_analysis(report, usable, out_dir)
-    fileio.atomic_json(out_dir / "grasps.json", state["grasps"])
+    fileio.atomic_json(out_dir / "grasps.json", state.grasps)
 
 
 __all__ = ["write"]

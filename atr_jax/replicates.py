@@ -1,7 +1,9 @@
-"""A sweep's replicates as ONE batched ATR loop.
+"""A sweep's replicates through the one ATR loop, planned as one batched program per turn.
 
 Every replicate (a seed and settings, a whole :func:`atr_jax.atr.run`) has its own design and
-its own checkpoint state. Each turn of :func:`run` is one ATR iteration of every replicate:
+its own checkpoint state: it is one :class:`atr_jax.atr.Replica` of the loop
+:func:`atr_jax.atr.drive`, whose planning of a turn is :func:`plan_batched`. Each turn is one
+ATR iteration of every live replicate:
 
 1. **Plan** every (replicate, object) *entry* in one program
    (:func:`atr_jax.evaluate.evaluate_entries`: the replicate axis folded into the object-batched
@@ -12,8 +14,8 @@ its own checkpoint state. Each turn of :func:`run` is one ATR iteration of every
    gets the chains of the single run.
 2. **Grasp, score, rank** each live entry (the same per-object stage as a single run).
 3. **Record, stop, demote** per replicate on the host with the single run's own step
-   (:func:`atr_jax.atr._advance`: the report row, the hold check, :func:`~atr_jax.checkpoint.record`,
-   the stopping rule, :func:`~atr_jax.checkpoint.next_design`), with the replicate's own
+   (:func:`atr_jax.atr.advance`: the report row, the hold check, and the loop's transitions
+   :func:`~atr_jax.loop.record` and :func:`~atr_jax.loop.conclude`), with the replicate's own
    ``energy_threshold``, ``min_fraction``, ``n_demote``, ``utility_variant``,
    ``max_iterations``, ``solution`` and hold settings; then its checkpoint is saved.
 
@@ -93,25 +95,6 @@ def batch_reason(configs: list[config_lib.RunConfig]) -> str | None:
     return None
 
 
-class _Slot:
-    """One replicate of the batched loop: its folder, config, per-replicate set-up, state and
-    current design."""
-
-    def __init__(self, rep, sub: Path, setup, state: dict):
-        self.name, self.config, self.sub = rep.name, rep.config, sub
-        self.setup, self.state = setup, state
-        self.design = checkpoint.state_design(state, setup.design.names)
-
-    @property
-    def live(self) -> bool:
-        return self.state["stopped_because"] is None
-
-    def keys(self) -> list:
-        """The keys of this replicate's objects in its next iteration (as :func:`atr.run`)."""
-        key = jax.random.fold_in(config_lib.prng_key(self.config.seed), len(self.state["rows"]))
-        return [jax.random.fold_in(key, objects.stream_index(o)) for o in self.config.objects]
-
-
 def _started(sub: Path) -> bool:
     return sub.is_dir() and any(not fileio.is_scratch(p.name) for p in sub.iterdir())
 
@@ -145,18 +128,24 @@ def run(reps: list, out_dir, options, on_done: Callable | None = None) -> dict:
             lock.release()
 
 
-def _options(options, name: str, time_limit=None) -> atr._Options:
-    def log(msg, name=name):
+def _log(options, name: str) -> Callable:
+    def log(msg):
         options.log(f"{name}: {msg}")
 
-    return atr._Options(True, False, True, options.mesh, log, time_limit)
+    return log
+
+
+def _run_options(options) -> atr.RunOptions:
+    return atr.RunOptions(
+        True, options.progress, True, options.mesh, options.log, options.time_limit
+    )
 
 
 def _set_up(reps: list, options) -> list:
     """One set-up for all replicates (the scenes, and the memory pre-check of the batched
     program over every entry); each replicate's :class:`atr.SetUp` with its own settings."""
     cfg0 = reps[0].config
-    hand, objs, scenes = atr._scenes(cfg0)
+    hand, objs, scenes = atr.load_scenes(cfg0)
     design = hand.design
     n_entries = len(reps) * len(scenes)
     shared = evaluate.EvalConfig(cfg0.plan_settings(options.mesh), top_k=cfg0.top_k)
@@ -176,115 +165,56 @@ def _set_up(reps: list, options) -> list:
     return setups
 
 
-def _slots(reps: list, out_dir: Path, options, resume: dict, t_start: float) -> list[_Slot]:
-    """Every replicate's verified resumed state (or a new one) after the shared set-up."""
+def _replicas(reps: list, out_dir: Path, options, resume: dict, t_start: float) -> list:
+    """Every replicate's :class:`atr_jax.atr.Replica`: its verified resumed state (or a new
+    one) after the shared set-up, whose time is split evenly."""
     saved = {
         r.name: checkpoint.resume_state(
-            out_dir / r.name, r.config, resume[r.name], _options(options, r.name).log
+            out_dir / r.name, r.config, resume[r.name], _log(options, r.name)
         )
         for r in reps
     }
     atr.STATUS.update(stage="set-up (objects, distance grids, compiling the batched programs)")
     setups = _set_up(reps, options)
-    share = (time.perf_counter() - t_start) / len(reps)  # the set-up, split evenly
-    slots = []
-    for r, setup in zip(reps, setups, strict=True):
-        sub = out_dir / r.name
-        state = saved[r.name] or checkpoint.new_state(
-            setup.design, checkpoint.run_digests(r.config)
-        )
-        state = checkpoint.begin_call(state, share)
-        if saved[r.name] is None:
-            sub.mkdir(parents=True, exist_ok=True)
-            fileio.atomic_json(
-                sub / "config.json",
-                {"config": r.config.to_dict(), "provenance": state["provenance"][-1]},
-            )
-        slots.append(_Slot(r, sub, setup, state))
-    return slots
+    share = (time.perf_counter() - t_start) / len(reps)
+    return [
+        atr.start(r.config, out_dir / r.name, setup, saved[r.name], share, _log(options, r.name))
+        for r, setup in zip(reps, setups, strict=True)
+    ]
 
 
-def _plan_all(slots: list[_Slot], options) -> list:
+def plan_batched(replicas: list, opts) -> list:
     """One batched planning program over every (replicate, object) entry; the grasp stage of
-    the live ones. Returns, per slot, its objects' results (None for a masked slot)."""
+    the live ones. Per replica ``(results, seconds)`` (its share of the turn: the sum of its
+    objects' stage timings), None for a masked one."""
     keys, scenes, lowers, uppers, cfgs = [], [], [], [], []
-    for s in slots:
+    for s in replicas:
         n_obj = len(s.setup.scenes)
-        keys += s.keys()
+        key = s.key()
+        keys += [jax.random.fold_in(key, objects.stream_index(o)) for o in s.config.objects]
         scenes += s.setup.scenes
         lowers += [s.design.lower] * n_obj
         uppers += [s.design.upper] * n_obj
         cfgs += [s.setup.eval_config if s.live else None] * n_obj
-    flat = evaluate.evaluate_entries(keys, scenes, lowers, uppers, cfgs, mesh=options.mesh)
+    flat = evaluate.evaluate_entries(keys, scenes, lowers, uppers, cfgs, mesh=opts.mesh)
     out, start = [], 0
-    for s in slots:
+    for s in replicas:
         n_obj = len(s.setup.scenes)
-        out.append(flat[start : start + n_obj] if s.live else None)
+        res = flat[start : start + n_obj]
+        out.append((res, sum(sum(r.timings.values()) for r in res)) if s.live else None)
         start += n_obj
     return out
 
 
 def _loop(reps: list, out_dir: Path, options, resume: dict, on_done: Callable) -> dict:
+    """The replicates through the one ATR loop (:func:`atr_jax.atr.drive`), planned together."""
     t_start = time.perf_counter()
     atr.STATUS.update(out=str(out_dir), stage="checking the replicates' folders", done=0)
-    slots = _slots(reps, out_dir, options, resume, t_start)
-    reports: dict[str, dict] = {}
-
-    def finish(s: _Slot, paused: bool):
-        opts = _options(options, s.name, options.time_limit)
-        report = atr._finish(s.config, s.state, s.sub, opts, paused, t_start)
-        if not paused:
-            reports[s.name] = report
-            on_done(s.name, report)
-
-    for s in slots:
-        if not s.live:  # resumed after it stopped: only its final outputs were missing
-            finish(s, False)
-    bar = _progress_bar(slots, options.progress)
-    paused, last, turn = False, None, 0
-    while any(s.live for s in slots):
-        elapsed = time.perf_counter() - t_start
-        if options.time_limit is not None and last is not None:
-            if elapsed + last > options.time_limit:
-                paused = True
-                break
-        live = [s for s in slots if s.live]
-        first = min(live, key=lambda s: len(s.state["rows"]))
-        atr.STATUS.update(
-            out=str(first.sub),
-            stage=f"batched iteration {turn} ({len(live)} of {len(slots)} replicates live)",
-            done=len(first.state["rows"]),
-        )
-        t_iter = time.perf_counter()
-        results = _plan_all(slots, options)
-        for s, res in zip(slots, results, strict=True):
-            if res is None:
-                continue
-            seconds = sum(sum(r.timings.values()) for r in res)  # its share of the turn
-            s.design = atr._advance(s.state, s.design, res, s.setup, s.config, seconds)
-            checkpoint.save(s.sub / checkpoint.CHECKPOINT, s.config, s.state)
-            if not s.live:
-                finish(s, False)
-        last = time.perf_counter() - t_iter
-        turn += 1
-        bar.update(1)
-        bar.set_postfix(live=sum(s.live for s in slots))
-    bar.close()
-    if paused:
-        for s in slots:
-            if s.live:
-                finish(s, True)
-    return {"reports": reports, "paused": paused}
+    replicas = _replicas(reps, out_dir, options, resume, t_start)
+    opts = _run_options(options)
+    reports, paused = atr.drive(replicas, plan_batched, opts, t_start, on_done)
+    done = {name: rep for name, rep in reports.items() if not rep["paused"]}
+    return {"reports": done, "paused": paused}
 
 
-def _progress_bar(slots: list[_Slot], progress: bool):
-    from tqdm.auto import tqdm
-
-    return tqdm(
-        total=max(s.config.max_iterations + 1 - len(s.state["rows"]) for s in slots),
-        desc="batched ATR iterations",
-        disable=not progress,
-    )
-
-
-__all__ = ["PER_REPLICATE", "batch_reason", "run"]
+__all__ = ["PER_REPLICATE", "batch_reason", "plan_batched", "run"]

@@ -457,12 +457,15 @@ def run_results(run_dir) -> dict:
     kept solutions (compare two runs for reproducibility: equal dicts, equal conclusions)."""
     run_dir = Path(run_dir)
     report = json.loads((run_dir / "report.json").read_text())
-    state = json.loads((run_dir / "checkpoint.json").read_text())["state"]
+    from atr_jax import checkpoint
+
+    doc = json.loads((run_dir / checkpoint.CHECKPOINT).read_text())["state"]
+    state = checkpoint.state_from_json(doc, require_energies=False)
     return {
         "report": without_keys(report, VOLATILE_KEYS),
         "grasps": json.loads((run_dir / "grasps.json").read_text()),
-        "energies": state["energies"],
-        "solutions": state["solutions"],
+        "energies": state.energies,
+        "solutions": state.solutions,
     }
 
 

@@ -28,8 +28,8 @@ from atr_jax import paper, table3
 from atr_jax.fileio import atomic_write, json_default
 
 
-def _energies(state: dict, i: int) -> np.ndarray:
-    e = (state.get("energies") or {}).get(str(i))
+def _energies(state, i: int) -> np.ndarray:
+    e = (state.energies or {}).get(str(i))
     if e is None:
         raise ValueError(
             f"--threshold: the checkpoint has no planned energies for iteration {i} (written "
@@ -38,7 +38,7 @@ def _energies(state: dict, i: int) -> np.ndarray:
     return np.asarray(e, np.float32)
 
 
-def reapply(report: dict, state: dict, setting) -> dict:
+def reapply(report: dict, state, setting) -> dict:
     """The run of ``report`` (its rows) and checkpoint ``state`` (its energies) judged at
     energy threshold ``setting`` (a number or ``"quantile:Q"``; ``ValueError`` naming
     ``--threshold`` otherwise). Returns ``{"setting", "threshold", "original_threshold",

@@ -22,7 +22,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from atr_jax import atr_step, checkpoint
+from atr_jax import atr_step, checkpoint, loop
 from atr_jax.fileio import atomic_write, json_default
 
 SOLUTIONS = ("grasp", "preshape")
@@ -70,26 +70,25 @@ def original_design(run_dir) -> dict:
     ``solution`` recorded and each utility variant, :func:`design_statistics`; plus the run's
     seed, the share of planned grasps below its threshold and the DOF names."""
     run_dir = Path(run_dir)
-    saved = checkpoint.load(run_dir / checkpoint.CHECKPOINT, require_hash=False)
-    cfg = checkpoint.saved_config(saved["config"])
-    state = saved["state"]
-    if not state["rows"]:
+    saved, state = checkpoint.read(run_dir / checkpoint.CHECKPOINT, require_hash=False)
+    cfg = checkpoint.saved_config(saved)
+    if not state.rows:
         raise ValueError(f"variants: {str(run_dir)!r} has no completed iteration")
     base = cfg.hand_design()
-    design = checkpoint.design_at(state["rows"][0], base)
-    pools = {"grasp": state["solutions"]["0"], "preshape": (state.get("preshapes") or {}).get("0")}
+    design = checkpoint.design_at(state.rows[0], base)
+    pools = {"grasp": state.solutions["0"], "preshape": state.preshapes.get("0")}
     recorded = cfg.solution  # the checkpoint's "solutions" are the run's own solution setting
     if recorded == "preshape":
-        pools = {"preshape": state["solutions"]["0"], "grasp": None}
+        pools = {"preshape": state.solutions["0"], "grasp": None}
     out = {
         "run": run_dir.name,
         "seed": cfg.seed,
         "dof_names": list(design.names),
-        "quality_fraction": float(state["rows"][0]["quality_fraction"]),
+        "quality_fraction": float(state.rows[0]["quality_fraction"]),
         "locked": [
             int(i) for i in np.flatnonzero(np.asarray(design.motion_range) <= atr_step.RANGE_TOL)
         ],
-        "energy_threshold": checkpoint.threshold_of(state, cfg),
+        "energy_threshold": loop.threshold_of(state, cfg),
         "variants": {},
     }
     for solution, kept in pools.items():

@@ -115,3 +115,14 @@ def extracted_runs(tmp_path_factory, archive, pattern: str, n: int) -> list:
     dirs = sorted(out.glob(pattern))
     assert len(dirs) == n, f"{archive}: {len(dirs)} folders match {pattern!r}, expected {n}"
     return dirs
+
+
+def stop_invariant(report: dict) -> None:
+    """``stopped_because`` names the quality criterion exactly when the last row's quality
+    fraction is below ``min_fraction``; every earlier row met it."""
+    rows, minimum = report["iterations"], report["config"]["min_fraction"]
+    assert all(r["quality_fraction"] >= minimum for r in rows[:-1])
+    says_quality = report["stopped_because"].startswith("quality fraction")
+    assert says_quality == (rows[-1]["quality_fraction"] < minimum), report["stopped_because"]
+    met = [r["index"] for r in rows if r["quality_fraction"] >= minimum]
+    assert report["minimum_complexity_iteration"] == (met[-1] if met else 0)

@@ -12,7 +12,7 @@ import time
 import mujoco
 import numpy as np
 import pytest
-from conftest import readme_quick_start
+from conftest import readme_quick_start, stop_invariant
 
 from atr_jax import cli, report
 
@@ -173,6 +173,10 @@ def test_resume_after_kill_gives_same_report(tmp_path, strip_timings):
     assert strip_timings(a["iterations"]) == strip_timings(b["iterations"])
     assert a["minimum_complexity_iteration"] == b["minimum_complexity_iteration"]
     assert a["stopped_because"] == b["stopped_because"]
+
+
+def test_smoke_stop_invariant(smoke_run):
+    stop_invariant(json.loads((smoke_run / "report.json").read_text()))
 
 
 def test_analyse_rebuilds(smoke_run):

@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from atr_jax import autograsp, energy, hand, objects, scene
+from atr_jax import autograsp, energy, hand, hand_model, objects, scene
 
 PARAMS = autograsp.AutograspParams()
 CONTACT_TOL = float(PARAMS.contact_tol)  # 0.2 mm: a link "touches" (GraspIt's contact distance)
@@ -229,8 +229,12 @@ def test_case_outcomes(results):
     assert locked.q[DIST[right]] > free.q[DIST[right]] + 0.1
 
 
-def test_default_distal_ratio_is_the_papers():
-    assert float(autograsp.AutograspParams().distal_ratio) == 0.5
+def test_the_paper_hands_distal_joints_close_at_half_the_proximal_speed():
+    """The closing velocity ratio is the hand's (GRASPIT.md section 3), not an autograsp
+    setting: a setting that nothing reads would change nothing."""
+    v = np.asarray(hand_model.load(None).close_velocity)
+    assert np.all(v[DIST] == 0.5) and np.all(v[PROX] == 1.0)
+    assert "distal_ratio" not in {f.name for f in dataclasses.fields(autograsp.AutograspParams)}
 
 
 def test_distal_first_stops_both(results):

@@ -25,11 +25,17 @@ CONFIG = _config(8, 300, 3)
 def test_rank_filters_orders_and_pads():
     inf = np.inf
     energies = np.array([5.0, 3.0, inf, 3.0, 1.0, 7.0, 3.0])
-    eps = np.array([0.1, 0.2, 0.5, 0.3, -0.1, 0.0, 0.3])
+    eps = np.array([0.4, 0.2, 0.5, 0.3, -0.1, 0.0, 0.3])
     # Force closure (eps > 0) and a found grasp (finite energy): 0, 1, 3, 6. Lowest energy first;
     # 1, 3, 6 tie at 3.0 -> higher epsilon first (3 and 6 tie again: stable, lower index first).
+    # Grasp 0 has the highest epsilon but the highest energy: it comes last.
     np.testing.assert_array_equal(evaluate.rank(energies, eps, 6), [3, 6, 1, 0, -1, -1])
     np.testing.assert_array_equal(evaluate.rank(energies, eps, 2), [3, 6])
+    # the data tells the two orders apart: a naive sort, energy first, gives the ranking; the
+    # same sort with epsilon first would not
+    ok = [i for i in range(len(energies)) if eps[i] > 0 and np.isfinite(energies[i])]
+    assert sorted(ok, key=lambda i: (energies[i], -eps[i], i)) == [3, 6, 1, 0]
+    assert sorted(ok, key=lambda i: (-eps[i], energies[i], i)) == [0, 3, 6, 1]
     out = evaluate.rank(energies, -np.abs(eps), 3)  # nothing in force closure
     np.testing.assert_array_equal(out, [-1, -1, -1])
     assert np.issubdtype(out.dtype, np.integer)

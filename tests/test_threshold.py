@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import extracted_runs
+from conftest import extracted_runs, stop_invariant
 
 from atr_jax import checkpoint, cli, rethreshold, survival, sweep
 from atr_jax import config as config_lib
@@ -25,6 +25,13 @@ def study(tmp_path_factory):
 def _load(d: Path):
     saved = checkpoint.load(d / "checkpoint.json")
     return json.loads((d / "report.json").read_text()), saved["state"]
+
+
+def test_stop_invariant_on_the_study(study):
+    """Each recorded run says it stopped for quality exactly when its last row's quality
+    fraction is below the minimum."""
+    for d in study:
+        stop_invariant(json.loads((d / "report.json").read_text()))
 
 
 @pytest.mark.parametrize(

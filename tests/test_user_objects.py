@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from atr_jax import checkpoint, cli, config, hand, objects, sdf
+from atr_jax import checkpoint, cli, config, hand, loop, objects, sdf
 
 # float64 numpy points go into JAX kernels here: they must not ask JAX for float64 (a warning)
 pytestmark = pytest.mark.filterwarnings("error:Explicitly requested dtype float64:UserWarning")
@@ -284,9 +284,9 @@ def test_resume_notices_a_changed_mesh_file(files):
     digests = objects.file_digests(cfg.objects)
     path = str(files / "block.stl")
     assert list(digests) == [path] and len(digests[path]) == 64
-    state = checkpoint.new_state(hand.paper_hand(), digests)
+    state = loop.new_state(hand.paper_hand(), digests)
     checkpoint.check_mesh_files(state, cfg)  # unchanged: accepted
     trimesh.creation.box((0.03, 0.03, 0.031)).export(files / "block.stl")
     with pytest.raises(ValueError, match=r"resume: mesh file .*block\.stl' changed"):
         checkpoint.check_mesh_files(state, cfg)
-    checkpoint.check_mesh_files({}, cfg)  # a state from before digests: not checked
+    checkpoint.check_mesh_files(loop.LoopState(), cfg)  # a state from before digests: not checked

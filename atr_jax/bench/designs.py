@@ -17,7 +17,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from atr_jax import atr, checkpoint, provenance
+from atr_jax import atr, checkpoint, loop, provenance
 from atr_jax import config as config_lib
 
 
@@ -47,22 +47,21 @@ def bench_designs(run_dir, iterations: str, repeats: int = 2, log=print) -> list
     path = run_dir / checkpoint.CHECKPOINT
     if not path.is_file():
         raise ValueError(f"bench designs: no {checkpoint.CHECKPOINT} in {str(run_dir)!r}")
-    saved = checkpoint.load(path, require_hash=False)
-    cfg = checkpoint.saved_config(saved["config"]).validate()
-    state = saved["state"]
-    its = parse_iterations(iterations, len(state["rows"]))
+    saved, state = checkpoint.read(path, require_hash=False)
+    cfg = checkpoint.saved_config(saved).validate()
+    its = parse_iterations(iterations, state.n_done)
     if not (isinstance(repeats, int) and 1 <= repeats <= 100):
         raise ValueError(f"--repeats: expected an integer in 1..100, got {repeats!r}")
     t0 = time.perf_counter()
     setup = atr.set_up(cfg)
-    setup = atr.with_threshold(setup, cfg, checkpoint.threshold_of(state, cfg))
+    setup = atr.with_threshold(setup, cfg, loop.threshold_of(state, cfg))
     log(f"set-up {time.perf_counter() - t0:.1f} s (compiled before timing)")
     base = cfg.hand_design()
     key = config_lib.prng_key(cfg.seed)
     best: dict[int, tuple] = {}
     for round_ in range(repeats):
         for i in its:
-            design = checkpoint.design_at(state["rows"][i], base)
+            design = checkpoint.design_at(state.rows[i], base)
             t = time.perf_counter()
             results = atr.plan_and_rank(jax.random.fold_in(key, i), design, setup, cfg)
             wall = time.perf_counter() - t
@@ -74,16 +73,16 @@ def bench_designs(run_dir, iterations: str, repeats: int = 2, log=print) -> list
     for i in its:
         plan_s, wall, results = best[i]
         energies = np.concatenate([r.energies for r in results]).astype(np.float32)
-        recorded = np.asarray(state["energies"][str(i)], np.float32)
-        surv = checkpoint.survival_of(checkpoint.chain_records(results), max(cfg.n_iterations, 1))
+        recorded = np.asarray(state.energies[str(i)], np.float32)
+        surv = loop.survival_of(loop.chain_records(results), max(cfg.n_iterations, 1))
         rows.append(
             {
                 "iteration": i,
                 "planning_s": plan_s,
                 "wall_s": wall,
                 "same_energies": bool(np.array_equal(energies, recorded)),
-                "recorded_planning_s": float(state["rows"][i]["planning_seconds"]),
-                "recorded_machine": state["rows"][i].get("machine"),
+                "recorded_planning_s": float(state.rows[i]["planning_seconds"]),
+                "recorded_machine": state.rows[i].get("machine"),
                 **{
                     k: surv[k]
                     for k in ("reached_share", "median_steps", "draws_per_legal_iteration")
