@@ -296,7 +296,7 @@ def _build(mh: mjcf_lib.MjcfHand) -> HandModel:
         elif kind == mujoco.mjtGeom.mjGEOM_SPHERE:
             a, c, r = [centre], [centre], [size[0]]
         else:
-            p, rad, _ = mjcf_lib._geom_spheres(model, int(g), self_sag)
+            p, rad, _ = mjcf_lib.geom_spheres(model, int(g), self_sag)
             a = list(centre + p @ rot.T)
             c, r = a, list(rad)
         cap_body += [names[b]] * len(r)

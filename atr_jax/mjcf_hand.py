@@ -698,7 +698,7 @@ def _max_gap(samples, pos, rad) -> float:
     return best
 
 
-def _geom_spheres(model, g: int, sag: float):
+def geom_spheres(model, g: int, sag: float):
     """Spheres ``(pos (k, 3), radius (k,))`` in the geom frame and the geom's sag bound."""
     t, size = model.geom_type[g], model.geom_size[g]
     delta = _DELTA * sag
@@ -734,7 +734,7 @@ def _spheres(model, bodies: list[int], sag: float):
         b = int(model.geom_bodyid[g])
         if b not in local or not (model.geom_contype[g] | model.geom_conaffinity[g]):
             continue
-        p, r, s = _geom_spheres(model, g, sag)
+        p, r, s = geom_spheres(model, g, sag)
         rot = kinematics.quat_to_mat(model.geom_quat[g])
         body += [local[b]] * len(r)
         pos.append(model.geom_pos[g] + p @ rot.T)
@@ -876,6 +876,7 @@ __all__ = [
     "Spheres",
     "check",
     "collision_matrix",
+    "geom_spheres",
     "from_mjcf",
     "spec_from_table",
 ]

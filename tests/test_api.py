@@ -132,6 +132,16 @@ def _sources():
         )
 
 
+def test_no_module_uses_another_modules_private_names():
+    """Inside the library too: a name one module reads from another is that module's API."""
+    bad = {
+        str(p.relative_to(ROOT)): uses
+        for p in sorted(PACKAGE.rglob("*.py"))
+        if (uses := private_uses(p.read_text()))
+    }
+    assert not bad, f"private names of other atr_jax modules used: {bad}"
+
+
 def test_tests_benchmarks_and_notebooks_use_public_names_only():
     bad = {name: uses for name, src in _sources() if (uses := private_uses(src))}
     assert not bad, f"private atr_jax names used outside the package: {bad}"

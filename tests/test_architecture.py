@@ -141,3 +141,36 @@ def test_every_module_says_what_it_holds_in_one_line():
             bad.append(f"{name}: first line is not a one-line summary: {lines[0]!r}")
         bad += [f"{name}: cites {m!r}" for m in ISSUE_NUMBER.findall(text)]
     assert not bad, "\n".join(bad)
+
+
+def long_functions(source: str, limit: int) -> list[str]:
+    """``name (lines)`` of every function in ``source`` longer than ``limit`` lines."""
+    kinds = ast.FunctionDef | ast.AsyncFunctionDef
+    return [
+        f"{n.name} ({n.end_lineno - n.lineno + 1})"
+        for n in ast.walk(ast.parse(source))
+        if isinstance(n, kinds) and n.end_lineno - n.lineno + 1 > limit
+    ]
+
+
+def test_the_long_function_finder():
+    src = "def f():\n" + "    x = 1\n" * 70 + "def g():\n    pass\n"
+    assert long_functions(src, 60) == ["f (71)"]
+
+
+def test_checkpoint_verification_is_short_functions():
+    """The checkpoint module replays the loop's transitions (atr_jax/loop.py) instead of
+    restating them: none of its functions is over 60 lines."""
+    assert long_functions((PACKAGE / "checkpoint.py").read_text(), 60) == []
+
+
+def test_the_loop_state_is_read_by_field():
+    """The loop state is a typed object (:class:`atr_jax.loop.LoopState`): no module indexes
+    a ``state`` dict by key; only the checkpoint's JSON codec reads the JSON form."""
+    bad = [
+        f"{p.relative_to(PACKAGE.parent)}:{i}"
+        for p in sorted(PACKAGE.rglob("*.py"))
+        for i, line in enumerate(p.read_text().splitlines(), 1)
+        if 'state["' in line or "state.get(" in line
+    ]
+    assert bad == [], bad
