@@ -70,9 +70,13 @@ def _config(args, **changes):
         )
     base = config_lib.PRESETS[args.preset]
     cfg = config_lib.load(args.config, base) if args.config else base
-    changes.update(
-        chunk_size=args.chunk_size, memory_budget_gb=args.memory_budget_gb, planner=args.planner
-    )
+    changes.update({f.name: getattr(args, f.name) for f in config_lib.FLAGS})
+    for text in getattr(args, "set_one", None) or ():  # run --set NAME=VALUE
+        try:
+            name, (value,) = config_lib.parse_set(text, single=True)
+        except ValueError as e:
+            raise UsageError(str(e)) from None
+        changes[name] = value
     changes = {k: v for k, v in changes.items() if v is not None}
     if changes:
         cfg = config_lib.from_dict(changes, cfg)
@@ -357,25 +361,20 @@ def _config_options(p: argparse.ArgumentParser, what: str) -> None:
     p.add_argument("--preset", default="cpu", help="smoke | cpu | paper (default cpu)")
     p.add_argument("--config", default=None, help="TOML (or JSON) file overriding the preset")
     p.add_argument("--resume", action="store_true", help=f"continue a killed {what} in --out")
-    p.add_argument(
-        "--chunk-size",
-        type=int,
-        default=None,
-        help="chains per device call (default 0 = the largest that fits device memory)",
-    )
-    p.add_argument(
-        "--memory-budget-gb",
-        type=float,
-        default=None,
-        help="device memory the run may use (default: 90%% of what is free)",
-    )
+    from typing import get_type_hints
+
+    from atr_jax import config as config_lib
+
+    hints = get_type_hints(config_lib.RunConfig)
+    for f in config_lib.FLAGS:  # a field's own option, declared with the field
+        p.add_argument(
+            "--" + f.name.replace("_", "-"),
+            type=None if f.metadata["choices"] else hints[f.name],
+            choices=f.metadata["choices"],
+            default=None,
+            help=f.metadata["flag"],
+        )
     p.add_argument("--shard", action="store_true", help="shard chains over all local devices")
-    p.add_argument(
-        "--planner",
-        choices=("auto", "xla", "fused"),
-        default=None,
-        help="annealing planner (default auto: fused where the native kernel builds)",
-    )
     p.add_argument(
         "--time-limit",
         type=float,
@@ -401,6 +400,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run the ATR loop (default: the 'cpu' preset)")
     _config_options(r, "run")
+    r.add_argument(
+        "--set",
+        dest="set_one",
+        action="append",
+        metavar="NAME=VALUE",
+        help="set a config field (repeatable; the values sweep --set takes)",
+    )
     r.add_argument("--seed", type=int, default=None)
     r.add_argument(
         "--objects", nargs="+", default=None, help="object names or mesh files (default: all eight)"

@@ -22,6 +22,7 @@ from atr_jax.hand import N_DOF as PAPER_N_DOF
 from atr_jax.mjcf_hand import HandSpec
 from atr_jax.objects import NAMES as OBJECT_NAMES
 from atr_jax.objects import MeshObject
+from atr_jax.planner import PLANNERS
 
 PRESET_NAMES = ("smoke", "cpu", "paper")
 STEP_READINGS = ("graspit", "iterations")
@@ -40,6 +41,48 @@ def _finite(v) -> bool:
         return math.isfinite(v)
     except OverflowError:  # an int too large for a float
         return False
+
+
+INITS = ("random_legal", "random", "default")
+SOLUTIONS = ("grasp", "preshape")
+UTILITY_VARIANTS = ("range", "spread")
+HOLD_BACKENDS = ("auto", "mjx", "c")
+PLANNER_CHOICES = ("auto", *PLANNERS)
+
+
+def setting(
+    default,
+    *,
+    speed_only: bool = False,
+    per_replicate: bool = False,
+    set_by: str | None = None,
+    flag: str | None = None,
+    choices: tuple | None = None,
+):
+    """A :class:`RunConfig` field and the role it declares (its ``metadata``), from which the
+    resume check, the sweep's checks and the command line are made: ``speed_only`` (it
+    changes speed and memory, not results: a resumed run may change it), ``per_replicate``
+    (it may differ between the replicates of one batched sweep loop), ``set_by`` (why
+    ``--set`` cannot set it, and what does; None: ``--set`` can, and a sweep can sweep it),
+    ``flag`` (the help text of its own option ``--name-with-dashes`` of ``run`` and
+    ``sweep``) and ``choices`` (the values it may take)."""
+    meta = dict(
+        speed_only=speed_only,
+        per_replicate=per_replicate,
+        set_by=set_by,
+        flag=flag,
+        choices=choices,
+    )
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def chains_problem(n: int) -> str | None:
+    """Why ``n`` chains cannot be one planning program (None: they can)."""
+    if n > MAX_CHAINS:
+        return (
+            f"{n} chains in one planning program, more than {MAX_CHAINS} (XLA's int32 array sizes)"
+        )
+    return None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,35 +166,45 @@ class RunConfig:
         and MJX's collision.
     """
 
-    preset: str = "cpu"
-    objects: tuple[str | MeshObject, ...] = OBJECT_NAMES
-    hand: HandSpec | None = None
-    n_chains: int = 24
-    n_steps: int = 3000
-    step_reading: str = "iterations"
-    top_k: int = 10
-    chunk_size: int = 0
-    memory_budget_gb: float = 0.0
-    energy_threshold: float | str = 38.0
-    min_fraction: float = 0.6
-    n_demote: int = 4
-    utility_variant: str = "range"
-    max_iterations: int = 5
-    init: str = "random_legal"
-    posture: str = "dof"
-    solution: str = "grasp"
-    friction: float = 0.0
-    batch_objects: bool = False
-    tries_per_turn: int = 0
-    planner: str = "auto"
-    seed: int = 0
-    hold_check: bool = True
-    hold_settle_steps: int = 50
-    hold_shake_steps: int = 100
-    hold_max_displacement: float = 0.02
-    hold_max_rotation_deg: float = 30.0
-    hold_prune: bool = False
-    hold_backend: str = "auto"
+    preset: str = setting("cpu", set_by="use --preset")
+    objects: tuple[str | MeshObject, ...] = setting(
+        OBJECT_NAMES, set_by="objects change the programs' shapes; use --objects or --config"
+    )
+    hand: HandSpec | None = setting(None, set_by="use a config file's [hand] table")
+    n_chains: int = setting(24)
+    n_steps: int = setting(3000)
+    step_reading: str = setting("iterations", choices=STEP_READINGS)
+    top_k: int = setting(10)
+    chunk_size: int = setting(
+        0, speed_only=True, flag="chains per device call (default 0 = the largest that fits)"
+    )
+    memory_budget_gb: float = setting(
+        0.0, speed_only=True, flag="device memory the run may use (default: 90%% of what is free)"
+    )
+    energy_threshold: float | str = setting(38.0, per_replicate=True)
+    min_fraction: float = setting(0.6, per_replicate=True)
+    n_demote: int = setting(4, per_replicate=True)
+    utility_variant: str = setting("range", per_replicate=True, choices=UTILITY_VARIANTS)
+    max_iterations: int = setting(5, per_replicate=True)
+    init: str = setting("random_legal", choices=INITS)
+    posture: str = setting("dof", choices=POSTURES)
+    solution: str = setting("grasp", per_replicate=True, choices=SOLUTIONS)
+    friction: float = setting(0.0)
+    batch_objects: bool = setting(False)
+    tries_per_turn: int = setting(0, speed_only=True)
+    planner: str = setting(
+        "auto",
+        choices=PLANNER_CHOICES,
+        flag="annealing planner (default auto: fused where the native kernel builds)",
+    )
+    seed: int = setting(0, per_replicate=True, set_by="use --seed (sweep: --seeds)")
+    hold_check: bool = setting(True, per_replicate=True)
+    hold_settle_steps: int = setting(50, per_replicate=True)
+    hold_shake_steps: int = setting(100, per_replicate=True)
+    hold_max_displacement: float = setting(0.02, per_replicate=True)
+    hold_max_rotation_deg: float = setting(30.0, per_replicate=True)
+    hold_prune: bool = setting(False, per_replicate=True)
+    hold_backend: str = setting("auto", per_replicate=True, choices=HOLD_BACKENDS)
 
     @property
     def n_iterations(self) -> int:
@@ -238,28 +291,22 @@ class RunConfig:
             ("preset", self.preset in PRESET_NAMES + ("custom",)),
             ("n_chains", self.n_chains >= 1),
             ("n_steps", self.n_steps >= 1 and self.n_iterations >= 1),
-            ("step_reading", self.step_reading in STEP_READINGS),
             ("top_k", 1 <= self.top_k <= self.n_chains),
             ("chunk_size", self.chunk_size >= 0),
             ("memory_budget_gb", 0 <= self.memory_budget_gb <= MAX_MEMORY_GB),
             ("min_fraction", 0 <= self.min_fraction <= 1),
             ("n_demote", 1 <= self.n_demote <= n_dof),
-            ("utility_variant", self.utility_variant in ("range", "spread")),
             ("max_iterations", 0 <= self.max_iterations <= n_dof),
-            ("init", self.init in ("random_legal", "random", "default")),
-            ("posture", self.posture in POSTURES),
-            ("solution", self.solution in ("grasp", "preshape")),
             ("friction", self.friction >= 0),
             ("tries_per_turn", 0 <= self.tries_per_turn <= 11),
-            ("planner", self.planner in PLANNER_CHOICES),
             ("seed", self.seed >= 0),
             ("hold_settle_steps", 0 <= self.hold_settle_steps <= 100_000),
             ("hold_shake_steps", 1 <= self.hold_shake_steps <= 100_000),
             ("hold_max_displacement", 0 < self.hold_max_displacement <= 1),
             ("hold_max_rotation_deg", 0 < self.hold_max_rotation_deg <= 180),
             ("hold_prune", self.hold_check or not self.hold_prune),
-            ("hold_backend", self.hold_backend in ("auto", "mjx", "c")),
         ]
+        checks += [(f.name, getattr(self, f.name) in f.metadata["choices"]) for f in CHOICE_FIELDS]
         for name, ok in checks:
             if not ok:
                 raise ValueError(f"config.{name}: invalid value {getattr(self, name)!r}")
@@ -278,15 +325,16 @@ class RunConfig:
             dup = next(n for n in names if names.count(n) > 1)
             raise ValueError(f"config.objects: duplicate name {dup!r} in {list(names)!r}")
         per_program = self.n_chains * (len(self.objects) if self.batch_objects else 1)
-        if per_program > MAX_CHAINS:
+        too_many = chains_problem(per_program)
+        if too_many:
             raise ValueError(
-                f"config.n_chains: at most {MAX_CHAINS} chains per planning program "
+                "config.n_chains: "
                 + (
-                    f"(n_chains x {len(self.objects)} objects with batch_objects) "
+                    f"n_chains x {len(self.objects)} objects with batch_objects: "
                     if self.batch_objects
                     else ""
                 )
-                + f"(XLA's int32 array sizes), got {self.n_chains}"
+                + f"{too_many}, got {self.n_chains}"
             )
         canonical = threshold_setting(self.energy_threshold)
         if canonical != self.energy_threshold or type(canonical) is not type(self.energy_threshold):
@@ -513,10 +561,73 @@ def parse_objects(v, base_dir: str | Path | None = None) -> tuple[str | MeshObje
     return tuple(out)
 
 
-# Settings that change speed and memory, not results: a resumed run may change them (e.g. on
-# another machine). Chunking and tries per turn give the same chains (tests: test_anneal.py).
-SPEED_ONLY = ("chunk_size", "memory_budget_gb", "tries_per_turn")
-PLANNER_CHOICES = ("auto", "xla", "fused")
+# The roles the fields declare (``setting``), gathered: what a resumed run may change (speed
+# and memory, not results: chunking and tries per turn give the same chains, test_anneal.py),
+# what may differ between the replicates of one batched loop (the seed, and settings applied
+# on the host per replicate or traced per entry), what ``--set`` may not set (and why), and
+# the fields with their own command-line flag.
+_FIELDS = dataclasses.fields(RunConfig)
+SPEED_ONLY = tuple(f.name for f in _FIELDS if f.metadata["speed_only"])
+PER_REPLICATE = tuple(f.name for f in _FIELDS if f.metadata["per_replicate"])
+NOT_SETTABLE = {f.name: f.metadata["set_by"] for f in _FIELDS if f.metadata["set_by"]}
+FLAGS = tuple(f for f in _FIELDS if f.metadata["flag"])
+CHOICE_FIELDS = tuple(f for f in _FIELDS if f.metadata["choices"])
+
+
+def _parse_value(name: str, kind, text: str, flag: str):
+    text = text.strip()
+    if kind not in (bool, int, float, str):  # a field's own parser
+        return kind(text, f"{flag} {name}")
+    try:
+        if kind is bool:
+            low = text.lower()
+            if low not in ("true", "false", "1", "0"):
+                raise ValueError
+            return low in ("true", "1")
+        if kind is int:
+            return int(text)
+        if kind is float:
+            v = float(text)
+            if not math.isfinite(v):
+                raise ValueError
+            return v
+        if kind is str and text:
+            return text
+    except ValueError:
+        pass
+    what = {bool: "true or false", int: "an integer", float: "a finite number"}.get(kind, "text")
+    raise ValueError(f"{flag} {name}: bad value {text!r} (expected {what})")
+
+
+def parse_set(text: str, single: bool = False) -> tuple[str, tuple]:
+    """``"energy_threshold=12,15,18"`` -> ``("energy_threshold", (12.0, 15.0, 18.0))``: a
+    :class:`RunConfig` field and its values, typed by the field's type (``true``/``false`` for
+    flags): ``sweep --set``, and with ``single`` ``run --set`` (one value). Unknown names,
+    fields that ``--set`` cannot set (:data:`NOT_SETTABLE`) and bad values raise
+    ``ValueError`` naming them."""
+    name, sep, values = str(text).partition("=")
+    name = name.strip()
+    hints = get_type_hints(RunConfig)
+    if not sep or not name:
+        raise ValueError(f"--set: expected NAME={'VALUE' if single else 'V1,V2,...'}, got {text!r}")
+    if name not in hints:
+        known = ", ".join(sorted(set(hints) - set(NOT_SETTABLE)))
+        raise ValueError(f"--set {name}: unknown config field (known: {known})")
+    if name in NOT_SETTABLE:
+        raise ValueError(f"--set {name}: not settable with --set ({NOT_SETTABLE[name]})")
+    kind = hints[name]
+    if name == "energy_threshold":  # a number or "quantile:Q"
+        kind = lambda text, field: threshold_setting(text, field, text_numbers=True)  # noqa: E731
+    elif kind not in (bool, int, float, str):
+        raise ValueError(f"--set {name}: not settable with --set (not a single value)")
+    parsed = tuple(_parse_value(name, kind, v, "--set") for v in values.split(","))
+    if single and len(parsed) != 1:
+        raise ValueError(
+            f"--set {name}: one value for a run, got {values!r} (sweep: atr-jax sweep)"
+        )
+    if len(set(parsed)) != len(parsed):
+        raise ValueError(f"--set {name}: a value is repeated in {values!r}")
+    return name, parsed
 
 
 def result_differences(saved: dict, config: RunConfig, mesh=None) -> list[str]:

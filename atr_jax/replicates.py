@@ -47,25 +47,6 @@ import jax.numpy as jnp
 from atr_jax import atr, checkpoint, evaluate, fileio, objects
 from atr_jax import config as config_lib
 
-# Config fields that may differ between the replicates of one batched loop: the seed, and
-# settings applied on the host per replicate (or traced per entry: the energy threshold).
-PER_REPLICATE = (
-    "seed",
-    "energy_threshold",
-    "min_fraction",
-    "n_demote",
-    "utility_variant",
-    "max_iterations",
-    "solution",
-    "hold_check",
-    "hold_settle_steps",
-    "hold_shake_steps",
-    "hold_max_displacement",
-    "hold_max_rotation_deg",
-    "hold_prune",
-    "hold_backend",
-)
-
 
 def batch_reason(configs: list[config_lib.RunConfig]) -> str | None:
     """Why these replicates' configs cannot run as one batched loop (None: they can)."""
@@ -79,7 +60,7 @@ def batch_reason(configs: list[config_lib.RunConfig]) -> str | None:
             k
             for c in configs[1:]
             for k, v in c.to_dict().items()
-            if k not in PER_REPLICATE and v != first.get(k)
+            if k not in config_lib.PER_REPLICATE and v != first.get(k)
         }
     )
     if differ:
@@ -89,10 +70,7 @@ def batch_reason(configs: list[config_lib.RunConfig]) -> str | None:
     if any(c.threshold_quantile is not None for c in configs):
         return "a quantile energy threshold (it plans iteration 0 twice: once to resolve it)"
     c = configs[0]
-    n = len(configs) * len(c.objects) * c.n_chains
-    if n > config_lib.MAX_CHAINS:
-        return f"{n} chains in one planning program, more than {config_lib.MAX_CHAINS}"
-    return None
+    return config_lib.chains_problem(len(configs) * len(c.objects) * c.n_chains)
 
 
 def _started(sub: Path) -> bool:
@@ -217,4 +195,4 @@ def _loop(reps: list, out_dir: Path, options, resume: dict, on_done: Callable) -
     return {"reports": done, "paused": paused}
 
 
-__all__ = ["PER_REPLICATE", "batch_reason", "plan_batched", "run"]
+__all__ = ["batch_reason", "plan_batched", "run"]

@@ -28,29 +28,20 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, NamedTuple, get_type_hints
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from atr_jax import atr, fileio, hand, paper, survival, table3
 from atr_jax import config as config_lib
-from atr_jax.config import RunConfig
+from atr_jax.config import RunConfig, parse_set
 
 MANIFEST = "sweep.json"
 FORMAT = "atr-jax sweep"
 VERSION = 1
-# fields a --set may not sweep, and why
-NOT_SWEEPABLE = {
-    "seed": "use --seeds",
-    "preset": "use --preset",
-    "objects": "objects change the programs' shapes; use --config",
-}
-
-
 # ----------------------------------------------------------------------------- parsing
 
 
@@ -88,56 +79,6 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     if len(seeds) > MAX_SEEDS:
         raise ValueError(f"--seeds: {len(seeds)} seeds; at most {MAX_SEEDS}")
     return tuple(seeds)
-
-
-def _parse_value(name: str, kind, text: str):
-    text = text.strip()
-    if kind not in (bool, int, float, str):  # a field's own parser
-        return kind(text, f"--set {name}")
-    try:
-        if kind is bool:
-            low = text.lower()
-            if low not in ("true", "false", "1", "0"):
-                raise ValueError
-            return low in ("true", "1")
-        if kind is int:
-            return int(text)
-        if kind is float:
-            v = float(text)
-            if not math.isfinite(v):
-                raise ValueError
-            return v
-        if kind is str and text:
-            return text
-    except ValueError:
-        pass
-    what = {bool: "true or false", int: "an integer", float: "a finite number"}.get(kind, "text")
-    raise ValueError(f"--set {name}: bad value {text!r} (expected {what})")
-
-
-def parse_set(text: str) -> tuple[str, tuple]:
-    """``"energy_threshold=12,15,18"`` -> ``("energy_threshold", (12.0, 15.0, 18.0))``: a
-    :class:`RunConfig` field and its values, typed by the field's type (``true``/``false`` for
-    flags). Unknown or unsweepable names and bad values raise ``ValueError`` naming them."""
-    name, sep, values = str(text).partition("=")
-    name = name.strip()
-    hints = get_type_hints(RunConfig)
-    if not sep or not name:
-        raise ValueError(f"--set: expected NAME=V1,V2,..., got {text!r}")
-    if name not in hints:
-        known = ", ".join(sorted(set(hints) - set(NOT_SWEEPABLE)))
-        raise ValueError(f"--set {name}: unknown config field (known: {known})")
-    if name in NOT_SWEEPABLE:
-        raise ValueError(f"--set {name}: not sweepable ({NOT_SWEEPABLE[name]})")
-    kind = hints[name]
-    if name == "energy_threshold":  # a number or "quantile:Q"
-        kind = lambda text, field: config_lib.threshold_setting(text, field, text_numbers=True)  # noqa: E731
-    elif kind not in (bool, int, float, str):
-        raise ValueError(f"--set {name}: not sweepable (not a single value)")
-    parsed = tuple(_parse_value(name, kind, v) for v in values.split(","))
-    if len(set(parsed)) != len(parsed):
-        raise ValueError(f"--set {name}: a value is repeated in {values!r}")
-    return name, parsed
 
 
 @dataclasses.dataclass(frozen=True)

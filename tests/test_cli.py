@@ -360,3 +360,29 @@ def test_show_draws_a_mesh_file_and_refuses_an_unknown_target(tmp_path, monkeypa
     assert out.stat().st_size > 5_000
     assert cli.main(["show", "teapot", "--out", str(tmp_path / "t.png")]) == 2
     assert not (tmp_path / "t.png").exists()
+
+
+def test_config_flags_are_generated_from_the_fields():
+    args = cli.build_parser().parse_args(
+        ["run", "--chunk-size", "64", "--memory-budget-gb", "1.5", "--planner", "xla"]
+    )
+    assert (args.chunk_size, args.memory_budget_gb, args.planner) == (64, 1.5, "xla")
+    with pytest.raises(SystemExit):
+        cli.build_parser().parse_args(["run", "--planner", "other"])
+
+
+@pytest.mark.parametrize(
+    "value, named",
+    [
+        ("n_demote=2,3", "one value"),
+        ("objects=x", "not settable"),
+        ("n_demote=99", "n_demote"),
+        ("n_chains=1", "config.top_k"),  # the value reached the config: 4 kept of 1 chain
+    ],
+)
+def test_run_set_refuses_naming_the_field(tmp_path, capsys, value, named):
+    out = tmp_path / "run"
+    rc = cli.main(["run", "--preset", "smoke", "--set", value, "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and named in err[0], err
+    assert not out.exists()

@@ -178,3 +178,36 @@ def test_defaults_are_the_cpu_preset():
     """``RunConfig()`` says ``preset="cpu"``, so its every field is the cpu preset's."""
     assert config.RunConfig() == config.PRESETS["cpu"]
     assert config.from_dict({}) == config.RunConfig()
+
+
+def test_every_field_declares_its_role():
+    """A setting is added in one place: its field declares whether it changes results, may
+    differ between batched replicates, can be set by --set, has its own flag and choices."""
+    keys = {"speed_only", "per_replicate", "set_by", "flag", "choices"}
+    for f in dataclasses.fields(RunConfig):
+        assert set(f.metadata) == keys, f.name
+    assert config.SPEED_ONLY == ("chunk_size", "memory_budget_gb", "tries_per_turn")
+    assert "seed" in config.PER_REPLICATE and "n_chains" not in config.PER_REPLICATE
+    assert set(config.NOT_SETTABLE) == {"preset", "objects", "hand", "seed"}
+    assert {f.name for f in config.FLAGS} == {"chunk_size", "memory_budget_gb", "planner"}
+    assert config.PLANNER_CHOICES == ("auto", "xla", "fused")
+
+
+def test_choices_are_checked_from_the_declaration():
+    for f in config.CHOICE_FIELDS:
+        with pytest.raises(ValueError, match=f"config.{f.name}: invalid value 'nope'"):
+            RunConfig(**{f.name: "nope"}).validate(files=False)
+
+
+def test_result_differences_ignore_speed_only_fields():
+    saved = RunConfig().to_dict()
+    now = RunConfig(chunk_size=64, tries_per_turn=3, n_demote=2)
+    assert config.result_differences(saved, now) == ["n_demote: 4 -> 2"]
+
+
+def test_parse_set_single_value():
+    assert config.parse_set("n_demote=2", single=True) == ("n_demote", (2,))
+    with pytest.raises(ValueError, match="--set n_demote: one value"):
+        config.parse_set("n_demote=2,3", single=True)
+    with pytest.raises(ValueError, match="--set seed: not settable"):
+        config.parse_set("seed=1", single=True)

@@ -89,4 +89,4 @@ def test_entries_equal_per_object_calls():
         want = evaluate.evaluate_object(keys[e], ent[e], *limits[e], cfgs[e])
         for f in ("planner_energies", "energies", "preshape_x", "steps_to_threshold", "epsilon"):
             np.testing.assert_array_equal(getattr(got[e], f), getattr(want, f), err_msg=f)
-    assert json.dumps(replicates.PER_REPLICATE)  # a plain tuple of field names
+    assert json.dumps(config.PER_REPLICATE)  # a plain tuple of field names
