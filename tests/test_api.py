@@ -60,12 +60,17 @@ def test_param_counter_finds_a_wide_function():
     assert too_many_params("def g(*args, **kw): pass") == []
 
 
-def test_no_function_takes_more_than_eight_parameters():
-    wide = {
+def findings(check) -> dict[str, list[str]]:
+    """``{file: check(its source)}`` of every library file where ``check`` finds something."""
+    return {
         str(p.relative_to(ROOT)): bad
         for p in sorted(PACKAGE.rglob("*.py"))
-        if (bad := too_many_params(p.read_text()))
+        if (bad := check(p.read_text()))
     }
+
+
+def test_no_function_takes_more_than_eight_parameters():
+    wide = findings(too_many_params)
     assert not wide, f"functions with more than {MAX_PARAMS} parameters: {wide}"
 
 
@@ -134,11 +139,7 @@ def _sources():
 
 def test_no_module_uses_another_modules_private_names():
     """Inside the library too: a name one module reads from another is that module's API."""
-    bad = {
-        str(p.relative_to(ROOT)): uses
-        for p in sorted(PACKAGE.rglob("*.py"))
-        if (uses := private_uses(p.read_text()))
-    }
+    bad = findings(private_uses)
     assert not bad, f"private names of other atr_jax modules used: {bad}"
 
 
