@@ -356,11 +356,28 @@ def _cmd_assets(args) -> int:
     return 0
 
 
-def _config_options(p: argparse.ArgumentParser, what: str) -> None:
+def _config_options(p: argparse.ArgumentParser, what: str, config_flags: bool) -> None:
     """The options ``run`` and ``sweep`` share: the config, devices, time limit, progress."""
     p.add_argument("--preset", default="cpu", help="smoke | cpu | paper (default cpu)")
     p.add_argument("--config", default=None, help="TOML (or JSON) file overriding the preset")
     p.add_argument("--resume", action="store_true", help=f"continue a killed {what} in --out")
+    if config_flags:
+        _field_options(p)
+    p.add_argument("--shard", action="store_true", help="shard chains over all local devices")
+    p.add_argument(
+        "--time-limit",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help=f"pause the {what} at an iteration boundary before this much wall time is spent "
+        f"(checkpointed; exit code {EXIT_PAUSED}; continue with --resume)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _field_options(p: argparse.ArgumentParser) -> None:
+    """The options of the config fields that declare one (:data:`atr_jax.config.FLAGS`); this
+    imports the config module, and so JAX."""
     from typing import get_type_hints
 
     from atr_jax import config as config_lib
@@ -374,19 +391,11 @@ def _config_options(p: argparse.ArgumentParser, what: str) -> None:
             default=None,
             help=f.metadata["flag"],
         )
-    p.add_argument("--shard", action="store_true", help="shard chains over all local devices")
-    p.add_argument(
-        "--time-limit",
-        type=float,
-        default=None,
-        metavar="SECONDS",
-        help=f"pause the {what} at an iteration boundary before this much wall time is spent "
-        f"(checkpointed; exit code {EXIT_PAUSED}; continue with --resume)",
-    )
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(config_flags: bool = True) -> argparse.ArgumentParser:
+    """The command line; without ``config_flags`` the options of the config fields are left
+    out (and JAX is not imported: the device flags and the Ctrl-C watcher come first)."""
     p = argparse.ArgumentParser(prog="atr-jax", description=__doc__.splitlines()[0])
     p.add_argument(
         "--cpu-devices",
@@ -399,7 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run the ATR loop (default: the 'cpu' preset)")
-    _config_options(r, "run")
+    _config_options(r, "run", config_flags)
     r.add_argument(
         "--set",
         dest="set_one",
@@ -438,7 +447,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAME=V1,V2",
         help="sweep a config field over values (repeatable: the Cartesian product)",
     )
-    _config_options(w, "sweep")
+    _config_options(w, "sweep", config_flags)
     w.add_argument("--out", required=True, help="sweep folder (one subfolder per replicate)")
     w.add_argument(
         "--sequential",
@@ -575,13 +584,20 @@ def _catch_ctrl_c(args, argv: list[str]):
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
     argv = sys.argv[1:] if argv is None else list(argv)
-    args = parser.parse_args(argv)
+    # first without the config fields' options, which import JAX: the device flags must be set
+    # and the Ctrl-C watcher started before it is; then the whole command line, into the same
+    # namespace (help shows every option)
+    help_asked = any(a in ("-h", "--help") for a in argv)
+    args = None if help_asked else build_parser(config_flags=False).parse_known_args(argv)[0]
     undo = None
     try:
-        _set_device_flags(args)
-        undo = _catch_ctrl_c(args, argv) if args.fn in (_cmd_run, _cmd_sweep) else None
+        if args is not None:
+            _set_device_flags(args)
+            undo = _catch_ctrl_c(args, argv) if args.fn in (_cmd_run, _cmd_sweep) else None
+        args = build_parser().parse_args(argv, namespace=args)
+        if help_asked:
+            _set_device_flags(args)
         return args.fn(args)
     except (UsageError, ValueError, OSError) as e:
         if isinstance(e, OSError) and e.filename is not None:
