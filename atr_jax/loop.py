@@ -224,10 +224,11 @@ def record(state: LoopState, row: dict, results, use, names) -> tuple[LoopState,
     return new, kept
 
 
-def quality_met(row: dict, cfg: config_lib.RunConfig) -> bool:
-    """The quality criterion (Sec. IV-D): the row's share of good grasps is not below
-    ``min_fraction`` (exactly ``min_fraction`` meets it: "falls below" is strict)."""
-    return bool(row["quality_fraction"] >= cfg.min_fraction)
+def quality_met(fraction: float, min_fraction: float) -> bool:
+    """The quality criterion (Sec. IV-D): a design's share of good grasps (a row's
+    ``quality_fraction``) is not below ``min_fraction`` (exactly it meets the criterion:
+    "falls below" is strict)."""
+    return bool(fraction >= min_fraction)
 
 
 def stop_reason(
@@ -238,7 +239,7 @@ def stop_reason(
     iteration ``max_iterations``, no grasp was kept (``n_kept``), every DOF of ``design`` is
     locked. ``threshold``: the energy threshold in force (:func:`threshold_of`)."""
     i = row["index"]
-    if not quality_met(row, cfg):
+    if not quality_met(row["quality_fraction"], cfg.min_fraction):
         return (
             f"quality fraction {row['quality_fraction']:.3f} < {cfg.min_fraction} "
             f"(energy < {threshold_label(cfg, threshold)}) at iteration {i}"
@@ -292,7 +293,7 @@ def conclude(state: LoopState, row: dict, kept: np.ndarray, design, rule: Rule):
         "stopped_because": reason,
         "seconds": state.seconds + float(row.get("seconds", 0.0)),
     }
-    if quality_met(row, rule.config):
+    if quality_met(row["quality_fraction"], rule.config.min_fraction):
         changes["min_complexity"] = int(row["index"])
     if reason is None:
         design, demoted = next_design(design, kept, rule.config, rule.params)

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from atr_jax import config as config_lib
-from atr_jax import paper, table3
+from atr_jax import loop, paper, table3
 from atr_jax.fileio import atomic_write, json_default
 
 
@@ -39,7 +39,8 @@ def _energies(state, i: int) -> np.ndarray:
 
 
 def reapply(report: dict, state, setting) -> dict:
-    """The run of ``report`` (its rows) and checkpoint ``state`` (its energies) judged at
+    """The run of ``report`` (its rows) and checkpoint ``state`` (its
+    :class:`~atr_jax.loop.LoopState`: its energies) judged, by the loop's own quality rule, at
     energy threshold ``setting`` (a number or ``"quantile:Q"``; ``ValueError`` naming
     ``--threshold`` otherwise). Returns ``{"setting", "threshold", "original_threshold",
     "quality_fractions": [per row], "minimum_complexity_iteration" (None: the Original already
@@ -59,11 +60,11 @@ def reapply(report: dict, state, setting) -> dict:
     fracs, per_object = [], []
     for i in range(len(rows)):
         e = _energies(state, i)
-        fracs.append(float(np.mean(e < threshold)))
+        fracs.append(loop.quality_share(e, threshold))
         per_object.append(
-            [float(np.mean(e[j : j + n_chains] < threshold)) for j in range(0, len(e), n_chains)]
+            [loop.quality_share(e[j : j + n_chains], threshold) for j in range(0, len(e), n_chains)]
         )
-    misses = [i for i, f in enumerate(fracs) if f < min_fraction]
+    misses = [i for i, f in enumerate(fracs) if not loop.quality_met(f, min_fraction)]
     stop = misses[0] if misses else None
     last = stop if stop is not None else len(rows) - 1
     quality_stop = str(report.get("stopped_because", "")).startswith("quality fraction")

@@ -145,5 +145,5 @@ def test_should_stop_kernel_agrees_with_the_loop_rule():
 
     for n_good in range(0, 11):
         e = np.asarray([10.0] * n_good + [30.0] * (10 - n_good), np.float32)
-        row = {"quality_fraction": loop.quality_share(e, 20.0)}
-        assert bool(atr_step.should_stop(e, 20.0, 0.6)) == (not loop.quality_met(row, CFG))
+        share = loop.quality_share(e, 20.0)
+        assert bool(atr_step.should_stop(e, 20.0, 0.6)) == (not loop.quality_met(share, 0.6))

@@ -23,8 +23,8 @@ def study(tmp_path_factory):
 
 
 def _load(d: Path):
-    saved = checkpoint.load(d / "checkpoint.json")
-    return json.loads((d / "report.json").read_text()), saved["state"]
+    _, state = checkpoint.read(d / "checkpoint.json")
+    return json.loads((d / "report.json").read_text()), state
 
 
 def test_stop_invariant_on_the_study(study):
@@ -130,7 +130,7 @@ def test_paper_study_at_the_72nd_percentile(study, tmp_path):
         doc = json.loads((d / "rethreshold_quantile-0.72.json").read_text())
         assert (d / "rethreshold_quantile-0.72.md").is_file()
         _, state = _load(d)
-        want = np.quantile(np.asarray(state["energies"]["0"], np.float64), 0.72)
+        want = np.quantile(np.asarray(state.energies["0"], np.float64), 0.72)
         assert doc["threshold"] == pytest.approx(want, rel=1e-6)
         assert doc["quality_fractions"][0] == pytest.approx(0.72, abs=0.01)
         energy.append(doc["summary"]["energy_change_rel"])
