@@ -79,9 +79,13 @@ def _config(args, **changes):
         )
     base = config_lib.PRESETS[args.preset]
     cfg = config_lib.load(args.config, base) if args.config else base
-    changes.update(
-        chunk_size=args.chunk_size, memory_budget_gb=args.memory_budget_gb, planner=args.planner
-    )
+    changes.update({f.name: getattr(args, f.name) for f in config_lib.FLAGS})
+    for text in getattr(args, "set_one", None) or ():  # run --set NAME=VALUE
+        try:
+            name, (value,) = config_lib.parse_set(text, single=True)
+        except ValueError as e:
+            raise UsageError(str(e)) from None
+        changes[name] = value
     changes = {k: v for k, v in changes.items() if v is not None}
     if changes:
         cfg = config_lib.from_dict(changes, cfg)
@@ -317,8 +321,8 @@ def _analyse(args, d: Path) -> int:
 
         config_lib.threshold_setting(args.threshold, "--threshold", text_numbers=True)
     # verified like a resumed one; checkpoints from before the content hash are read too
-    saved = checkpoint.load(d / "checkpoint.json", require_hash=False)
-    if not checkpoint.has_marker(d) and saved["state"]["stopped_because"] is None:
+    saved, state = checkpoint.read(d / "checkpoint.json", require_hash=False)
+    if not checkpoint.has_marker(d) and state.stopped_because is None:
         raise UsageError(  # a folder of a version before the marker: its finished runs only
             f"analyse: {str(d)!r} is not marked as an atr-jax run's folder ({checkpoint.MARKER})"
             " and its checkpoint is of an unfinished run"
@@ -335,12 +339,12 @@ def _analyse(args, d: Path) -> int:
     else:  # a killed or still-running run: report what its checkpoint holds
         from atr_jax import config as config_lib
 
-        report = atr.build_report(config_lib.from_dict(saved["config"]), saved["state"])
+        report = atr.build_report(config_lib.from_dict(saved), state)
         print(f"no report.json: partial report ({report['stopped_because']})")
     if args.threshold is not None:
         from atr_jax import rethreshold
 
-        result = rethreshold.reapply(report, saved["state"], args.threshold)
+        result = rethreshold.reapply(report, state, args.threshold)
         md, _ = rethreshold.write(result, d)
         mc = result["minimum_complexity_iteration"]
         print(
@@ -350,7 +354,7 @@ def _analyse(args, d: Path) -> int:
             + f"; wrote {md}"
         )
         return 0
-    outputs.write(report, saved["state"], d)
+    outputs.write(report, state, d)
     print(f"rebuilt reports and figures in {d}/")
     return 0
 
@@ -404,30 +408,14 @@ def _cmd_assets(args) -> int:
     return 0
 
 
-def _config_options(p: argparse.ArgumentParser, what: str) -> None:
+def _config_options(p: argparse.ArgumentParser, what: str, config_flags: bool) -> None:
     """The options ``run`` and ``sweep`` share: the config, devices, time limit, progress."""
     p.add_argument("--preset", default="cpu", help="smoke | cpu | paper (default cpu)")
     p.add_argument("--config", default=None, help="TOML (or JSON) file overriding the preset")
     p.add_argument("--resume", action="store_true", help=f"continue a killed {what} in --out")
-    p.add_argument(
-        "--chunk-size",
-        type=int,
-        default=None,
-        help="chains per device call (default 0 = the largest that fits device memory)",
-    )
-    p.add_argument(
-        "--memory-budget-gb",
-        type=float,
-        default=None,
-        help="device memory the run may use (default: 90%% of what is free)",
-    )
+    if config_flags:
+        _field_options(p)
     p.add_argument("--shard", action="store_true", help="shard chains over all local devices")
-    p.add_argument(
-        "--planner",
-        choices=("auto", "xla", "fused"),
-        default=None,
-        help="annealing planner (default auto: fused where the native kernel builds)",
-    )
     p.add_argument(
         "--time-limit",
         type=float,
@@ -439,7 +427,27 @@ def _config_options(p: argparse.ArgumentParser, what: str) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _field_options(p: argparse.ArgumentParser) -> None:
+    """The options of the config fields that declare one (:data:`atr_jax.config.FLAGS`); this
+    imports the config module, and so JAX."""
+    from typing import get_type_hints
+
+    from atr_jax import config as config_lib
+
+    hints = get_type_hints(config_lib.RunConfig)
+    for f in config_lib.FLAGS:  # a field's own option, declared with the field
+        p.add_argument(
+            "--" + f.name.replace("_", "-"),
+            type=None if f.metadata["choices"] else hints[f.name],
+            choices=f.metadata["choices"],
+            default=None,
+            help=f.metadata["flag"],
+        )
+
+
+def build_parser(config_flags: bool = True) -> argparse.ArgumentParser:
+    """The command line; without ``config_flags`` the options of the config fields are left
+    out (and JAX is not imported: the device flags and the Ctrl-C watcher come first)."""
     p = argparse.ArgumentParser(prog="atr-jax", description=__doc__.splitlines()[0])
     p.add_argument(
         "--cpu-devices",
@@ -452,7 +460,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run the ATR loop (default: the 'cpu' preset)")
-    _config_options(r, "run")
+    _config_options(r, "run", config_flags)
+    r.add_argument(
+        "--set",
+        dest="set_one",
+        action="append",
+        metavar="NAME=VALUE",
+        help="set a config field (repeatable; the values sweep --set takes)",
+    )
     r.add_argument("--seed", type=int, default=None)
     r.add_argument(
         "--objects", nargs="+", default=None, help="object names or mesh files (default: all eight)"
@@ -484,7 +499,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAME=V1,V2",
         help="sweep a config field over values (repeatable: the Cartesian product)",
     )
-    _config_options(w, "sweep")
+    _config_options(w, "sweep", config_flags)
     w.add_argument("--out", required=True, help="sweep folder (one subfolder per replicate)")
     w.add_argument(
         "--sequential",
@@ -637,14 +652,21 @@ def _catch_ctrl_c(args, argv: list[str]):
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
     argv = sys.argv[1:] if argv is None else list(argv)
-    args = parser.parse_args(argv)
+    # first without the config fields' options, which import JAX: the device flags must be set
+    # and the Ctrl-C watcher started before it is; then the whole command line, into the same
+    # namespace (help shows every option)
+    help_asked = any(a in ("-h", "--help") for a in argv)
+    args = None if help_asked else build_parser(config_flags=False).parse_known_args(argv)[0]
     undo = None
     try:
-        _set_device_flags(args)
-        # the stop signals are blocked before any import that starts threads (numpy's BLAS)
-        undo = _catch_ctrl_c(args, argv) if args.fn in (_cmd_run, _cmd_sweep) else None
+        if args is not None:
+            _set_device_flags(args)
+            # the stop signals are blocked before any import that starts threads (numpy's BLAS)
+            undo = _catch_ctrl_c(args, argv) if args.fn in (_cmd_run, _cmd_sweep) else None
+        args = build_parser().parse_args(argv, namespace=args)
+        if help_asked:
+            _set_device_flags(args)
         from atr_jax import mjcf
 
         mjcf.no_log_file()

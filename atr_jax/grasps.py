@@ -283,20 +283,20 @@ def write_grasps(out_dir, index: int, design, results, holds, objs, hand) -> Pat
 
 
 # ----------------------------------------------------------------------------- reading
-def _checkpoint_state(run_dir: Path) -> dict:
+def _checkpoint_state(run_dir: Path):
+    """The run's loop state (:func:`atr_jax.checkpoint.read`: the checkpoint verified)."""
+    from atr_jax import checkpoint
+
     path = run_dir / "checkpoint.json"
-    try:
-        doc = json.loads(path.read_text())
-        state = doc["state"]
-        state["rows"], state["energies"]  # noqa: B018 (the fields the loader reads)
-    except FileNotFoundError:
+    if not path.is_file():
         raise GraspsError(
             f"load_grasps: {str(run_dir)!r} has no checkpoint.json (not a run folder, or the "
             "run stopped before its first iteration)"
-        ) from None
-    except (OSError, ValueError, KeyError, TypeError) as e:
+        )
+    try:
+        return checkpoint.read(path, require_hash=False)[1]
+    except ValueError as e:
         raise GraspsError(f"load_grasps: {str(path)!r} cannot be read ({e})") from None
-    return state
 
 
 def iterations(run_dir) -> list[int]:
@@ -317,9 +317,9 @@ def load_grasps(run_dir, iteration: int | None = None) -> Grasps:
     if not run_dir.is_dir():
         raise GraspsError(f"load_grasps: no run folder {str(run_dir)!r}")
     state = _checkpoint_state(run_dir)
-    done = len(state["rows"])
+    done = state.n_done
     if iteration is None:
-        iteration = int(state.get("min_complexity") or 0)
+        iteration = int(state.min_complexity or 0)
     if isinstance(iteration, bool) or not isinstance(iteration, int | np.integer):
         raise GraspsError(f"load_grasps: iteration must be an int, got {iteration!r}")
     iteration = int(iteration)
@@ -349,7 +349,7 @@ def load_grasps(run_dir, iteration: int | None = None) -> Grasps:
     missing = sorted((set(_ARRAYS) | set(_NAMES)) - set(data))
     if missing or meta.get("iteration") != iteration:
         raise GraspsError(f"load_grasps: {str(path)!r}: not iteration {iteration}'s grasps file")
-    energies = np.asarray(state["energies"].get(str(iteration), []), np.float64)
+    energies = np.asarray((state.energies or {}).get(str(iteration), []), np.float64)
     if not np.array_equal(energies, data["energy"]):
         raise GraspsError(
             f"load_grasps: {str(path)!r} does not match the checkpoint's iteration {iteration} "

@@ -213,3 +213,14 @@ def check_simulation_files(run_dir, tmp_path, require_grasps: bool = True) -> in
             assert mujoco.MjModel.from_xml_path(str(moved / "with_coupling.xml")).neq > 0
     assert (n_keys > 0 and n_checked > 0) or not require_grasps
     return n_keys
+
+
+def stop_invariant(report: dict) -> None:
+    """``stopped_because`` names the quality criterion exactly when the last row's quality
+    fraction is below ``min_fraction``; every earlier row met it."""
+    rows, minimum = report["iterations"], report["config"]["min_fraction"]
+    assert all(r["quality_fraction"] >= minimum for r in rows[:-1])
+    says_quality = report["stopped_because"].startswith("quality fraction")
+    assert says_quality == (rows[-1]["quality_fraction"] < minimum), report["stopped_because"]
+    met = [r["index"] for r in rows if r["quality_fraction"] >= minimum]
+    assert report["minimum_complexity_iteration"] == (met[-1] if met else 0)
