@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import os
 import shlex
@@ -78,6 +79,10 @@ def _config(args, **changes):
         cfg = config_lib.from_dict(changes, cfg)
     cfg = cfg.validate()
     objects_lib.check_entries(cfg.objects)  # a mesh that cannot work: exit 2 before set-up
+    from atr_jax import preflight
+
+    # a run that would be meaningless (one contact site, an object 100 x the hand): exit 2
+    preflight.refuse(cfg, log=lambda w: logging.getLogger("atr_jax").warning(w))
     if args.time_limit is not None and not (math.isfinite(args.time_limit) and args.time_limit > 0):
         raise UsageError(
             f"--time-limit: must be a finite number > 0 seconds, got {args.time_limit}"
@@ -317,6 +322,21 @@ def _cmd_check(args) -> int:
     cfg = config_lib.load(args.config, base) if args.config else base
     result = preflight.check(cfg, args.placements)
     print(preflight.markdown(result))
+    if result["errors"]:
+        raise UsageError(result["errors"][0])
+    png = Path(args.png)
+    try:
+        from atr_jax import hand_model, render
+
+        hand = hand_model.load(cfg.hand)
+        geometry = None if hand.is_paper else hand
+        backend = "mujoco" if render.gl_available() else "matplotlib"
+        render.render_hand(hand.design, geometry, poses=("initial",), path=png, backend=backend)
+        note = "" if backend == "mujoco" else " (matplotlib: no OpenGL back end, MUJOCO_GL)"
+        print(f"\nhand at its initial posture: {png}{note}")
+    except Exception as e:  # noqa: BLE001  (a picture is not worth failing the check for)
+        first = (str(e).splitlines() or [""])[0]
+        print(f"\nhand picture not drawn ({type(e).__name__}: {first})")
     if result["failing"]:
         name = result["failing"][0]
         raise UsageError(
@@ -489,6 +509,9 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=256,
         help="random states of the search space tried per object",
+    )
+    c.add_argument(
+        "--png", default="check_hand.png", help="where to draw the hand at its initial posture"
     )
     c.set_defaults(fn=_cmd_check)
     v = sub.add_parser(

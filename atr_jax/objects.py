@@ -813,6 +813,18 @@ def check_entry(entry: str | MeshObject, where: str = "config.objects") -> None:
         )
 
 
+def entry_facts(entry: str | MeshObject) -> dict:
+    """A config entry's size and mass, cheaply (a mesh object's checked mesh, cached; a
+    built-in object's own, cached): ``{"name", "extents": [x, y, z] m, "mass": kg}``. Raises
+    as :func:`check_entry`."""
+    if isinstance(entry, str):
+        obj = load(entry)
+        return {"name": entry, "extents": np.asarray(obj.mesh.extents).tolist(), "mass": obj.mass}
+    check_entry(entry)
+    mesh = _checked_file(_file_key(entry.mesh), float(entry.scale), entry.mesh)
+    return {"name": entry.name, "extents": np.asarray(mesh.extents).tolist(), "mass": entry.mass}
+
+
 def check_entries(entries, where: str = "config.objects") -> None:
     """:func:`check_entry` of every entry of a config's ``objects``, each named
     ``where[i]``: a run's meshes are checked before anything is set up or written."""

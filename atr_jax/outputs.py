@@ -51,13 +51,16 @@ def write(report: dict, state: dict, out_dir: Path) -> None:
         design = checkpoint.design_at(report["iterations"][final], h.design)
         geometry = None if h.is_paper else h  # the paper hand: its own hand-made geometry
         render.render_hand(design, geometry, path=out_dir / "fig6_final_hand.png")
-        if grasps:
+        names = report["iterations"][final].get("objects") or grasps  # every object of the run
+        if names:
             from atr_jax import objects as objects_lib
 
             entries = report["config"].get("objects", [])
             meshes = config_lib.parse_objects([o for o in entries if not isinstance(o, str)])
             objs = {o.name: objects_lib.load_entry(o) for o in meshes}  # built-ins load by name
-            shown = {n: {**g, "object": objs[n]} if n in objs else g for n, g in grasps.items()}
+            # in the run's order; an object with no kept grasp is an empty panel, not dropped
+            shown = {n: dict(grasps.get(n, {})) for n in names}
+            shown = {n: {**g, "object": objs[n]} if n in objs else g for n, g in shown.items()}
             render.render_grasps(shown, design, out_dir / "fig7_grasps.png", geometry=geometry)
     sols = {
         int(k): np.asarray(v, np.float64).reshape(-1, n_dof) for k, v in state["solutions"].items()

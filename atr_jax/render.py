@@ -781,7 +781,9 @@ def render_grasps(
     Args:
       grasps: object name -> ``{"q": (n,), "wrist": (3, 4)}`` (lists or arrays, e.g. from
         JSON), plus ``"object"``: the :class:`~atr_jax.objects.GraspObject` where the name is
-        not built-in (a run's mesh objects).
+        not built-in (a run's mesh objects). An entry with neither ``q`` nor ``wrist`` (``{}``,
+        or only ``"object"``) is an object with no grasp: its panel shows the object alone,
+        titled "no kept grasp".
       design: the hand design (joint ranges; default the paper hand, or the MJCF hand's own).
       path: PNG to write.
       geometry: the paper hand's dimensions or a :class:`~atr_jax.hand_model.HandModel`.
@@ -790,6 +792,12 @@ def render_grasps(
         raise ValueError("grasps: empty; expected object name -> {'q': [n], 'wrist': [[3x4]]}")
     panels = []
     for name, g in grasps.items():
+        if "q" not in g and "wrist" not in g:  # no grasp: the object alone, said so
+            obj = _as_object(g.get("object", name))
+            model = render_model(obj=obj, with_hand=False)
+            title = f"{obj.name.replace('_', ' ')}: no kept grasp"
+            panels.append(_Panel(model, None, OBJECT_VIEW, title, show_sites=False))
+            continue
         if "q" not in g or "wrist" not in g:
             raise ValueError(f"grasps[{name!r}]: needs keys 'q' and 'wrist', got {sorted(g)}")
         panels.append(

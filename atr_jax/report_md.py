@@ -206,6 +206,34 @@ def posture_markdown(report) -> str:
     return line + "\n"
 
 
+def no_grasp_markdown(report) -> str:
+    """The objects with no kept grasp in the minimum-complexity design, in words ("" when
+    every object has one): a design's utility and Fig. 7 then say nothing about them."""
+    its = report.get("iterations") or []
+    final = report.get("minimum_complexity_iteration")
+    if final is None or not its:
+        return ""
+    objs = its[final].get("objects") or {}
+    missing = [n for n, o in objs.items() if not o.get("n_kept")]
+    if not missing:
+        return ""
+    lines = []
+    for name in missing:
+        ever = [i for i, it in enumerate(its) if (it.get("objects") or {}).get(name, {}).get("n_kept")]
+        o = objs[name]
+        where = (
+            f"it had kept grasps in design(s) {', '.join(map(str, ever))} only"
+            if ever
+            else "no design of the run got one"
+        )
+        lines.append(
+            f"- **{name}: no kept grasp** in the minimum-complexity design (iteration {final}: "
+            f"{o.get('n_force_closure', 0)} force-closure grasps); {where}. The hand's "
+            "utility and Fig. 7 say nothing about this object."
+        )
+    return "\n## Objects with no kept grasp\n\n" + "\n".join(lines) + "\n"
+
+
 def hand_markdown(report) -> str:
     """The run header's hand line ("" for the paper hand, so its report.md is as before):
     the hand's name, DOF count and MJCF file."""
@@ -305,7 +333,7 @@ def write(report, out_dir) -> Path:
 - jax: {report["jax_version"]}
 {hand_markdown(report)}{posture_markdown(report)}- total time: {float(report["seconds_total"]):.1f} s (the iterations){setup}
 - stopped because: {report["stopped_because"]}
-{threshold_markdown(report)}{prov_md}
+{threshold_markdown(report)}{prov_md}{no_grasp_markdown(report)}
 ## Paper (Hammond et al., Sec. V) vs this run
 
 Changes compare the Original design with the minimum-complexity design.
@@ -361,6 +389,7 @@ __all__ = [
     "self_collision_markdown",
     "hold_markdown",
     "metrics_markdown",
+    "no_grasp_markdown",
     "posture_markdown",
     "stage_seconds",
     "stage_seconds_markdown",

@@ -53,6 +53,14 @@ def test_render_grasps_grid(tmp_path):
         render.render_grasps(grasps, design, tmp_path / "g.png", backend="matplotlib", dpi=40)
     )
     assert img.shape[1] > img.shape[0]
+    # an object with no kept grasp is a panel of its own (the object alone), not dropped
+    grasps["doorknob"] = {}
+    three = _check_png(
+        render.render_grasps(grasps, design, tmp_path / "g3.png", backend="matplotlib", dpi=40)
+    )
+    assert three.shape[1] > 1.3 * img.shape[1]
+    with pytest.raises(ValueError, match=r"grasps\['doorknob'\]: needs keys 'q' and 'wrist'"):
+        render.render_grasps({"doorknob": {"q": q}}, design, tmp_path / "x.png")
 
 
 def test_wrist_qpos_and_poses():

@@ -579,3 +579,20 @@ def test_hold_section_and_fig9(report, tmp_path):
     del bad["iterations"][0]["hold"]["epsilon_vs_hold"]["fc_fails"]
     with pytest.raises(ValueError, match=r"report.iterations\[0\].hold.epsilon_vs_hold.fc_fails"):
         rp.validate_report(bad)
+
+
+def test_report_md_flags_an_object_with_no_kept_grasp_in_words(tmp_path):
+    """An object with no kept grasp in the minimum-complexity design is named in report.md's
+    own section (with whether any design kept one); a run where every object has one has no
+    such section."""
+    per = {"bowl": {"n_kept": 3, "n_force_closure": 5}, "ring": {"n_kept": 0, "n_force_closure": 0}}
+    earlier = {"bowl": {"n_kept": 2}, "ring": {"n_kept": 1}}
+    r = synthetic_report({i: {"objects": earlier if i == 2 else per} for i in range(8)})
+    md = report_md.no_grasp_markdown(r)
+    assert "## Objects with no kept grasp" in md and "**ring: no kept grasp**" in md
+    assert "iteration 6: 0 force-closure grasps" in md and "design(s) 2 only" in md
+    assert "bowl" not in md
+    text = report_md.write(r, tmp_path).read_text()
+    assert "**ring: no kept grasp**" in text
+    every = synthetic_report({i: {"objects": {"bowl": per["bowl"]}} for i in range(8)})
+    assert report_md.no_grasp_markdown(every) == ""
