@@ -27,6 +27,7 @@ import numpy as np
 from atr_jax import (
     atr_step,
     checkpoint,
+    console,
     evaluate,
     fileio,
     hand_model,
@@ -222,7 +223,8 @@ def _loop(config: RunConfig, out_dir: Path, opts: _Options) -> dict:
     # a resumed checkpoint is verified before the set-up: a bad one stops the run at once
     saved = _from_process_0(lambda: checkpoint.resume_state(out_dir, config, opts.resume, opts.log))
     STATUS.update(stage="set-up (objects, distance grids, compiling the programs)")
-    setup = set_up(config, opts.mesh)
+    with console.Stage("done", prefix="set-up"):
+        setup = set_up(config, opts.mesh)
     state = saved or checkpoint.new_state(setup.design, checkpoint.run_digests(config))
     state = checkpoint.begin_call(state, time.perf_counter() - t_start)
     if primary and saved is None:
@@ -356,17 +358,26 @@ def set_up(config: RunConfig, mesh=None) -> SetUp:
     eval_cfg = evaluate.EvalConfig(
         config.plan_settings(mesh), top_k=config.top_k, solution=config.solution
     )
-    eval_cfg = evaluate.check_memory(
-        scenes, design.lower, design.upper, eval_cfg, mesh, config.batch_objects
-    )
+    with console.Stage("planning and autograsp programs compiled, device memory checked"):
+        eval_cfg = evaluate.check_memory(
+            scenes, design.lower, design.upper, eval_cfg, mesh, config.batch_objects
+        )
     return SetUp(hand, design, objs, scenes, eval_cfg, checkpoint.demotion_params(config))
 
 
 def _scenes(config: RunConfig) -> tuple:
     """The hand, the objects and their compiled scenes (distance grids) of ``config``."""
-    objs = [objects.load_entry(o, friction=config.friction or None) for o in config.objects]
-    hand = hand_model.load(config.hand)
-    return hand, objs, [scene_lib.compile_scene(hand.design, o, hand).scene for o in objs]
+    objs = []
+    for o in config.objects:
+        with console.Stage(f"object {objects.entry_name(o)!r} loaded (mesh, distance grid)"):
+            objs.append(objects.load_entry(o, friction=config.friction or None))
+    with console.Stage(f"hand loaded ({config.hand.mjcf if config.hand else 'the paper hand'})"):
+        hand = hand_model.load(config.hand)
+    scenes = []
+    for o in objs:
+        with console.Stage(f"scene of {o.name!r} compiled"):
+            scenes.append(scene_lib.compile_scene(hand.design, o, hand).scene)
+    return hand, objs, scenes
 
 
 def plan_and_rank(
@@ -374,16 +385,19 @@ def plan_and_rank(
 ) -> list:
     """Plan every object's grasps with ``design``, close them (autograsp), score and rank
     them (:func:`atr_jax.evaluate.evaluate_object`); one result per object."""
-    from tqdm.auto import tqdm
-
     # a built-in object's stream is its index in objects.NAMES; a mesh object's is its own
     keys = [jax.random.fold_in(key, objects.stream_index(o)) for o in config.objects]
     lo, hi, cfg = design.lower, design.upper, setup.eval_config
     if config.batch_objects:
         return evaluate.evaluate_objects(keys, setup.scenes, lo, hi, cfg, mesh=mesh)
     pairs = list(zip(keys, setup.scenes, strict=True))
-    bar = tqdm(pairs, desc="objects", leave=False, disable=not progress)
-    return [evaluate.evaluate_object(k, sc, lo, hi, cfg, mesh=mesh) for k, sc in bar]
+    bar = console.progress(len(pairs), "objects", progress, leave=False)
+    out = []
+    for k, sc in pairs:
+        out.append(evaluate.evaluate_object(k, sc, lo, hi, cfg, mesh=mesh))
+        bar.update(1)
+    bar.close()
+    return out
 
 
 def _measure(i, design, results, setup: SetUp, config: RunConfig, demoted, threshold) -> tuple:
@@ -412,13 +426,8 @@ def _out_of_time(state: dict, t_start: float, time_limit, ran_one: bool) -> bool
 
 
 def _progress_bar(config: RunConfig, state: dict, progress: bool):
-    from tqdm.auto import tqdm
-
-    return tqdm(
-        total=config.max_iterations + 1,
-        desc="ATR iterations",
-        disable=not progress,
-        initial=len(state["rows"]),
+    return console.progress(
+        config.max_iterations + 1, "ATR iterations", progress, initial=len(state["rows"])
     )
 
 

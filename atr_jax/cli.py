@@ -1,4 +1,4 @@
-"""The ``atr-jax`` command line: ``run``, ``sweep``, ``show``, ``bench``, ``analyse``, ``assets``.
+"""The ``atr-jax`` command line: run, sweep, check, show, bench, analyse, variants, assets.
 
 Bad input (unknown config key, wrong type, unknown object, a non-empty output directory
 without ``--resume``, an output folder another run holds or that cannot be written, a bad
@@ -19,6 +19,7 @@ import shlex
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 
 
@@ -137,17 +138,47 @@ def _cmd_run(args) -> int:
     if jax.process_index() != 0:
         print(f"process {jax.process_index()} of {jax.process_count()} done (outputs: process 0)")
         return 0
-    from atr_jax import paper, table3
+    from atr_jax import table3
 
     table3.print_table(report)
-    s = paper.summary(report)
-    print(
-        json.dumps(
-            {k: v for k, v in s.items() if not isinstance(v, list | dict)}, indent=1, default=str
-        )
-    )
-    print(f"outputs in {out}/ ({report['seconds_total']:.1f} s on {report['device']})")
+    wall = time.perf_counter() - args.started
+    print("\n".join(summary_lines(report, out, wall)))
     return 0
+
+
+def _pct(x) -> str:
+    return "n/a" if x is None else f"{100 * x:+.0f} %"
+
+
+def summary_lines(report: dict, out: Path, wall: float) -> list[str]:
+    """The closing lines of ``run``: the headline numbers of the minimum-complexity design
+    against the Original, rounded, then the wall time of this command (set-up and
+    iterations) and where the outputs are."""
+    from atr_jax import paper
+
+    s = paper.summary(report)
+    m = s["min_complexity_iteration"]
+    lines = [
+        f"minimum-complexity design: iteration {m} of {s['iterations_run']}; active DOFs "
+        f"{s['active_dofs_original']} -> {s['active_dofs_min_complexity']}; aggregate range "
+        f"{math.degrees(s['aggregate_range_original_rad']):.0f} -> "
+        f"{math.degrees(s['aggregate_range_min_complexity_rad']):.0f} deg "
+        f"({_pct(s['aggregate_range_change_rel'])})",
+        f"mean contact energy {s['mean_energy_original']:.1f} -> "
+        f"{s['mean_energy_min_complexity']:.1f} ({_pct(s['energy_change_rel'])}); quality "
+        f"fraction {s['quality_fraction_original']:.2f} -> "
+        f"{s['quality_fraction_min_complexity']:.2f} ({s['quality_change_pp']:+.0f} pp); "
+        "planning time "
+        f"({s['planning_time_measure']}) {_pct(s['planning_time_change_rel'])}",
+        f"stopped because: {report['stopped_because']}",
+    ]
+    setup = float(report.get("setup_seconds") or 0.0)
+    lines.append(
+        f"done in {wall:.0f} s (set-up {setup:.0f} s, iterations "
+        f"{float(report['seconds_total']):.0f} s) on {report['device']}; outputs in {out}/ "
+        "(report.md, report.json, grasps_iterNN.npz, scene_iterNN_<object>.xml)"
+    )
+    return lines
 
 
 def object_args(values) -> tuple:
@@ -372,10 +403,37 @@ def _cmd_assets(args) -> int:
     return 0
 
 
+PRESET_CHOICES = ("smoke", "cpu", "paper")  # config.PRESET_NAMES (not imported: it imports JAX)
+LOG_LEVELS = ("debug", "info", "warning", "error")  # console.LEVELS
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """``--help``: each option's default where it has one and its help does not already say
+    it (``None`` and off flags show none)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if action.default in (None, False, argparse.SUPPRESS) or "default" in text:
+            return text
+        return super()._get_help_string(action)
+
+
+def _preset_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--preset",
+        default="cpu",
+        metavar="{" + ",".join(PRESET_CHOICES) + "}",
+        help="the settings to start from: smoke (a minute), cpu (a CPU in tens of minutes), "
+        "paper (the paper's budgets, a GPU)",
+    )
+    p.add_argument(
+        "--config", default=None, help="TOML (or JSON) file overriding the preset's settings"
+    )
+
+
 def _config_options(p: argparse.ArgumentParser, what: str) -> None:
     """The options ``run`` and ``sweep`` share: the config, devices, time limit, progress."""
-    p.add_argument("--preset", default="cpu", help="smoke | cpu | paper (default cpu)")
-    p.add_argument("--config", default=None, help="TOML (or JSON) file overriding the preset")
+    _preset_option(p)
     p.add_argument("--resume", action="store_true", help=f"continue a killed {what} in --out")
     p.add_argument(
         "--chunk-size",
@@ -404,11 +462,36 @@ def _config_options(p: argparse.ArgumentParser, what: str) -> None:
         help=f"pause the {what} at an iteration boundary before this much wall time is spent "
         f"(checkpointed; exit code {EXIT_PAUSED}; continue with --resume)",
     )
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument(
+        "--quiet",
+        action="store_true",
+        help="no progress bars or set-up lines (the log level becomes warning unless "
+        "--log-level is given)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="atr-jax", description=__doc__.splitlines()[0])
+    from atr_jax import __version__, console
+
+    p = argparse.ArgumentParser(
+        prog="atr-jax",
+        description=console.plain(__doc__.split("\n\n")[0]),
+        formatter_class=HelpFormatter,
+    )
+    p.add_argument("--version", action="version", version=f"atr-jax {__version__}")
+    p.add_argument(
+        "--log-level",
+        default=None,
+        choices=LOG_LEVELS,
+        help="what goes to stderr (default: info, one line per set-up stage and iteration; "
+        "warning with --quiet)",
+    )
+    p.add_argument(
+        "--log-file",
+        default=None,
+        metavar="PATH",
+        help="also append the log, with dates and levels, to this file (at least info)",
+    )
     p.add_argument(
         "--cpu-devices",
         type=int,
@@ -418,10 +501,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--platform", default=None, help="JAX platform (cpu, cuda); default: JAX's choice"
     )
-    sub = p.add_subparsers(dest="cmd", required=True)
-    r = sub.add_parser("run", help="run the ATR loop (default: the 'cpu' preset)")
+    sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+
+    def add(name, **kw):  # every command's --help: its summary, its options' defaults
+        return sub.add_parser(name, description=kw["help"], formatter_class=HelpFormatter, **kw)
+
+    r = add("run", help="run the ATR loop (default: the 'cpu' preset)")
     _config_options(r, "run")
-    r.add_argument("--seed", type=int, default=None)
+    r.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="the run's PRNG seed (default: the preset's or config's, 0); the default output "
+        "folder is named after it",
+    )
     r.add_argument(
         "--objects", nargs="+", default=None, help="object names or mesh files (default: all eight)"
     )
@@ -441,7 +534,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--num-processes", type=int, default=None, help="with --distributed")
     r.add_argument("--process-id", type=int, default=None, help="with --distributed: 0..N-1")
     r.set_defaults(fn=_cmd_run)
-    w = sub.add_parser(
+    w = add(
         "sweep",
         help="replicates and sweeps of whole runs: seeds x --set values, statistics over seeds",
     )
@@ -461,12 +554,17 @@ def build_parser() -> argparse.ArgumentParser:
         "replicates share the planning program's settings)",
     )
     w.set_defaults(fn=_cmd_sweep)
-    s = sub.add_parser("show", help="render the hand or an object to a PNG")
+    s = add("show", help="render the hand or an object to a PNG")
     s.add_argument("what", help="hand | objects | an object name | a mesh file")
     s.add_argument("--out", required=True, help="PNG path")
-    s.add_argument("--backend", default="auto", choices=("auto", "mujoco", "matplotlib"))
+    s.add_argument(
+        "--backend",
+        default="auto",
+        choices=("auto", "mujoco", "matplotlib"),
+        help="renderer (auto: MuJoCo where OpenGL works, else matplotlib)",
+    )
     s.set_defaults(fn=_cmd_show)
-    b = sub.add_parser("bench", help="kernel benchmarks (table, or --json lines)")
+    b = add("bench", help="kernel benchmarks (table, or --json lines)")
     b.add_argument(
         "what",
         choices=("energy", "anneal", "quality", "autograsp", "hold", "all", "suite", "designs"),
@@ -482,15 +580,20 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument(
         "--repeats", type=int, default=2, help="bench designs: interleaved rounds (least kept)"
     )
-    b.add_argument("--object", default="two_liter_bottle")
+    b.add_argument("--object", default="two_liter_bottle", help="the object benchmarked")
     b.add_argument("--json", action="store_true", help="one JSON object per line")
     b.add_argument("--size", default="cpu", choices=("tiny", "cpu", "gpu"), help="bench suite")
     b.add_argument("--out", default=None, help="bench suite: folder (benchmarks/results/<size>)")
     b.add_argument("--max-chains", type=int, default=None, help="bench suite: chain sweep cap")
     b.add_argument("--devices", type=int, default=None, help="bench suite: device sweep cap")
     b.set_defaults(fn=_cmd_bench)
-    a = sub.add_parser("analyse", help="(re)build reports, PCA and figures of a finished run")
-    a.add_argument("dir", help="a run folder (its checkpoint.json)")
+    a = add("analyse", help="(re)build reports, PCA and figures of a finished run")
+    a.add_argument(
+        "dir",
+        metavar="DIR",
+        help="a run folder (its checkpoint.json; a killed run's too): rebuilds report.md/json, "
+        "the tables, the PCA and the figures there",
+    )
     a.add_argument(
         "--threshold",
         default=None,
@@ -499,11 +602,10 @@ def build_parser() -> argparse.ArgumentParser:
         "(no re-planning) and write rethreshold_<X>.md/.json beside the run's tables",
     )
     a.set_defaults(fn=_cmd_analyse)
-    c = sub.add_parser(
+    c = add(
         "check", help="can this hand and these objects be planned with? (before a long run)"
     )
-    c.add_argument("--preset", default="cpu", help="smoke | cpu | paper (default cpu)")
-    c.add_argument("--config", default=None, help="TOML (or JSON) file overriding the preset")
+    _preset_option(c)
     c.add_argument(
         "--placements",
         type=int,
@@ -514,16 +616,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--png", default="check_hand.png", help="where to draw the hand at its initial posture"
     )
     c.set_defaults(fn=_cmd_check)
-    v = sub.add_parser(
+    v = add(
         "variants",
         help="the first demotion of recorded runs under modelling variants (solution, utility)",
     )
     v.add_argument("dirs", nargs="+", help="run folders (e.g. one per seed)")
     v.add_argument("--out", required=True, help="folder for variants.md and variants.json")
     v.set_defaults(fn=_cmd_variants)
-    s2 = sub.add_parser("assets", help="regenerate (or --check) the committed assets/")
-    s2.add_argument("--dir", default="assets")
-    s2.add_argument("--check", action="store_true")
+    s2 = add("assets", help="regenerate (or --check) the committed assets/")
+    s2.add_argument("--dir", default="assets", help="the assets folder")
+    s2.add_argument("--check", action="store_true", help="exit 1 naming each stale file")
     s2.set_defaults(fn=_cmd_assets)
     return p
 
@@ -595,8 +697,14 @@ def main(argv=None) -> int:
     parser = build_parser()
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
+    args.started = time.perf_counter()
     undo = None
+    undo_log = None
     try:
+        from atr_jax import console
+
+        level = args.log_level or ("warning" if getattr(args, "quiet", False) else "info")
+        undo_log = console.configure(level, args.log_file)
         _set_device_flags(args)
         undo = _catch_ctrl_c(args, argv) if args.fn in (_cmd_run, _cmd_sweep) else None
         return args.fn(args)
@@ -613,6 +721,8 @@ def main(argv=None) -> int:
     finally:
         if undo is not None:
             undo()
+        if undo_log is not None:
+            undo_log()
 
 
 if __name__ == "__main__":

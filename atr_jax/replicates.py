@@ -278,13 +278,10 @@ def _loop(reps: list, out_dir: Path, options, resume: dict, on_done: Callable) -
 
 
 def _progress_bar(slots: list[_Slot], progress: bool):
-    from tqdm.auto import tqdm
+    from atr_jax import console
 
-    return tqdm(
-        total=max(s.config.max_iterations + 1 - len(s.state["rows"]) for s in slots),
-        desc="batched ATR iterations",
-        disable=not progress,
-    )
+    total = max(s.config.max_iterations + 1 - len(s.state["rows"]) for s in slots)
+    return console.progress(total, "batched ATR iterations", progress)
 
 
 __all__ = ["PER_REPLICATE", "batch_reason", "run"]

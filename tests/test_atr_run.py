@@ -1,8 +1,10 @@
 """`atr-jax run --preset smoke` end to end: every output file, the schema, resume after a kill."""
 
 import contextlib
+import io
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -41,9 +43,49 @@ def smoke_run(tmp_path_factory):
     run = readme_quick_start()[0][0]
     assert run[0] == "run" and "--out" in run, run
     cwd = tmp_path_factory.mktemp("smoke")
-    with contextlib.chdir(cwd):
-        assert cli.main([*run, "--quiet"]) == 0
-    return cwd / run[run.index("--out") + 1]
+    # as a batch job's `2>log 1>out`: streams that are no terminal (console lines, no bars)
+    err, out = io.StringIO(), io.StringIO()
+    with contextlib.chdir(cwd), contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
+        assert cli.main(run) == 0
+    folder = cwd / run[run.index("--out") + 1]
+    (folder.parent / "stderr.log").write_text(err.getvalue())  # beside the run folder
+    (folder.parent / "stdout.log").write_text(out.getvalue())
+    return folder
+
+
+def test_a_run_off_a_terminal_logs_a_line_per_stage_and_no_escape_codes(smoke_run):
+    """The smoke run's stderr (no terminal): one line per set-up stage with its elapsed time
+    (each object, the hand, each scene, the compiled programs, the whole set-up), one line per
+    ATR iteration with its figures, no carriage return or escape code; stdout ends with the
+    closing summary: the whole command's wall time, the outputs' folder, rounded numbers."""
+    err = (smoke_run.parent / "stderr.log").read_text()
+    assert "\x1b" not in err and "\r" not in err, err
+    lines = err.splitlines()
+    stages = [line.split(" set-up: ", 1)[1] for line in lines if " set-up: " in line]
+    rep = json.loads((smoke_run / "report.json").read_text())
+    names = [o if isinstance(o, str) else o["name"] for o in rep["config"]["objects"]]
+    expected = (
+        [f"object {n!r} loaded" for n in names]
+        + ["hand loaded"]
+        + [f"scene of {n!r} compiled" for n in names]
+        + ["planning and autograsp programs compiled", "done"]
+    )
+    assert len(stages) == len(expected), stages
+    for got, want in zip(stages, expected, strict=True):
+        assert got.startswith(want) and re.search(r"\(\d+\.\d s\)$", got), (got, want)
+    n = len(rep["iterations"])
+    its = [line for line in lines if " ATR iterations: " in line]
+    assert len(its) == n and its[-1].split(" ATR iterations: ")[1].startswith(f"{n}/"), its
+    assert "q=" in its[0] and "dofs=" in its[0]
+    out = (smoke_run.parent / "stdout.log").read_text().strip().splitlines()
+    done = re.fullmatch(r"done in (\d+) s \(set-up (\d+) s, iterations (\d+) s\) on (.+); "
+                        r"outputs in (\S+)/ .*", out[-1])  # fmt: skip
+    assert done, out[-1]
+    wall, setup, iters = (int(done.group(k)) for k in (1, 2, 3))
+    assert wall >= setup + iters - 1 and iters == round(rep["seconds_total"])
+    run = readme_quick_start()[0][0]
+    assert done.group(5) == run[run.index("--out") + 1]
+    assert not re.search(r"\d\.\d{4,}", "\n".join(out[-4:]))  # rounded
 
 
 def test_readme_quick_start(smoke_run, tmp_path):
