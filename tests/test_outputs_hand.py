@@ -482,3 +482,27 @@ def test_paper_hand_mjcf_is_unchanged_through_its_hand_model():
     row = {k: np.asarray(getattr(d, k), np.float64).tolist() for k in ("lower", "upper", "init")}
     row["lower"][2] = row["upper"][2] = row["init"][2] = 1.3
     assert mjcf.hand_xml(row, name="x", hand=hand_model.paper()) == mjcf.hand_xml(row, name="x")
+
+
+def test_fig7_keeps_an_object_with_no_kept_grasp_as_an_empty_panel(
+    report, gripper, tmp_path, monkeypatch
+):
+    """Fig. 7 gets every object of the minimum-complexity design, in the run's order: one with
+    no kept grasp is passed without a grasp (an empty panel, not dropped)."""
+    import copy
+
+    rep = copy.deepcopy(report)
+    final = rep["minimum_complexity_iteration"]
+    rep["iterations"][final]["objects"] = {"bowl": {"n_kept": 0}, "coffee_cup": {"n_kept": 1}}
+    wrist = np.concatenate([np.eye(3), [[0.0], [0.0], [-0.12]]], axis=1)
+    state = {
+        "solutions": {},
+        "grasps": {str(final): {"coffee_cup": {"q": [0.3] * 6, "wrist": wrist.tolist()}}},
+    }
+    seen = {}
+    monkeypatch.setattr(render, "render_grasps", lambda g, *a, **k: seen.update(g))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        outputs.write(rep, state, tmp_path)
+    assert list(seen) == ["bowl", "coffee_cup"]
+    assert seen["bowl"] == {} and "q" in seen["coffee_cup"]
