@@ -423,8 +423,8 @@ def _preset_option(p: argparse.ArgumentParser) -> None:
         "--preset",
         default="cpu",
         metavar="{" + ",".join(PRESET_CHOICES) + "}",
-        help="the settings to start from: smoke (a minute), cpu (a CPU in tens of minutes), "
-        "paper (the paper's budgets, a GPU)",
+        help="the settings to start from: smoke (two objects, under a minute), cpu (all eight "
+        "objects, about a minute on a laptop CPU), paper (the paper's budgets, a GPU)",
     )
     p.add_argument(
         "--config", default=None, help="TOML (or JSON) file overriding the preset's settings"
@@ -602,9 +602,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(no re-planning) and write rethreshold_<X>.md/.json beside the run's tables",
     )
     a.set_defaults(fn=_cmd_analyse)
-    c = add(
-        "check", help="can this hand and these objects be planned with? (before a long run)"
-    )
+    c = add("check", help="can this hand and these objects be planned with? (before a long run)")
     _preset_option(c)
     c.add_argument(
         "--placements",

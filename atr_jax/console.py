@@ -129,7 +129,9 @@ _ROLE = re.compile(r":[a-z]+:`~?([^`<]*?)(?:\s*<[^>]*>)?`")
 def plain(text: str) -> str:
     """``text`` without reStructuredText markup, for ``--help``: ``` ``x`` ``` and
     ``:func:`~a.b.x``` become ``x``."""
-    text = _ROLE.sub(lambda m: m.group(1).rsplit(".", 1)[-1] if "." in m.group(1) else m.group(1), text)
+    text = _ROLE.sub(
+        lambda m: m.group(1).rsplit(".", 1)[-1] if "." in m.group(1) else m.group(1), text
+    )
     return text.replace("``", "")
 
 

@@ -61,7 +61,9 @@ def hand_facts(hand: hand_model.HandModel) -> dict:
                 "close_velocity": float(hand.close_velocity[k]),
             }
         )
-    names = hand.sites if hand.sites is not None else [model.site(i).name for i in range(model.nsite)]
+    names = (
+        hand.sites if hand.sites is not None else [model.site(i).name for i in range(model.nsite)]
+    )
     sites = [[n, model.body(int(model.site_bodyid[model.site(n).id])).name] for n in names]
     real = model.geom_rbound > 0  # planes have none
     lo = (data.geom_xpos - model.geom_rbound[:, None])[real].min(axis=0)

@@ -219,7 +219,9 @@ def no_grasp_markdown(report) -> str:
         return ""
     lines = []
     for name in missing:
-        ever = [i for i, it in enumerate(its) if (it.get("objects") or {}).get(name, {}).get("n_kept")]
+        ever = [
+            i for i, it in enumerate(its) if (it.get("objects") or {}).get(name, {}).get("n_kept")
+        ]
         o = objs[name]
         where = (
             f"it had kept grasps in design(s) {', '.join(map(str, ever))} only"

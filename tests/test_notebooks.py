@@ -147,7 +147,9 @@ def test_notebook_runs_its_own_smoke_run(name, tmp_path, compile_cache, monkeypa
 
 
 @pytest.mark.slow
-def test_sweep_notebook_replans_on_a_user_hand_run(gripper_run, tmp_path, compile_cache, monkeypatch):
+def test_sweep_notebook_replans_on_a_user_hand_run(
+    gripper_run, tmp_path, compile_cache, monkeypatch
+):
     params = f"RUN_DIR = {str(gripper_run)!r}\nREPLAN = True\nSWEEP_SETS = ()\nSWEEP_SEEDS = '0'"
     text = _execute("02_threshold_sweep.ipynb", tmp_path, compile_cache, monkeypatch, params)
     assert "replicates in" in text and "distinct designs planned" in text

@@ -77,9 +77,7 @@ def test_objects_far_from_the_hands_size_warn_or_refuse(tmp_path):
     posture (the gripper: 90 mm wide palm)."""
     for side in (0.002, 0.012):
         trimesh.creation.box(extents=(side,) * 3).export(tmp_path / f"b{side}.stl")
-    objs = (
-        f'[{{ name = "bead", mesh = "b0.002.stl" }}, {{ name = "small", mesh = "b0.012.stl" }}]'
-    )
+    objs = '[{ name = "bead", mesh = "b0.002.stl" }, { name = "small", mesh = "b0.012.stl" }]'
     errors, warns, facts = preflight.refusals(config.load(_gripper_config(tmp_path, "*", objs)))
     span = facts["hand"]["size_m"]
     assert 0.09 <= span < 0.2
