@@ -42,7 +42,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from atr_jax import atr, checkpoint, evaluate, fileio, objects
+from atr_jax import atr, checkpoint, evaluate, fileio, objects, outputs
 from atr_jax import config as config_lib
 
 # Config fields that may differ between the replicates of one batched loop: the seed, and
@@ -261,7 +261,8 @@ def _loop(reps: list, out_dir: Path, options, resume: dict, on_done: Callable) -
             if res is None:
                 continue
             seconds = sum(sum(r.timings.values()) for r in res)  # its share of the turn
-            s.design = atr._advance(s.state, s.design, res, s.setup, s.config, seconds)
+            on_grasps = outputs.grasps_writer(s.sub, s.setup.objects, s.setup.hand)  # as `run`
+            s.design = atr._advance(s.state, s.design, res, s.setup, s.config, seconds, on_grasps)
             checkpoint.save(s.sub / checkpoint.CHECKPOINT, s.config, s.state)
             if not s.live:
                 finish(s, False)
