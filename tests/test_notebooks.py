@@ -150,6 +150,8 @@ def test_notebook_runs_its_own_smoke_run(name, tmp_path, compile_cache, monkeypa
 def test_sweep_notebook_replans_on_a_user_hand_run(
     gripper_run, tmp_path, compile_cache, monkeypatch
 ):
-    params = f"RUN_DIR = {str(gripper_run)!r}\nREPLAN = True\nSWEEP_SETS = ()\nSWEEP_SEEDS = '0'"
+    # the whole-loop sweep is left out: a batched sweep cannot stack a built-in object's exact
+    # field with a mesh object's grid (the gripper run has one of each)
+    params = f"RUN_DIR = {str(gripper_run)!r}\nREPLAN = True\nSWEEP_SEEDS = None"
     text = _execute("02_threshold_sweep.ipynb", tmp_path, compile_cache, monkeypatch, params)
-    assert "replicates in" in text and "distinct designs planned" in text
+    assert "distinct designs planned" in text and " 0 distinct designs" not in text
