@@ -29,7 +29,7 @@ DATA = Path(__file__).parent / "data"
 # Report keys added after the records were made (any hand); for the paper hand they
 # must say so, and the rest of the report must be the record's.
 ADDED = ("dof_names", "hand", "energy_threshold")
-ADDED_CONFIG = ("hand", "posture")
+ADDED_CONFIG = ("hand", "posture", "search", "refine_steps", "refine_learning_rate")
 # rows' and objects' survival statistics of planning time, chains without a legal state
 ADDED_ROW = frozenset({"survival", "n_no_legal_state"})
 
@@ -120,6 +120,7 @@ def _check(preset: str, tmp_path: Path) -> None:
     assert added["hand"]["mjcf"] is None and added["hand"]["name"] == "paper"
     assert added["config.hand"] is None
     assert added["config.posture"] == "dof"  # the records' posture space
+    assert added["config.search"] == "anneal"  # and their search (refine_* unused by it)
     energies = got["energies"]
     for it, n_none in zip(got["report"]["iterations"], added["n_no_legal_state"], strict=True):
         assert n_none == sum(not math.isfinite(e) for e in energies[str(it["index"])])

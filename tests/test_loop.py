@@ -53,6 +53,9 @@ def _result(energies, seed: int) -> evaluate.ObjectResult:
         n_legal=ints,
         n_iterations=ints,
         timings={"plan": 1.0, "grasp": 0.1, "rank": 0.0},
+        contact_pos=np.zeros((N, 1, 3), np.float32),
+        contact_normal=np.zeros((N, 1, 3), np.float32),
+        contact_valid=np.zeros((N, 1), bool),
     )
 
 

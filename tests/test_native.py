@@ -558,13 +558,17 @@ def test_resolve_planner():
 def test_resume_refuses_another_planner():
     """A run's rows record the planner; a resume that would plan with another one stops
     naming both (rows from before the field are the XLA planner's)."""
-    from atr_jax import checkpoint, config
+    from atr_jax import checkpoint, config, loop
 
     cfg = config.PRESETS["smoke"]
-    checkpoint.check_planner({"rows": [{"planner": "fused"}]}, cfg.replace(planner="auto"))
-    checkpoint.check_planner({"rows": [{}]}, cfg.replace(planner="xla"))
+    checkpoint.check_planner(
+        loop.LoopState(rows=tuple([{"planner": "fused"}])), cfg.replace(planner="auto")
+    )
+    checkpoint.check_planner(loop.LoopState(rows=tuple([{}])), cfg.replace(planner="xla"))
     with pytest.raises(ValueError, match=r"planned with planner \['xla'\].*resolves to 'fused'"):
-        checkpoint.check_planner({"rows": [{}, {"planner": "xla"}]}, cfg.replace(planner="auto"))
+        checkpoint.check_planner(
+            loop.LoopState(rows=tuple([{}, {"planner": "xla"}])), cfg.replace(planner="auto")
+        )
     diff = config.result_differences(
         {**cfg.to_dict(), "planner": "xla"}, cfg.replace(planner="auto")
     )

@@ -27,6 +27,7 @@ from atr_jax import (
     config,
     hand,
     hand_model,
+    loop,
     mjcf,
     mjcf_hand,
     outputs,
@@ -450,13 +451,14 @@ def test_outputs_write_for_the_gripper(report, gripper, tmp_path):
     """outputs.write end to end: report files, MJCF, analysis and the pictures (matplotlib
     without OpenGL) for a 6-DOF hand."""
     wrist = np.concatenate([np.eye(3), [[0.0], [0.0], [-0.12]]], axis=1)
-    state = {
-        "solutions": {"0": _solutions(0).tolist(), "2": _solutions(1).tolist()},
-        "grasps": {"2": {"coffee_cup": {"q": [0.3] * 6, "wrist": wrist.tolist()}}},
-    }
+    state = loop.LoopState(
+        solutions={"0": _solutions(0).tolist(), "2": _solutions(1).tolist()},
+        grasps={"2": {"coffee_cup": {"q": [0.3] * 6, "wrist": wrist.tolist()}}},
+    )
     with warnings.catch_warnings():
-        warnings.simplefilter("error")  # nothing skipped
-        outputs.write(report, state, tmp_path)
+        warnings.simplefilter("error")  # nothing skipped but the scenes' keyframes: this run
+        warnings.filterwarnings("ignore", "scene_iter.* written without keyframes")  # has no
+        outputs.write(report, state, tmp_path)  # grasps files (the loop writes them)
     for name in (
         "report.json",
         "report.md",
@@ -495,10 +497,9 @@ def test_fig7_keeps_an_object_with_no_kept_grasp_as_an_empty_panel(
     final = rep["minimum_complexity_iteration"]
     rep["iterations"][final]["objects"] = {"bowl": {"n_kept": 0}, "coffee_cup": {"n_kept": 1}}
     wrist = np.concatenate([np.eye(3), [[0.0], [0.0], [-0.12]]], axis=1)
-    state = {
-        "solutions": {},
-        "grasps": {str(final): {"coffee_cup": {"q": [0.3] * 6, "wrist": wrist.tolist()}}},
-    }
+    state = loop.LoopState(
+        grasps={str(final): {"coffee_cup": {"q": [0.3] * 6, "wrist": wrist.tolist()}}},
+    )
     seen = {}
     monkeypatch.setattr(render, "render_grasps", lambda g, *a, **k: seen.update(g))
     with warnings.catch_warnings():

@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 
 import atr_jax
-from atr_jax import anneal, grasps, hand, hand_model, mjcf_hand, objects, sim
+from atr_jax import anneal, checkpoint, grasps, hand, hand_model, loop, mjcf_hand, objects, sim
+from atr_jax.config import RunConfig
+from atr_jax.hand import paper_hand
 
 ROOT = Path(__file__).resolve().parents[1]
 GRIPPER = ROOT / "examples" / "gripper" / "gripper.xml"
@@ -173,14 +175,11 @@ def test_load_grasps_refuses_what_it_cannot_trust(tmp_path):
         atr_jax.load_grasps(tmp_path / "nowhere")
     with pytest.raises(ValueError, match="has no checkpoint.json"):
         atr_jax.load_grasps(tmp_path)
-    state = {"rows": [{}], "energies": {"0": [1.0, 2.0]}, "min_complexity": 0}
-    (tmp_path / "checkpoint.json").write_text(json.dumps({"state": state}))
-    with pytest.raises(ValueError, match="iteration 1 is not in .* holds iterations 0-0"):
-        atr_jax.load_grasps(tmp_path, 1)
-    with pytest.raises(ValueError, match="grasps_iter00.npz' is missing"):
-        atr_jax.load_grasps(tmp_path)
-    (tmp_path / "grasps_iter00.npz").write_bytes(b"PK\x03\x04 cut short")
-    with pytest.raises(ValueError, match="cannot be read"):
+    (tmp_path / "checkpoint.json").write_text(json.dumps({"state": {"rows": [{}]}}))
+    with pytest.raises(ValueError, match="checkpoint.json' cannot be read"):
+        atr_jax.load_grasps(tmp_path)  # the checkpoint is verified (it says which grasps exist)
+    checkpoint.save(tmp_path / "checkpoint.json", RunConfig(), loop.new_state(paper_hand()))
+    with pytest.raises(ValueError, match="iteration 0 is not in .* holds no iteration"):
         atr_jax.load_grasps(tmp_path, 0)
     with pytest.raises(ValueError, match="iteration must be an int"):
         atr_jax.load_grasps(tmp_path, "0")
