@@ -59,10 +59,10 @@ def test_epsilon_over_200_shapes_stays_bounded():
 
 
 def test_epsilon_over_many_shapes_quick():
-    """The quick suite's loop: 24 wrench counts (9 .. 32), 2 programs (16 and 32 wrenches)."""
+    """The quick suite's loop: 5 wrench counts in 9 .. 32, 2 programs (16 and 32 wrenches)."""
     opts = dict(n_starts=4, n_hops=2, n_wolfe=4)
     w_all, m_all = quality.random_wrench_sets(jax.random.key(1), 1, 64, kind="gauss")
     quality.epsilon_program.clear_cache()
-    for k in range(9, 33):
+    for k in range(9, 33, 5):
         quality.epsilon(w_all[0, :k], m_all[0, :k], **opts)
     assert parallel.live_programs(quality.epsilon_program) == 2

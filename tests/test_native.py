@@ -119,6 +119,7 @@ def test_sphere_groups_partition_the_spheres(doorknob):
         assert thresholds[g] >= need.max() + 0.5 * native.GROUP_TOL
 
 
+@pytest.mark.slow  # ~80 s on 2 cores; test_fused_planner_on_stacked_entries stays quick
 def test_stacked_scenes_broadcast_as_per_object_calls():
     """Two objects' scenes stacked (the planner's object axis) and per-entry joint limits: the
     custom call's broadcast batch equals one call per object."""
@@ -490,7 +491,11 @@ def test_lanes_must_be_a_power_of_two_up_to_a_warp(doorknob):
 
 
 @pytest.mark.parametrize(
-    "steps", [1000, pytest.param(20_000, marks=pytest.mark.slow, id="20000-slow")]
+    "steps",  # statistical (~60 s at 1000 steps): the per-decision equivalence tests stay quick
+    [
+        pytest.param(1000, marks=pytest.mark.slow, id="1000-slow"),
+        pytest.param(20_000, marks=pytest.mark.slow, id="20000-slow"),
+    ],
 )
 def test_fused_planner_best_energy_quantiles_match(doorknob, steps):
     """Statistical equivalence on a longer plan (where single chains may part ways): the best

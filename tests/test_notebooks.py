@@ -131,6 +131,7 @@ def test_notebook_runs_on_the_committed_paper_hand_run(name, tmp_path, compile_c
     assert "paper (24 DOFs)" in text or "hand paper: 24 DOFs" in text
 
 
+@pytest.mark.slow  # a gripper run first (~50 s on 2 cores); the paper-hand run's test is quick
 @pytest.mark.parametrize("name", RUNS)
 def test_notebook_runs_on_a_user_hand_run(name, gripper_run, tmp_path, compile_cache, monkeypatch):
     text = _execute(name, tmp_path, compile_cache, monkeypatch, f"RUN_DIR = {str(gripper_run)!r}")
