@@ -383,7 +383,17 @@ def evaluate_object(
 ) -> ObjectResult:
     """Plan, grasp, score, prune and rank for one object (see the module docstring)."""
     t0 = time.perf_counter()
-    fn = energy_fn(scene, lower, upper)
+    res = _plan(key, energy_fn(scene, lower, upper), lower, upper, config, mesh, anneal_params)
+    return _finish(scene, res, lower, upper, config, grasp_params, time.perf_counter() - t0)
+
+
+def _space(lower, upper, posture: str) -> anneal.SearchSpace:
+    return anneal.search_space(_LimitsView(lower, upper), posture=posture)
+
+
+def _plan(key, fn, lower, upper, config: EvalConfig, mesh, anneal_params):
+    """:func:`atr_jax.planner.plan` of the energy ``fn`` in the design's search space with
+    the configured search (its gradient objective where it refines), finished on the device."""
     space = _space(lower, upper, config.plan.posture)
     res = planner.plan(
         key,
@@ -395,11 +405,7 @@ def evaluate_object(
         objective_fn=objective_for(fn, config.plan),
     )
     jax.block_until_ready(res.best_x)
-    return _finish(scene, res, lower, upper, config, grasp_params, time.perf_counter() - t0)
-
-
-def _space(lower, upper, posture: str) -> anneal.SearchSpace:
-    return anneal.search_space(_LimitsView(lower, upper), posture=posture)
+    return res
 
 
 def evaluate_objects(
@@ -420,17 +426,7 @@ def evaluate_objects(
     n_obj = len(scenes)
     t0 = time.perf_counter()
     fn = _objects_energy_fn(scenes, lower, upper)
-    space = _space(lower, upper, config.plan.posture)
-    res = planner.plan(
-        jnp.stack(keys),
-        fn,
-        space,
-        config.plan,
-        mesh,
-        params=anneal_params,
-        objective_fn=objective_for(fn, config.plan),
-    )
-    jax.block_until_ready(res.best_x)
+    res = _plan(jnp.stack(keys), fn, lower, upper, config, mesh, anneal_params)
     share = (time.perf_counter() - t0) / n_obj
     return [
         _finish(
