@@ -67,6 +67,8 @@ def batch_reason(configs: list[config_lib.RunConfig]) -> str | None:
         return (
             f"the replicates differ in {', '.join(differ)} (one planning program needs them equal)"
         )
+    if len({isinstance(o, str) for o in configs[0].objects}) > 1:  # fields of two kinds
+        return "built-in and mesh objects (their distance fields cannot share one program)"
     if any(c.threshold_quantile is not None for c in configs):
         return "a quantile energy threshold (it plans iteration 0 twice: once to resolve it)"
     c = configs[0]

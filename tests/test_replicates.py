@@ -34,6 +34,8 @@ def test_batch_reason():
     for change in ({"n_chains": 8}, {"top_k": 3}, {"n_steps": 400}, {"friction": 0.5}):
         reason = replicates.batch_reason([smoke, smoke.replace(**change)])
         assert reason is not None and next(iter(change)) in reason, change
+    mixed = smoke.replace(objects=("two_liter_bottle", objects.MeshObject("mug", "/x/mug.stl")))
+    assert "built-in and mesh objects" in replicates.batch_reason([mixed, mixed])
     big = smoke.replace(n_chains=config.MAX_CHAINS // 2)
     assert "chains in one planning program" in replicates.batch_reason([big, big])
     with pytest.raises(ValueError, match="batched replicates: the replicates differ in n_chains"):
