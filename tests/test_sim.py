@@ -90,8 +90,7 @@ def test_a_locked_joint_that_is_not_first_on_its_body_is_fixed_by_an_equality(tm
     (tmp_path / "g.xml").write_text(text)
     spec = mjcf_hand.HandSpec(tmp_path / "g.xml", close={"*_prox": 1.0, "*_dist": 0.5}, sag=0.004)
     h = hand_model.from_spec(spec)
-    if "f0_twist" not in h.dof_names:
-        pytest.skip("the gripper's f0_prox line changed")
+    assert "f0_twist" in h.dof_names, "the gripper's f0_prox line changed: edit this test"
     m = sim.reduced_spec(h, _locked(h, {"f0_prox": 0.5})).compile()
     assert m.neq == 1 and m.eq_type[0] == mujoco.mjtEq.mjEQ_JOINT
     assert m.eq_data[0, 0] == pytest.approx(0.5)
