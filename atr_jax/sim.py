@@ -264,12 +264,13 @@ def coupling_xml(suggestions, solutions, names) -> str | None:
     :func:`atr_jax.analysis.coupling_suggestions`' suggestions, fitted to ``solutions (m, n)``
     (the design's kept grasps, DOF order ``names``); ``None`` without suggestions."""
     sols = np.asarray(solutions, np.float64)
-    lines = []
+    lines, coupled = [], set()
     for s in suggestions:
         lead = s.dof_index[int(np.argmax(np.abs(s.loadings)))]
         for member in s.dof_index:
-            if member == lead:
+            if member == lead or member in coupled:  # a DOF of two suggestions: the first's
                 continue
+            coupled.add(member)
             c1, c0 = np.polyfit(sols[:, lead], sols[:, member], 1)
             lines.append(
                 f'    <joint name="couple/{names[member]}" joint1="{names[member]}" '

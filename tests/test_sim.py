@@ -156,6 +156,10 @@ def test_coupling_include_fits_the_kept_grasps():
     c0, c1 = (float(v) for v in text.split('polycoef="')[1].split()[:2])
     assert c0 == pytest.approx(0.2) and c1 == pytest.approx(0.5)
     assert sim.coupling_xml([], sols, ["a", "b", "c"]) is None
+    # a DOF in two suggestions is coupled once (MuJoCo refuses a repeated equality name)
+    t = types.SimpleNamespace(dof_index=(1, 2), loadings=(0.3, 0.9))
+    text = sim.coupling_xml([s, t], sols, ["a", "b", "c"])
+    assert text.count('joint1="b"') == 1 and 'joint1="c"' not in text
 
 
 def test_scene_holds_the_free_object_and_a_keyframe_per_kept_grasp():

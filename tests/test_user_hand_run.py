@@ -139,3 +139,19 @@ def test_shadow_hand_one_iteration_on_two_paper_objects_and_a_mesh(tmp_path):
     m = mujoco.MjModel.from_xml_path(str(out / "hand_iter01.xml"))
     assert m.njnt >= 22
     assert (out / "fig7_grasps.png").is_file()
+
+
+@pytest.mark.slow  # a gripper run at a budget that keeps grasps (~2 min on 2 cores)
+def test_gripper_scenes_hold_a_contact_keyframe_per_kept_grasp(tmp_path):
+    """The user hand's simulation files where grasps are kept: a keyframe per kept grasp in
+    each scene, each a contact state between the gripper and the object, after the folder
+    moved (the quick run above keeps none with its 8 chains)."""
+    cfg_path = _small(
+        tmp_path, GRIPPER_TOML, "n_chains = 32\nn_steps = 1500\ntop_k = 5\nmax_iterations = 0"
+    )
+    out = tmp_path / "run"
+    assert cli.main(["run", "--config", str(cfg_path), "--out", str(out), "--quiet"]) == 0
+    state = json.loads((out / "checkpoint.json").read_text())["state"]
+    assert state["solutions"]["0"], "no kept grasp: raise the budget"
+    n_keys = check_simulation_files(out, tmp_path / "copies", require_grasps=False)
+    assert n_keys >= len(state["solutions"]["0"]) > 0
