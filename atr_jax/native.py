@@ -89,6 +89,15 @@ CUDA_BLOCK = 128  # threads per block of the CUDA energy kernel (one thread per 
 # legal one, and leave most of the GPU idle at the paper's 800 chains. PLAN_CUDA_BLOCK threads
 # per block.
 PLAN_CUDA_BLOCK = 64
+# A chain's lanes form slots of PLAN_SPLIT lanes (a power of two up to the lanes): each slot
+# evaluates one try, its queries (capsule pairs, distal spheres, sphere groups, contact sites)
+# spread over the slot's lanes and its energy summed in the one-lane order
+# (csrc/state.h: evaluate_split), so a try's latency shrinks with the split while a round
+# holds lanes / PLAN_SPLIT tries. PLAN_LANES: the threads per chain (None: cuda_lanes of the
+# tries times the split). Both are read when a plan is traced (the CUDA planner's layout;
+# the CPU runs one lane).
+PLAN_SPLIT = 1
+PLAN_LANES = None
 
 
 class NativeUnavailable(RuntimeError):
@@ -117,8 +126,12 @@ def _csrc() -> pathlib.Path:
 def _compiler(platform: str) -> list[str] | None:
     """The compile command's head for ``platform`` ("cpu" or "cuda"), or None if absent: the
     compiler, its flags, then those of ``$ATR_NATIVE_FLAGS`` (e.g. ``-DATR_QUERY_BATCH=4``,
-    ``csrc/state.h``; each set of flags is its own cached build)."""
+    ``csrc/state.h``; each set of flags is its own cached build). With ``$ATR_NATIVE_VERBOSE``
+    set (not empty or 0) the CUDA build adds ``-Xptxas=-v``: ptxas reports each kernel's
+    registers, stack frame and spills into the build's log (:func:`build_log`)."""
     extra = shlex.split(os.environ.get("ATR_NATIVE_FLAGS", ""))
+    if platform != "cpu" and os.environ.get("ATR_NATIVE_VERBOSE", "") not in ("", "0"):
+        extra = ["-Xptxas=-v", *extra]
     if platform == "cpu":
         cxx = os.environ.get("CXX") or shutil.which("c++") or shutil.which("g++")
         return None if cxx is None else [cxx, *CPU_FLAGS, *extra]
@@ -175,12 +188,27 @@ def machine_type(platform: str, compiler: str) -> str:
     return f"cpu: {platform_lib.machine()} {info.get('model name', '')} [{info.get('flags', '')}]"
 
 
-def _compile(cmd: list[str], platform: str) -> None:
-    """Run the compile command ``cmd``; raises :class:`NativeUnavailable` with its message."""
+def _compile(cmd: list[str], platform: str) -> str:
+    """Run the compile command ``cmd`` and return its output (stdout, then stderr); raises
+    :class:`NativeUnavailable` with its message."""
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
         tail = "\n".join((res.stderr or res.stdout).strip().splitlines()[-20:])
         raise NativeUnavailable(f"native: building the {platform} kernel failed:\n{tail}")
+    return (res.stdout or "") + (res.stderr or "")
+
+
+def log_path(lib: pathlib.Path) -> pathlib.Path:
+    """The compiler's output of the build of a cached library, beside it."""
+    return lib.with_name(lib.name + ".log")
+
+
+def build_log(platform: str) -> str:
+    """The compiler's output of ``platform``'s current build (building it if needed; with
+    ``$ATR_NATIVE_VERBOSE`` on CUDA: ptxas's registers, stack frame and spill bytes of each
+    kernel), "" where the build wrote none."""
+    path = log_path(library_path(platform))
+    return path.read_text() if path.is_file() else ""
 
 
 def record_path(lib: pathlib.Path) -> pathlib.Path:
@@ -242,10 +270,11 @@ def library_path(platform: str, rebuild: bool = False) -> pathlib.Path:
     cache.private_dir(out_dir)
     with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
         tmp_lib = pathlib.Path(tmp) / lib.name
-        _compile(
+        log = _compile(
             [*head, f"-I{jax.ffi.include_dir()}", f"-I{_csrc()}", str(src), "-o", str(tmp_lib)],
             platform,
         )
+        fileio.atomic_write(log_path(lib), log or "", mode=0o600)
         os.chmod(tmp_lib, 0o700)
         meta = {"sha256": cache.sha256_file(tmp_lib), "machine": machine, "compiler": head}
         # atomic: a concurrent build leaves one complete file (a reader that meets a record
@@ -285,6 +314,45 @@ def register_handlers(platform: str) -> str | None:
     jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(lib.AtrNativeEnergy), platform=where)
     jax.ffi.register_ffi_target(PLAN_TARGET, jax.ffi.pycapsule(lib.AtrNativePlan), platform=where)
     return None
+
+
+KERNEL_INFO = (
+    "registers",
+    "local_bytes",
+    "shared_bytes",
+    "max_threads_per_block",
+    "blocks_per_sm",
+    "sms",
+    "threads_per_sm",
+    "ptx_version",
+    "binary_version",
+)  # csrc/cuda.cu: atr_kernel_info's outputs, in order
+
+
+def kernel_info(kernel: str = "plan", block: int | None = None) -> dict:
+    """The CUDA build's resources of ``kernel`` ("plan": the fused planner's, "energy": the
+    energy kernel's) at ``block`` threads per block (default: :data:`PLAN_CUDA_BLOCK`,
+    :data:`CUDA_BLOCK`), from ``cudaFuncGetAttributes`` and
+    ``cudaOccupancyMaxActiveBlocksPerMultiprocessor``: registers per thread, local memory per
+    thread (bytes: the stack frame and spills), static shared memory, the most resident blocks
+    per SM, the device's SMs and resident threads per SM (:data:`KERNEL_INFO`), and
+    ``occupancy``, the resident threads' share of the SM's at that limit. Raises
+    :class:`NativeUnavailable` where the CUDA kernel does not load."""
+    if kernel not in ("plan", "energy"):
+        raise ValueError(f"native.kernel_info: kernel={kernel!r} (plan or energy)")
+    if block is None:
+        block = PLAN_CUDA_BLOCK if kernel == "plan" else CUDA_BLOCK
+    lib = _load("cuda")
+    out = (ctypes.c_int * len(KERNEL_INFO))()
+    lib.atr_kernel_info.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(ctypes.c_int)]
+    lib.atr_kernel_info.restype = ctypes.c_int
+    err = lib.atr_kernel_info(0 if kernel == "plan" else 1, int(block), out)
+    if err != 0:
+        raise NativeUnavailable(f"native.kernel_info: CUDA error {err}")
+    info = dict(zip(KERNEL_INFO, (int(v) for v in out), strict=True))
+    info["kernel"], info["block"] = kernel, int(block)
+    info["occupancy"] = info["blocks_per_sm"] * int(block) / max(info["threads_per_sm"], 1)
+    return info
 
 
 def _register(platform: str) -> None:
@@ -565,13 +633,23 @@ def params_blob(params: anneal.AnnealParams) -> jax.Array:
 _INIT_CODES = {"default": 0, "random": 1, "random_legal": 2}
 
 
-def cuda_lanes(tries_per_turn: int) -> int:
-    """The threads per chain of the CUDA fused planner for ``tries_per_turn``: the power of two
-    at or above it, at most a warp (32)."""
-    return min(32, 1 << max(0, int(tries_per_turn) - 1).bit_length())
+def cuda_lanes(tries_per_turn: int, split: int = 1) -> int:
+    """The threads per chain of the CUDA fused planner for ``tries_per_turn`` tries of ``split``
+    threads each: the power of two at or above their product, at most a warp (32)."""
+    return min(32, 1 << max(0, int(tries_per_turn) * int(split) - 1).bit_length())
 
 
-def run(key, energy_fn, space, params, threshold, settings: anneal.ChainSettings, *, lanes=None):
+def run(
+    key,
+    energy_fn,
+    space,
+    params,
+    threshold,
+    settings: anneal.ChainSettings,
+    *,
+    lanes=None,
+    split=None,
+):
     """:func:`atr_jax.anneal.run` of ONE chain as one native call (callers ``vmap``; one custom
     call runs every chain of the batch, each chain's whole loop in one go: ``csrc/chain.h``).
 
@@ -585,7 +663,13 @@ def run(key, energy_fn, space, params, threshold, settings: anneal.ChainSettings
     threads per chain. On the CPU, ``lanes > 1`` emulates the CUDA layout with a thread per
     lane and the warp's ballot and shuffle as barriers (slow; for testing that layout's logic
     where no GPU is): the answers are the same as with one lane, or the call fails saying the
-    lanes diverged."""
+    lanes diverged.
+
+    ``split`` (a power of two up to ``lanes``; default :data:`PLAN_SPLIT` on CUDA, 1 on the
+    CPU) sets the threads per try: a round holds ``lanes // split`` tries, each one's queries
+    spread over its ``split`` threads (``csrc/state.h``: evaluate_split; its energy summed in
+    the one-thread order, so the decisions do not depend on the layout). ``lanes`` defaults
+    then to :data:`PLAN_LANES` or :func:`cuda_lanes` ``(tries_per_turn, split)``."""
     scene, lower, upper = _scene_args(energy_fn)
     n = space.lower.shape[-1]
     if n > MAX_STATE:
@@ -604,12 +688,19 @@ def run(key, energy_fn, space, params, threshold, settings: anneal.ChainSettings
         np.int64,
     )
     on_cuda = _platform() == "cuda"
+    if split is None:
+        split = PLAN_SPLIT if on_cuda and lanes != 1 else 1
     if lanes is None:
-        lanes = cuda_lanes(settings.tries_per_turn) if on_cuda else 1
+        lanes = 1
+        if on_cuda:
+            lanes = PLAN_LANES or cuda_lanes(settings.tries_per_turn, split)
     if lanes not in (1, 2, 4, 8, 16, 32):
         raise ValueError(f"native.run: lanes={lanes!r} (1, 2, 4, 8, 16 or 32)")
+    if split not in (1, 2, 4, 8, 16, 32) or split > lanes:
+        raise ValueError(f"native.run: split={split!r} (a power of two up to lanes={lanes})")
     extra = _call_attrs(PLAN_CUDA_BLOCK)
     extra["lanes"] = np.int64(lanes)
+    extra["split"] = np.int64(split)
     f32, i32 = jnp.float32, jnp.int32
     sd = jax.ShapeDtypeStruct
     shapes = (
@@ -663,8 +754,11 @@ __all__ = [
     "available",
     "cuda_lanes",
     "energy_fn",
+    "build_log",
     "hand_too_big",
+    "kernel_info",
     "library_path",
+    "log_path",
     "machine_type",
     "record_path",
     "register_handlers",

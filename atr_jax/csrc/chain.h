@@ -1,7 +1,8 @@
 // One annealing chain on GraspIt's budget, the whole loop in one function with the chain's
 // state in registers: atr_jax.anneal.run (init, step, _finish_iteration, finished, _record)
 // over atr::evaluate (state.h). Shared by the CPU handler (a thread per chain: Solo, below) and
-// the CUDA kernel (a group of threads per chain: cuda.cu's Lanes). The random numbers are
+// the CUDA kernel (a group of threads per chain: cuda.cu's Lanes, a chain's tries and each try's
+// queries spread over them). The random numbers are
 // JAX's, bit for bit: threefry2x32 with jax_threefry_partitionable's split / fold_in /
 // random_bits, and jax.random.uniform's mantissa trick, so a chain draws from the same keys as
 // the JAX planner. The float math of a neighbour (log1p, expm1 in double on the CPU, below;
@@ -264,27 +265,34 @@ struct ChainOut {  // anneal.AnnealState (tries is 0 at the end) and the trace
   float* trace;
 };
 
-// The energy and legality of state x's configuration (n values).
-ATR_HD bool legal_energy(const Scene& sc, const Space& sp, const float* x, int64_t n, float* e,
-                         int32_t* hint) {
-  float q[kMaxState];
-  configuration(sp, x, n, q);
-  Result r = evaluate(sc, q, false, hint);
+// The energy and legality of state x's configuration (n values), on the query group q
+// (state.h: evaluate_on).
+template <typename Q>
+ATR_HD bool legal_energy(const Q& q, const Scene& sc, const Space& sp, const float* x, int64_t n,
+                         float* e, int32_t* hint) {
+  float c[kMaxState];
+  configuration(sp, x, n, c);
+  Result r = evaluate_on(q, sc, c, hint);
   *e = r.energy;
   return r.legal;
 }
 
-// The lanes that run one chain together (the CPU: one; CUDA: a power of two up to a warp,
-// cuda.cu's Lanes). Every lane of a chain holds the same state and makes the same decisions;
-// only the tries of an iteration (and the initial draws) are spread over them: try j in lane
-// j % size() of round j / size(), and the first legal try of the first round with one wins,
-// exactly the sequential order's choice. first() is the lowest lane whose flag is set (-1:
-// none), bcast() a lane's value in every lane.
+// The lanes that run one chain together (the CPU: one, Solo; CUDA: a power of two up to a
+// warp, cuda.cu's Lanes; cpu.cc's EmulatedLanes). Every lane of a chain holds the same state
+// and makes the same decisions. The lanes form slots() slots of equal query groups
+// (state.h: One, evaluate_split), and the tries of an iteration (and the initial draws) are
+// spread over the slots: try j in slot j % slots() of round j / slots(), every lane of a slot
+// evaluating that try together (query()), and the first legal try of the first round with one
+// wins, exactly the sequential order's choice. first() is the lowest slot whose flag is set
+// (-1: none; a slot's lanes hold the same flag), bcast() a slot's value in every lane,
+// writer() the one lane that writes the chain's results.
 struct Solo {
-  ATR_HD int lane() const { return 0; }
-  ATR_HD int size() const { return 1; }
+  ATR_HD int slot() const { return 0; }
+  ATR_HD int slots() const { return 1; }
+  ATR_HD bool writer() const { return true; }
   ATR_HD int first(bool flag) const { return flag ? 0 : -1; }
   ATR_HD float bcast(float v, int) const { return v; }
+  ATR_HD One query() const { return One{}; }
 };
 
 // anneal.run of one chain with key `key` on the lanes `g`; the results go to element `m` of
@@ -296,16 +304,17 @@ ATR_HD void run_chain(const Group& g, Key key, const Scene& sc, const Space& sp,
   const Key key_init = fold_in(key, 0u), key_steps = fold_in(key, 1u);  // split(key)
   float x[kMaxState], best[kMaxState], cand[kMaxState];
   int32_t hint = -1;  // the legality test that stopped the last illegal state
+  const auto q = g.query();  // this lane's slot
   // the initial state
   if (cs.init == kRandomLegal) {
     bool found = false;
-    for (int r0 = 0; r0 < kInitDraws && !found; r0 += g.size()) {
-      const int j = r0 + g.lane();
+    for (int r0 = 0; r0 < kInitDraws && !found; r0 += g.slots()) {
+      const int j = r0 + g.slot();
       bool legal = false;
       if (j < kInitDraws) {
         random_state(fold_in(key_init, (uint32_t)j), sp, n, cand);
         float e;
-        legal = legal_energy(sc, sp, cand, n, &e, &hint);
+        legal = legal_energy(q, sc, sp, cand, n, &e, &hint);
       }
       const int src = g.first(legal);
       if (src >= 0) {
@@ -320,7 +329,7 @@ ATR_HD void run_chain(const Group& g, Key key, const Scene& sc, const Space& sp,
     default_state(sp, n, x);
   }
   for (int64_t i = 0; i < n; ++i) best[i] = x[i];
-  const bool writer = g.lane() == 0;
+  const bool writer = g.writer();
   float* trace = out.trace + m * cs.n_blocks;
   if (writer) {
     for (int64_t t = 0; t < cs.n_blocks; ++t) trace[t] = INFINITY;
@@ -338,13 +347,13 @@ ATR_HD void run_chain(const Group& g, Key key, const Scene& sc, const Space& sp,
     float e_new = 0.0f;
     int64_t draws = cs.n_tries;
     int src = -1;
-    for (int64_t r0 = 0; r0 < cs.n_tries; r0 += g.size()) {
-      const int64_t j = r0 + g.lane();
+    for (int64_t r0 = 0; r0 < cs.n_tries; r0 += g.slots()) {
+      const int64_t j = r0 + g.slot();
       bool legal = false;
       float e = 0.0f;
       if (j < cs.n_tries) {
         neighbour(fold_in(key_nbr, (uint32_t)j), x, sp, log_ty, n, cand);
-        legal = legal_energy(sc, sp, cand, n, &e, &hint);
+        legal = legal_energy(q, sc, sp, cand, n, &e, &hint);
       }
       src = g.first(legal);
       if (src >= 0) {

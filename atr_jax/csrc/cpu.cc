@@ -63,11 +63,13 @@ ffi::Error Energy(ATR_ENERGY_PARAMS, ffi::ThreadPool pool, Dims sizes, bool alwa
 }
 
 // The CUDA layout's lanes emulated (lanes > 1 on the CPU: for testing that layout's logic, the
-// same run_chain as cuda.cu's RunChains with a thread per lane; slow). first() and bcast() are
-// collectives, as __ballot_sync and __shfl_sync are: every lane of the chain must reach each
-// one, in the same order. A lane that waits over kWait for the others (the lanes diverged, a
-// hang or undefined behaviour on a GPU) marks the chain failed and every later collective
-// returns at once; the call then fails.
+// same run_chain and evaluate_split as cuda.cu's RunChains with a thread per lane; slow).
+// first() and bcast() (a chain's) and a query group's first() and shfl() are collectives, as
+// __ballot_sync and __shfl_sync are: every lane of the chain, or of the slot, must reach each
+// one, in the same order. Each collective reads every lane's value once all have written it,
+// so its result does not depend on the threads' timing. A lane that waits over kWait for the
+// others (the lanes diverged, a hang or undefined behaviour on a GPU) marks the group failed
+// and every later collective of it returns at once; the call then fails.
 struct Rendezvous {
   std::mutex mu;
   std::condition_variable cv;
@@ -76,7 +78,8 @@ struct Rendezvous {
   bool failed = false;
   bool flags[32] = {};
   float values[32] = {};
-  int ops[32] = {};  // the collective each lane is in (1: first, 2: bcast)
+  int ints[32] = {};
+  int ops[32] = {};  // the collective each lane is in (1: first, 2: float, 3: int exchange)
 
   // Wait until every lane has arrived (false: they did not, within kWait).
   bool barrier() {
@@ -110,55 +113,90 @@ struct Rendezvous {
     }
     return true;
   }
-};
 
-struct EmulatedLanes {
-  Rendezvous* r;
-  int lane_;
-  int lane() const { return lane_; }
-  int size() const { return r->width; }
-  int first(bool flag) const {
-    r->flags[lane_] = flag;
-    if (!r->enter(lane_, 1)) return -1;
+  // The lowest lane whose flag is set (-1: none), lane `lane` contributing `flag`.
+  int first(int lane, bool flag) {
+    flags[lane] = flag;
+    if (!enter(lane, 1)) return -1;
     int src = -1;
-    for (int j = 0; j < r->width && src < 0; ++j) src = r->flags[j] ? j : -1;
-    r->barrier();  // every lane has read the flags before the next collective writes them
+    for (int j = 0; j < width && src < 0; ++j) src = flags[j] ? j : -1;
+    barrier();  // every lane has read the flags before the next collective writes them
     return src;
   }
-  float bcast(float v, int src) const {
-    r->values[lane_] = v;
-    if (!r->enter(lane_, 2)) return v;
-    const float got = r->values[src];
-    r->barrier();
+
+  // Lane src's value of `slots` (values or ints), lane `lane` contributing v.
+  template <typename T>
+  T exchange(int lane, int op, T* slots, T v, int src) {
+    slots[lane] = v;
+    if (!enter(lane, op)) return v;
+    const T got = slots[src];
+    barrier();
     return got;
   }
 };
 
-// Chain m of the call on `width` threads of EmulatedLanes; false if its lanes diverged.
-bool run_emulated(const atr_ffi::PlanCall& c, int64_t m, int width) {
+// A slot's query group (state.h's One on a lone thread): its own rendezvous.
+struct EmulatedQuery {
+  static constexpr bool kBatched = false;
+  Rendezvous* r;
+  int rank_;
+  int rank() const { return rank_; }
+  int width() const { return r->width; }
+  int first(bool flag) const { return r->first(rank_, flag); }
+  float shfl(float v, int src) const { return r->exchange(rank_, 2, r->values, v, src); }
+  int shfl(int v, int src) const { return r->exchange(rank_, 3, r->ints, v, src); }
+};
+
+// A chain's lanes: the chain's rendezvous, and its slot's (`split` lanes each).
+struct EmulatedLanes {
+  Rendezvous* r;
+  Rendezvous* slot_r;
+  int lane_, split;
+  int slot() const { return lane_ / split; }
+  int slots() const { return r->width / split; }
+  bool writer() const { return lane_ == 0; }
+  int first(bool flag) const {
+    const int src = r->first(lane_, flag);
+    return src < 0 ? -1 : src / split;
+  }
+  float bcast(float v, int src) const { return r->exchange(lane_, 2, r->values, v, src * split); }
+  EmulatedQuery query() const { return EmulatedQuery{slot_r, lane_ % split}; }
+};
+
+// Chain m of the call on `width` threads of EmulatedLanes in slots of `split`; false if its
+// lanes diverged.
+bool run_emulated(const atr_ffi::PlanCall& c, int64_t m, int width, int split) {
   Rendezvous r;
   r.width = width;
+  std::vector<Rendezvous> slots(width / split);
+  for (auto& s : slots) s.width = split;
   std::vector<std::thread> threads;
   threads.reserve(width);
   for (int lane = 0; lane < width; ++lane) {
-    threads.emplace_back([&c, &r, m, lane]() { c.run(EmulatedLanes{&r, lane}, m); });
+    Rendezvous* slot_r = &slots[lane / split];
+    threads.emplace_back([&c, &r, slot_r, m, lane, split]() {
+      c.run(EmulatedLanes{&r, slot_r, lane, split}, m);
+    });
   }
   for (auto& t : threads) t.join();
-  return !r.failed;
+  bool failed = r.failed;
+  for (const auto& s : slots) failed = failed || s.failed;
+  return !failed;
 }
 
-ffi::Error Plan(ATR_PLAN_PARAMS, ffi::ThreadPool pool, Dims sizes, Dims chain, int64_t lanes) {
+ffi::Error Plan(ATR_PLAN_PARAMS, ffi::ThreadPool pool, Dims sizes, Dims chain, int64_t lanes,
+                int64_t split) {
   atr_ffi::PlanCall c;
-  ffi::Error err = atr_ffi::plan_call(ATR_PLAN_NAMES, sizes, chain, lanes, &c);
+  ffi::Error err = atr_ffi::plan_call(ATR_PLAN_NAMES, sizes, chain, lanes, split, &c);
   if (err.failure()) return err;
   if (lanes == 1) {
     auto run = [](const atr_ffi::PlanCall& c, int64_t m) { c.run(atr::Solo{}, m); };
     return run_all(pool, c, 1, run);  // one chain per task: chains differ
   }
   std::atomic<bool> diverged{false};
-  parallel_for(pool, c.count(), 1, [&c, &diverged, lanes](int64_t lo, int64_t hi) {
+  parallel_for(pool, c.count(), 1, [&c, &diverged, lanes, split](int64_t lo, int64_t hi) {
     for (int64_t m = lo; m < hi; ++m) {
-      if (!run_emulated(c, m, (int)lanes)) diverged = true;
+      if (!run_emulated(c, m, (int)lanes, (int)split)) diverged = true;
     }
   });
   if (diverged) return ffi::Error::Internal("atr_native_plan: the lanes of a chain diverged");
@@ -178,7 +216,8 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(AtrNativePlan, Plan,
                                   .Ctx<ffi::ThreadPool>()
                                   .Attr<Dims>("sizes")
                                   .Attr<Dims>("chain")
-                                  .Attr<int64_t>("lanes"));
+                                  .Attr<int64_t>("lanes")
+                                  .Attr<int64_t>("split"));
 
 // Test hooks (ctypes): JAX's uniform of a raw key, fold_in, one neighbour, and the
 // neighbour's expm1 / log1p of n values.

@@ -1,6 +1,7 @@
 // The CUDA handlers of the native kernels: atr_native_energy (one thread per state) and
 // atr_native_plan (a group of `lanes` threads per chain, the whole annealing loop in one
-// launch, an iteration's tries spread over the lanes), the same atr::evaluate and
+// launch, an iteration's tries spread over slots of `split` lanes, a try's queries over its
+// slot's lanes), the same atr::evaluate and
 // atr::run_chain as the CPU handlers. Built by atr_jax/native.py with nvcc
 // where a CUDA GPU is present.
 #include <cuda_runtime.h>
@@ -24,28 +25,63 @@ __global__ void RunAll(Call c) {
   }
 }
 
-// A chain's lanes (chain.h's Solo on the CPU): `width` consecutive threads of a warp (a power
-// of two), the group's bits `mask` of the warp, this thread's `lane` and the group's first
-// lane `base` in the warp.
-struct Lanes {
+// One try's query group (state.h: One, evaluate_split): `width` consecutive threads of a warp
+// (a power of two), the group's bits `mask` of the warp, this thread's `rank` and the group's
+// first lane `base` in the warp. ATR_CUDA_BATCHED=1 (with split 1 only): the one-thread
+// evaluation with its query batch instead (the layout before evaluate_split, for comparison).
+#ifndef ATR_CUDA_BATCHED
+#define ATR_CUDA_BATCHED 0
+#endif
+struct Query {
+  static constexpr bool kBatched = ATR_CUDA_BATCHED != 0;
   unsigned mask;
-  int width, lane_, base;
-  __device__ int lane() const { return lane_; }
-  __device__ int size() const { return width; }
+  int width_, rank_, base;
+  __device__ int rank() const { return rank_; }
+  __device__ int width() const { return width_; }
   __device__ int first(bool flag) const {
+    if (width_ == 1) return flag ? 0 : -1;
     const unsigned b = (__ballot_sync(mask, flag) & mask) >> base;
     return b ? __ffs(b) - 1 : -1;
   }
-  __device__ float bcast(float v, int src) const { return __shfl_sync(mask, v, src, width); }
+  __device__ float shfl(float v, int src) const {
+    return width_ == 1 ? v : __shfl_sync(mask, v, src, width_);
+  }
+  __device__ int shfl(int v, int src) const {
+    return width_ == 1 ? v : __shfl_sync(mask, v, src, width_);
+  }
 };
 
-// Every chain of a plan call, `width` threads each (grid-stride over the chains).
+// A chain's lanes (chain.h's Solo on the CPU): `width` consecutive threads of a warp (a power
+// of two), the group's bits `mask` of the warp, this thread's `lane` and the group's first
+// lane `base` in the warp; its slots are `split` consecutive lanes each (a try's Query).
+struct Lanes {
+  unsigned mask;
+  int width, lane_, base, split;
+  __device__ int slot() const { return lane_ / split; }
+  __device__ int slots() const { return width / split; }
+  __device__ bool writer() const { return lane_ == 0; }
+  __device__ int first(bool flag) const {
+    const unsigned b = (__ballot_sync(mask, flag) & mask) >> base;
+    return b ? (__ffs(b) - 1) / split : -1;
+  }
+  __device__ float bcast(float v, int src) const {
+    return __shfl_sync(mask, v, src * split, width);
+  }
+  __device__ Query query() const {
+    const int qbase = base + lane_ / split * split;
+    const unsigned bits = split == 32 ? 0xffffffffu : (1u << split) - 1u;
+    return Query{bits << qbase, split, lane_ % split, qbase};
+  }
+};
+
+// Every chain of a plan call, `width` threads each in slots of `split` (grid-stride over the
+// chains).
 template <typename Call>
-__global__ void RunChains(Call c, int width) {
+__global__ void RunChains(Call c, int width, int split) {
   const int64_t t = blockIdx.x * (int64_t)blockDim.x + threadIdx.x;
   const int in_warp = (int)(threadIdx.x % 32), base = in_warp / width * width;
   const unsigned bits = width == 32 ? 0xffffffffu : (1u << width) - 1u;
-  const Lanes g{bits << base, width, in_warp - base, base};
+  const Lanes g{bits << base, width, in_warp - base, base, split};
   const int64_t stride = (int64_t)gridDim.x * blockDim.x / width;
   for (int64_t m = t / width; m < c.count(); m += stride) c.run(g, m);
 }
@@ -77,11 +113,16 @@ ffi::Error Energy(cudaStream_t stream, ATR_ENERGY_PARAMS, Dims sizes, bool alway
 }
 
 ffi::Error Plan(cudaStream_t stream, ATR_PLAN_PARAMS, Dims sizes, Dims chain, int64_t block,
-                int64_t lanes) {
+                int64_t lanes, int64_t split) {
   atr_ffi::PlanCall c;
-  ffi::Error err = atr_ffi::plan_call(ATR_PLAN_NAMES, sizes, chain, lanes, &c);
+  ffi::Error err = atr_ffi::plan_call(ATR_PLAN_NAMES, sizes, chain, lanes, split, &c);
   if (err.failure()) return err;
-  return Launch(stream, c.count() * lanes, block, RunChains<atr_ffi::PlanCall>, c, (int)lanes);
+  if (Query::kBatched && split != 1) {
+    return ffi::Error::InvalidArgument(
+        "atr_native_plan: a build with ATR_CUDA_BATCHED=1 takes split 1");
+  }
+  return Launch(stream, c.count() * lanes, block, RunChains<atr_ffi::PlanCall>, c, (int)lanes,
+                (int)split);
 }
 
 }  // namespace
@@ -99,4 +140,47 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(AtrNativePlan, Plan,
                                   .Attr<Dims>("sizes")
                                   .Attr<Dims>("chain")
                                   .Attr<int64_t>("block")
-                                  .Attr<int64_t>("lanes"));
+                                  .Attr<int64_t>("lanes")
+                                  .Attr<int64_t>("split"));
+
+// The compiled kernels' resources (ctypes; native.kernel_info): `which` 0 the planner's
+// RunChains, 1 the energy kernel's RunAll, at `block` threads per block. out: registers per
+// thread, local memory per thread (bytes: the stack frame and spills), static shared memory,
+// the most threads per block, the most resident blocks per SM
+// (cudaOccupancyMaxActiveBlocksPerMultiprocessor), the device's SMs, its resident threads per
+// SM, the kernel's PTX and binary versions. Returns 0, else the CUDA error code.
+extern "C" int atr_kernel_info(int which, int block, int* out) {
+  cudaFuncAttributes a;
+  cudaError_t err;
+  int blocks = 0;
+  if (which == 0) {
+    err = cudaFuncGetAttributes(&a, RunChains<atr_ffi::PlanCall>);
+    if (err == cudaSuccess) {
+      err = cudaOccupancyMaxActiveBlocksPerMultiprocessor(&blocks, RunChains<atr_ffi::PlanCall>,
+                                                          block, 0);
+    }
+  } else {
+    err = cudaFuncGetAttributes(&a, RunAll<atr_ffi::EnergyCall>);
+    if (err == cudaSuccess) {
+      err = cudaOccupancyMaxActiveBlocksPerMultiprocessor(&blocks, RunAll<atr_ffi::EnergyCall>,
+                                                          block, 0);
+    }
+  }
+  int dev = 0, sms = 0, threads = 0;
+  if (err == cudaSuccess) err = cudaGetDevice(&dev);
+  if (err == cudaSuccess) err = cudaDeviceGetAttribute(&sms, cudaDevAttrMultiProcessorCount, dev);
+  if (err == cudaSuccess) {
+    err = cudaDeviceGetAttribute(&threads, cudaDevAttrMaxThreadsPerMultiProcessor, dev);
+  }
+  if (err != cudaSuccess) return (int)err;
+  out[0] = a.numRegs;
+  out[1] = (int)a.localSizeBytes;
+  out[2] = (int)a.sharedSizeBytes;
+  out[3] = a.maxThreadsPerBlock;
+  out[4] = blocks;
+  out[5] = sms;
+  out[6] = threads;
+  out[7] = a.ptxVersion;
+  out[8] = a.binaryVersion;
+  return 0;
+}

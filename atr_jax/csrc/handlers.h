@@ -101,9 +101,14 @@ inline ffi::Error plan_call(ffi::Buffer<ffi::U32> keys, F32 fblob, S32 iblob, F3
                             F32Out x, F32Out energy, S32Out k, F32Out best_x, F32Out best_energy,
                             S32Out n_legal, S32Out n_accept, S32Out step,
                             S32Out steps_to_threshold, S32Out n_draws, F32Out trace,
-                            Dims sizes_attr, Dims chain_attr, int64_t lanes, PlanCall* c) {
+                            Dims sizes_attr, Dims chain_attr, int64_t lanes, int64_t split,
+                            PlanCall* c) {
   if (lanes < 1 || lanes > 32 || (lanes & (lanes - 1)) != 0) {  // a chain's threads (chain.h)
     return ffi::Error::InvalidArgument("atr_native_plan: lanes must be 1, 2, 4, 8, 16 or 32");
+  }
+  if (split < 1 || split > lanes || (split & (split - 1)) != 0) {  // a try's threads
+    return ffi::Error::InvalidArgument(
+        "atr_native_plan: split must be a power of two from 1 to lanes");
   }
   if (const char* why = atr::plan_operands(
           keys.dimensions(), fblob.dimensions(), field.dimensions(), cells.dimensions(),

@@ -35,6 +35,11 @@ constexpr int kMaxBodies = 64;       // frames kept on the stack per state
 #define ATR_QUERY_BATCH 32
 #endif
 constexpr int kBatch = ATR_QUERY_BATCH;
+// The CUDA build reads the two grids through the read-only data cache (__ldg; a node of the
+// energy grid as one 16-byte load): -DATR_LDG=0 for plain loads.
+#ifndef ATR_LDG
+#define ATR_LDG 1
+#endif
 constexpr int kMaxGroupSize = 8;     // spheres of a group held at once (native.GROUP_SIZE)
 
 // Sizes of a scene (the FFI attributes), and where each table starts in the blobs.
@@ -268,7 +273,12 @@ ATR_HD const uint16_t* cell_corners(const Scene& sc, const Cell& c) {  // its ro
 }
 
 ATR_HD Corners16 load_corners(const Scene& sc, const Cell& c) {
-#if defined(__CUDACC__)
+#if defined(__CUDA_ARCH__) && ATR_LDG
+  const uint4 u = __ldg(reinterpret_cast<const uint4*>(cell_corners(sc, c)));  // aligned
+  Corners16 r;
+  memcpy(r.h, &u, sizeof r.h);
+  return r;
+#elif defined(__CUDACC__)
   return *reinterpret_cast<const Corners16*>(cell_corners(sc, c));  // device buffers: aligned
 #else
   Corners16 r;
@@ -350,7 +360,15 @@ ATR_HD FieldCorners load_field(const Scene& sc, const Cell& c) {
   for (int k = 0; k < 8; ++k) {
     const float* src = sc.field + (base + offs[k]) * C;
     if (C == 4) {
+#if defined(__CUDA_ARCH__) && ATR_LDG
+      const float4 v = __ldg(reinterpret_cast<const float4*>(src));  // a node's 16 bytes
+      r.v[k][0] = v.x;
+      r.v[k][1] = v.y;
+      r.v[k][2] = v.z;
+      r.v[k][3] = v.w;
+#else
       for (int ch = 0; ch < 4; ++ch) r.v[k][ch] = src[ch];
+#endif
     } else {
       r.v[k][0] = src[0];
     }
@@ -475,32 +493,32 @@ struct Result {
   bool legal;
 };
 
-// The state x (kPose + n_dof floats). With `always`, the energy of every state; otherwise the
-// tests run cheapest first and an illegal state stops at its first failed test (energy +inf).
-ATR_HD Result evaluate(const Scene& sc, const float* x, bool always,
-                       int32_t* hint = nullptr) {
+// energy.py's joint limits of the state x (kPose + n_dof floats).
+ATR_HD bool within_limits(const Scene& sc, const float* x) {
+  const float* F = sc.f;
+  const float* q = x + kPose;
+  bool legal = true;
+  for (int64_t k = 0; k < sc.s.n_dof; ++k) {
+    legal = legal && q[k] >= F[sc.l.lower + k] - kLimitTol && q[k] <= F[sc.l.upper + k] + kLimitTol;
+  }
+  return legal;
+}
+
+// The wrist pose (anneal.wrist_pose) and forward kinematics (kinematics.forward) of the state
+// x: every body's frame into xpos/xmat. A hinge's rotation in its parent's frame is
+// body_rot R(axis, angle) = body_rot + sin(angle) body_rot K + (1 - cos(angle)) body_rot K K
+// (Rodrigues, K the axis's cross-product matrix; the two products are tables,
+// native.float_blob), and the hinge about joint_pos shifts the body by
+// -(sin(angle) body_rot K + (1 - cos(angle)) body_rot K K) joint_pos: one matrix product per
+// body instead of two and the axis-angle matrix.
+ATR_HD void forward(const Scene& sc, const float* x, V3* xpos, M3* xmat) {
   const Sizes& s = sc.s;
   const Layout& l = sc.l;
   const float* F = sc.f;
   const int32_t* I = sc.i;
   const float* q = x + kPose;
-  bool legal = true;
-  for (int64_t k = 0; k < s.n_dof; ++k) {  // joint limits
-    legal = legal && q[k] >= F[l.lower + k] - kLimitTol && q[k] <= F[l.upper + k] + kLimitTol;
-  }
-  Result res{INFINITY, false};
-  if (!legal && !always) return res;
-
-  // the wrist pose (anneal.wrist_pose) and forward kinematics (kinematics.forward). A hinge's
-  // rotation in its parent's frame is body_rot R(axis, angle) = body_rot + sin(angle) body_rot K
-  // + (1 - cos(angle)) body_rot K K (Rodrigues, K the axis's cross-product matrix; the two
-  // products are tables, native.float_blob), and the hinge about joint_pos shifts the body by
-  // -(sin(angle) body_rot K + (1 - cos(angle)) body_rot K K) joint_pos: one matrix product per
-  // body instead of two and the axis-angle matrix.
   float st = sinf(x[3]);
   V3 axis = {st * cosf(x[4]), st * sinf(x[4]), cosf(x[3])};
-  V3 xpos[kMaxBodies];
-  M3 xmat[kMaxBodies];
   xpos[0] = add(v3(x), v3(F + l.com));
   xmat[0] = axis_angle(axis, x[5]);
   for (int64_t b = 1; b < s.n_bodies; ++b) {
@@ -524,6 +542,25 @@ ATR_HD Result evaluate(const Scene& sc, const float* x, bool always,
     xpos[b] = add(xpos[p], mv(xmat[p], offset));
     xmat[b] = mm(xmat[p], rot);
   }
+}
+
+// The state x (kPose + n_dof floats). With `always`, the energy of every state; otherwise the
+// tests run cheapest first and an illegal state stops at its first failed test (energy +inf).
+// One thread does all of a state's queries, a stage's loads issued together (begin_*, the
+// query batch): the CPU's evaluation, and the CUDA energy kernel's; evaluate_split (below)
+// spreads them over a group of threads.
+ATR_HD Result evaluate(const Scene& sc, const float* x, bool always,
+                       int32_t* hint = nullptr) {
+  const Sizes& s = sc.s;
+  const Layout& l = sc.l;
+  const float* F = sc.f;
+  const int32_t* I = sc.i;
+  bool legal = within_limits(sc, x);
+  Result res{INFINITY, false};
+  if (!legal && !always) return res;
+  V3 xpos[kMaxBodies];
+  M3 xmat[kMaxBodies];
+  forward(sc, x, xpos, xmat);
 
   // self-collision (capsule pairs, then the distal spheres against the palm), then the
   // penetration of the object and its obstacles: test t of n_tests(s). The test that stopped
@@ -609,6 +646,108 @@ ATR_HD Result evaluate(const Scene& sc, const float* x, bool always,
   res.energy = total / (float)s.n_sites;
   res.legal = legal && std::isfinite(res.energy);
   return res;
+}
+
+// ------------------------------------------------------------------ one state on a group
+
+// The threads that evaluate one state together: a query group. `One` is a lone thread
+// (evaluate, batched); the CUDA planner's groups (cuda.cu's Query) and their CPU emulation
+// (cpu.cc's EmulatedQuery) run evaluate_split. The collectives: first() is the lowest rank
+// whose flag is set (-1: none), shfl() rank src's value in every rank; every rank of the
+// group reaches each one, in the same order.
+struct One {
+  static constexpr bool kBatched = true;  // evaluate's query batch (not evaluate_split)
+  ATR_HD int rank() const { return 0; }
+  ATR_HD int width() const { return 1; }
+  ATR_HD int first(bool flag) const { return flag ? 0 : -1; }
+  ATR_HD float shfl(float v, int) const { return v; }
+  ATR_HD int shfl(int v, int) const { return v; }
+};
+
+// Sphere group g's penetration test (its centre's query clears it, else its spheres one by
+// one, as evaluate): the first failed test's number (passes()'s numbering), or -1.
+ATR_HD int64_t group_fails(const Scene& sc, int64_t g, const V3* xpos, const M3* xmat) {
+  const Layout& l = sc.l;
+  const float* F = sc.f;
+  const int32_t* I = sc.i;
+  const int b = I[l.group_body + g];
+  const V3 centre = add(xpos[b], mv(xmat[b], v3(F + l.group_centre + 3 * g)));
+  if (collide_distance(sc, centre) >= F[l.group_threshold + g]) return -1;
+  const int64_t n_self = sc.s.n_pairs + sc.s.n_distal;
+  for (int64_t k = I[l.group_start + g]; k < I[l.group_start + g + 1]; ++k) {
+    if (!passes(sc, n_self + k, xpos, xmat)) return n_self + k;
+  }
+  return -1;
+}
+
+// Contact site k's term of energy.contact_energy (|d| + alignment), as evaluate's.
+ATR_HD float site_value(const Scene& sc, int64_t k, const V3* xpos, const M3* xmat) {
+  const Layout& l = sc.l;
+  const float* F = sc.f;
+  const int b = sc.i[l.site_body + k];
+  const V3 site = add(xpos[b], mv(xmat[b], v3(F + l.site_pos + 3 * k)));
+  const V3 n = mv(xmat[b], v3(F + l.site_normal + 3 * k));
+  const Cell c = field_cell(sc, site);
+  return contact_value(sc, site, n, c, load_field(sc, c));
+}
+
+// evaluate(sc, x, false, hint) with one state's queries spread over the group q's ranks: every
+// rank computes the limits and the frames (the same values: no exchange), then the legality
+// tests go in rounds of q.width(), unit u in rank u % width (a capsule pair, a distal sphere,
+// then a sphere group: passes(), group_fails()), a round's failure stopping every rank (first);
+// a legal state's contact sites likewise, site k in rank k % width, and every rank adds the
+// sites' terms in the order of k (shfl from each rank in turn): the one-thread sum, so the
+// energy is evaluate's to the bit where each term is (the same functions on the same inputs)
+// and the decisions are the one-thread layout's. `*hint` (the test that stopped this group's
+// previous illegal state, run first by every rank) is the same in every rank. No arrays but
+// the frames: no query batch (a GPU thread's local memory).
+template <typename Q>
+ATR_HD Result evaluate_split(const Q& q, const Scene& sc, const float* x, int32_t* hint) {
+  const Sizes& s = sc.s;
+  Result res{INFINITY, false};
+  if (!within_limits(sc, x)) return res;
+  V3 xpos[kMaxBodies];
+  M3 xmat[kMaxBodies];
+  forward(sc, x, xpos, xmat);
+  const int64_t n_self = s.n_pairs + s.n_distal, n_tests = n_self + s.n_spheres;
+  const int64_t n_units = n_self + s.n_groups;
+  if (*hint >= 0 && *hint < n_tests && !passes(sc, *hint, xpos, xmat)) return res;
+  const int w = q.width();
+  for (int64_t u0 = 0; u0 < n_units; u0 += w) {
+    const int64_t u = u0 + q.rank();
+    int64_t fail = -1;
+    if (u < n_self) {
+      fail = passes(sc, u, xpos, xmat) ? -1 : u;
+    } else if (u < n_units) {
+      fail = group_fails(sc, u - n_self, xpos, xmat);
+    }
+    const int src = q.first(fail >= 0);
+    if (src >= 0) {
+      *hint = (int32_t)q.shfl((int)fail, src);
+      return res;
+    }
+  }
+  float total = 0.0f;
+  for (int64_t k0 = 0; k0 < s.n_sites; k0 += w) {
+    const int64_t k = k0 + q.rank();
+    const float v = k < s.n_sites ? site_value(sc, k, xpos, xmat) : 0.0f;
+    for (int j = 0; j < w && k0 + j < s.n_sites; ++j) total += q.shfl(v, j);
+  }
+  res.energy = total / (float)s.n_sites;
+  res.legal = std::isfinite(res.energy);
+  return res;
+}
+
+// The planner's evaluation of x on the group q: evaluate (a lone thread, its query batch) or
+// evaluate_split.
+template <typename Q>
+ATR_HD Result evaluate_on(const Q& q, const Scene& sc, const float* x, int32_t* hint) {
+  if constexpr (Q::kBatched) {
+    (void)q;
+    return evaluate(sc, x, false, hint);
+  } else {
+    return evaluate_split(q, sc, x, hint);
+  }
 }
 
 // ------------------------------------------------------------------ broadcast batches
