@@ -1,74 +1,158 @@
 #!/usr/bin/env bash
 # The fused planner's GPU measurement in one call on one CUDA machine:
 #   OUT=DIR T=SECONDS bash benchmarks/fused_gpu.sh
-# with atr-jax importable (installed, or PYTHONPATH). Each step gets what is left of T seconds;
-# logs, JSON rows and the paper run's folder (tarred, resumable with --resume) go to $OUT.
-# With a small T the later steps get what is left (in this order of importance).
-T=${T:-590}
+# with atr-jax importable (installed, or PYTHONPATH). Each step gets what is left of T seconds
+# (in this order of importance); a failing step does not stop the later ones. Logs, JSON rows,
+# the kernel's resources and the paper run's folder (tarred, resumable with --resume) go to
+# $OUT; a summary table ends the log.
+#   1 build (ptxas -v) and resources: registers, stack frame, spills, occupancy per kernel
+#   2 the CUDA equivalence tests (tests/test_native.py: the lane layouts, 1e5 states, replay)
+#   3 one paper design: fused layouts (LANESxSPLIT) and XLA on the same keys, warm
+#   4 the layout before evaluate_split (a build with -DATR_CUDA_BATCHED=1 -DATR_LDG=0)
+#   5 energy states/s; 6 the paper preset with the fastest layout, --time-limit
+T=${T:-560}
 OUT=${OUT:-benchmarks/results/gpu}
+LAYOUTS=${LAYOUTS:-"32x2 32x4 32x8 32x16 32x32"}  # fused rows beside 16x1, LANESxSPLIT
+STEPS=${STEPS:-10000}  # legal iterations per chain of the planner rows
+FP_EXTRA=${FP_EXTRA:-}  # more fused_planner.py arguments (a dry run: "--objects 1 --chains 4")
+ENERGY_BATCH=${ENERGY_BATCH:-"65536 1048576"}
 mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/xla}
+export ATR_NATIVE_VERBOSE=1  # -Xptxas=-v: the build's log holds each kernel's resources
 t0=$(date +%s)
 el() { echo $(( $(date +%s) - t0 )); }
 left() { echo $(( T - $(el) )); }
 tmo() { local l; l=$(left); echo $(( $1 < l ? $1 : (l > 1 ? l : 1) )); }  # min(cap, left)
 L=$OUT/log.txt
+S=$OUT/steps.txt  # "step rc seconds" per step, for the summary
+: > "$S"
+step() {  # step NAME CAP CMD...: run CMD under min(CAP, left) s, its output to the log
+  local name=$1 cap=$2 s0 rc; shift 2
+  s0=$(date +%s)
+  echo "== $name (cap $(tmo "$cap") s, at $(el) s)" | tee -a "$L"
+  timeout "$(tmo "$cap")" "$@" 2>&1 | tee -a "$L" | tail -"${TAIL:-15}"
+  rc=${PIPESTATUS[0]}
+  echo "$name $rc $(( $(date +%s) - s0 ))" >> "$S"
+  echo "== $name rc $rc, $(( $(date +%s) - s0 )) s" | tee -a "$L"
+}
 nvidia-smi --query-gpu=name,clocks.max.sm,memory.total --format=csv,noheader | tee -a "$L"
-timeout "$(tmo 150)" python3 -c "
-from atr_jax import native; import jax; print(jax.devices())
-print('native kernel:', native.why_unavailable() or 'available')" 2>&1 | tee -a "$L"
-echo "build $(el) s" | tee -a "$L"
-# one paper design, both planners on the same keys; the extra row: one thread per chain
-timeout "$(tmo 170)" python3 benchmarks/fused_planner.py --planners fused xla --fused-tries 1 \
-  --cuda-blocks 32 128 --steps 10000 --warm --out "$OUT/fused_10k.json" 2>&1 | tee -a "$L" | tail -12
-echo "planners $(el) s" | tee -a "$L"
-# builds holding fewer queries at once per thread (csrc/state.h ATR_QUERY_BATCH; default 32):
-# the fastest (warm) of the three runs the rest of this script
-for qb in 1 4; do
-  ATR_NATIVE_FLAGS=-DATR_QUERY_BATCH=$qb timeout "$(tmo 90)" python3 benchmarks/fused_planner.py \
-    --planners fused --steps 10000 --warm --out "$OUT/fused_10k_qb$qb.json" 2>&1 | tee -a "$L" | tail -3
-done
-QB=$(python3 - "$OUT" <<'PY'
-import json, pathlib, sys
-best = (None, 32)
-for qb, name in ((32, "fused_10k.json"), (1, "fused_10k_qb1.json"), (4, "fused_10k_qb4.json")):
-    f = pathlib.Path(sys.argv[1], name)
-    if f.exists():
-        rows = [r for r in json.loads(f.read_text())["rows"] if r["planner"] == "fused"]
-        t = rows[0]["warm_seconds"] if rows else None
-        if t is not None and (best[0] is None or t < 0.95 * best[0]):
-            best = (t, qb)
-print(best[1])
+
+# 1: build, then the kernels' resources (ptxas's report, cudaFuncGetAttributes, occupancy)
+TAIL=40 step resources 200 python3 - "$OUT/resources.json" <<'PY'
+import json, re, sys
+import jax
+from atr_jax import native
+print(jax.devices())
+why = native.why_unavailable()
+print("native kernel:", why or "available")
+if why is None:
+    log = native.build_log("cuda")
+    for line in log.splitlines():  # ptxas -v: "Compiling entry function", stack, registers
+        if re.search(r"entry function|stack frame|registers|spill", line):
+            print("ptxas:", re.sub(r"_ZN\w*?(RunChains|RunAll)\w*", r"\1", line.strip()))
+    rows = [native.kernel_info("plan", b) for b in (32, 64, 128)]
+    rows.append(native.kernel_info("energy"))
+    for r in rows:
+        print(json.dumps(r))
+    lib = native.library_path("cuda")
+    print("library:", lib)
+    json.dump(dict(rows=rows, library=str(lib), ptxas=log[-20000:]), open(sys.argv[1], "w"),
+              indent=1)
+PY
+if command -v cuobjdump > /dev/null && [ -f "$OUT/resources.json" ]; then
+  lib=$(python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['library'])" \
+    "$OUT/resources.json")
+  cuobjdump --dump-resource-usage "$lib" 2>&1 | grep -E "Function|REG|STACK" \
+    | sed -E 's/_ZN[A-Za-z0-9_]*(RunChains|RunAll)[A-Za-z0-9_]*/\1/' | tee -a "$L"
+fi
+
+# 2: the equivalence tests on the card: the lane layouts (lanes x split against one lane, bit
+# for bit), 1e5 random and planner states against the JAX kernel, decisions and replay
+TAIL=12 step tests 150 env JAX_PLATFORMS=cuda python3 -m pytest -q -rs -p no:cacheprovider \
+  -m "slow or not slow" tests/test_native.py \
+  -k "lane_layout or lanes_must or random_states or planner_like or makes_the_xla or teacher_forced or stacked_entries"
+
+# 3: one paper design, 8 objects x 100 chains x 10,000 legal iterations: the fused layouts
+# (the first fused row is the reference of same_decisions / same_best), then XLA
+# shellcheck disable=SC2086
+TAIL=16 step planners 240 python3 benchmarks/fused_planner.py --planners fused xla \
+  --layouts $LAYOUTS --steps "$STEPS" --warm $FP_EXTRA --out "$OUT/fused_10k.json"
+
+# shellcheck disable=SC2086
+# 4: the layout before evaluate_split (one thread per try, its query batch in local memory,
+# plain loads): the baseline on this card
+TAIL=4 step baseline 100 env ATR_NATIVE_FLAGS="-DATR_CUDA_BATCHED=1 -DATR_LDG=0" \
+  python3 benchmarks/fused_planner.py --planners fused --steps "$STEPS" --warm $FP_EXTRA \
+  --out "$OUT/fused_10k_baseline.json"
+
+# 5: energy + legality, states/s
+# shellcheck disable=SC2086
+TAIL=8 step energy 60 python3 -m atr_jax.cli bench energy --batch $ENERGY_BATCH --json
+
+# the fastest layout of step 3 (warm), for the paper run
+BEST=$(python3 - "$OUT/fused_10k.json" <<'PY'
+import json, sys
+try:
+    rows = [r for r in json.load(open(sys.argv[1]))["rows"] if r["planner"] == "fused"]
+    r = min(rows, key=lambda r: r["warm_seconds"] or r["seconds"])
+    print(f"{r['lanes']} {r['split']}")
+except Exception:
+    print("16 1")
 PY
 )
-[ "$QB" != 32 ] && export ATR_NATIVE_FLAGS=-DATR_QUERY_BATCH=$QB
-echo "query batch $QB, variants $(el) s" | tee -a "$L"
-timeout "$(tmo 60)" python3 -m atr_jax.cli bench energy --batch 65536 1048576 2>&1 | tee -a "$L" | tail -8
-echo "energy $(el) s" | tee -a "$L"
-# the equivalence tests against the CUDA kernel (the slow 20,000-iteration quantiles too)
-set -o pipefail
-JAX_PLATFORMS=cuda timeout "$(tmo 150)" python3 -m pytest -q -rs -m "slow or not slow" \
-  tests/test_native.py 2>&1 | tee -a "$L" | tail -12
-trc=$?
-set +o pipefail
-echo "tests rc $trc $(el) s" | tee -a "$L"
-# a failure on the GPU alone: the kernel's memory accesses and warp collectives checked on the
-# small equivalence tests (compute-sanitizer's memcheck, then synccheck for the lane layout)
-if [ "$trc" -ne 0 ] && command -v compute-sanitizer > /dev/null; then
-  for tool in memcheck synccheck; do
-    JAX_PLATFORMS=cuda timeout "$(tmo 90)" compute-sanitizer --tool $tool --print-limit 20 \
-      python3 -m pytest -q -x tests/test_native.py -k "random_states or lane_layout" 2>&1 \
-      | tee "$OUT/sanitizer_$tool.txt" | tail -25
-  done
-  echo "sanitizer $(el) s" | tee -a "$L"
-fi
+echo "fastest layout: $BEST" | tee -a "$L"
+
+# 6: the paper preset with the fused planner on that layout, as far as the time goes
 lim=$(( $(left) - 40 ))
 if [ "$lim" -gt 30 ]; then
   RES=""; [ -d runs/paper_fused ] && RES="--resume"
-  timeout $(( lim + 30 )) python3 -m atr_jax.cli run --preset paper --planner fused --seed 1 \
-    --quiet --out runs/paper_fused $RES --time-limit "$lim" > "$OUT/paper_fused.log" 2>&1
-  echo "run rc $?" | tee -a "$L"
-  tail -6 "$OUT/paper_fused.log"
-  tar czf "$OUT/paper_fused.tgz" -C runs paper_fused
+  # shellcheck disable=SC2086
+  TAIL=6 step paper $(( lim + 30 )) python3 - $BEST $lim $RES <<'PY'
+import sys
+from atr_jax import cli, native
+native.PLAN_LANES, native.PLAN_SPLIT = int(sys.argv[1]), int(sys.argv[2])
+argv = ["run", "--preset", "paper", "--planner", "fused", "--seed", "1", "--quiet",
+        "--out", "runs/paper_fused", "--time-limit", sys.argv[3], *sys.argv[4:]]
+raise SystemExit(cli.main(argv))
+PY
+  [ -d runs/paper_fused ] && tar czf "$OUT/paper_fused.tgz" -C runs paper_fused
 fi
+
+# the summary
+python3 - "$OUT" <<'PY' 2>&1 | tee -a "$L"
+import json, pathlib, sys
+out = pathlib.Path(sys.argv[1])
+def load(name):
+    try:
+        return json.loads((out / name).read_text())
+    except Exception:
+        return None
+print("\n# summary")
+for line in (out / "steps.txt").read_text().splitlines():
+    name, rc, s = line.split()
+    print(f"step {name:10s} rc {rc:>3s} {s:>4s} s")
+res = load("resources.json")
+for r in (res or {}).get("rows", []):
+    print(f"kernel {r['kernel']:6s} block {r['block']:4d}: {r['registers']} registers, "
+          f"{r['local_bytes']} B local/thread, {r['blocks_per_sm']} blocks/SM "
+          f"(occupancy {r['occupancy']:.2f}, {r['sms']} SMs)")
+print("| planner | lanes x split | s (warm) | us / iteration | same decisions | same best |")
+print("|---|---:|---:|---:|---:|---:|")
+for name in ("fused_10k.json", "fused_10k_baseline.json"):
+    for r in (load(name) or {}).get("rows", []):
+        layout = "" if r.get("lanes") is None else f"{r['lanes']}x{r['split']}"
+        if "baseline" in name:
+            layout += " (batched build)"
+        warm = r["warm_seconds"] if r["warm_seconds"] is not None else float("nan")
+        print(f"| {r['planner']} | {layout} | {warm:.2f} | {r['us_per_iteration']:.1f} | "
+              f"{r['same_decisions']:.3f} | {r['same_best']:.3f} |")
+PY
+grep -h '"evals_per_s"' "$L" | python3 -c "
+import json, sys
+for line in sys.stdin:
+    try:
+        r = json.loads(line)
+        print(f\"energy {r.get('kernel', r.get('name'))} batch {r['batch']}: {r['evals_per_s']:.3g} states/s\")
+    except Exception:
+        pass" | tee -a "$L"
 echo "end $(el) s" | tee -a "$L"

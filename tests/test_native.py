@@ -250,13 +250,21 @@ def test_query_batch_of_a_build_changes_no_answer(tmp_path):
 
 
 @pytest.mark.skipif(shutil.which("nvcc") is None, reason="nvcc not installed")
-def test_cuda_source_compiles(tmp_path):
+@pytest.mark.parametrize(
+    "flags",
+    [
+        "",
+        # the layout before evaluate_split (benchmarks/fused_gpu.sh's baseline build)
+        pytest.param("-DATR_CUDA_BATCHED=1 -DATR_LDG=0", marks=pytest.mark.slow, id="batched"),
+    ],
+)
+def test_cuda_source_compiles(tmp_path, flags):
     """The CUDA handler builds (CI has no GPU to run it: the device benchmark runs it)."""
     import jax.ffi
 
     cmd = [
         "nvcc", "-O3", "-std=c++17", "-shared", "-Xcompiler", "-fPIC", "-arch=sm_90",
-        f"-I{jax.ffi.include_dir()}", str(ROOT / "atr_jax" / "csrc" / "cuda.cu"),
+        *flags.split(), f"-I{jax.ffi.include_dir()}", str(ROOT / "atr_jax" / "csrc" / "cuda.cu"),
         "-o", str(tmp_path / "k.so"),
     ]  # fmt: skip
     res = subprocess.run(cmd, capture_output=True, text=True, env=os.environ)
@@ -454,26 +462,43 @@ def test_teacher_forced_replay_of_the_fused_planner(doorknob, posture):
         assert np.all(np.asarray(after.n_legal) == n + 1)
 
 
-@pytest.mark.parametrize("lanes", [2, 4, 16, 32])
-def test_cuda_lane_layout_emulated_on_the_cpu_makes_one_lanes_decisions(doorknob, lanes):
-    """The CUDA kernel's layout (a chain's tries spread over `lanes` threads, the first legal
-    one found by a ballot and its state sent by shuffles: csrc/chain.h run_chain), emulated on
-    the CPU with a thread per lane, ends every chain exactly where one lane does: the same
-    draws, iterations, acceptances, states and energies, bit for bit. 11 tries in 2, 4 or 16
-    lanes take 6, 3 or 1 rounds; 32 lanes leave 21 idle; the 32 initial draws likewise."""
+@pytest.mark.parametrize(
+    ("lanes", "split"),
+    [
+        (2, 1),
+        (4, 1),
+        (16, 1),
+        (32, 1),
+        (4, 2),
+        (16, 4),
+        pytest.param(8, 8, marks=pytest.mark.slow),
+        pytest.param(32, 8, marks=pytest.mark.slow),
+        pytest.param(32, 32, marks=pytest.mark.slow),
+    ],
+)
+def test_cuda_lane_layout_emulated_on_the_cpu_makes_one_lanes_decisions(doorknob, lanes, split):
+    """The CUDA kernel's layout (a chain's tries spread over slots of `split` of its `lanes`
+    threads, the first legal one found by a ballot and its state sent by shuffles; a try's
+    capsule pairs, distal spheres, sphere groups and contact sites spread over its slot, the
+    energy summed in the one-thread order: csrc/chain.h run_chain, csrc/state.h
+    evaluate_split), emulated on the CPU with a thread per lane, ends every chain exactly where
+    one lane does (evaluate with its query batch): the same draws, iterations, acceptances,
+    states and energies, bit for bit. 11 tries in 2, 4 or 16 slots take 6, 3 or 1 rounds; 32
+    leave 21 idle; the 32 initial draws likewise; one slot of 8 or 32 lanes runs the tries one
+    after another."""
     sc, d = doorknob
     space = anneal.search_space(d)
     fn = evaluate.energy_fn(sc, d.lower, d.upper)
     keys = jax.random.split(jax.random.key(5), 6)
     s = anneal.ChainSettings(n_steps=60, init="random_legal", record_every=20)
 
-    def plan(n_lanes):
+    def plan(n_lanes, n_split):
         one = lambda k: native.run(  # noqa: E731
-            k, fn, space, anneal.AnnealParams(), jnp.float32(60.0), s, lanes=n_lanes
+            k, fn, space, anneal.AnnealParams(), jnp.float32(60.0), s, lanes=n_lanes, split=n_split
         )
         return jax.jit(jax.vmap(one))(keys)
 
-    (a, ta), (b, tb) = plan(1), plan(lanes)
+    (a, ta), (b, tb) = plan(1, 1), plan(lanes, split)
     for f in anneal.AnnealState._fields:
         np.testing.assert_array_equal(np.asarray(getattr(b, f)), np.asarray(getattr(a, f)), f)
     np.testing.assert_array_equal(np.asarray(tb), np.asarray(ta))
@@ -484,10 +509,12 @@ def test_lanes_must_be_a_power_of_two_up_to_a_warp(doorknob):
     sc, d = doorknob
     fn = evaluate.energy_fn(sc, d.lower, d.upper)
     s = anneal.ChainSettings(n_steps=2)
+    space, params = anneal.search_space(d), anneal.AnnealParams()
     with pytest.raises(ValueError, match="lanes=3"):
-        native.run(
-            jax.random.key(0), fn, anneal.search_space(d), anneal.AnnealParams(), 1.0, s, lanes=3
-        )
+        native.run(jax.random.key(0), fn, space, params, 1.0, s, lanes=3)
+    for split in (3, 8):  # not a power of two; more than the lanes
+        with pytest.raises(ValueError, match=f"split={split}"):
+            native.run(jax.random.key(0), fn, space, params, 1.0, s, lanes=4, split=split)
 
 
 @pytest.mark.parametrize(
@@ -546,6 +573,9 @@ def test_fused_planner_on_stacked_entries():
 def test_cuda_lanes_are_the_power_of_two_at_or_above_the_tries():
     got = [native.cuda_lanes(t) for t in (1, 2, 3, 8, 11, 16, 17, 40)]
     assert got == [1, 2, 4, 8, 16, 16, 32, 32]
+    got = [native.cuda_lanes(11, split) for split in (1, 2, 4, 8, 32)]  # tries x split lanes
+    assert got == [16, 32, 32, 32, 32]
+    assert native.cuda_lanes(1, 8) == 8
 
 
 def test_resolve_planner():

@@ -30,7 +30,8 @@ constexpr int kPose = 6;             // anneal.N_POSE
 constexpr int kMaxBodies = 64;       // frames kept on the stack per state
 // Queries loaded together (group centres, contact sites): their loads overlap on a CPU. A build
 // may set it (-DATR_QUERY_BATCH=n in $ATR_NATIVE_FLAGS, native.py): each query held costs a GPU
-// thread ~180 bytes of local memory.
+// thread ~180 bytes of local memory (the CUDA energy kernel; the CUDA planner's evaluate_split
+// holds none).
 #ifndef ATR_QUERY_BATCH
 #define ATR_QUERY_BATCH 32
 #endif
