@@ -159,8 +159,8 @@ class RunConfig:
         XLA kernels. "fused" runs each chain's whole loop as one native call
         (:mod:`atr_jax.native`, compiled on first use with the host's C++ compiler or
         nvcc), with the same keys, draws and decisions up to float rounding. "auto" is
-        "fused" on a CPU where the native kernel builds and "xla" elsewhere (on a GPU the
-        fused kernel is opt-in until measured; :func:`atr_jax.planner.resolve_planner`).
+        "fused" on one device (CPU or GPU) where the native kernel builds and "xla" on a
+        mesh of several devices (:func:`atr_jax.planner.resolve_planner`).
         The planner used is recorded in each report row.
       seed: PRNG seed, 0 <= seed < 2**64 (every value its own stream: :func:`prng_key`).
       hold_check: simulate every kept grasp (plus as many planned grasps without force

@@ -96,7 +96,7 @@ PLAN_CUDA_BLOCK = 64
 # holds lanes / PLAN_SPLIT tries. PLAN_LANES: the threads per chain (None: cuda_lanes of the
 # tries times the split). Both are read when a plan is traced (the CUDA planner's layout;
 # the CPU runs one lane).
-PLAN_SPLIT = 1
+PLAN_SPLIT = 16  # the fastest layout measured on an H100 (32 x 16: benchmarks/RESULTS.md)
 PLAN_LANES = None
 
 

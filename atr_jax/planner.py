@@ -526,10 +526,9 @@ def plan_chunk_size(
 
 def resolve_planner(planner: str = "auto", mesh: Any = None, hand: Any = None) -> str:
     """``"xla"`` or ``"fused"`` for a config's ``planner`` on the devices of ``mesh`` (default:
-    JAX's). ``"auto"`` is ``"fused"`` on a CPU where the native kernel builds (measured 5-7x
-    faster there: ``benchmarks/RESULTS.md``) and ``"xla"`` elsewhere: on a GPU the fused
-    kernel is opt-in until it has been measured against the XLA planner on one, and a mesh of
-    several devices shards only the XLA planner. ``"fused"``
+    JAX's). ``"auto"`` is ``"fused"`` on one device where the native kernel builds (measured
+    5-7x faster than the XLA planner on a CPU and 3.8x on an H100: ``benchmarks/RESULTS.md``)
+    and ``"xla"`` on a mesh of several devices, which shards only the XLA planner. ``"fused"``
     where the kernel cannot build raises :class:`atr_jax.native.NativeUnavailable` with the
     reason. A hand (``hand``: a :class:`~atr_jax.mjcf_hand.HandSpec`, None for the paper
     hand) too big for the native kernel (:func:`atr_jax.native.hand_too_big`) plans with
@@ -543,7 +542,7 @@ def resolve_planner(planner: str = "auto", mesh: Any = None, hand: Any = None) -
             "planner: 'fused' does not shard its chains over a mesh of several devices (its "
             "custom call would run every chain on every device); use planner = 'xla' there"
         )
-    if planner == "xla" or (planner == "auto" and (backend != "cpu" or sharded)):
+    if planner == "xla" or (planner == "auto" and sharded):
         return "xla"
     too_big = native.hand_too_big(hand)
     if too_big is not None:
