@@ -492,17 +492,17 @@ def plan_and_rank(
 
 def measure(i, design, results, setup: SetUp, config: RunConfig, demoted, threshold) -> tuple:
     """The iteration's report row (:func:`iteration_row`), per object the kept grasps that
-    enter the utility index (all kept ones; with ``hold_prune`` only those that hold), and the
-    physics check's masks of the kept grasps (``None`` without ``hold_check``)."""
+    enter the utility index (all kept ones; with ``hold.prune`` only those that hold), and the
+    physics check's masks of the kept grasps (``None`` without ``hold.check``)."""
     row = iteration_row(i, design, results, config, demoted, setup.params, threshold)
     use, holds = [r.kept_mask for r in results], None
-    if config.hold_check:  # physics check of the kept grasps (atr_jax.hold)
+    if config.hold.check:  # physics check of the kept grasps (atr_jax.hold)
         from atr_jax import hold
 
         row["hold"], holds = hold.check_design(
             design, setup.objects, results, config, hand=setup.hand
         )
-        if config.hold_prune:
+        if config.hold.prune:
             use = [m & h for m, h in zip(use, holds, strict=True)]
     return row, use, holds
 

@@ -196,20 +196,22 @@ def saved_config(d) -> config_lib.RunConfig:
     """The :class:`RunConfig` of a checkpoint's ``config`` dict (fields it lacks, written before
     they existed, take their defaults, as in :func:`atr_jax.config.result_differences`)."""
     _need(isinstance(d, dict), f"config: expected an object, got {type(d).__name__}")
+    try:
+        d = config_lib.nest_keys(d)  # legacy flat keys (hold_check) as the nested settings
+    except ValueError as e:
+        raise CheckpointError(str(e)) from None
     names = {f.name for f in dataclasses.fields(config_lib.RunConfig)}
     unknown = sorted(set(d) - names)
     _need(not unknown, f"config: unknown key {unknown[0]!r}" if unknown else "")
-    d = dict(d)
     if "objects" in d:
         _need(
             isinstance(d["objects"], list), f"config.objects: expected a list, got {d['objects']!r}"
         )
     try:
-        if "objects" in d:  # names and mesh tables (paths saved absolute)
-            d["objects"] = config_lib.parse_objects(d["objects"])
-        if "hand" in d:  # None (the paper hand) or the [hand] table (mjcf saved absolute)
-            d["hand"] = config_lib.parse_hand(d["hand"])
-        return dataclasses.replace(config_lib.RunConfig(), **d).validate(files=False)
+        # names and mesh tables (paths saved absolute), the [hand] table (mjcf saved absolute)
+        # or None (the paper hand), nested settings' tables
+        cfg = config_lib.with_fields(config_lib.RunConfig(), d)
+        return cfg.validate(files=False)
     except ValueError as e:
         raise CheckpointError(str(e)) from None
 

@@ -81,7 +81,7 @@ def _config(args, **changes):
         )
     base = config_lib.PRESETS[args.preset]
     cfg = config_lib.load(args.config, base) if args.config else base
-    changes.update({f.name: getattr(args, f.name) for f in config_lib.FLAGS})
+    changes.update({f.name: getattr(args, _flag_dest(f.name)) for f in config_lib.FLAGS})
     for text in getattr(args, "set_one", None) or ():  # run --set NAME=VALUE
         try:
             name, (value,) = config_lib.parse_set(text, single=True)
@@ -510,18 +510,22 @@ def _config_options(p: argparse.ArgumentParser, what: str, config_flags: bool) -
     )
 
 
+def _flag_dest(name: str) -> str:
+    """The argparse attribute of setting ``name``'s own option (``hold.backend``: option
+    ``--hold-backend``, attribute ``hold__backend``)."""
+    return name.replace(".", "__")
+
+
 def _field_options(p: argparse.ArgumentParser) -> None:
     """The options of the config fields that declare one (:data:`atr_jax.config.FLAGS`); this
     imports the config module, and so JAX."""
-    from typing import get_type_hints
-
     from atr_jax import config as config_lib
 
-    hints = get_type_hints(config_lib.RunConfig)
     for f in config_lib.FLAGS:  # a field's own option, declared with the field
         p.add_argument(
-            "--" + f.name.replace("_", "-"),
-            type=None if f.metadata["choices"] else hints[f.name],
+            "--" + f.name.replace("_", "-").replace(".", "-"),
+            dest=_flag_dest(f.name),
+            type=None if f.metadata["choices"] else f.type,
             choices=f.metadata["choices"],
             default=None,
             help=f.metadata["flag"],

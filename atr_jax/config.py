@@ -12,7 +12,7 @@ import json
 import math
 import tomllib
 from pathlib import Path
-from typing import get_type_hints
+from typing import Any, NamedTuple, get_type_hints
 
 import numpy as np
 
@@ -84,6 +84,51 @@ def chains_problem(n: int) -> str | None:
             f"{n} chains in one planning program, more than {MAX_CHAINS} (XLA's int32 array sizes)"
         )
     return None
+
+
+@dataclasses.dataclass(frozen=True)
+class HoldSettings:
+    """Settings of the physics check of the kept grasps (:mod:`atr_jax.hold`), held as
+    :attr:`RunConfig.hold` (written ``hold.<name>``: a config file's ``[hold]`` table,
+    ``--set hold.prune=true``).
+
+    Attributes:
+      check: simulate every kept grasp (plus as many planned grasps without force closure,
+        for the epsilon-vs-hold table) under gravity in six palm-frame directions
+        (:mod:`atr_jax.hold`, on ``hold.backend``); the report gets each design's hold
+        fractions. On by default: with ``hold.backend = "auto"`` (MuJoCo C on a CPU) it
+        costs ~10 % of a cpu-preset iteration on the 2-core CPU (benchmarks/RESULTS.md).
+      settle_steps, shake_steps: settling steps, then steps per gravity direction (2 ms each).
+      max_displacement, max_rotation_deg: a grasp holds while the object moves less than this
+        (m) and turns less than this (deg) from its settled pose, in all six.
+      prune: drop kept grasps that do not hold before the utility index (the paper's Sec. VI-B
+        question; off = the paper's protocol). Needs ``hold.check``.
+      backend: "mjx", "c" (MuJoCo C, the reference: the same model and protocol) or "auto"
+        (C: no compilation, see :mod:`atr_jax.hold`). Same verdicts up to float32 and MJX's
+        collision.
+    """
+
+    check: bool = setting(True, per_replicate=True)
+    settle_steps: int = setting(50, per_replicate=True)
+    shake_steps: int = setting(100, per_replicate=True)
+    max_displacement: float = setting(0.02, per_replicate=True)
+    max_rotation_deg: float = setting(30.0, per_replicate=True)
+    prune: bool = setting(False, per_replicate=True)
+    backend: str = setting("auto", per_replicate=True, choices=HOLD_BACKENDS)
+
+    def value_checks(self) -> list[tuple[str, bool]]:
+        """``(field, within its range)`` of every range rule (:meth:`RunConfig.validate` runs
+        them, with the types and ``choices``, as ``config.hold.<field>``)."""
+        return [
+            ("settle_steps", 0 <= self.settle_steps <= 100_000),
+            ("shake_steps", 1 <= self.shake_steps <= 100_000),
+            ("max_displacement", 0 < self.max_displacement <= 1),
+            ("max_rotation_deg", 0 < self.max_rotation_deg <= 180),
+            ("prune", self.check or not self.prune),
+        ]
+
+    def replace(self, **changes) -> HoldSettings:
+        return dataclasses.replace(self, **changes)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -163,21 +208,9 @@ class RunConfig:
         fused kernel is opt-in until measured; :func:`atr_jax.planner.resolve_planner`).
         The planner used is recorded in each report row.
       seed: PRNG seed, 0 <= seed < 2**64 (every value its own stream: :func:`prng_key`).
-      hold_check: simulate every kept grasp (plus as many planned grasps without force
-        closure, for the epsilon-vs-hold table) under gravity in six palm-frame directions
-        (:mod:`atr_jax.hold`, on ``hold_backend``); the report gets each design's hold
-        fractions.
-        On by default: with ``hold_backend = "auto"`` (MuJoCo C on a CPU) it costs ~10 %
-        of a cpu-preset iteration on the 2-core CPU (benchmarks/RESULTS.md).
-      hold_settle_steps, hold_shake_steps: settling steps, then steps per gravity direction
-        (2 ms each).
-      hold_max_displacement, hold_max_rotation_deg: a grasp holds while the object moves less
-        than this (m) and turns less than this (deg) from its settled pose, in all six.
-      hold_prune: drop kept grasps that do not hold before the utility index (the paper's
-        Sec. VI-B question; off = the paper's protocol). Needs ``hold_check``.
-      hold_backend: "mjx", "c" (MuJoCo C, the reference: the same model and protocol) or
-        "auto" (C: no compilation, see :mod:`atr_jax.hold`). Same verdicts up to float32
-        and MJX's collision.
+      hold: the physics check's settings (:class:`HoldSettings`; in a config file the
+        ``[hold]`` table, or dotted keys such as ``hold.check = false``; on the command line
+        ``--set hold.backend=c``). The fields are listed as ``hold.<name>``.
     """
 
     preset: str = setting("cpu", set_by="use --preset")
@@ -215,13 +248,7 @@ class RunConfig:
         flag="annealing planner (default auto: fused where the native kernel builds)",
     )
     seed: int = setting(0, per_replicate=True, set_by="use --seed (sweep: --seeds)")
-    hold_check: bool = setting(True, per_replicate=True)
-    hold_settle_steps: int = setting(50, per_replicate=True)
-    hold_shake_steps: int = setting(100, per_replicate=True)
-    hold_max_displacement: float = setting(0.02, per_replicate=True)
-    hold_max_rotation_deg: float = setting(30.0, per_replicate=True)
-    hold_prune: bool = setting(False, per_replicate=True)
-    hold_backend: str = setting("auto", per_replicate=True, choices=HOLD_BACKENDS)
+    hold: HoldSettings = setting(HoldSettings())
 
     @property
     def n_iterations(self) -> int:
@@ -288,10 +315,14 @@ class RunConfig:
     def validate(self, files: bool = True) -> RunConfig:
         """Check every field (``ValueError`` naming it); ``files=False`` leaves out whether a
         mesh object's files exist (a saved run's config, analysed elsewhere)."""
-        hints = get_type_hints(RunConfig)
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            t = hints[f.name]
+        for name, group in GROUPS.items():
+            if not isinstance(getattr(self, name), group):
+                raise ValueError(
+                    f"config.{name}: expected {group.__name__} (a config file's [{name}] "
+                    f"table), got {getattr(self, name)!r}"
+                )
+        for f in FIELDS:
+            v, t = self.value(f.name), f.type
             if t is int and (not isinstance(v, int) or isinstance(v, bool)):
                 raise ValueError(f"config.{f.name}: expected an integer, got {v!r}")
             if t is float and (not isinstance(v, int | float) or isinstance(v, bool)):
@@ -300,10 +331,11 @@ class RunConfig:
                 raise ValueError(f"config.{f.name}: expected true or false, got {v!r}")
             if t is str and not isinstance(v, str):
                 raise ValueError(f"config.{f.name}: expected a string, got {v!r}")
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if hints[f.name] is float and not _finite(v):
-                raise ValueError(f"config.{f.name}: must be a finite number, got {v!r}")
+        for f in FIELDS:
+            if f.type is float and not _finite(self.value(f.name)):
+                raise ValueError(
+                    f"config.{f.name}: must be a finite number, got {self.value(f.name)!r}"
+                )
         parse_threshold(self.energy_threshold)
         self._check_search()
         n_dof = self._n_dof(files)
@@ -322,16 +354,12 @@ class RunConfig:
             ("friction", self.friction >= 0),
             ("tries_per_turn", 0 <= self.tries_per_turn <= 11),
             ("seed", self.seed >= 0),
-            ("hold_settle_steps", 0 <= self.hold_settle_steps <= 100_000),
-            ("hold_shake_steps", 1 <= self.hold_shake_steps <= 100_000),
-            ("hold_max_displacement", 0 < self.hold_max_displacement <= 1),
-            ("hold_max_rotation_deg", 0 < self.hold_max_rotation_deg <= 180),
-            ("hold_prune", self.hold_check or not self.hold_prune),
         ]
-        checks += [(f.name, getattr(self, f.name) in f.metadata["choices"]) for f in CHOICE_FIELDS]
+        checks += [(f"hold.{name}", ok) for name, ok in self.hold.value_checks()]
+        checks += [(f.name, self.value(f.name) in f.metadata["choices"]) for f in CHOICE_FIELDS]
         for name, ok in checks:
             if not ok:
-                raise ValueError(f"config.{name}: invalid value {getattr(self, name)!r}")
+                raise ValueError(f"config.{name}: invalid value {self.value(name)!r}")
         if not isinstance(self.objects, tuple) or not self.objects:
             raise ValueError(f"config.objects: expected a non-empty list, got {self.objects!r}")
         for i, o in enumerate(self.objects):
@@ -414,8 +442,31 @@ class RunConfig:
         d["hand"] = None if self.hand is None else hand_dict(self.hand)
         return d
 
+    def value(self, name: str):
+        """The value of setting ``name`` (``"n_chains"``, ``"hold.backend"``: :data:`FIELDS`)."""
+        return functools.reduce(getattr, name.split("."), self)
+
     def replace(self, **changes) -> RunConfig:
-        return dataclasses.replace(self, **changes)
+        """A copy with ``changes``: fields, and nested settings by their dotted names
+        (``cfg.replace(**{"hold.prune": True})``); not validated."""
+        return _replaced(self, changes)
+
+
+def _replaced(obj, changes: dict):
+    """``obj`` (a settings dataclass) with ``changes``, dotted names into its nested ones."""
+    top: dict = {}
+    nested: dict[str, dict] = {}
+    for k, v in changes.items():
+        head, dot, rest = k.partition(".")
+        if dot:
+            nested.setdefault(head, {})[rest] = v
+        else:
+            top[k] = v
+    for head, sub in nested.items():
+        if head in top:
+            raise ValueError(f"config.{head}: given whole and as {head}.{next(iter(sub))}")
+        top[head] = _replaced(getattr(obj, head), sub)
+    return dataclasses.replace(obj, **top)
 
 
 MESH_KEYS = tuple(f.name for f in dataclasses.fields(MeshObject))
@@ -607,17 +658,94 @@ def parse_objects(v, base_dir: str | Path | None = None) -> tuple[str | MeshObje
     return tuple(out)
 
 
+class ConfigField(NamedTuple):
+    """One setting of a :class:`RunConfig`, a field of it or of a nested settings object:
+    ``name`` as users write it (``"n_chains"``, ``"hold.backend"``), its resolved ``type``,
+    the dataclass ``field`` (its ``metadata``: :func:`setting`) and the class that declares
+    it (``owner``, whose docstring documents it)."""
+
+    name: str
+    type: Any
+    field: dataclasses.Field
+    owner: type
+
+    @property
+    def metadata(self):
+        return self.field.metadata
+
+
+def _groups(cls) -> dict[str, type]:
+    """``{field: settings class}`` of the fields of ``cls`` that nest a settings object."""
+    hints = get_type_hints(cls)
+    return {
+        f.name: hints[f.name]
+        for f in dataclasses.fields(cls)
+        if isinstance(hints[f.name], type) and dataclasses.is_dataclass(hints[f.name])
+    }
+
+
+def config_fields(cls=None, prefix: str = "") -> tuple[ConfigField, ...]:
+    """Every setting of ``cls`` (default :class:`RunConfig`), nested settings objects' fields
+    in their place by their dotted names."""
+    cls = RunConfig if cls is None else cls
+    hints, groups = get_type_hints(cls), _groups(cls)
+    out: list[ConfigField] = []
+    for f in dataclasses.fields(cls):
+        if f.name in groups:
+            out += config_fields(groups[f.name], f"{prefix}{f.name}.")
+        else:
+            out.append(ConfigField(prefix + f.name, hints[f.name], f, cls))
+    return tuple(out)
+
+
 # The roles the fields declare (``setting``), gathered: what a resumed run may change (speed
 # and memory, not results: chunking and tries per turn give the same chains, test_anneal.py),
 # what may differ between the replicates of one batched loop (the seed, and settings applied
 # on the host per replicate or traced per entry), what ``--set`` may not set (and why), and
-# the fields with their own command-line flag.
-_FIELDS = dataclasses.fields(RunConfig)
-SPEED_ONLY = tuple(f.name for f in _FIELDS if f.metadata["speed_only"])
-PER_REPLICATE = tuple(f.name for f in _FIELDS if f.metadata["per_replicate"])
-NOT_SETTABLE = {f.name: f.metadata["set_by"] for f in _FIELDS if f.metadata["set_by"]}
-FLAGS = tuple(f for f in _FIELDS if f.metadata["flag"])
-CHOICE_FIELDS = tuple(f for f in _FIELDS if f.metadata["choices"])
+# the fields with their own command-line flag. Nested settings go by their dotted names.
+GROUPS = _groups(RunConfig)  # {"hold": HoldSettings}
+FIELDS = config_fields()
+SETTINGS = {f.name: f for f in FIELDS}
+SPEED_ONLY = tuple(f.name for f in FIELDS if f.metadata["speed_only"])
+PER_REPLICATE = tuple(f.name for f in FIELDS if f.metadata["per_replicate"])
+NOT_SETTABLE = {f.name: f.metadata["set_by"] for f in FIELDS if f.metadata["set_by"]}
+FLAGS = tuple(f for f in FIELDS if f.metadata["flag"])
+CHOICE_FIELDS = tuple(f for f in FIELDS if f.metadata["choices"])
+# The flat names that nested settings had before they nested (``hold_check`` for
+# ``hold.check``): config files, saved runs and ``--set`` read them as the nested setting.
+LEGACY_NAMES = {f.name.replace(".", "_"): f.name for f in FIELDS if "." in f.name}
+
+
+def nest_keys(d: dict, where: str = "config") -> dict:
+    """A config mapping with its nested settings as tables: the legacy flat keys
+    (:data:`LEGACY_NAMES`, ``hold_check``) and dotted keys (``"hold.check"``) go into their
+    table (``{"hold": {"check": ...}}``), beside a table given as such. A setting given twice
+    raises ``ValueError`` naming it; other keys pass through (unknown ones are the caller's)."""
+    out = {k: dict(v) if k in GROUPS and isinstance(v, dict) else v for k, v in d.items()}
+    for k, v in d.items():
+        head, dot, rest = LEGACY_NAMES.get(k, k).partition(".")
+        if not dot or head not in GROUPS:
+            continue
+        del out[k]
+        table = out.setdefault(head, {})
+        if not isinstance(table, dict):
+            raise ValueError(f"{where}.{k}: given beside {where}.{head} = {table!r}")
+        if rest in table:
+            raise ValueError(f"{where}.{k}: {head}.{rest} is given twice")
+        table[rest] = v
+    return out
+
+
+def flat_dict(d: dict) -> dict:
+    """A config mapping (:meth:`RunConfig.to_dict`, or a saved run's, legacy keys read by
+    :func:`nest_keys`) with one key per setting: nested tables by their dotted names."""
+    out = {}
+    for k, v in nest_keys(d).items():
+        if k in GROUPS and isinstance(v, dict):
+            out.update({f"{k}.{sub}": x for sub, x in v.items()})
+        else:
+            out[k] = v
+    return out
 
 
 def _parse_value(name: str, kind, text: str, flag: str):
@@ -647,21 +775,21 @@ def _parse_value(name: str, kind, text: str, flag: str):
 
 def parse_set(text: str, single: bool = False) -> tuple[str, tuple]:
     """``"energy_threshold=12,15,18"`` -> ``("energy_threshold", (12.0, 15.0, 18.0))``: a
-    :class:`RunConfig` field and its values, typed by the field's type (``true``/``false`` for
-    flags): ``sweep --set``, and with ``single`` ``run --set`` (one value). Unknown names,
-    fields that ``--set`` cannot set (:data:`NOT_SETTABLE`) and bad values raise
-    ``ValueError`` naming them."""
+    :class:`RunConfig` setting (:data:`FIELDS`: nested ones by their dotted names,
+    ``hold.prune=true,false``; a legacy flat name, ``hold_prune``, reads as its dotted one) and
+    its values, typed by the field's type (``true``/``false`` for flags): ``sweep --set``, and
+    with ``single`` ``run --set`` (one value). Unknown names, fields that ``--set`` cannot set
+    (:data:`NOT_SETTABLE`) and bad values raise ``ValueError`` naming them."""
     name, sep, values = str(text).partition("=")
-    name = name.strip()
-    hints = get_type_hints(RunConfig)
+    name = LEGACY_NAMES.get(name.strip(), name.strip())
     if not sep or not name:
         raise ValueError(f"--set: expected NAME={'VALUE' if single else 'V1,V2,...'}, got {text!r}")
-    if name not in hints:
-        known = ", ".join(sorted(set(hints) - set(NOT_SETTABLE)))
+    if name not in SETTINGS:
+        known = ", ".join(sorted(set(SETTINGS) - set(NOT_SETTABLE)))
         raise ValueError(f"--set {name}: unknown config field (known: {known})")
     if name in NOT_SETTABLE:
         raise ValueError(f"--set {name}: not settable with --set ({NOT_SETTABLE[name]})")
-    kind = hints[name]
+    kind = SETTINGS[name].type
     if name == "energy_threshold":  # a number or "quantile:Q"
         kind = lambda text, field: threshold_setting(text, field, text_numbers=True)  # noqa: E731
     elif kind not in (bool, int, float, str):
@@ -678,15 +806,17 @@ def parse_set(text: str, single: bool = False) -> tuple[str, tuple]:
 
 def result_differences(saved: dict, config: RunConfig, mesh=None) -> list[str]:
     """The fields where a saved config (a checkpoint's dict) and ``config`` would give different
-    results, as ``"name: saved -> now"``. Fields missing from ``saved`` (written before they
-    existed) take their defaults, which keep the older behaviour (a missing ``planner`` is
-    "xla", the only one there was); :data:`SPEED_ONLY` is ignored. ``planner`` is compared as
-    resolved for the devices of ``mesh`` ("auto" may mean either planner)."""
+    results, as ``"name: saved -> now"`` (nested settings by their dotted names; a saved
+    config's legacy flat keys, ``hold_check``, read as theirs: :func:`nest_keys`). Fields
+    missing from ``saved`` (written before they existed) take their defaults, which keep the
+    older behaviour (a missing ``planner`` is "xla", the only one there was); :data:`SPEED_ONLY`
+    is ignored. ``planner`` is compared as resolved for the devices of ``mesh`` ("auto" may
+    mean either planner)."""
     from atr_jax import planner
 
-    defaults = RunConfig().to_dict()
-    now = config.to_dict()
-    old = {**defaults, "planner": "xla", **saved}
+    defaults = flat_dict(RunConfig().to_dict())
+    now = flat_dict(config.to_dict())
+    old = {**defaults, "planner": "xla", **flat_dict(saved)}
 
     def resolved(name):  # "auto" as it resolves here; an explicit planner as it is
         return planner.resolve_planner(name, mesh, config.hand) if name == "auto" else name
@@ -748,17 +878,40 @@ def from_dict(
             )
         base = PRESETS[d["preset"]]
     base = PRESETS["cpu"] if base is None else base
+    return with_fields(base, d, base_dir).validate()
+
+
+def with_fields(base: RunConfig, d: dict, base_dir: str | Path | None = None) -> RunConfig:
+    """``base`` with the fields of mapping ``d`` (not validated): ``objects`` and ``hand``
+    parsed (paths relative to ``base_dir``), nested settings from their tables, dotted keys
+    or legacy flat keys (:func:`nest_keys`) over ``base``'s. Unknown keys raise
+    ``ValueError`` naming them (``config.hold.x: unknown key``)."""
     names = {f.name for f in dataclasses.fields(RunConfig)}
     changes = {}
-    for k, v in d.items():
+    for k, v in nest_keys(d).items():
         if k not in names:
             raise ValueError(f"config.{k}: unknown key (known: {', '.join(sorted(names))})")
         if k == "objects":
             v = parse_objects(v, base_dir)
         elif k == "hand":
             v = parse_hand(v, base_dir)
+        elif k in GROUPS and not isinstance(v, GROUPS[k]):
+            v = _group_table(k, v, getattr(base, k))
         changes[k] = v
-    return dataclasses.replace(base, **changes).validate()
+    return dataclasses.replace(base, **changes)
+
+
+def _group_table(name: str, table, base):
+    """The settings object of table ``name`` of a config (``[hold]``): ``base`` with its keys."""
+    known = [f.name for f in dataclasses.fields(base)]
+    if not isinstance(table, dict):
+        raise ValueError(
+            f"config.{name}: expected a table of {', '.join(known)}, got {table!r}"
+        )
+    for k in table:
+        if k not in known:
+            raise ValueError(f"config.{name}.{k}: unknown key (known: {', '.join(known)})")
+    return dataclasses.replace(base, **table)
 
 
 def load(path: str | Path, base: RunConfig | None = None) -> RunConfig:

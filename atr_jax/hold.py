@@ -39,7 +39,7 @@ One grasp is one example: :func:`simulate` is ``vmap`` over grasps (x 6 directio
 so every design of a run reuses the program); :func:`check` runs it in fixed-size chunks (the
 last padded), as the planner does.
 
-Backends (:func:`check`'s ``backend``, ``RunConfig.hold_backend``): ``"mjx"`` (the batched
+Backends (:func:`check`'s ``backend``, ``RunConfig.hold.backend``): ``"mjx"`` (the batched
 device path) and ``"c"``, the same model and protocol on float64 MuJoCo C (:func:`reference`),
 the source of truth that the MJX path is tested against (tests/test_hold.py). ``"auto"``
 picks C on every device: a design's hold check is a few hundred grasps, which C's threaded
@@ -62,7 +62,7 @@ in it (:data:`CYLINDER_SEGMENTS` facets around a cylinder: its sides at most
 :data:`ELLIPSOID_SEGMENTS` meridians and :data:`ELLIPSOID_RINGS` latitude bands: at most
 ``1 - cos(pi / 12)**2`` = 6.7 % of its semi-axes inside); the original geom stays for its mass
 and inertia, without collisions. Any other hand geom that MJX cannot collide with a mesh (an SDF
-geom, say) makes the MJX backend raise a ``ValueError`` naming it (use ``hold_backend = "c"``);
+geom, say) makes the MJX backend raise a ``ValueError`` naming it (use ``hold.backend = "c"``);
 MuJoCo C takes every geom. Hand meshes are collided as their convex hulls in both backends,
 at a cost in MJX that grows with their vertex count.
 """
@@ -472,11 +472,11 @@ def mjx_model(hm: HoldModel):
     """``hm``'s MJX model (``impl="jax"``). Raises ``ValueError`` naming the first hand geom
     that MJX cannot collide with the object's mesh pieces (see the module docstring), and
     for anything else of the model that MJX does not implement, with the way out: the
-    MuJoCo C backend (``hold_backend = "c"``)."""
+    MuJoCo C backend (``hold.backend = "c"``)."""
     from mujoco import mjx
 
     m = hm.model
-    hint = 'run the hold check on MuJoCo C instead (hold_backend = "c", backend="c")'
+    hint = 'run the hold check on MuJoCo C instead (hold.backend = "c", backend="c")'
     for g in range(m.ngeom):
         if m.geom_bodyid[g] == hm.obj_body or not (m.geom_contype[g] or m.geom_conaffinity[g]):
             continue
@@ -637,12 +637,14 @@ def reference(hm: HoldModel, qpos, ctrl, params: HoldParams = HoldParams(), dire
 
 
 def params_from_config(config) -> HoldParams:
-    """:class:`HoldParams` from a :class:`atr_jax.config.RunConfig`'s ``hold_*`` fields."""
+    """:class:`HoldParams` from a :class:`atr_jax.config.RunConfig`'s ``hold`` settings
+    (:class:`atr_jax.config.HoldSettings`)."""
+    h = config.hold
     return HoldParams(
-        settle_steps=config.hold_settle_steps,
-        shake_steps=config.hold_shake_steps,
-        max_displacement=config.hold_max_displacement,
-        max_rotation_deg=config.hold_max_rotation_deg,
+        settle_steps=h.settle_steps,
+        shake_steps=h.shake_steps,
+        max_displacement=h.max_displacement,
+        max_rotation_deg=h.max_rotation_deg,
     ).validate()
 
 
@@ -659,7 +661,7 @@ def check_design(design, objs, results, config, *, hand=None) -> tuple[dict, lis
     import time
 
     params = params_from_config(config)
-    backend = resolve_backend(config.hold_backend)
+    backend = resolve_backend(config.hold.backend)
     hand = _resolve_hand(hand, None)
     t0 = time.perf_counter()
     per_object, kept_holds = {}, []

@@ -54,12 +54,12 @@ def batch_reason(configs: list[config_lib.RunConfig]) -> str | None:
         return "no replicate"
     if jax.process_count() > 1:
         return "a multi-process run (the batched loop keeps every replicate's state on one process)"
-    first = configs[0].to_dict()
+    first = config_lib.flat_dict(configs[0].to_dict())
     differ = sorted(
         {
             k
             for c in configs[1:]
-            for k, v in c.to_dict().items()
+            for k, v in config_lib.flat_dict(c.to_dict()).items()
             if k not in config_lib.PER_REPLICATE and v != first.get(k)
         }
     )

@@ -45,7 +45,7 @@ ones, neighbours drawn, chains ended by the draw cap); ``"n_no_legal_state"`` (c
 ``n_planned``, that never found a legal state: no planned grasp; per object too); the report's ``"setup_seconds"``
 (scenes, grids, compilation) and ``"provenance"`` (:func:`atr_jax.provenance.provenance` of
 the call that wrote it; ``"provenance_calls"``: of every call of a resumed run); with
-``hold_check`` a row's ``"hold"``
+``hold.check`` a row's ``"hold"``
 (:func:`atr_jax.hold.check_design`): ``{"hold_fraction": float | None, "n_kept", "n_hold",
 "objects": {name: {"n_kept", "n_hold", "hold_fraction", "n_checked", "holds": [bool per kept
 grasp]}}, "epsilon_vs_hold":

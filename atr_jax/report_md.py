@@ -104,14 +104,16 @@ def hold_markdown(report) -> str:
             table[k] += int(h["epsilon_vs_hold"][k])
     n = sum(table.values())
     agree = table["fc_holds"] + table["no_fc_fails"]
-    cfg = report.get("config", {})
+    from atr_jax.config import flat_dict
+
+    cfg = flat_dict(report.get("config", {}))  # a run's "hold" table (older: hold_* keys)
     backends = sorted({str(it["hold"].get("backend", "mjx")) for _, it in rows})
     return f"""## Physics check: does the grasp hold?
 
 Each kept grasp simulated with the design's hand (position actuators squeezing) and the
 object as a free body, gravity along +-x, +-y, +-z of the palm frame; it holds when the object
-moves < {100 * float(cfg.get("hold_max_displacement", 0.02)):g} cm and turns
-< {float(cfg.get("hold_max_rotation_deg", 30.0)):g} deg in all six (atr_jax/hold.py;
+moves < {100 * float(cfg.get("hold.max_displacement", 0.02)):g} cm and turns
+< {float(cfg.get("hold.max_rotation_deg", 30.0)):g} deg in all six (atr_jax/hold.py;
 simulator: {", ".join("MuJoCo C" if b == "c" else "MJX" for b in backends)}).
 
 {chr(10).join(lines)}

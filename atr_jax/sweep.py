@@ -132,7 +132,7 @@ def replicates(spec: SweepSpec) -> list[Replicate]:
     for combo in itertools.product(*(v for _, v in spec.settings)):
         settings = dict(zip(names, combo, strict=True))
         try:
-            cfg = dataclasses.replace(spec.base, **settings).validate()
+            cfg = spec.base.replace(**settings).validate()
         except ValueError as e:
             raise ValueError(f"--set {settings_label(settings)}: {e}") from None
         for seed in spec.seeds:

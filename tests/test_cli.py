@@ -247,6 +247,11 @@ def test_unreadable_config_is_one_line(tmp_path):
         ([], "n_chains = 1000000000\n", "config.n_chains"),
         ([], "n_demote = 0\n", "config.n_demote"),
         ([], "n_demote = 99\n", "config.n_demote"),
+        ([], "[hold]\nshake_steps = 0\n", "config.hold.shake_steps: invalid value 0"),
+        ([], 'hold.backend = "gpu"\n', "config.hold.backend: invalid value 'gpu'"),
+        ([], "hold_max_rotation_deg = 181.0\n", "config.hold.max_rotation_deg"),  # older flat key
+        ([], "[hold]\nbakend = 1\n", "config.hold.bakend: unknown key"),
+        ([], "hold = 3\n", "config.hold: expected a table"),
     ],
 )
 def test_bad_numbers_exit_2_naming_the_field(tmp_path, capsys, argv, toml, field):
@@ -410,11 +415,19 @@ def test_config_flags_are_generated_from_the_fields():
         ("objects=x", "not settable"),
         ("n_demote=99", "n_demote"),
         ("n_chains=1", "config.top_k"),  # the value reached the config: 4 kept of 1 chain
+        # nested settings by their dotted names (and the flat names of older versions)
+        ("hold.settle_steps=-1", "config.hold.settle_steps: invalid value -1"),
+        ("hold.backend=gpu", "config.hold.backend: invalid value 'gpu'"),
+        ("hold_shake_steps=0", "config.hold.shake_steps: invalid value 0"),
+        ("hold.bakend=c", "--set hold.bakend: unknown config field"),
+        # both values reach the one nested object: pruning needs the check
+        (("hold.check=false", "hold.prune=true"), "config.hold.prune: invalid value True"),
     ],
 )
 def test_run_set_refuses_naming_the_field(tmp_path, capsys, value, named):
     out = tmp_path / "run"
-    rc = cli.main(["run", "--preset", "smoke", "--set", value, "--out", str(out), "--quiet"])
+    sets = [x for v in ((value,) if isinstance(value, str) else value) for x in ("--set", v)]
+    rc = cli.main(["run", "--preset", "smoke", *sets, "--out", str(out), "--quiet"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and named in err[0], err
     assert not out.exists()

@@ -65,19 +65,20 @@ BAD = [
     ({"objects": ["two_liter_bottle"]}, "objects"),  # a list, not a tuple
     ({"objects": ("teapot",)}, "objects"),
     ({"objects": ("aerosol_can", "aerosol_can")}, "objects"),
-    # the physics check (atr_jax.hold)
-    ({"hold_check": 1}, "hold_check"),
-    ({"hold_settle_steps": -1}, "hold_settle_steps"),
-    ({"hold_settle_steps": 100_001}, "hold_settle_steps"),
-    ({"hold_shake_steps": 0}, "hold_shake_steps"),
-    ({"hold_shake_steps": 100_001}, "hold_shake_steps"),
-    ({"hold_max_displacement": 0.0}, "hold_max_displacement"),
-    ({"hold_max_displacement": 1.0 + 1e-9}, "hold_max_displacement"),
-    ({"hold_max_displacement": math.nan}, "hold_max_displacement"),
-    ({"hold_max_rotation_deg": 0.0}, "hold_max_rotation_deg"),
-    ({"hold_max_rotation_deg": 180.0 + 1e-9}, "hold_max_rotation_deg"),
-    ({"hold_prune": True, "hold_check": False}, "hold_prune"),
-    ({"hold_backend": "gpu"}, "hold_backend"),
+    # the physics check (atr_jax.hold): nested settings, named as users write them
+    ({"hold.check": 1}, "hold.check"),
+    ({"hold.settle_steps": -1}, "hold.settle_steps"),
+    ({"hold.settle_steps": 100_001}, "hold.settle_steps"),
+    ({"hold.shake_steps": 0}, "hold.shake_steps"),
+    ({"hold.shake_steps": 100_001}, "hold.shake_steps"),
+    ({"hold.max_displacement": 0.0}, "hold.max_displacement"),
+    ({"hold.max_displacement": 1.0 + 1e-9}, "hold.max_displacement"),
+    ({"hold.max_displacement": math.nan}, "hold.max_displacement"),
+    ({"hold.max_rotation_deg": 0.0}, "hold.max_rotation_deg"),
+    ({"hold.max_rotation_deg": 180.0 + 1e-9}, "hold.max_rotation_deg"),
+    ({"hold.prune": True, "hold.check": False}, "hold.prune"),
+    ({"hold.backend": "gpu"}, "hold.backend"),
+    ({"hold": {"check": False}}, "hold"),  # a table, not the settings object
     ({"hand": "gripper.xml"}, "hand"),  # a path, not a [hand] table
 ]
 
@@ -107,17 +108,17 @@ GOOD = [
     {"seed": 2**64 - 1},
     {"preset": "custom"},
     {"utility_variant": "spread", "init": "default", "solution": "preshape"},
-    {"hold_settle_steps": 0, "hold_shake_steps": 1},
-    {"hold_settle_steps": 100_000, "hold_shake_steps": 100_000},
-    {"hold_max_displacement": 1.0, "hold_max_rotation_deg": 180.0},
-    {"hold_prune": True, "hold_check": True, "hold_backend": "c"},
-    {"hold_check": False, "hold_backend": "mjx"},
+    {"hold.settle_steps": 0, "hold.shake_steps": 1},
+    {"hold.settle_steps": 100_000, "hold.shake_steps": 100_000},
+    {"hold.max_displacement": 1.0, "hold.max_rotation_deg": 180.0},
+    {"hold.prune": True, "hold.check": True, "hold.backend": "c"},
+    {"hold.check": False, "hold.backend": "mjx"},
 ]
 
 
 @pytest.mark.parametrize("changes, field", BAD, ids=[f"{f}={c}"[:60] for c, f in BAD])
 def test_value_just_out_of_range_rejected_naming_the_field(changes, field):
-    cfg = dataclasses.replace(BASE, **changes)
+    cfg = BASE.replace(**changes)
     with pytest.raises(ValueError) as e:
         cfg.validate()
     msg = str(e.value)
@@ -127,12 +128,12 @@ def test_value_just_out_of_range_rejected_naming_the_field(changes, field):
 
 @pytest.mark.parametrize("changes", GOOD, ids=[str(c)[:60] for c in GOOD])
 def test_boundary_values_accepted(changes):
-    cfg = dataclasses.replace(BASE, **changes)
+    cfg = BASE.replace(**changes)
     assert cfg.validate() is cfg
 
 
 def test_every_field_has_a_rejected_value():
-    fields = {f.name for f in dataclasses.fields(RunConfig)}
+    fields = {f.name for f in config.FIELDS} | set(config.GROUPS)
     assert fields == {f for _, f in BAD}
 
 
@@ -187,8 +188,12 @@ def test_every_field_declares_its_role():
     """A setting is added in one place: its field declares whether it changes results, may
     differ between batched replicates, can be set by --set, has its own flag and choices."""
     keys = {"speed_only", "per_replicate", "set_by", "flag", "choices"}
-    for f in dataclasses.fields(RunConfig):
+    for f in [*dataclasses.fields(RunConfig), *config.FIELDS]:  # nested settings too
         assert set(f.metadata) == keys, f.name
+    assert [f.name for f in config.FIELDS if f.name.startswith("hold.")] == [
+        f"hold.{f.name}" for f in dataclasses.fields(config.HoldSettings)
+    ]
+    assert {f"hold.{k}" for k in ("check", "prune", "backend")} <= set(config.PER_REPLICATE)
     assert config.SPEED_ONLY == ("chunk_size", "memory_budget_gb", "tries_per_turn")
     assert "seed" in config.PER_REPLICATE and "n_chains" not in config.PER_REPLICATE
     assert set(config.NOT_SETTABLE) == {"preset", "objects", "hand", "seed"}
@@ -199,7 +204,7 @@ def test_every_field_declares_its_role():
 def test_choices_are_checked_from_the_declaration():
     for f in config.CHOICE_FIELDS:
         with pytest.raises(ValueError, match=f"config.{f.name}: invalid value 'nope'"):
-            RunConfig(**{f.name: "nope"}).validate(files=False)
+            RunConfig().replace(**{f.name: "nope"}).validate(files=False)
 
 
 def test_result_differences_ignore_speed_only_fields():

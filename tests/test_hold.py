@@ -174,12 +174,12 @@ def test_bad_parameters_name_the_field():
         hold.HoldParams(shake_steps=0).validate()
     with pytest.raises(ValueError, match="HoldParams.max_rotation_deg"):
         hold.HoldParams(max_rotation_deg=float("nan")).validate()
-    with pytest.raises(ValueError, match="config.hold_max_displacement"):
-        config_lib.RunConfig(hold_max_displacement=-1.0).validate()
-    with pytest.raises(ValueError, match="config.hold_prune"):
-        config_lib.RunConfig(hold_check=False, hold_prune=True).validate()
-    with pytest.raises(ValueError, match="config.hold_check"):
-        config_lib.RunConfig(hold_check=1).validate()
+    with pytest.raises(ValueError, match=r"^config\.hold\.max_displacement: .*-1\.0"):
+        config_lib.RunConfig(hold=config_lib.HoldSettings(max_displacement=-1.0)).validate()
+    with pytest.raises(ValueError, match=r"^config\.hold\.prune: .*True"):
+        config_lib.RunConfig(hold=config_lib.HoldSettings(check=False, prune=True)).validate()
+    with pytest.raises(ValueError, match=r"^config\.hold\.check: .*1"):
+        config_lib.RunConfig(hold=config_lib.HoldSettings(check=1)).validate()
     hm = hold.hold_model(hand.paper_hand(), _box())
     with pytest.raises(ValueError, match="wrist"):
         hold.initial_state(hm, np.zeros((2, 24)), np.zeros((3, 3, 4)))
@@ -281,7 +281,7 @@ def _design_case():
 
 
 def test_check_design_counts_kept_grasps_and_the_epsilon_table():
-    cfg = config_lib.RunConfig(top_k=3, hold_backend="c")
+    cfg = config_lib.RunConfig(top_k=3, hold=config_lib.HoldSettings(backend="c"))
     summary, holds = hold.check_design(hand.paper_hand(), [_box()], [_design_case()], cfg)
     assert holds[0].tolist() == [True, False, False]
     assert summary["hold_fraction"] == 0.5 and summary["n_kept"] == 2
@@ -301,10 +301,10 @@ def test_check_design_mjx_gives_the_c_verdicts():
     """The MJX backend (padded to 2 * top_k grasps) reaches MuJoCo C's verdicts."""
     r = _design_case()
     c = hold.check_design(
-        hand.paper_hand(), [_box()], [r], config_lib.RunConfig(top_k=3, hold_backend="c")
+        hand.paper_hand(), [_box()], [r], config_lib.RunConfig(top_k=3, hold=config_lib.HoldSettings(backend="c"))
     )
     m = hold.check_design(
-        hand.paper_hand(), [_box()], [r], config_lib.RunConfig(top_k=3, hold_backend="mjx")
+        hand.paper_hand(), [_box()], [r], config_lib.RunConfig(top_k=3, hold=config_lib.HoldSettings(backend="mjx"))
     )
     assert m[0]["backend"] == "mjx"
     assert m[0]["objects"] == c[0]["objects"]

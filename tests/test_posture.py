@@ -255,7 +255,7 @@ def test_run_in_graspit_eigen_space_smoke_sized(tmp_path):
                 "top_k = 2",
                 "max_iterations = 1",
                 "energy_threshold = 1000.0",  # every grasp counts: the loop demotes
-                "hold_check = false",
+                "hold.check = false",
                 "chunk_size = 8",  # no memory pre-check (it compiles the programs)
                 'posture = "graspit_eigen"',
             ]

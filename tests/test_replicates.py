@@ -17,7 +17,7 @@ from atr_jax import atr, config, evaluate, hand, objects, replicates, scene, swe
 
 # smoke, with two demotion steps, so that the replicates stop at different iterations; no hold
 # check, for time (tests/test_sweep.py runs the batched loop with it)
-BASE = config.PRESETS["smoke"].replace(max_iterations=2, hold_check=False)
+BASE = config.PRESETS["smoke"].replace(max_iterations=2, hold=config.HoldSettings(check=False))
 
 
 def _rep(seed: int, **settings) -> sweep.Replicate:

@@ -305,7 +305,7 @@ def _config(tmp_path: Path, name: str, extra: str = "", **hand) -> Path:
     cfg = tmp_path / f"{name}.toml"
     cfg.write_text(
         'preset = "smoke"\nobjects = ["doorknob"]\nn_chains = 4\nn_steps = 60\ntop_k = 2\n'
-        f"max_iterations = 0\nn_demote = 1\nhold_check = false\n{extra}\n[hand]\nsag = 0.004\n"
+        f"max_iterations = 0\nn_demote = 1\nhold.check = false\n{extra}\n[hand]\nsag = 0.004\n"
         + "\n".join(lines)
         + "\n"
     )

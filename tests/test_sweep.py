@@ -32,7 +32,9 @@ def test_parse_set_types_values_by_the_field():
     name, values = sweep.parse_set("energy_threshold=12")
     assert isinstance(values[0], float)
     assert sweep.parse_set("n_demote=2,4") == ("n_demote", (2, 4))
-    assert sweep.parse_set("hold_check=true,false") == ("hold_check", (True, False))
+    assert sweep.parse_set("hold.check=true,false") == ("hold.check", (True, False))
+    # a nested setting's flat name of older versions reads as its dotted name
+    assert sweep.parse_set("hold_prune=true") == ("hold.prune", (True,))
     assert sweep.parse_set("utility_variant=range,spread") == (
         "utility_variant",
         ("range", "spread"),
@@ -47,7 +49,9 @@ def test_parse_set_types_values_by_the_field():
         ("n_demote=2,,4", "n_demote"),
         ("energy_threshold=inf", "energy_threshold"),
         ("energy_threshold=abc", "energy_threshold"),
-        ("hold_check=maybe", "hold_check"),
+        ("hold.check=maybe", "hold.check"),
+        ("hold.bakend=c", "hold.bakend"),  # unknown nested field
+        ("hold=false", "hold"),  # a settings object, not a single value
         ("n_demote=2,2", "n_demote"),  # repeated value
         ("seed=1,2", "seed"),  # --seeds does that
         ("objects=coffee_cup", "objects"),

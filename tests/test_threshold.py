@@ -163,7 +163,7 @@ def test_quantile_run_resolves_at_iteration_0_and_resumes(tmp_path):
     cfg = tmp_path / "q.toml"
     cfg.write_text(
         'preset = "smoke"\nobjects = ["two_liter_bottle"]\nn_chains = 8\nn_steps = 200\n'
-        'top_k = 4\nmax_iterations = 1\nhold_check = false\nenergy_threshold = "quantile:0.8"\n'
+        'top_k = 4\nmax_iterations = 1\nhold.check = false\nenergy_threshold = "quantile:0.8"\n'
         'planner = "fused"\n'
     )
     out = tmp_path / "run"

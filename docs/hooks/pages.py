@@ -1,8 +1,9 @@
 """MkDocs hooks of the documentation site: the generated configuration reference, and run folders.
 
 * ``configuration.md`` holds the marker ``<!-- runconfig-reference -->``; the build replaces it
-  with a table of every field of :class:`atr_jax.config.RunConfig` (type, the three presets'
-  values, and the field's text from the class docstring), so the page cannot drift from the
+  with a table of every setting of :class:`atr_jax.config.RunConfig` (nested settings such as
+  ``hold.check`` by their dotted names; type, the three presets' values, and the field's text
+  from its class's docstring), so the page cannot drift from the
   code. A field without text in the docstring is a warning, so ``mkdocs build --strict`` fails.
 * Docstrings use Sphinx roles (``:func:`name```); the API pages show them as plain code.
 * The study folders (``docs/cpu_run/`` ...) hold run outputs as a run wrote them; their
@@ -12,7 +13,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import posixpath
 import re
@@ -82,16 +82,19 @@ def config_reference() -> str:
     """The markdown table of every :class:`~atr_jax.config.RunConfig` field."""
     from atr_jax import config
 
-    docs = field_docs(config.RunConfig.__doc__ or "")
     presets = [p for p in config.PRESET_NAMES if p in config.PRESETS]
     head = "| field | type | " + " | ".join(f"`{p}`" for p in presets) + " | meaning |"
     rows = [head, "|" + "---|" * (len(presets) + 3)]
-    for f in dataclasses.fields(config.RunConfig):
-        text = docs.get(f.name, "")
+    for f in config.FIELDS:  # nested settings (hold.check) in their place, dotted
+        text = field_docs(f.owner.__doc__ or "").get(f.field.name, "")
         if not text:
-            log.warning("configuration.md: RunConfig.%s has no text in the class docstring", f.name)
-        vals = " | ".join(_value(getattr(config.PRESETS[p], f.name)) for p in presets)
-        rows.append(f"| `{f.name}` | {_type(f.type)} | {vals} | {_cell(text)} |")
+            log.warning(
+                "configuration.md: %s.%s has no text in the class docstring",
+                f.owner.__name__,
+                f.field.name,
+            )
+        vals = " | ".join(_value(config.PRESETS[p].value(f.name)) for p in presets)
+        rows.append(f"| `{f.name}` | {_type(f.field.type)} | {vals} | {_cell(text)} |")
     return "\n".join(rows)
 
 

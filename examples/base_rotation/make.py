@@ -36,7 +36,7 @@ AXES = {"normal": "0 0 1", "radial": "1 0 0", "tangential": "0 1 0"}
 CONFIG = """# The paper hand with its base rotations about the {axis} axis (examples/base_rotation/make.py).
 preset = "paper"
 max_iterations = 0
-hold_check = false
+hold.check = false
 
 [hand]
 mjcf = "paper_{axis}.xml"
