@@ -905,9 +905,7 @@ def _group_table(name: str, table, base):
     """The settings object of table ``name`` of a config (``[hold]``): ``base`` with its keys."""
     known = [f.name for f in dataclasses.fields(base)]
     if not isinstance(table, dict):
-        raise ValueError(
-            f"config.{name}: expected a table of {', '.join(known)}, got {table!r}"
-        )
+        raise ValueError(f"config.{name}: expected a table of {', '.join(known)}, got {table!r}")
     for k in table:
         if k not in known:
             raise ValueError(f"config.{name}.{k}: unknown key (known: {', '.join(known)})")

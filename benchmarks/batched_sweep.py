@@ -6,7 +6,7 @@
 Three fresh processes, one after another, each compiling its own programs (a fresh process is
 what a user pays): ``atr-jax sweep`` (batched, the default), ``atr-jax sweep --sequential``
 and ``atr-jax run --seed <first seed>``, with the same settings (``--set`` fixes a config
-field for all three, e.g. ``hold_check=false``). It prints the wall times, the set-up and loop
+field for all three, e.g. ``hold.check=false``). It prints the wall times, the set-up and loop
 seconds from the reports, and checks that every batched replicate's results (its report
 without timings, kept grasps, energies, solutions) equal the sequential one's.
 """

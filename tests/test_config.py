@@ -2,6 +2,7 @@
 accepts the boundary value; seeds of every accepted size get their own PRNG stream."""
 
 import dataclasses
+import json
 import math
 
 import jax
@@ -219,3 +220,91 @@ def test_parse_set_single_value():
         config.parse_set("n_demote=2,3", single=True)
     with pytest.raises(ValueError, match="--set seed: not settable"):
         config.parse_set("seed=1", single=True)
+
+
+# a config with every hold setting away from its default, in the three forms a file may give
+HOLD = config.HoldSettings(
+    check=True,
+    settle_steps=7,
+    shake_steps=9,
+    max_displacement=0.03,
+    max_rotation_deg=20.0,
+    prune=True,
+    backend="c",
+)
+HOLD_TABLE = {
+    "check": True,
+    "settle_steps": 7,
+    "shake_steps": 9,
+    "max_displacement": 0.03,
+    "max_rotation_deg": 20.0,
+    "prune": True,
+    "backend": "c",
+}
+
+
+def test_hold_settings_are_written_nested_and_read_in_every_form(tmp_path):
+    cfg = BASE.replace(hold=HOLD).validate()
+    d = cfg.to_dict()
+    assert d["hold"] == HOLD_TABLE and not any(k.startswith("hold_") for k in d)
+    assert config.from_dict(d) == cfg
+    p = tmp_path / "c.toml"
+    config.save(cfg, p)  # the TOML round trip
+    assert config.load(p) == cfg
+    # a config file's [hold] table, dotted keys, and the flat keys of older versions
+    lines = [f"{k} = {json.dumps(v)}\n" for k, v in HOLD_TABLE.items()]  # JSON's are TOML's
+    table, dotted = "".join(lines), "".join(f"hold.{x}" for x in lines)
+    flat = "".join(f"hold_{x}" for x in lines)
+    for text in ('preset = "smoke"\n[hold]\n' + table, 'preset = "smoke"\n' + dotted, flat):
+        p.write_text(text)
+        assert config.load(p, BASE) == cfg, text
+    # a partial table keeps the base's other hold settings
+    assert config.from_dict(
+        {"hold": {"prune": True}}, cfg.replace(hold=config.HoldSettings())
+    ).hold == (config.HoldSettings(prune=True))
+
+
+@pytest.mark.parametrize(
+    "d, message",
+    [
+        ({"hold": {"check": False}, "hold_check": True}, "config.hold_check: hold.check is given"),
+        ({"hold": {"bakend": "c"}}, "config.hold.bakend: unknown key"),
+        ({"hold_bakend": "c"}, "config.hold_bakend: unknown key"),
+        ({"hold": [1]}, "config.hold: expected a table"),
+        ({"hold": {"settle_steps": 1.5}}, "config.hold.settle_steps: expected an integer, got 1.5"),
+    ],
+)
+def test_bad_hold_tables_are_refused_naming_the_field(d, message):
+    with pytest.raises(ValueError) as e:
+        config.from_dict(d)
+    assert str(e.value).startswith(message) and "\n" not in str(e.value), str(e.value)
+
+
+def test_an_older_runs_flat_hold_keys_are_the_same_settings():
+    """A checkpoint or report written before the hold settings nested (flat ``hold_*`` keys)
+    loads as the nested settings and resumes against them; a real change is named dotted."""
+    from atr_jax import checkpoint
+
+    cfg = BASE.replace(hold=HOLD).validate()
+    old = {k: v for k, v in cfg.to_dict().items() if k != "hold"}
+    old.update({f"hold_{k}": v for k, v in HOLD_TABLE.items()})
+    assert checkpoint.saved_config(old) == cfg
+    assert config.result_differences(old, cfg) == []
+    assert config.result_differences(old, cfg.replace(**{"hold.backend": "mjx"})) == [
+        "hold.backend: 'c' -> 'mjx'"
+    ]
+    # a config from before the hold check existed: the default settings
+    older = {k: v for k, v in old.items() if not k.startswith("hold_")}
+    assert checkpoint.saved_config(older).hold == config.HoldSettings()
+    # the speed-only rule and the per-replicate roles read nested names
+    assert config.flat_dict(old) == config.flat_dict(cfg.to_dict())
+    assert "hold.prune" in config.flat_dict(old)
+
+
+def test_replace_and_value_take_dotted_names():
+    cfg = BASE.replace(**{"hold.prune": True, "hold.backend": "mjx", "n_chains": 8})
+    assert cfg.hold == config.HoldSettings(prune=True, backend="mjx") and cfg.n_chains == 8
+    assert cfg.value("hold.backend") == "mjx" and cfg.value("n_chains") == 8
+    with pytest.raises(ValueError, match="config.hold: given whole and as hold.prune"):
+        BASE.replace(**{"hold": config.HoldSettings(), "hold.prune": True})
+    assert config.parse_set("hold.backend=c", single=True) == ("hold.backend", ("c",))

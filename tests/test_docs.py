@@ -35,7 +35,7 @@ def test_mkdocs_build_strict(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     page = (tmp_path / "site" / "configuration" / "index.html").read_text()
     assert "runconfig-reference" not in page  # the marker was replaced by the table
-    for f in dataclasses.fields(config.RunConfig):
+    for f in config.FIELDS:  # nested settings by their dotted names (hold.check)
         assert f"<code>{f.name}</code>" in page, f.name
 
 
@@ -44,10 +44,16 @@ def test_configuration_reference_documents_every_field():
     docs = hooks.field_docs(config.RunConfig.__doc__)
     missing = [f.name for f in dataclasses.fields(config.RunConfig) if not docs.get(f.name)]
     assert not missing, f"RunConfig fields without text in its docstring: {missing}"
+    hold = hooks.field_docs(config.HoldSettings.__doc__)
+    missing = [f.name for f in dataclasses.fields(config.HoldSettings) if not hold.get(f.name)]
+    assert not missing, f"HoldSettings fields without text in its docstring: {missing}"
     table = hooks.config_reference().splitlines()
-    assert len(table) == 2 + len(dataclasses.fields(config.RunConfig))
-    row = "| `n_chains` | `int` | `12` | `24` | `100` |"  # smoke, cpu, paper
-    assert any(line.startswith(row) for line in table), table
+    assert len(table) == 2 + len(config.FIELDS)  # one row per setting, nested ones dotted
+    for row in (
+        "| `n_chains` | `int` | `12` | `24` | `100` |",  # smoke, cpu, paper
+        '| `hold.backend` | `str` | `"auto"` | `"auto"` | `"auto"` | "mjx", "c"',
+    ):
+        assert any(line.startswith(row) for line in table), table
 
 
 def test_readme_install_and_test_commands_are_ci_s():

@@ -301,10 +301,16 @@ def test_check_design_mjx_gives_the_c_verdicts():
     """The MJX backend (padded to 2 * top_k grasps) reaches MuJoCo C's verdicts."""
     r = _design_case()
     c = hold.check_design(
-        hand.paper_hand(), [_box()], [r], config_lib.RunConfig(top_k=3, hold=config_lib.HoldSettings(backend="c"))
+        hand.paper_hand(),
+        [_box()],
+        [r],
+        config_lib.RunConfig(top_k=3, hold=config_lib.HoldSettings(backend="c")),
     )
     m = hold.check_design(
-        hand.paper_hand(), [_box()], [r], config_lib.RunConfig(top_k=3, hold=config_lib.HoldSettings(backend="mjx"))
+        hand.paper_hand(),
+        [_box()],
+        [r],
+        config_lib.RunConfig(top_k=3, hold=config_lib.HoldSettings(backend="mjx")),
     )
     assert m[0]["backend"] == "mjx"
     assert m[0]["objects"] == c[0]["objects"]

@@ -30,6 +30,9 @@ DATA = Path(__file__).parent / "data"
 # must say so, and the rest of the report must be the record's.
 ADDED = ("dof_names", "hand", "energy_threshold")
 ADDED_CONFIG = ("hand", "posture", "search", "refine_steps", "refine_learning_rate")
+# Config settings that nest after the records were made: the records have their flat names
+# (``hold_check``), a run writes a table (``"hold": {"check": ...}``); compared in the flat form.
+NESTED_CONFIG = ("hold",)
 # rows' and objects' survival statistics of planning time, chains without a legal state
 ADDED_ROW = frozenset({"survival", "n_no_legal_state"})
 
@@ -43,6 +46,9 @@ def _split_added(report: dict) -> tuple[dict, dict]:
     added.update({k: report.pop(k) for k in ADDED if k in report})
     config = dict(report["config"])
     added.update({f"config.{k}": config.pop(k) for k in ADDED_CONFIG if k in config})
+    for group in NESTED_CONFIG:
+        if isinstance(config.get(group), dict):
+            config.update({f"{group}_{k}": v for k, v in config.pop(group).items()})
     report["config"] = config
     return report, added
 

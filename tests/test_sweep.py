@@ -6,12 +6,15 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import fingerprint
 
 from atr_jax import cli, config, hand, paper, sweep
+
+ROOT = Path(__file__).resolve().parents[1]
 
 # ----------------------------------------------------------------------------- parsing
 
@@ -39,6 +42,50 @@ def test_parse_set_types_values_by_the_field():
         "utility_variant",
         ("range", "spread"),
     )
+
+
+def test_a_sweep_over_a_nested_setting():
+    """``--set hold.prune=true,false``: the replicates' configs, folder names, the batched
+    loop's rule (hold settings may differ per replicate) and the resume check, which also
+    takes a manifest written before the hold settings nested (flat ``hold_*`` keys)."""
+    from atr_jax import replicates
+
+    smoke = config.PRESETS["smoke"]
+    spec = sweep.SweepSpec.parse(smoke, "0", ["hold.prune=true,false"])
+    reps = sweep.replicates(spec)
+    assert [r.name for r in reps] == ["hold.prune=true+seed=0", "hold.prune=false+seed=0"]
+    assert [r.config.hold.prune for r in reps] == [True, False]
+    assert [r.config.replace(**{"hold.prune": False}) for r in reps] == [smoke] * 2
+    assert replicates.batch_reason([r.config for r in reps]) is None
+    assert "n_chains" in replicates.batch_reason([smoke, smoke.replace(n_chains=8)])
+    no_check = sweep.SweepSpec.parse(
+        smoke.replace(**{"hold.prune": True}), "0", ["hold.check=false"]
+    )
+    with pytest.raises(ValueError, match=r"^--set hold\.check=false: config\.hold\.prune"):
+        sweep.replicates(no_check)
+    saved = json.loads(json.dumps(sweep.manifest(spec, reps)))
+    assert saved["replicates"][0]["config"]["hold"]["prune"] is True
+    sweep.check_same_sweep(saved, reps, "here")
+    for r in saved["replicates"]:  # the flat form of older versions
+        r["config"].update({f"hold_{k}": v for k, v in r["config"].pop("hold").items()})
+    sweep.check_same_sweep(saved, reps, "here")
+    other = sweep.replicates(
+        sweep.SweepSpec(smoke.replace(**{"hold.backend": "c"}), (0,), spec.settings)
+    )
+    with pytest.raises(ValueError, match=r"hold\.backend: 'auto' -> 'c'"):
+        sweep.check_same_sweep(saved, other, "here")
+
+
+def test_an_old_sweep_folder_resumes_as_the_same_sweep():
+    """docs/paper_seeds was written with flat ``hold_*`` keys: its manifest is the sweep of
+    its own base config and seeds."""
+    from atr_jax import checkpoint
+
+    saved = json.loads((ROOT / "docs" / "paper_seeds" / "sweep.json").read_text())
+    assert "hold_check" in saved["base"] and "hold" not in saved["base"]
+    base = checkpoint.saved_config(saved["base"])
+    reps = sweep.replicates(sweep.SweepSpec(base, tuple(saved["seeds"])))
+    sweep.check_same_sweep(saved, reps, "docs/paper_seeds")
 
 
 @pytest.mark.parametrize(
