@@ -217,3 +217,22 @@ def test_keyed_hash_refuses_a_forged_checkpoint(tmp_path, paper_doc):
     key.unlink()
     with pytest.raises(checkpoint.CheckpointError, match="run key .* is missing"):
         checkpoint.load(ckpt)
+
+
+def test_a_checkpoint_with_flat_hold_keys_verifies_and_resumes(tmp_path, paper_doc):
+    """A checkpoint of a version before the hold settings nested (flat ``hold_*`` keys)
+    verifies and resumes under the same nested settings; a changed one is named dotted."""
+    from atr_jax import config
+
+    doc = copy.deepcopy(paper_doc)
+    doc["config"].update(planner="xla", hold_check=True, hold_backend="c", hold_prune=True)
+    checkpoint.save(tmp_path / checkpoint.CHECKPOINT, doc["config"], doc["state"])
+    saved = json.loads((tmp_path / checkpoint.CHECKPOINT).read_text())
+    checkpoint.verify(saved)
+    cfg = checkpoint.saved_config(saved["config"])
+    assert cfg.hold == config.HoldSettings(backend="c", prune=True)
+    assert "hold" not in saved["config"] and cfg.to_dict()["hold"]["backend"] == "c"
+    state = checkpoint.resume_state(tmp_path, cfg, resume=True, log=lambda *a: None)
+    assert state.n_done == len(paper_doc["state"]["rows"])
+    with pytest.raises(ValueError, match=r"different config \(hold\.backend: 'c' -> 'mjx'\)"):
+        checkpoint.resume_state(tmp_path, cfg.replace(**{"hold.backend": "mjx"}), resume=True)
