@@ -22,7 +22,11 @@ from atr_jax import atr, checkpoint, config, evaluate, hand, loop
 ROOT = Path(__file__).resolve().parents[1]
 N, K = 10, 4  # chains per object, kept grasps per object
 CFG = config.PRESETS["smoke"].replace(
-    n_chains=N, top_k=K, max_iterations=3, energy_threshold=20.0, hold=config.HoldSettings(check=False)
+    n_chains=N,
+    top_k=K,
+    max_iterations=3,
+    energy_threshold=20.0,
+    hold=config.HoldSettings(check=False),
 )
 
 

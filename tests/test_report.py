@@ -568,6 +568,13 @@ def test_hold_section_and_fig9(report, tmp_path):
     fc_holds = sum(10 - i for i in range(n))
     assert f"| epsilon > 0 | {fc_holds} | {sum(10 + i for i in range(n))} |" in md
     assert f"| epsilon <= 0 | {n} | {14 * n} |" in md
+    assert "moves < 2 cm and turns\n< 30 deg" in md  # the defaults, for a config without them
+    # the limits of the run's hold settings: nested, or the flat keys of older versions
+    for cfg in ({"hold": {"max_displacement": 0.05, "max_rotation_deg": 15.0}},
+                {"hold_max_displacement": 0.05, "hold_max_rotation_deg": 15.0}):  # fmt: skip
+        r2 = copy.deepcopy(r)
+        r2["config"].update(cfg)
+        assert "moves < 5 cm and turns\n< 15 deg" in report_md.hold_markdown(r2), cfg
     figures.plot_fig9(r, tmp_path / "fig9.png")
     assert (tmp_path / "fig9.png").stat().st_size > 1000
     assert "Physics check" not in report_md.write(report, tmp_path).read_text()
