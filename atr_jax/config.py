@@ -66,7 +66,9 @@ def setting(
     (it may differ between the replicates of one batched sweep loop), ``set_by`` (why
     ``--set`` cannot set it, and what does; None: ``--set`` can, and a sweep can sweep it),
     ``flag`` (the help text of its own option ``--name-with-dashes`` of ``run`` and
-    ``sweep``) and ``choices`` (the values it may take)."""
+    ``sweep``) and ``choices`` (the values it may take). A field that holds a settings object
+    (:class:`HoldSettings`) nests: that object's fields declare their own roles and go by
+    dotted names (``hold.backend``, :data:`FIELDS`)."""
     meta = dict(
         speed_only=speed_only,
         per_replicate=per_replicate,

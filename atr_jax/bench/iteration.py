@@ -22,7 +22,8 @@ def bench_atr_iteration(config_fields: dict, mesh=None) -> list[dict]:
     fields = dict(config_fields)
     if "objects" in fields:
         fields["objects"] = tuple(fields["objects"])
-    cfg = config_lib.RunConfig(**{"preset": "custom", **fields, "max_iterations": 0}).validate()
+    changes = {"preset": "custom", **fields, "max_iterations": 0}  # nested ones dotted
+    cfg = config_lib.RunConfig().replace(**changes).validate()
     runs = []
     for _ in range(2):
         with tempfile.TemporaryDirectory() as tmp:
