@@ -953,10 +953,12 @@ def _toml_key(k: str) -> str:
 
 def to_toml(config: RunConfig) -> str:
     """TOML text of a config (round-trips through :func:`load`; ``hand = None``, the paper
-    hand, is left out)."""
-    return "".join(
-        f"{k} = {_toml_value(v)}\n" for k, v in config.to_dict().items() if v is not None
-    )
+    hand, is left out; nested settings as tables after the rest: ``[hold]``)."""
+    d = config.to_dict()
+    lines = [f"{k} = {_toml_value(v)}\n" for k, v in d.items() if v is not None and k not in GROUPS]
+    for name in GROUPS:
+        lines += [f"\n[{name}]\n"] + [f"{k} = {_toml_value(v)}\n" for k, v in d[name].items()]
+    return "".join(lines)
 
 
 def save(config: RunConfig, path: str | Path) -> None:
