@@ -2,6 +2,7 @@
 accepts the boundary value; seeds of every accepted size get their own PRNG stream."""
 
 import dataclasses
+import json
 import math
 
 import jax
@@ -65,19 +66,20 @@ BAD = [
     ({"objects": ["two_liter_bottle"]}, "objects"),  # a list, not a tuple
     ({"objects": ("teapot",)}, "objects"),
     ({"objects": ("aerosol_can", "aerosol_can")}, "objects"),
-    # the physics check (atr_jax.hold)
-    ({"hold_check": 1}, "hold_check"),
-    ({"hold_settle_steps": -1}, "hold_settle_steps"),
-    ({"hold_settle_steps": 100_001}, "hold_settle_steps"),
-    ({"hold_shake_steps": 0}, "hold_shake_steps"),
-    ({"hold_shake_steps": 100_001}, "hold_shake_steps"),
-    ({"hold_max_displacement": 0.0}, "hold_max_displacement"),
-    ({"hold_max_displacement": 1.0 + 1e-9}, "hold_max_displacement"),
-    ({"hold_max_displacement": math.nan}, "hold_max_displacement"),
-    ({"hold_max_rotation_deg": 0.0}, "hold_max_rotation_deg"),
-    ({"hold_max_rotation_deg": 180.0 + 1e-9}, "hold_max_rotation_deg"),
-    ({"hold_prune": True, "hold_check": False}, "hold_prune"),
-    ({"hold_backend": "gpu"}, "hold_backend"),
+    # the physics check (atr_jax.hold): nested settings, named as users write them
+    ({"hold.check": 1}, "hold.check"),
+    ({"hold.settle_steps": -1}, "hold.settle_steps"),
+    ({"hold.settle_steps": 100_001}, "hold.settle_steps"),
+    ({"hold.shake_steps": 0}, "hold.shake_steps"),
+    ({"hold.shake_steps": 100_001}, "hold.shake_steps"),
+    ({"hold.max_displacement": 0.0}, "hold.max_displacement"),
+    ({"hold.max_displacement": 1.0 + 1e-9}, "hold.max_displacement"),
+    ({"hold.max_displacement": math.nan}, "hold.max_displacement"),
+    ({"hold.max_rotation_deg": 0.0}, "hold.max_rotation_deg"),
+    ({"hold.max_rotation_deg": 180.0 + 1e-9}, "hold.max_rotation_deg"),
+    ({"hold.prune": True, "hold.check": False}, "hold.prune"),
+    ({"hold.backend": "gpu"}, "hold.backend"),
+    ({"hold": {"check": False}}, "hold"),  # a table, not the settings object
     ({"hand": "gripper.xml"}, "hand"),  # a path, not a [hand] table
 ]
 
@@ -107,17 +109,17 @@ GOOD = [
     {"seed": 2**64 - 1},
     {"preset": "custom"},
     {"utility_variant": "spread", "init": "default", "solution": "preshape"},
-    {"hold_settle_steps": 0, "hold_shake_steps": 1},
-    {"hold_settle_steps": 100_000, "hold_shake_steps": 100_000},
-    {"hold_max_displacement": 1.0, "hold_max_rotation_deg": 180.0},
-    {"hold_prune": True, "hold_check": True, "hold_backend": "c"},
-    {"hold_check": False, "hold_backend": "mjx"},
+    {"hold.settle_steps": 0, "hold.shake_steps": 1},
+    {"hold.settle_steps": 100_000, "hold.shake_steps": 100_000},
+    {"hold.max_displacement": 1.0, "hold.max_rotation_deg": 180.0},
+    {"hold.prune": True, "hold.check": True, "hold.backend": "c"},
+    {"hold.check": False, "hold.backend": "mjx"},
 ]
 
 
 @pytest.mark.parametrize("changes, field", BAD, ids=[f"{f}={c}"[:60] for c, f in BAD])
 def test_value_just_out_of_range_rejected_naming_the_field(changes, field):
-    cfg = dataclasses.replace(BASE, **changes)
+    cfg = BASE.replace(**changes)
     with pytest.raises(ValueError) as e:
         cfg.validate()
     msg = str(e.value)
@@ -127,12 +129,12 @@ def test_value_just_out_of_range_rejected_naming_the_field(changes, field):
 
 @pytest.mark.parametrize("changes", GOOD, ids=[str(c)[:60] for c in GOOD])
 def test_boundary_values_accepted(changes):
-    cfg = dataclasses.replace(BASE, **changes)
+    cfg = BASE.replace(**changes)
     assert cfg.validate() is cfg
 
 
 def test_every_field_has_a_rejected_value():
-    fields = {f.name for f in dataclasses.fields(RunConfig)}
+    fields = {f.name for f in config.FIELDS} | set(config.GROUPS)
     assert fields == {f for _, f in BAD}
 
 
@@ -187,8 +189,12 @@ def test_every_field_declares_its_role():
     """A setting is added in one place: its field declares whether it changes results, may
     differ between batched replicates, can be set by --set, has its own flag and choices."""
     keys = {"speed_only", "per_replicate", "set_by", "flag", "choices"}
-    for f in dataclasses.fields(RunConfig):
+    for f in [*dataclasses.fields(RunConfig), *config.FIELDS]:  # nested settings too
         assert set(f.metadata) == keys, f.name
+    assert [f.name for f in config.FIELDS if f.name.startswith("hold.")] == [
+        f"hold.{f.name}" for f in dataclasses.fields(config.HoldSettings)
+    ]
+    assert {f"hold.{k}" for k in ("check", "prune", "backend")} <= set(config.PER_REPLICATE)
     assert config.SPEED_ONLY == ("chunk_size", "memory_budget_gb", "tries_per_turn")
     assert "seed" in config.PER_REPLICATE and "n_chains" not in config.PER_REPLICATE
     assert set(config.NOT_SETTABLE) == {"preset", "objects", "hand", "seed"}
@@ -199,7 +205,7 @@ def test_every_field_declares_its_role():
 def test_choices_are_checked_from_the_declaration():
     for f in config.CHOICE_FIELDS:
         with pytest.raises(ValueError, match=f"config.{f.name}: invalid value 'nope'"):
-            RunConfig(**{f.name: "nope"}).validate(files=False)
+            RunConfig().replace(**{f.name: "nope"}).validate(files=False)
 
 
 def test_result_differences_ignore_speed_only_fields():
@@ -214,3 +220,91 @@ def test_parse_set_single_value():
         config.parse_set("n_demote=2,3", single=True)
     with pytest.raises(ValueError, match="--set seed: not settable"):
         config.parse_set("seed=1", single=True)
+
+
+# a config with every hold setting away from its default, in the three forms a file may give
+HOLD = config.HoldSettings(
+    check=True,
+    settle_steps=7,
+    shake_steps=9,
+    max_displacement=0.03,
+    max_rotation_deg=20.0,
+    prune=True,
+    backend="c",
+)
+HOLD_TABLE = {
+    "check": True,
+    "settle_steps": 7,
+    "shake_steps": 9,
+    "max_displacement": 0.03,
+    "max_rotation_deg": 20.0,
+    "prune": True,
+    "backend": "c",
+}
+
+
+def test_hold_settings_are_written_nested_and_read_in_every_form(tmp_path):
+    cfg = BASE.replace(hold=HOLD).validate()
+    d = cfg.to_dict()
+    assert d["hold"] == HOLD_TABLE and not any(k.startswith("hold_") for k in d)
+    assert config.from_dict(d) == cfg
+    p = tmp_path / "c.toml"
+    config.save(cfg, p)  # the TOML round trip
+    assert config.load(p) == cfg
+    # a config file's [hold] table, dotted keys, and the flat keys of older versions
+    lines = [f"{k} = {json.dumps(v)}\n" for k, v in HOLD_TABLE.items()]  # JSON's are TOML's
+    table, dotted = "".join(lines), "".join(f"hold.{x}" for x in lines)
+    flat = "".join(f"hold_{x}" for x in lines)
+    for text in ('preset = "smoke"\n[hold]\n' + table, 'preset = "smoke"\n' + dotted, flat):
+        p.write_text(text)
+        assert config.load(p, BASE) == cfg, text
+    # a partial table keeps the base's other hold settings
+    assert config.from_dict(
+        {"hold": {"prune": True}}, cfg.replace(hold=config.HoldSettings())
+    ).hold == (config.HoldSettings(prune=True))
+
+
+@pytest.mark.parametrize(
+    "d, message",
+    [
+        ({"hold": {"check": False}, "hold_check": True}, "config.hold_check: hold.check is given"),
+        ({"hold": {"bakend": "c"}}, "config.hold.bakend: unknown key"),
+        ({"hold_bakend": "c"}, "config.hold_bakend: unknown key"),
+        ({"hold": [1]}, "config.hold: expected a table"),
+        ({"hold": {"settle_steps": 1.5}}, "config.hold.settle_steps: expected an integer, got 1.5"),
+    ],
+)
+def test_bad_hold_tables_are_refused_naming_the_field(d, message):
+    with pytest.raises(ValueError) as e:
+        config.from_dict(d)
+    assert str(e.value).startswith(message) and "\n" not in str(e.value), str(e.value)
+
+
+def test_an_older_runs_flat_hold_keys_are_the_same_settings():
+    """A checkpoint or report written before the hold settings nested (flat ``hold_*`` keys)
+    loads as the nested settings and resumes against them; a real change is named dotted."""
+    from atr_jax import checkpoint
+
+    cfg = BASE.replace(hold=HOLD).validate()
+    old = {k: v for k, v in cfg.to_dict().items() if k != "hold"}
+    old.update({f"hold_{k}": v for k, v in HOLD_TABLE.items()})
+    assert checkpoint.saved_config(old) == cfg
+    assert config.result_differences(old, cfg) == []
+    assert config.result_differences(old, cfg.replace(**{"hold.backend": "mjx"})) == [
+        "hold.backend: 'c' -> 'mjx'"
+    ]
+    # a config from before the hold check existed: the default settings
+    older = {k: v for k, v in old.items() if not k.startswith("hold_")}
+    assert checkpoint.saved_config(older).hold == config.HoldSettings()
+    # the speed-only rule and the per-replicate roles read nested names
+    assert config.flat_dict(old) == config.flat_dict(cfg.to_dict())
+    assert "hold.prune" in config.flat_dict(old)
+
+
+def test_replace_and_value_take_dotted_names():
+    cfg = BASE.replace(**{"hold.prune": True, "hold.backend": "mjx", "n_chains": 8})
+    assert cfg.hold == config.HoldSettings(prune=True, backend="mjx") and cfg.n_chains == 8
+    assert cfg.value("hold.backend") == "mjx" and cfg.value("n_chains") == 8
+    with pytest.raises(ValueError, match="config.hold: given whole and as hold.prune"):
+        BASE.replace(**{"hold": config.HoldSettings(), "hold.prune": True})
+    assert config.parse_set("hold.backend=c", single=True) == ("hold.backend", ("c",))

@@ -6,12 +6,15 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import fingerprint
 
 from atr_jax import cli, config, hand, paper, sweep
+
+ROOT = Path(__file__).resolve().parents[1]
 
 # ----------------------------------------------------------------------------- parsing
 
@@ -32,11 +35,57 @@ def test_parse_set_types_values_by_the_field():
     name, values = sweep.parse_set("energy_threshold=12")
     assert isinstance(values[0], float)
     assert sweep.parse_set("n_demote=2,4") == ("n_demote", (2, 4))
-    assert sweep.parse_set("hold_check=true,false") == ("hold_check", (True, False))
+    assert sweep.parse_set("hold.check=true,false") == ("hold.check", (True, False))
+    # a nested setting's flat name of older versions reads as its dotted name
+    assert sweep.parse_set("hold_prune=true") == ("hold.prune", (True,))
     assert sweep.parse_set("utility_variant=range,spread") == (
         "utility_variant",
         ("range", "spread"),
     )
+
+
+def test_a_sweep_over_a_nested_setting():
+    """``--set hold.prune=true,false``: the replicates' configs, folder names, the batched
+    loop's rule (hold settings may differ per replicate) and the resume check, which also
+    takes a manifest written before the hold settings nested (flat ``hold_*`` keys)."""
+    from atr_jax import replicates
+
+    smoke = config.PRESETS["smoke"]
+    spec = sweep.SweepSpec.parse(smoke, "0", ["hold.prune=true,false"])
+    reps = sweep.replicates(spec)
+    assert [r.name for r in reps] == ["hold.prune=true+seed=0", "hold.prune=false+seed=0"]
+    assert [r.config.hold.prune for r in reps] == [True, False]
+    assert [r.config.replace(**{"hold.prune": False}) for r in reps] == [smoke] * 2
+    assert replicates.batch_reason([r.config for r in reps]) is None
+    assert "n_chains" in replicates.batch_reason([smoke, smoke.replace(n_chains=8)])
+    no_check = sweep.SweepSpec.parse(
+        smoke.replace(**{"hold.prune": True}), "0", ["hold.check=false"]
+    )
+    with pytest.raises(ValueError, match=r"^--set hold\.check=false: config\.hold\.prune"):
+        sweep.replicates(no_check)
+    saved = json.loads(json.dumps(sweep.manifest(spec, reps)))
+    assert saved["replicates"][0]["config"]["hold"]["prune"] is True
+    sweep.check_same_sweep(saved, reps, "here")
+    for r in saved["replicates"]:  # the flat form of older versions
+        r["config"].update({f"hold_{k}": v for k, v in r["config"].pop("hold").items()})
+    sweep.check_same_sweep(saved, reps, "here")
+    other = sweep.replicates(
+        sweep.SweepSpec(smoke.replace(**{"hold.backend": "c"}), (0,), spec.settings)
+    )
+    with pytest.raises(ValueError, match=r"hold\.backend: 'auto' -> 'c'"):
+        sweep.check_same_sweep(saved, other, "here")
+
+
+def test_an_old_sweep_folder_resumes_as_the_same_sweep():
+    """docs/paper_seeds was written with flat ``hold_*`` keys: its manifest is the sweep of
+    its own base config and seeds."""
+    from atr_jax import checkpoint
+
+    saved = json.loads((ROOT / "docs" / "paper_seeds" / "sweep.json").read_text())
+    assert "hold_check" in saved["base"] and "hold" not in saved["base"]
+    base = checkpoint.saved_config(saved["base"])
+    reps = sweep.replicates(sweep.SweepSpec(base, tuple(saved["seeds"])))
+    sweep.check_same_sweep(saved, reps, "docs/paper_seeds")
 
 
 @pytest.mark.parametrize(
@@ -47,7 +96,9 @@ def test_parse_set_types_values_by_the_field():
         ("n_demote=2,,4", "n_demote"),
         ("energy_threshold=inf", "energy_threshold"),
         ("energy_threshold=abc", "energy_threshold"),
-        ("hold_check=maybe", "hold_check"),
+        ("hold.check=maybe", "hold.check"),
+        ("hold.bakend=c", "hold.bakend"),  # unknown nested field
+        ("hold=false", "hold"),  # a settings object, not a single value
         ("n_demote=2,2", "n_demote"),  # repeated value
         ("seed=1,2", "seed"),  # --seeds does that
         ("objects=coffee_cup", "objects"),
