@@ -245,8 +245,6 @@ __all__ = [
     "HandGeometry",
     "build_hand_spec",
     "hand_model",
-    "CollisionLayout",
-    "collision_layout",
     "site_layout",
 ]
 
@@ -475,88 +473,3 @@ def build_hand_spec(
 def hand_model(design: HandDesign | None = None, geometry: HandGeometry | None = None):
     """Compile :func:`build_hand_spec` to a :class:`mujoco.MjModel`."""
     return build_hand_spec(design, geometry).compile()
-
-
-@dataclasses.dataclass(frozen=True)
-class CollisionLayout:
-    """The hand's legality geometry in body-local frames (numpy; see :func:`collision_layout`).
-
-    Attributes:
-      sphere_body, sphere_pos, sphere_radius: ``(P,)``, ``(P, 3)``, ``(P,)`` spheres whose union
-        is the hand for the distance-field penetration test against object and obstacles.
-      capsule_body, capsule_a, capsule_b, capsule_radius, capsule_finger: the 8 finger-link
-        capsules (segment end points in the link body frame), for finger-finger collision.
-      distal_spheres: indices into the spheres of those on distal links (tested against the palm).
-      max_sag: the largest depth by which the true capsules/palm prism can overlap something
-        that touches the sphere union without entering it (metres; a documented tolerance).
-    """
-
-    sphere_body: tuple[str, ...]
-    sphere_pos: np.ndarray
-    sphere_radius: np.ndarray
-    capsule_body: tuple[str, ...]
-    capsule_a: np.ndarray
-    capsule_b: np.ndarray
-    capsule_radius: np.ndarray
-    capsule_finger: tuple[int, ...]
-    distal_spheres: tuple[int, ...]
-    max_sag: float
-
-
-def collision_layout(geometry: HandGeometry | None = None) -> CollisionLayout:
-    """Spheres and capsules approximating the hand (same shapes as the MJX geoms).
-
-    Links: spheres of the capsule radius along the capsule axis at spacing <=
-    ``sphere_spacing``. Palm: spheres of radius ``palm_thickness / 2`` on the palm mid-plane,
-    on rings of spacing <= ``1.5 * sphere_spacing`` inside the inscribed circle, so the union
-    stays inside the palm prism.
-    """
-    g = (HandGeometry() if geometry is None else geometry).validate()
-    bodies, pos, rad, distal = [], [], [], []
-    sag = 0.0
-    r_palm = 0.5 * g.palm_thickness
-    r_in = g.palm_radius * math.cos(math.pi / g.palm_sides) - r_palm
-    ring_step = 1.5 * g.sphere_spacing
-    n_rings = max(1, math.ceil(r_in / ring_step))
-    bodies.append("palm")
-    pos.append([0.0, 0.0, -r_palm])
-    rad.append(r_palm)
-    for k in range(1, n_rings + 1):
-        rr = r_in * k / n_rings
-        n = max(6, math.ceil(2 * math.pi * rr / ring_step))
-        for a in 2 * np.pi * (np.arange(n) + 0.5 * (k % 2)) / n:
-            bodies.append("palm")
-            pos.append([rr * math.cos(a), rr * math.sin(a), -r_palm])
-            rad.append(r_palm)
-        step = max(2 * math.pi * rr / n, r_in / n_rings)
-        sag = max(sag, r_palm - math.sqrt(max(r_palm**2 - (0.5 * step) ** 2, 0.0)))
-    cap_body, cap_a, cap_b, cap_r, cap_f = [], [], [], [], []
-    for fi, f in enumerate(FINGERS):
-        for link, length in zip(LINKS, (g.proximal_length, g.distal_length), strict=True):
-            body = f"{f}/{link}_twist"
-            n = max(2, math.ceil(length / g.sphere_spacing) + 1)
-            for x in np.linspace(0.0, length, n):
-                if link == "distal":
-                    distal.append(len(bodies))
-                bodies.append(body)
-                pos.append([x, 0.0, 0.0])
-                rad.append(g.link_radius)
-            step = length / (n - 1)
-            sag = max(sag, g.link_radius - math.sqrt(g.link_radius**2 - (0.5 * step) ** 2))
-            cap_body.append(body)
-            cap_a.append([0.0, 0.0, 0.0])
-            cap_b.append([length, 0.0, 0.0])
-            cap_r.append(g.link_radius)
-            cap_f.append(fi)
-    return CollisionLayout(
-        sphere_body=tuple(bodies),
-        sphere_pos=np.asarray(pos, np.float64),
-        sphere_radius=np.asarray(rad, np.float64),
-        capsule_body=tuple(cap_body),
-        capsule_a=np.asarray(cap_a, np.float64),
-        capsule_b=np.asarray(cap_b, np.float64),
-        capsule_radius=np.asarray(cap_r, np.float64),
-        capsule_finger=tuple(cap_f),
-        distal_spheres=tuple(distal),
-        max_sag=sag,
-    )

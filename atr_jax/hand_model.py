@@ -19,7 +19,7 @@ autograsp, the hold test, the reports and the MJCF writer need:
 :func:`paper` builds the paper's hand: its MJCF from :func:`atr_jax.hand.build_hand_spec`, its
 facts as the defaults (palm ``palm``, every site a contact, approach +z, proximal flexion at
 velocity 1 and distal flexion at 0.5), and its hand-made legality geometry
-(:func:`atr_jax.hand.collision_layout`: the spheres and eight finger capsules the paper preset
+(:func:`paper_layout`: the spheres and eight finger capsules the paper preset
 was tuned and recorded with). :func:`from_spec` builds a user's hand from a
 :class:`~atr_jax.mjcf_hand.HandSpec` through :func:`atr_jax.mjcf_hand.from_mjcf`; its
 legality geometry is derived from the MJCF's collision geoms:
@@ -47,6 +47,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
+import math
 import warnings
 from pathlib import Path
 
@@ -61,6 +62,7 @@ from atr_jax.fileio import atomic_write
 SELF_SAG_FACTOR = 4.0  # self-collision spheres: sag = this x the hand's sag
 PAPER_PROXIMAL_VELOCITY = 1.0  # the paper hand's closing velocities (GraspIt's autograsp:
 PAPER_DISTAL_VELOCITY = 0.5  # distal joints at 50 % of the proximal, GRASPIT.md section 3)
+PAPER_APPROACH = np.array([0.0, 0.0, 1.0])  # the paper hand approaches along its palm +z
 N_PALM_SECTORS = 4  # palm contact slots: quadrants about the palm origin
 ASSETS = "assets"  # a run folder's copies of an MJCF hand's asset files (portable_assets)
 
@@ -193,54 +195,103 @@ class HandModel:
 # --------------------------------------------------------------------------------------------
 
 
+def paper_layout(geometry: hand_lib.HandGeometry | None = None) -> Layout:
+    """The paper hand's hand-made legality geometry (the same shapes as its MJX geoms).
+
+    Penetration spheres: on each finger link, spheres of the capsule radius along the capsule
+    axis at spacing <= ``sphere_spacing``; on the palm, spheres of radius
+    ``palm_thickness / 2`` on the palm mid-plane, on rings of spacing <= ``1.5 *
+    sphere_spacing`` inside the inscribed circle, so the union stays inside the palm prism.
+    Self-collision: the eight finger-link capsules, paired across fingers; one link (contact
+    slot) per capsule; the float32 lever bound of each finger.
+    """
+    g = (hand_lib.HandGeometry() if geometry is None else geometry).validate()
+    bodies, pos, rad, distal = [], [], [], []
+    sag = 0.0
+    r_palm = 0.5 * g.palm_thickness
+    r_in = g.palm_radius * math.cos(math.pi / g.palm_sides) - r_palm
+    ring_step = 1.5 * g.sphere_spacing
+    n_rings = max(1, math.ceil(r_in / ring_step))
+    bodies.append("palm")
+    pos.append([0.0, 0.0, -r_palm])
+    rad.append(r_palm)
+    for k in range(1, n_rings + 1):
+        rr = r_in * k / n_rings
+        n = max(6, math.ceil(2 * math.pi * rr / ring_step))
+        for a in 2 * np.pi * (np.arange(n) + 0.5 * (k % 2)) / n:
+            bodies.append("palm")
+            pos.append([rr * math.cos(a), rr * math.sin(a), -r_palm])
+            rad.append(r_palm)
+        step = max(2 * math.pi * rr / n, r_in / n_rings)
+        sag = max(sag, r_palm - math.sqrt(max(r_palm**2 - (0.5 * step) ** 2, 0.0)))
+    cap_body, cap_a, cap_b, cap_r, cap_f = [], [], [], [], []
+    for fi, f in enumerate(hand_lib.FINGERS):
+        for link, length in zip(hand_lib.LINKS, (g.proximal_length, g.distal_length), strict=True):
+            body = f"{f}/{link}_twist"
+            n = max(2, math.ceil(length / g.sphere_spacing) + 1)
+            for x in np.linspace(0.0, length, n):
+                if link == "distal":
+                    distal.append(len(bodies))
+                bodies.append(body)
+                pos.append([x, 0.0, 0.0])
+                rad.append(g.link_radius)
+            step = length / (n - 1)
+            sag = max(sag, g.link_radius - math.sqrt(g.link_radius**2 - (0.5 * step) ** 2))
+            cap_body.append(body)
+            cap_a.append([0.0, 0.0, 0.0])
+            cap_b.append([length, 0.0, 0.0])
+            cap_r.append(g.link_radius)
+            cap_f.append(fi)
+    n = hand_lib.N_DOF
+    links = tuple(cap_body)  # one link per finger capsule: proximal, distal per finger
+    link_joints = np.zeros((len(links), n), bool)
+    for k, body in enumerate(links):
+        f = cap_f[k]
+        last = hand_lib.JOINTS.index(body.split("/")[1])  # the link's own (twist) joint
+        link_joints[k, 6 * f : 6 * f + last + 1] = True
+    pairs = tuple(
+        (i, j) for i in range(len(links)) for j in range(i + 1, len(links)) if cap_f[i] != cap_f[j]
+    )
+    capsule_b = np.asarray(cap_b, np.float64)
+    capsule_radius = np.asarray(cap_r, np.float64)
+    sphere_pos = np.asarray(pos, np.float64)
+    # Lever: the distal link's bound (proximal lever arm + distal arm x velocity ratio).
+    # In float32 as the kernels had it (x 0.5 is exact, so a fused multiply-add rounds alike).
+    cb, r = capsule_b[:, 0].astype(np.float32), capsule_radius.astype(np.float32)
+    prox_arm = cb[0::2] + cb[1::2] + r[0::2]
+    lever = prox_arm + (cb[1::2] + r[1::2]) * np.float32(PAPER_DISTAL_VELOCITY)
+    on_palm = np.array([b == "palm" for b in bodies])
+    return Layout(
+        sphere_body=tuple(bodies),
+        sphere_pos=sphere_pos,
+        sphere_radius=np.asarray(rad, np.float64),
+        capsule_body=links,
+        capsule_a=np.asarray(cap_a, np.float64),
+        capsule_b=capsule_b,
+        capsule_radius=capsule_radius,
+        capsule_pairs=pairs,
+        distal_spheres=tuple(distal),
+        palm_radius=float(g.palm_radius),
+        palm_thickness=float(g.palm_thickness),
+        links=links,
+        link_finger=tuple(cap_f),
+        joint_finger=tuple(k // 6 for k in range(n)),
+        link_joints=link_joints,
+        lever=lever,
+        palm_sector=_sectors(sphere_pos, PAPER_APPROACH, on_palm),
+        max_sag=float(sag),
+    )
+
+
 @functools.cache
 def paper(geometry: hand_lib.HandGeometry | None = None) -> HandModel:
     """The paper's 24-DOF hand (see the module docstring)."""
     g = (hand_lib.HandGeometry() if geometry is None else geometry).validate()
-    cl = hand_lib.collision_layout(g)
     n = hand_lib.N_DOF
     vel = np.zeros(n)
     vel[list(hand_lib.PROXIMAL_FLEXION)] = PAPER_PROXIMAL_VELOCITY
     vel[list(hand_lib.DISTAL_FLEXION)] = PAPER_DISTAL_VELOCITY
-    links = cl.capsule_body  # one link per finger capsule: proximal, distal per finger
-    link_joints = np.zeros((len(links), n), bool)
-    for k, body in enumerate(links):
-        f = cl.capsule_finger[k]
-        last = hand_lib.JOINTS.index(body.split("/")[1])  # the link's own (twist) joint
-        link_joints[k, 6 * f : 6 * f + last + 1] = True
-    pairs = tuple(
-        (i, j)
-        for i in range(len(links))
-        for j in range(i + 1, len(links))
-        if cl.capsule_finger[i] != cl.capsule_finger[j]
-    )
-    # Lever: the distal link's bound (proximal lever arm + distal arm x velocity ratio).
-    # In float32 as the kernels had it (x 0.5 is exact, so a fused multiply-add rounds alike).
-    cb, r = cl.capsule_b[:, 0].astype(np.float32), cl.capsule_radius.astype(np.float32)
-    prox_arm = cb[0::2] + cb[1::2] + r[0::2]
-    lever = prox_arm + (cb[1::2] + r[1::2]) * np.float32(PAPER_DISTAL_VELOCITY)
-    approach = np.array([0.0, 0.0, 1.0])
-    on_palm = np.array([b == "palm" for b in cl.sphere_body])
-    layout = Layout(
-        sphere_body=cl.sphere_body,
-        sphere_pos=cl.sphere_pos,
-        sphere_radius=cl.sphere_radius,
-        capsule_body=cl.capsule_body,
-        capsule_a=cl.capsule_a,
-        capsule_b=cl.capsule_b,
-        capsule_radius=cl.capsule_radius,
-        capsule_pairs=pairs,
-        distal_spheres=cl.distal_spheres,
-        palm_radius=float(g.palm_radius),
-        palm_thickness=float(g.palm_thickness),
-        links=links,
-        link_finger=cl.capsule_finger,
-        joint_finger=tuple(k // 6 for k in range(n)),
-        link_joints=link_joints,
-        lever=lever,
-        palm_sector=_sectors(cl.sphere_pos, approach, on_palm),
-        max_sag=float(cl.max_sag),
-    )
+    layout = paper_layout(g)
     labels = ("LEFT", "MIDDLE", "RIGHT", "OPPOSING")
     return HandModel(
         name="paper",
@@ -248,7 +299,7 @@ def paper(geometry: hand_lib.HandGeometry | None = None) -> HandModel:
         palm="palm",
         sites=None,
         close_velocity=vel,
-        approach=approach,
+        approach=PAPER_APPROACH.copy(),
         layout=layout,
         groups=tuple((lab, tuple(range(6 * f, 6 * f + 6))) for f, lab in enumerate(labels)),
         geometry=g,
@@ -582,6 +633,7 @@ def _subtree_geoms(body):
 __all__ = [
     "HandModel",
     "Layout",
+    "paper_layout",
     "N_PALM_SECTORS",
     "SELF_SAG_FACTOR",
     "ASSETS",

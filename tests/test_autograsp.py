@@ -297,7 +297,7 @@ def _link_geoms(m):
 def _link_sag() -> float:
     """Largest depth by which a finger capsule can reach past its sphere union (from the
     layout's sphere spacing)."""
-    lay = hand.collision_layout()
+    lay = hand_model.paper_layout()
     sag = 0.0
     for body in set(lay.capsule_body):
         idx = [i for i, b in enumerate(lay.sphere_body) if b == body]

@@ -32,12 +32,12 @@ def test_paper_hand_model_is_the_recorded_paper_geometry():
     """The legacy scene: finger-finger capsule pairs, the float32 lever of the old kernel,
     palm quadrants, flexion joints closing at 1 and 0.5, one link per capsule."""
     h = hand_model.paper()
-    lay = hand.collision_layout()
+    lay = hand_model.paper_layout()
     assert h.dof_names == hand.DOF_NAMES and h.is_paper
     want_pairs = tuple(
         (i, j)
         for i, j in itertools.combinations(range(8), 2)
-        if lay.capsule_finger[i] != lay.capsule_finger[j]
+        if lay.link_finger[i] != lay.link_finger[j]
     )
     assert h.layout.capsule_pairs == want_pairs
     cb = jnp.asarray(lay.capsule_b, jnp.float32)
