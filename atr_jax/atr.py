@@ -479,7 +479,7 @@ def plan_and_rank(
     keys = [jax.random.fold_in(key, objects.stream_index(o)) for o in config.objects]
     lo, hi, cfg = design.lower, design.upper, setup.eval_config
     if config.batch_objects:
-        return evaluate.evaluate_objects(keys, setup.scenes, lo, hi, cfg, mesh=mesh)
+        return evaluate.evaluate(keys, setup.scenes, lo, hi, cfg, mesh=mesh)
     pairs = list(zip(keys, setup.scenes, strict=True))
     bar = console.progress(len(pairs), "objects", progress, leave=False)
     out = []

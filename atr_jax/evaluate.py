@@ -3,8 +3,10 @@
 One object, one design: plan -> best preshapes -> autograsp -> epsilon -> prune -> rank
 (paper Sec. IV-A/IV-B).
 
-:func:`evaluate_object` runs ``n_chains`` annealing chains (each chain's best legal state is one
-*planned grasp*, GraspIt's "100 grasps per object"), closes every preshape with autograsp,
+:func:`evaluate` (the one core; :func:`evaluate_object` is its one-object case) runs, per
+entry (an object's scene with a design's limits), ``n_chains`` annealing chains (each chain's
+best legal state is one *planned grasp*, GraspIt's "100 grasps per object"), closes every
+preshape with autograsp,
 scores it with Ferrari-Canny epsilon, drops the grasps without force closure (epsilon <= 0),
 ranks the rest by contact energy then epsilon, and keeps the top ``top_k`` (paper: 10).
 Every planned grasp's energy is returned too (the stopping rule counts them before pruning).
@@ -302,30 +304,52 @@ def grasp_in_chunks(scene, x, lower, upper, params, chunk_size=None, memory_budg
     return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a)[:n], *outs)
 
 
-def _objects_energy_fn(scenes, lower, upper) -> jax.tree_util.Partial:
-    """:func:`energy_fn` over stacked same-shaped scenes (a leading object axis everywhere)."""
+class _Program(NamedTuple):
+    """What :func:`atr_jax.planner.plan` is called with for one evaluation's entries."""
+
+    key: jax.Array  # one key (a lone object) or ``(E,)`` keys (E entries in one program)
+    fn: jax.tree_util.Partial  # the energy over the scene(s) and limits (:func:`energy_fn`)
+    space: anneal.SearchSpace  # shared, or every field ``(E, n)`` (per-entry limits)
+    thresholds: jax.Array | None  # ``(E,)`` per-entry thresholds, or None (the settings')
+
+
+def _program(keys, scenes, lower, upper, thresholds, settings, batched: bool) -> _Program:
+    """The planning program of :func:`evaluate`'s entries: a lone object (``batched`` False:
+    one scene, one key), E objects sharing the limits (``lower``/``upper`` ``(n,)``, no
+    per-entry thresholds: the object-batched program), or E entries with their own limits
+    ``(E, n)`` and thresholds (the entry-batched program)."""
     from atr_jax import scene as scene_lib
 
-    n_obj = len(scenes)
-    return energy_fn(
-        scene_lib.stack_scenes(scenes),
-        jnp.broadcast_to(lower, (n_obj, lower.shape[0])),
-        jnp.broadcast_to(upper, (n_obj, upper.shape[0])),
-    )
+    if not batched:
+        (key,), (scene,) = keys, scenes
+        fn = energy_fn(scene, lower, upper)
+        return _Program(key, fn, _space(lower, upper, settings.posture), None)
+    key = jnp.stack(keys)
+    stacked = scene_lib.stack_scenes(scenes)
+    if not _is_per_entry(lower) and thresholds is None:
+        n = len(scenes)
+        fn = energy_fn(
+            stacked,
+            jnp.broadcast_to(lower, (n, lower.shape[0])),
+            jnp.broadcast_to(upper, (n, upper.shape[0])),
+        )
+        return _Program(key, fn, _space(lower, upper, settings.posture), None)
+    lowers, uppers = _entry_limits(lower, len(scenes)), _entry_limits(upper, len(scenes))
+    fn = energy_fn(stacked, jnp.asarray(lowers), jnp.asarray(uppers))
+    spaces = [_space(lo, hi, settings.posture) for lo, hi in zip(lowers, uppers, strict=True)]
+    space = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *spaces)
+    thr = None if thresholds is None else jnp.asarray(thresholds, jnp.float32)
+    return _Program(key, fn, space, thr)
 
 
-def _entries_energy_fn(scenes, lowers, uppers) -> jax.tree_util.Partial:
-    """:func:`energy_fn` over entries, each with its own scene and limits (a leading entry axis
-    everywhere: the scenes stacked, ``lowers``/``uppers`` ``(E, n_dof)``)."""
-    from atr_jax import scene as scene_lib
-
-    return energy_fn(scene_lib.stack_scenes(scenes), jnp.asarray(lowers), jnp.asarray(uppers))
+def _is_per_entry(limits) -> bool:
+    """Whether joint limits are per entry (a list of E, or ``(E, n_dof)``) or shared."""
+    return isinstance(limits, list | tuple) or np.ndim(limits) == 2
 
 
-def _entry_spaces(lowers, uppers, posture: str = "dof") -> anneal.SearchSpace:
-    """Every entry's search space, stacked (each field ``(E, n)``)."""
-    spaces = [_space(lo, hi, posture) for lo, hi in zip(lowers, uppers, strict=True)]
-    return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *spaces)
+def _entry_limits(limits, n: int) -> list:
+    """The E entries' ``(n_dof,)`` limits: per-entry ones as given, shared ones repeated."""
+    return list(limits) if _is_per_entry(limits) else [limits] * n
 
 
 def check_memory(scenes, lower, upper, config: EvalConfig, mesh=None, batch_objects=False):
@@ -334,27 +358,25 @@ def check_memory(scenes, lower, upper, config: EvalConfig, mesh=None, batch_obje
     with that chunk (or unchanged when it is not "auto"). Raises
     :class:`atr_jax.parallel.DoesNotFit` when the run cannot fit the device.
 
-    With ``batch_objects`` and ``lower``/``upper`` of shape ``(E, n_dof)`` the program is that of
-    :func:`evaluate_entries` over the E entries (``scenes``: one per entry)."""
+    The program is that of :func:`evaluate` over ``scenes`` (``batch_objects``: all in one
+    program; else the first alone); ``lower``/``upper`` of shape ``(E, n_dof)`` are per-entry
+    limits (one scene per entry)."""
     settings = config.plan
     if settings.chunk_size != "auto":
         return config
-    key = jax.random.key(0)
-    space = None
-    if batch_objects and jnp.ndim(lower) == 2:  # entries: per-entry limits
-        fn = _entries_energy_fn(scenes, lower, upper)
-        space = _entry_spaces(lower, upper, settings.posture)
-        lower, upper = jnp.asarray(lower)[0], jnp.asarray(upper)[0]
-        key = jax.random.split(key, len(scenes))
-    elif batch_objects:
-        fn = _objects_energy_fn(scenes, lower, upper)
-        key = jax.random.split(key, len(scenes))
+    batched = bool(batch_objects)
+    if batched:
+        n = len(scenes)
+        keys = list(jax.random.split(jax.random.key(0), n))
+        thresholds = [settings.threshold] * n if _is_per_entry(lower) else None
+        p = _program(keys, scenes, lower, upper, thresholds, settings, True)
     else:
-        fn = energy_fn(scenes[0], lower, upper)
-    space = _space(lower, upper, settings.posture) if space is None else space
+        p = _program([jax.random.key(0)], scenes[:1], lower, upper, None, settings, False)
     chunk = planner.plan_chunk_size(
-        key, fn, space, settings, mesh, objective_fn=objective_for(fn, settings)
+        p.key, p.fn, p.space, settings, mesh, objective_fn=objective_for(p.fn, settings)
     )
+    lower, upper = _entry_limits(lower, 1)[0], _entry_limits(upper, 1)[0]
+    lower, upper = jnp.asarray(lower), jnp.asarray(upper)
     x = jnp.zeros((settings.n_chains, anneal.N_POSE + lower.shape[-1]), jnp.float32)
     grasp_chunk = _grasp_chunk(
         scenes[0], x, lower, upper, autograsp.AutograspParams(), "auto", settings.memory_budget
@@ -370,6 +392,85 @@ def rank(energies: np.ndarray, eps: np.ndarray, top_k: int) -> np.ndarray:
     return np.concatenate([order, -np.ones(top_k - len(order), np.int64)])
 
 
+def evaluate(
+    keys: list,
+    scenes: list,
+    lower: jax.Array,
+    upper: jax.Array,
+    config: EvalConfig | list,
+    mesh=None,
+    *,
+    batched: bool = True,
+    anneal_params: anneal.AnnealParams | None = None,
+    grasp_params: autograsp.AutograspParams | None = None,
+) -> list[ObjectResult | None]:
+    """Plan, grasp, score, prune and rank E *entries* (an entry: a key, a same-shaped scene,
+    joint limits and an :class:`EvalConfig`; see the module docstring). The one evaluation
+    core: :func:`evaluate_object` is its one-entry case.
+
+    Args:
+      keys, scenes: E keys and E same-shaped scenes.
+      lower, upper: ``(n_dof,)`` joint limits shared by every entry, or ``(E, n_dof)`` (or a
+        list of E ``(n_dof,)``): each entry its own (e.g. the (replicate, object) pairs of a
+        batched sweep, each replicate with its own design).
+      config: one :class:`EvalConfig` for every entry, or a list of E; these may differ only in
+        ``plan.threshold`` and ``solution``. ``None`` masks an entry: it is planned (it keeps its
+        slot, so the program's shapes and compilation stay) with the first config's threshold,
+        its chains are not closed or scored, and its result is None.
+      mesh: optional chain mesh (:func:`atr_jax.parallel.chain_mesh`).
+      batched: plan the E entries in ONE program (a vmapped entry axis: on a GPU one loop turn
+        serves every entry's chains); False: E must be 1 (a lone object's program).
+      anneal_params, grasp_params: the annealer's and autograsp's parameters (defaults: the
+        paper's).
+
+    Entry ``e`` gets the chains of a one-entry call with its key, scene, limits and config
+    (bit for bit with per-entry limits or thresholds; shared limits and one config use the
+    object-batched program, whose energies may round in the last float32 bit). Each result's
+    ``timings["plan"]`` is the shared planning time divided evenly between the entries.
+    """
+    n = len(scenes)
+    configs = list(config) if isinstance(config, list | tuple) else [config] * n
+    if len(keys) != n or len(configs) != n:
+        raise ValueError(f"evaluate: {len(keys)} keys and {len(configs)} configs for {n} scenes")
+    if not batched and n != 1:
+        raise ValueError(f"evaluate: batched=False plans one scene, got {n}")
+    live = [c for c in configs if c is not None]
+    if not live:
+        raise ValueError("evaluate: every entry is masked")
+    base = live[0]
+    for c in live:
+        if c.plan.replace(threshold=base.plan.threshold) != base.plan:
+            raise ValueError("evaluate: the entries' plan settings differ beyond threshold")
+    thresholds = None
+    if isinstance(config, list | tuple):
+        thresholds = [base.plan.threshold if c is None else c.plan.threshold for c in configs]
+    t0 = time.perf_counter()
+    p = _program(keys, scenes, lower, upper, thresholds, base.plan, batched)
+    res = planner.plan(
+        p.key,
+        p.fn,
+        p.space,
+        base.plan,
+        mesh,
+        params=anneal_params,
+        thresholds=p.thresholds,
+        objective_fn=objective_for(p.fn, base.plan),
+    )
+    jax.block_until_ready(res.best_x)
+    share = (time.perf_counter() - t0) / n
+    per_entry = _is_per_entry(lower)
+    lowers = [jnp.asarray(lo) if per_entry else lo for lo in _entry_limits(lower, n)]
+    uppers = [jnp.asarray(hi) if per_entry else hi for hi in _entry_limits(upper, n)]
+    out = []
+    for e, (sc, c) in enumerate(zip(scenes, configs, strict=True)):
+        if c is None:
+            out.append(None)
+            continue
+        plan_e = res if not batched else jax.tree_util.tree_map(lambda a, e=e: a[e], res)
+        out.append(_finish(sc, plan_e, lowers[e], uppers[e], c, grasp_params, share))
+    return out
+
+
 def evaluate_object(
     key: jax.Array,
     scene,
@@ -381,126 +482,24 @@ def evaluate_object(
     anneal_params: anneal.AnnealParams | None = None,
     grasp_params: autograsp.AutograspParams | None = None,
 ) -> ObjectResult:
-    """Plan, grasp, score, prune and rank for one object (see the module docstring)."""
-    t0 = time.perf_counter()
-    res = _plan(key, energy_fn(scene, lower, upper), lower, upper, config, mesh, anneal_params)
-    return _finish(scene, res, lower, upper, config, grasp_params, time.perf_counter() - t0)
+    """Plan, grasp, score, prune and rank for one object (see the module docstring):
+    :func:`evaluate` of one entry, planned alone."""
+    (res,) = evaluate(
+        [key],
+        [scene],
+        lower,
+        upper,
+        config,
+        mesh,
+        batched=False,
+        anneal_params=anneal_params,
+        grasp_params=grasp_params,
+    )
+    return res
 
 
 def _space(lower, upper, posture: str) -> anneal.SearchSpace:
     return anneal.search_space(_LimitsView(lower, upper), posture=posture)
-
-
-def _plan(key, fn, lower, upper, config: EvalConfig, mesh, anneal_params):
-    """:func:`atr_jax.planner.plan` of the energy ``fn`` in the design's search space with
-    the configured search (its gradient objective where it refines), finished on the device."""
-    space = _space(lower, upper, config.plan.posture)
-    res = planner.plan(
-        key,
-        fn,
-        space,
-        config.plan,
-        mesh,
-        params=anneal_params,
-        objective_fn=objective_for(fn, config.plan),
-    )
-    jax.block_until_ready(res.best_x)
-    return res
-
-
-def evaluate_objects(
-    keys: list,
-    scenes: list,
-    lower: jax.Array,
-    upper: jax.Array,
-    config: EvalConfig,
-    mesh=None,
-    *,
-    anneal_params: anneal.AnnealParams | None = None,
-    grasp_params: autograsp.AutograspParams | None = None,
-) -> list[ObjectResult]:
-    """:func:`evaluate_object` for several same-shaped scenes, planned in ONE program (the
-    object axis is vmapped: on a GPU one loop turn serves every object's chains). Object ``o``
-    gets the same chains as ``evaluate_object(keys[o], scenes[o], ...)``. Each result's
-    ``timings["plan"]`` is the shared planning time divided evenly between the objects."""
-    n_obj = len(scenes)
-    t0 = time.perf_counter()
-    fn = _objects_energy_fn(scenes, lower, upper)
-    res = _plan(jnp.stack(keys), fn, lower, upper, config, mesh, anneal_params)
-    share = (time.perf_counter() - t0) / n_obj
-    return [
-        _finish(
-            sc,
-            jax.tree_util.tree_map(lambda a, o=o: a[o], res),
-            lower,
-            upper,
-            config,
-            grasp_params,
-            share,
-        )
-        for o, sc in enumerate(scenes)
-    ]
-
-
-def evaluate_entries(
-    keys: list,
-    scenes: list,
-    lowers: list,
-    uppers: list,
-    configs: list,
-    mesh=None,
-    *,
-    anneal_params: anneal.AnnealParams | None = None,
-    grasp_params: autograsp.AutograspParams | None = None,
-) -> list[ObjectResult | None]:
-    """:func:`evaluate_object` for E *entries*, each with its own key, scene, joint limits and
-    :class:`EvalConfig`, planned in ONE program (a vmapped entry axis, as
-    :func:`evaluate_objects`' object axis, with per-entry search spaces and thresholds): e.g.
-    the (replicate, object) pairs of a batched sweep, each replicate with its own design.
-
-    Entry ``e`` gets the chains and the result of ``evaluate_object(keys[e], scenes[e],
-    lowers[e], uppers[e], configs[e])``. The configs may differ only in ``plan.threshold`` and
-    ``solution``. ``configs[e] = None`` masks the entry: it is planned (it keeps its slot, so the
-    program's shapes and compilation stay) with the first config's threshold, its chains are
-    not closed or scored, and its result is None. Each result's ``timings["plan"]`` is the
-    shared planning time divided evenly between the entries."""
-    live = [c for c in configs if c is not None]
-    if not live:
-        raise ValueError("evaluate_entries: every entry is masked")
-    base = live[0]
-    for c in live:
-        if c.plan.replace(threshold=base.plan.threshold) != base.plan:
-            raise ValueError("evaluate_entries: the entries' plan settings differ beyond threshold")
-    thresholds = [base.plan.threshold if c is None else c.plan.threshold for c in configs]
-    t0 = time.perf_counter()
-    fn = _entries_energy_fn(scenes, lowers, uppers)
-    space = _entry_spaces(lowers, uppers, base.plan.posture)
-    res = planner.plan(
-        jnp.stack(keys),
-        fn,
-        space,
-        base.plan,
-        mesh,
-        params=anneal_params,
-        thresholds=jnp.asarray(thresholds, jnp.float32),
-        objective_fn=objective_for(fn, base.plan),
-    )
-    jax.block_until_ready(res.best_x)
-    share = (time.perf_counter() - t0) / len(scenes)
-    return [
-        None
-        if c is None
-        else _finish(
-            sc,
-            jax.tree_util.tree_map(lambda a, e=e: a[e], res),
-            jnp.asarray(lowers[e]),
-            jnp.asarray(uppers[e]),
-            c,
-            grasp_params,
-            share,
-        )
-        for e, (sc, c) in enumerate(zip(scenes, configs, strict=True))
-    ]
 
 
 def _finish(
@@ -572,9 +571,8 @@ __all__ = [
     "check_memory",
     "epsilon_compilations",
     "epsilons",
+    "evaluate",
     "evaluate_object",
-    "evaluate_objects",
-    "evaluate_entries",
     "energy_fn",
     "grasp_and_score",
     "objective_for",

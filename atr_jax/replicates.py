@@ -6,7 +6,7 @@ its own checkpoint state: it is one :class:`atr_jax.atr.Replica` of the loop
 ATR iteration of every live replicate:
 
 1. **Plan** every (replicate, object) *entry* in one program
-   (:func:`atr_jax.evaluate.evaluate_entries`: the replicate axis folded into the object-batched
+   (:func:`atr_jax.evaluate.evaluate`: the replicate axis folded into the object-batched
    mode's object axis). Entry (r, o) has object o's scene, replicate r's joint limits (its
    current design) and threshold, and the key :func:`atr_jax.atr.run` would use:
    ``fold_in(fold_in(prng_key(seed_r), i_r), stream_index(o))`` with ``i_r`` the replicate's
@@ -176,7 +176,7 @@ def plan_batched(replicas: list, opts) -> list:
         lowers += [s.design.lower] * n_obj
         uppers += [s.design.upper] * n_obj
         cfgs += [s.setup.eval_config if s.live else None] * n_obj
-    flat = evaluate.evaluate_entries(keys, scenes, lowers, uppers, cfgs, mesh=opts.mesh)
+    flat = evaluate.evaluate(keys, scenes, lowers, uppers, cfgs, mesh=opts.mesh)
     out, start = [], 0
     for s in replicas:
         n_obj = len(s.setup.scenes)

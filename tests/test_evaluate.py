@@ -139,7 +139,7 @@ def test_objects_in_one_program_equal_per_object_and_memory_check(compiled):
     ]
     cfg = _config(4, 60, 2)
     keys = [jax.random.key(5), jax.random.key(6)]
-    batched = evaluate.evaluate_objects(keys, scenes, d.lower, d.upper, cfg)
+    batched = evaluate.evaluate(keys, scenes, d.lower, d.upper, cfg)
     for k, sc, b in zip(keys, scenes, batched, strict=True):
         single = evaluate.evaluate_object(k, sc, d.lower, d.upper, cfg)
         np.testing.assert_allclose(
@@ -148,7 +148,7 @@ def test_objects_in_one_program_equal_per_object_and_memory_check(compiled):
         np.testing.assert_array_equal(b.steps_to_threshold, single.steps_to_threshold)
     # tries per loop turn change the speed, not the result (CPU default: 1)
     assert planner.auto_tries_per_turn() == 1
-    eleven = evaluate.evaluate_objects(keys, scenes, d.lower, d.upper, _config(4, 60, 2, 11))
+    eleven = evaluate.evaluate(keys, scenes, d.lower, d.upper, _config(4, 60, 2, 11))
     for a, b in zip(batched, eleven, strict=True):
         # the same draws and decisions; the batched energy may round in the last float32 bit
         for name in ("steps_to_threshold", "n_draws", "kept_index"):

@@ -83,9 +83,7 @@ def test_entries_equal_per_object_calls():
     cfgs = [cfg, cfg.replace(plan=cfg.plan.replace(threshold=45.0)), None]
     keys = [jax.random.key(k) for k in range(3)]
     ent = [scenes[0], scenes[1], scenes[0]]
-    got = evaluate.evaluate_entries(
-        keys, ent, [lo for lo, _ in limits], [hi for _, hi in limits], cfgs
-    )
+    got = evaluate.evaluate(keys, ent, [lo for lo, _ in limits], [hi for _, hi in limits], cfgs)
     assert got[2] is None
     for e in range(2):
         want = evaluate.evaluate_object(keys[e], ent[e], *limits[e], cfgs[e])
