@@ -1,18 +1,44 @@
-"""atr-jax: actuation topology reduction of robot hands as vectorised JAX + MuJoCo-MJX kernels."""
+"""atr-jax: actuation topology reduction of robot hands as vectorised JAX + MuJoCo-MJX kernels.
+
+The public names: a run (:func:`run`, its settings :class:`RunConfig`), a sweep of replicates
+(:func:`sweep`, :class:`SweepSpec`, :class:`SweepOptions`), a run folder read back
+(:func:`load_run`, :func:`load_grasps`), and the pieces a run is made of: the paper's hand
+(:func:`paper_hand`) or a user's (:func:`from_mjcf`), the objects (:func:`load_object`), the
+grasp planner (:func:`plan`) and the demotion step (:func:`demote`).
+"""
 
 __version__ = "0.1.0"
 
 # the public names load their modules on first use (PEP 562), so that ``import atr_jax`` (and
 # the command line, before its device flags and signal handling are set) imports neither
-# numpy nor JAX
-_LAZY = {"Grasps": "atr_jax.grasps", "load_grasps": "atr_jax.grasps"}
+# numpy nor JAX. name -> (module, attribute)
+_LAZY = {
+    "run": ("atr_jax.atr", "run"),
+    "RunConfig": ("atr_jax.config", "RunConfig"),
+    "sweep": ("atr_jax.sweep", "run"),
+    "SweepSpec": ("atr_jax.sweep", "SweepSpec"),
+    "SweepOptions": ("atr_jax.sweep", "SweepOptions"),
+    "load_run": ("atr_jax.run_folder", "load_run"),
+    "Run": ("atr_jax.run_folder", "Run"),
+    "Grasps": ("atr_jax.grasps", "Grasps"),
+    "load_grasps": ("atr_jax.grasps", "load_grasps"),
+    "HandDesign": ("atr_jax.hand", "HandDesign"),
+    "paper_hand": ("atr_jax.hand", "paper_hand"),
+    "HandSpec": ("atr_jax.mjcf_hand", "HandSpec"),
+    "from_mjcf": ("atr_jax.mjcf_hand", "from_mjcf"),
+    "load_object": ("atr_jax.objects", "load_entry"),
+    "PlanSettings": ("atr_jax.planner", "PlanSettings"),
+    "plan": ("atr_jax.planner", "plan"),
+    "demote": ("atr_jax.atr_step", "demote"),
+}
 
 
 def __getattr__(name: str):
     if name in _LAZY:
         import importlib
 
-        return getattr(importlib.import_module(_LAZY[name]), name)
+        module, attr = _LAZY[name]
+        return getattr(importlib.import_module(module), attr)
     raise AttributeError(f"module 'atr_jax' has no attribute {name!r}")
 
 
@@ -20,4 +46,23 @@ def __dir__():
     return sorted([*globals(), *_LAZY])
 
 
-__all__ = ["Grasps", "load_grasps", "__version__"]
+__all__ = [
+    "run",
+    "RunConfig",
+    "sweep",
+    "SweepSpec",
+    "SweepOptions",
+    "load_run",
+    "Run",
+    "Grasps",
+    "load_grasps",
+    "HandDesign",
+    "paper_hand",
+    "HandSpec",
+    "from_mjcf",
+    "load_object",
+    "PlanSettings",
+    "plan",
+    "demote",
+    "__version__",
+]

@@ -146,3 +146,34 @@ def test_no_module_uses_another_modules_private_names():
 def test_tests_benchmarks_and_notebooks_use_public_names_only():
     bad = {name: uses for name, src in _sources() if (uses := private_uses(src))}
     assert not bad, f"private atr_jax names used outside the package: {bad}"
+
+
+def test_public_names_resolve_and_are_documented():
+    """``atr_jax.__all__``: every name resolves (loaded on first use) and has a docstring;
+    ``atr_jax.sweep`` is the sweep function (not a module)."""
+    import inspect
+
+    import atr_jax
+
+    public = [n for n in atr_jax.__all__ if not n.startswith("__")]
+    for name in public:
+        obj = getattr(atr_jax, name)
+        assert (inspect.getdoc(obj) or "").strip(), f"atr_jax.{name} has no docstring"
+        assert name in dir(atr_jax)
+    assert inspect.isfunction(atr_jax.sweep) and atr_jax.sweep.__name__ == "run"
+    with pytest.raises(AttributeError, match="no attribute 'nonexistent'"):
+        atr_jax.nonexistent  # noqa: B018
+
+
+def test_importing_the_package_and_cli_loads_neither_numpy_nor_jax():
+    """``import atr_jax`` and ``import atr_jax.cli`` are cheap: the public names load their
+    modules on first use (the CLI sets device flags before JAX starts)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, atr_jax, atr_jax.cli\n"
+        "print(sorted(m for m in ('numpy', 'jax', 'mujoco') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr

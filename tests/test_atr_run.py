@@ -232,11 +232,16 @@ def test_analyse_rebuilds(smoke_run):
 
 
 def test_time_limit_pauses_at_iteration_boundary_then_resumes(smoke_run, tmp_path, strip_timings):
+    import atr_jax
+
     out = tmp_path / "paused"
     args = ["run", "--preset", "smoke", "--out", str(out), "--quiet"]
     assert cli.main([*args, "--time-limit", "0.001"]) == cli.EXIT_PAUSED  # one iteration runs
     rows = json.loads((out / "checkpoint.json").read_text())["state"]["rows"]
     assert len(rows) == 1 and not (out / "report.json").exists()
+    paused = atr_jax.load_run(out)  # the partial report of its checkpoint
+    assert not paused.finished and len(paused.designs) == 1
+    assert paused.report["stopped_because"].startswith("interrupted after iteration 0")
     other = tmp_path / "other"
     assert cli.main(["run", "--preset", "smoke", "--out", str(other), "--time-limit", "-5"]) == 2
     assert not other.exists()
@@ -285,6 +290,25 @@ def test_ctrl_c_during_an_iteration_keeps_the_checkpoint(tmp_path, strip_timings
     a = json.loads((whole / "report.json").read_text())
     b = json.loads((out / "report.json").read_text())
     assert strip_timings(a["iterations"]) == strip_timings(b["iterations"])
+
+
+def test_load_run_reads_back_a_finished_and_a_paused_run(smoke_run, tmp_path):
+    """atr_jax.load_run: the finished smoke run's config, report.json, every iteration's
+    design (the report rows' limits) and grasps (the paused run: the test below)."""
+    import atr_jax
+
+    r = atr_jax.load_run(smoke_run)
+    rep = json.loads((smoke_run / "report.json").read_text())
+    assert r.finished and r.report == rep and r.config.to_dict() == rep["config"]
+    assert len(r.designs) == len(rep["iterations"]) >= 2
+    for d, it in zip(r.designs, rep["iterations"], strict=True):
+        np.testing.assert_array_equal(np.asarray(d.lower, np.float64), it["lower"])
+        np.testing.assert_array_equal(np.asarray(d.upper, np.float64), it["upper"])
+    assert r.minimum_complexity_iteration == rep["minimum_complexity_iteration"]
+    assert r.grasps().iteration == rep["minimum_complexity_iteration"]
+    np.testing.assert_array_equal(r.grasps(0).energy, atr_jax.load_grasps(smoke_run, 0).energy)
+    with pytest.raises(ValueError, match="has no checkpoint.json"):
+        atr_jax.load_run(tmp_path)
 
 
 def test_every_planned_grasp_is_in_its_iterations_file(smoke_run):

@@ -63,3 +63,15 @@ def test_readme_install_and_test_commands_are_ci_s():
     for command in ('pip install -e ".[dev]"', 'python -m pytest -m "not slow" -n 2'):
         assert command in ci, command
         assert f"\n{command} " in readme or f"\n{command}\n" in readme, command
+
+
+def test_api_page_lists_every_public_name():
+    """The generated public-API table (docs/hooks/pages.py) has a row per ``atr_jax.__all__``
+    name, each with its docstring's first line."""
+    import atr_jax
+
+    table = _hooks().public_api()
+    for name in atr_jax.__all__:
+        if not name.startswith("__"):
+            assert f"| `atr_jax.{name}` |" in table, name
+    assert "<!-- public-api -->" in (ROOT / "docs" / "api.md").read_text()

@@ -5,6 +5,8 @@
   ``hold.check`` by their dotted names; type, the three presets' values, and the field's text
   from its class's docstring), so the page cannot drift from the
   code. A field without text in the docstring is a warning, so ``mkdocs build --strict`` fails.
+* ``api.md`` holds the marker ``<!-- public-api -->``; the build replaces it with a table of
+  ``atr_jax.__all__`` (each name, its docstring's first line, where it is defined).
 * Docstrings use Sphinx roles (``:func:`name```); the API pages show them as plain code.
 * The study folders (``docs/cpu_run/`` ...) hold run outputs as a run wrote them; their
   ``report.md`` files link figures and MJCF files that were not committed. Such links to files
@@ -21,6 +23,7 @@ from pathlib import Path
 log = logging.getLogger("mkdocs.hooks.pages")
 
 MARKER = "<!-- runconfig-reference -->"
+API_MARKER = "<!-- public-api -->"
 STUDY_FOLDERS = ("cpu_run/", "cpu_seeds/", "paper_h100/", "paper_seeds/", "shadow_hand/")
 _ROLE = re.compile(r":(?:func|class|mod|data|attr|meth|obj|exc|const):(<code>)~?")
 _LINK = re.compile(r"(!?)\[([^\]]*)\]\(([^)\s]+)\)")
@@ -98,6 +101,24 @@ def config_reference() -> str:
     return "\n".join(rows)
 
 
+def public_api() -> str:
+    """The markdown table of ``atr_jax.__all__``: each public name, the first line of its
+    docstring and where it is defined (a link to that module's entry on the page)."""
+    import inspect
+
+    import atr_jax
+
+    rows = ["| name | what | defined in |", "|---|---|---|"]
+    for name in atr_jax.__all__:
+        if name.startswith("__"):
+            continue
+        obj = getattr(atr_jax, name)
+        line = (inspect.getdoc(obj) or "").strip().splitlines()[0]
+        where = f"{obj.__module__}.{obj.__qualname__}"
+        rows.append(f"| `atr_jax.{name}` | {_cell(line)} | [`{where}`](#{where}) |")
+    return "\n".join(rows)
+
+
 def _unlink_missing(markdown: str, src_uri: str, docs_dir: str) -> str:
     """``markdown`` of a run folder's page with links to files absent from ``docs_dir`` as text."""
     here = posixpath.dirname(src_uri)
@@ -121,6 +142,10 @@ def on_page_markdown(markdown, page, config, files):
         if MARKER not in markdown:
             log.warning("configuration.md: the marker %s is missing", MARKER)
         return markdown.replace(MARKER, config_reference())
+    if src == "api.md":
+        if API_MARKER not in markdown:
+            log.warning("api.md: the marker %s is missing", API_MARKER)
+        return markdown.replace(API_MARKER, public_api())
     if src.startswith(STUDY_FOLDERS) and not src.endswith("README.md"):
         return _unlink_missing(markdown, src, config["docs_dir"])
     return markdown
