@@ -72,28 +72,28 @@ def _config(args, **changes):
     """The run's config from ``--preset``, ``--config`` and the options shared by ``run`` and
     ``sweep`` (plus ``changes``), validated, with every mesh object checked and
     ``--time-limit`` checked: bad input raises before anything is set up or written."""
-    from atr_jax import config as config_lib
-    from atr_jax import objects as objects_lib
+    from atr_jax.atr import config
+    from atr_jax.model import objects
 
-    if args.preset not in config_lib.PRESETS:
+    if args.preset not in config.PRESETS:
         raise UsageError(
-            f"--preset: unknown preset {args.preset!r}; expected one of {config_lib.PRESET_NAMES}"
+            f"--preset: unknown preset {args.preset!r}; expected one of {config.PRESET_NAMES}"
         )
-    base = config_lib.PRESETS[args.preset]
-    cfg = config_lib.load(args.config, base) if args.config else base
-    changes.update({f.name: getattr(args, _flag_dest(f.name)) for f in config_lib.FLAGS})
+    base = config.PRESETS[args.preset]
+    cfg = config.load(args.config, base) if args.config else base
+    changes.update({f.name: getattr(args, _flag_dest(f.name)) for f in config.FLAGS})
     for text in getattr(args, "set_one", None) or ():  # run --set NAME=VALUE
         try:
-            name, (value,) = config_lib.parse_set(text, single=True)
+            name, (value,) = config.parse_set(text, single=True)
         except ValueError as e:
             raise UsageError(str(e)) from None
         changes[name] = value
     changes = {k: v for k, v in changes.items() if v is not None}
     if changes:
-        cfg = config_lib.from_dict(changes, cfg)
+        cfg = config.from_dict(changes, cfg)
     cfg = cfg.validate()
-    objects_lib.check_entries(cfg.objects)  # a mesh that cannot work: exit 2 before set-up
-    from atr_jax import preflight
+    objects.check_entries(cfg.objects)  # a mesh that cannot work: exit 2 before set-up
+    from atr_jax.runs import preflight
 
     # a run that would be meaningless (one contact site, an object 100 x the hand): exit 2
     preflight.refuse(cfg, log=lambda w: logging.getLogger("atr_jax").warning(w))
@@ -109,7 +109,9 @@ def _cmd_run(args) -> int:
     cfg = _config(args, seed=args.seed, objects=objs)
     out = Path(args.out) if args.out else Path("runs") / f"{cfg.preset}-seed{cfg.seed}"
     args.out_resolved = out  # for the Ctrl-C line
-    from atr_jax import atr, checkpoint, parallel
+    from atr_jax.atr import checkpoint
+    from atr_jax.runs import driver
+    from atr_jax.util import parallel
 
     dist = {
         "--coordinator": args.coordinator,
@@ -132,7 +134,7 @@ def _cmd_run(args) -> int:
     try:
         if args.shard or args.distributed:  # --distributed: the mesh spans every process
             mesh = parallel.chain_mesh()
-        report = atr.run(
+        report = driver.run(
             cfg,
             out,
             resume=args.resume,
@@ -151,7 +153,7 @@ def _cmd_run(args) -> int:
     if jax.process_index() != 0:
         print(f"process {jax.process_index()} of {jax.process_count()} done (outputs: process 0)")
         return 0
-    from atr_jax import table3
+    from atr_jax.reports import table3
 
     table3.print_table(report)
     wall = time.perf_counter() - args.started
@@ -167,7 +169,7 @@ def summary_lines(report: dict, out: Path, wall: float) -> list[str]:
     """The closing lines of ``run``: the headline numbers of the minimum-complexity design
     against the Original, rounded, then the wall time of this command (set-up and
     iterations) and where the outputs are."""
-    from atr_jax import paper
+    from atr_jax.reports import paper
 
     s = paper.summary(report)
     m = s["min_complexity_iteration"]
@@ -197,7 +199,7 @@ def summary_lines(report: dict, out: Path, wall: float) -> list[str]:
 def object_args(values) -> tuple:
     """``--objects`` values: built-in names, and mesh files (an existing file, or a name with a
     mesh suffix) as mesh objects with the default mass and friction (one line says so)."""
-    from atr_jax import objects
+    from atr_jax.model import objects
 
     out = []
     for v in values:
@@ -223,16 +225,16 @@ def object_args(values) -> tuple:
 
 
 def _cmd_sweep(args) -> int:
-    """``atr-jax sweep``: seeds x ``--set`` values, each a whole run (:mod:`atr_jax.sweep`)."""
+    """``atr-jax sweep``: seeds x ``--set`` values, each a whole run (:mod:`atr_jax.runs.sweep`)."""
     cfg = _config(args)
-    from atr_jax import sweep
+    from atr_jax.runs import sweep
 
     spec = sweep.SweepSpec.parse(cfg, args.seeds, args.set or ())
     sweep.replicates(spec)  # every replicate's config is checked before anything is written
     args.out_resolved = Path(args.out)  # for the Ctrl-C line
     mesh = None
     if args.shard:
-        from atr_jax import parallel
+        from atr_jax.util import parallel
 
         mesh = parallel.chain_mesh()
     options = sweep.SweepOptions(
@@ -251,7 +253,8 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_show(args) -> int:
-    from atr_jax import objects, render
+    from atr_jax.model import objects
+    from atr_jax.reports import render
 
     out = Path(args.out)
     if args.what == "hand":
@@ -337,7 +340,7 @@ def _bench_planners(args) -> int:
 
 
 def _cmd_analyse(args) -> int:
-    from atr_jax import fileio
+    from atr_jax.util import fileio
 
     d = Path(args.dir)
     if not (d / "checkpoint.json").is_file():
@@ -350,12 +353,14 @@ def _cmd_analyse(args) -> int:
 
 
 def _analyse(args, d: Path) -> int:
-    from atr_jax import atr, checkpoint, outputs
+    from atr_jax.atr import checkpoint
+    from atr_jax.reports import outputs
+    from atr_jax.runs import driver
 
     if args.threshold is not None:  # checked before anything is read or written
-        from atr_jax import config as config_lib
+        from atr_jax.atr import config
 
-        config_lib.threshold_setting(args.threshold, "--threshold", text_numbers=True)
+        config.threshold_setting(args.threshold, "--threshold", text_numbers=True)
     # verified like a resumed one; checkpoints from before the content hash are read too
     saved, state = checkpoint.read(d / "checkpoint.json", require_hash=False)
     if not checkpoint.has_marker(d) and state.stopped_because is None:
@@ -364,7 +369,7 @@ def _analyse(args, d: Path) -> int:
             " and its checkpoint is of an unfinished run"
         )
     if (d / "report.json").is_file():
-        from atr_jax import report as report_lib
+        from atr_jax.reports import report as report_lib
 
         try:
             report = json.loads((d / "report.json").read_text())
@@ -373,12 +378,12 @@ def _analyse(args, d: Path) -> int:
             msg = str(e).splitlines()[0] if str(e) else type(e).__name__
             raise UsageError(f"analyse: {d / 'report.json'}: not a valid report ({msg})") from None
     else:  # a killed or still-running run: report what its checkpoint holds
-        from atr_jax import config as config_lib
+        from atr_jax.atr import config
 
-        report = atr.build_report(config_lib.from_dict(saved), state)
+        report = driver.build_report(config.from_dict(saved), state)
         print(f"no report.json: partial report ({report['stopped_because']})")
     if args.threshold is not None:
-        from atr_jax import rethreshold
+        from atr_jax.reports import rethreshold
 
         result = rethreshold.reapply(report, state, args.threshold)
         md, _ = rethreshold.write(result, d)
@@ -396,24 +401,25 @@ def _analyse(args, d: Path) -> int:
 
 
 def _cmd_check(args) -> int:
-    from atr_jax import config as config_lib
-    from atr_jax import preflight
+    from atr_jax.atr import config
+    from atr_jax.runs import preflight
 
-    if args.preset not in config_lib.PRESETS:
+    if args.preset not in config.PRESETS:
         raise UsageError(
-            f"--preset: unknown preset {args.preset!r}; expected one of {config_lib.PRESET_NAMES}"
+            f"--preset: unknown preset {args.preset!r}; expected one of {config.PRESET_NAMES}"
         )
     if not 1 <= args.placements <= 100_000:
         raise UsageError(f"--placements: expected 1..100000, got {args.placements}")
-    base = config_lib.PRESETS[args.preset]
-    cfg = config_lib.load(args.config, base) if args.config else base
+    base = config.PRESETS[args.preset]
+    cfg = config.load(args.config, base) if args.config else base
     result = preflight.check(cfg, args.placements)
     print(preflight.markdown(result))
     if result["errors"]:
         raise UsageError(result["errors"][0])
     png = Path(args.png)
     try:
-        from atr_jax import hand_model, render
+        from atr_jax.model import hand_model
+        from atr_jax.reports import render
 
         hand = hand_model.load(cfg.hand)
         geometry = None if hand.is_paper else hand
@@ -435,7 +441,7 @@ def _cmd_check(args) -> int:
 
 
 def _cmd_variants(args) -> int:
-    from atr_jax import variants
+    from atr_jax.atr import variants
 
     dirs = [Path(d) for d in args.dirs]
     for d in dirs:
@@ -447,7 +453,7 @@ def _cmd_variants(args) -> int:
 
 
 def _cmd_assets(args) -> int:
-    from atr_jax import assets
+    from atr_jax.model import assets
 
     if args.check:
         stale = assets.check_assets(args.dir)
@@ -517,11 +523,11 @@ def _flag_dest(name: str) -> str:
 
 
 def _field_options(p: argparse.ArgumentParser) -> None:
-    """The options of the config fields that declare one (:data:`atr_jax.config.FLAGS`); this
+    """The options of the config fields that declare one (:data:`atr_jax.atr.config.FLAGS`); this
     imports the config module, and so JAX."""
-    from atr_jax import config as config_lib
+    from atr_jax.atr import config
 
-    for f in config_lib.FLAGS:  # a field's own option, declared with the field
+    for f in config.FLAGS:  # a field's own option, declared with the field
         p.add_argument(
             "--" + f.name.replace("_", "-").replace(".", "-"),
             dest=_flag_dest(f.name),
@@ -535,7 +541,8 @@ def _field_options(p: argparse.ArgumentParser) -> None:
 def build_parser(config_flags: bool = True) -> argparse.ArgumentParser:
     """The command line; without ``config_flags`` the options of the config fields are left
     out (and JAX is not imported: the device flags and the Ctrl-C watcher come first)."""
-    from atr_jax import __version__, console
+    from atr_jax import __version__
+    from atr_jax.util import console
 
     p = argparse.ArgumentParser(
         prog="atr-jax",
@@ -715,8 +722,10 @@ def build_parser(config_flags: bool = True) -> argparse.ArgumentParser:
 def _interrupted_line(args, argv: list[str], word: str = "interrupted") -> str:
     """The one line Ctrl-C (or SIGTERM, SIGHUP: ``word``) prints: where ``run`` stopped and
     the command that continues it."""
-    atr = sys.modules.get("atr_jax.atr")  # no import here: this runs on the watcher thread
-    status = dict(atr.STATUS) if atr is not None else {"stage": "starting", "done": 0}
+    driver = sys.modules.get(
+        "atr_jax.runs.driver"
+    )  # no import here: this runs on the watcher thread
+    status = dict(driver.STATUS) if driver is not None else {"stage": "starting", "done": 0}
     out = getattr(args, "out_resolved", None)
     if status.get("out") is None:
         status["stage"] = "start-up (before the run)"
@@ -797,7 +806,8 @@ def main(argv=None) -> int:
         args.started = started
         if help_asked:
             _set_device_flags(args)
-        from atr_jax import console, mjcf
+        from atr_jax.reports import mjcf
+        from atr_jax.util import console
 
         level = args.log_level or ("warning" if getattr(args, "quiet", False) else "info")
         undo_log = console.configure(level, args.log_file)

@@ -22,7 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from atr_jax import report
+from atr_jax.reports import report
 
 
 def _timed(argv: list[str]) -> float:

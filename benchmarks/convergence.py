@@ -16,7 +16,9 @@ import time
 import jax
 import numpy as np
 
-from atr_jax import anneal, evaluate, hand, objects, planner, scene
+from atr_jax.grasp import evaluate
+from atr_jax.model import hand, objects, scene
+from atr_jax.planning import anneal, planner
 
 
 def main(argv=None):

@@ -41,7 +41,7 @@ nvidia-smi --query-gpu=name,clocks.max.sm,memory.total --format=csv,noheader | t
 TAIL=40 step resources 200 python3 - "$OUT/resources.json" <<'PY'
 import json, re, sys
 import jax
-from atr_jax import native
+from atr_jax.planning import native
 print(jax.devices())
 why = native.why_unavailable()
 print("native kernel:", why or "available")
@@ -109,7 +109,8 @@ if [ "$lim" -gt 30 ]; then
   # shellcheck disable=SC2086
   TAIL=6 step paper $(( lim + 30 )) python3 - $BEST $lim $RES <<'PY'
 import sys
-from atr_jax import cli, native
+from atr_jax import cli
+from atr_jax.planning import native
 native.PLAN_LANES, native.PLAN_SPLIT = int(sys.argv[1]), int(sys.argv[2])
 argv = ["run", "--preset", "paper", "--planner", "fused", "--seed", "1", "--quiet",
         "--out", "runs/paper_fused", "--time-limit", sys.argv[3], *sys.argv[4:]]

@@ -69,7 +69,10 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from atr_jax import anneal, evaluate, hand, native, objects, planner, provenance, scene
+    from atr_jax.grasp import evaluate
+    from atr_jax.model import hand, objects, scene
+    from atr_jax.planning import anneal, native, planner
+    from atr_jax.util import provenance
 
     design = hand.paper_hand()
     names = objects.NAMES[: args.objects]

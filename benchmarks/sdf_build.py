@@ -1,9 +1,9 @@
-"""Build time of a user mesh's distance grid (:func:`atr_jax.sdf.grid_from_mesh`), old vs new.
+"""Build time of a user mesh's distance grid (:func:`atr_jax.model.sdf.grid_from_mesh`), old vs new.
 
     python benchmarks/sdf_build.py [--faces 25600 81920] [--resolution 64] [--skip-brute]
 
 For tori of the given face counts (a mesh with a hole: several loops per slice) it times the
-brute force (every grid point against every face, :func:`atr_jax.sdf.mesh_signed_distance`,
+brute force (every grid point against every face, :func:`atr_jax.model.sdf.mesh_signed_distance`,
 plus the inside test against every face per column) and the fast path of ``grid_from_mesh``
 (block-culled distances, per-column culled inside test), compilation included, without the
 disk cache, and checks that both give the same grid. Prints a markdown row per mesh.
@@ -18,7 +18,7 @@ import time
 import numpy as np
 import trimesh
 
-from atr_jax import sdf
+from atr_jax.model import sdf
 
 
 def torus(n_faces: int) -> trimesh.Trimesh:

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from atr_jax import objects, sdf
+from atr_jax.model import objects, sdf
 
 
 def main(argv=None):

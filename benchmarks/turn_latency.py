@@ -59,15 +59,17 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from atr_jax import anneal, evaluate, hand, objects, planner, provenance
-    from atr_jax import scene as scene_lib
+    from atr_jax.grasp import evaluate
+    from atr_jax.model import hand, objects, scene
+    from atr_jax.planning import anneal, planner
+    from atr_jax.util import provenance
 
     design = hand.paper_hand()
     names = objects.NAMES[: args.objects]
-    scenes = [scene_lib.compile_scene(design, objects.load(n)).scene for n in names]
+    scenes = [scene.compile_scene(design, objects.load(n)).scene for n in names]
     n_obj = len(scenes)
     fn = evaluate.energy_fn(
-        scene_lib.stack_scenes(scenes),
+        scene.stack_scenes(scenes),
         jnp.broadcast_to(design.lower, (n_obj, 24)),
         jnp.broadcast_to(design.upper, (n_obj, 24)),
     )

@@ -18,9 +18,9 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 @pytest.fixture(autouse=True)
 def _bounded_memory_maps():
     """Drop JAX's compiled programs once the session's process holds over half of Linux's memory
-    maps (:func:`atr_jax.parallel.memory_maps`): the slow suite in one process once crossed
+    maps (:func:`atr_jax.util.parallel.memory_maps`): the slow suite in one process once crossed
     the limit, a segmentation fault inside the next compilation."""
-    from atr_jax import parallel
+    from atr_jax.util import parallel
 
     yield
     n, limit = parallel.memory_maps()
@@ -29,7 +29,7 @@ def _bounded_memory_maps():
 
 
 def _strip_timings(obj):
-    from atr_jax import report
+    from atr_jax.reports import report
 
     return report.without_keys(obj, report.TIMING_KEYS)
 
@@ -77,7 +77,8 @@ def paper_hand_xml(path):
     """The paper hand's MJCF (``mjcf.write_hand``) at ``path``, its collision geoms made to
     collide with each other too (written with conaffinity 0: the world only, for the physics
     check), so that the hand read back has self-collision pairs. Returns ``path``."""
-    from atr_jax import hand, mjcf
+    from atr_jax.model import hand
+    from atr_jax.reports import mjcf
 
     mjcf.write_hand(hand.paper_hand(), path)
     lines = path.read_text().splitlines()
@@ -91,8 +92,8 @@ def paper_hand_xml(path):
 
 
 def fingerprint(run_dir) -> dict:
-    """Everything a run concluded (:func:`atr_jax.report.run_results`)."""
-    from atr_jax import report
+    """Everything a run concluded (:func:`atr_jax.reports.report.run_results`)."""
+    from atr_jax.reports import report
 
     return report.run_results(run_dir)
 

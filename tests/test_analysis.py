@@ -1,4 +1,4 @@
-"""Tests for atr_jax.analysis: PCA vs a float64 numpy reference, planted couplings, compliance
+"""Tests for atr_jax.reports.analysis: PCA vs a float64 numpy reference, planted couplings, compliance
 branches, figures, write_analysis."""
 
 import json
@@ -6,8 +6,9 @@ import json
 import numpy as np
 import pytest
 
-from atr_jax import analysis
-from atr_jax.analysis import (
+from atr_jax.model.hand import DOF_NAMES
+from atr_jax.reports import analysis
+from atr_jax.reports.analysis import (
     CouplingThresholds,
     compliance_markdown,
     compliance_table,
@@ -19,7 +20,6 @@ from atr_jax.analysis import (
     plot_pc1_loadings,
     write_analysis,
 )
-from atr_jax.hand import DOF_NAMES
 
 IDX = {name: i for i, name in enumerate(DOF_NAMES)}
 LOCKED = IDX["middle/abduction"]  # locked in the paper hand (Table I)

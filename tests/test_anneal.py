@@ -1,4 +1,4 @@
-"""Tests of atr_jax.anneal (one chain) and atr_jax.planner (many): GraspIt's simulated annealing
+"""Tests of atr_jax.planning.anneal (one chain) and atr_jax.planning.planner (many): GraspIt's simulated annealing
 (GRASPIT.md Sec. 2) with toy energies."""
 
 import math
@@ -10,9 +10,9 @@ import pytest
 from scipy import stats
 from scipy.spatial.transform import Rotation
 
-from atr_jax import anneal as A
-from atr_jax import planner as P
-from atr_jax.hand import paper_hand
+from atr_jax.model.hand import paper_hand
+from atr_jax.planning import anneal as A
+from atr_jax.planning import planner as P
 
 SPACE = A.search_space(paper_hand())
 CENTRE = 0.5 * (SPACE.lower + SPACE.upper)

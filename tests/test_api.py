@@ -107,18 +107,18 @@ def private_uses(source: str) -> list[str]:
 
 def test_private_use_finder():
     src = (
-        "from atr_jax import anneal, hold as h\n"
-        "from atr_jax.quality import _mm, epsilon\n"
-        "import atr_jax.report\n"
+        "from atr_jax.grasp import hold as h; from atr_jax.planning import anneal\n"
+        "from atr_jax.grasp.quality import _mm, epsilon\n"
+        "import atr_jax.reports.report\n"
         "x = anneal._prepare(1)\n"
         "y = h.simulate\n"
-        "z = atr_jax.report._fmt\n"
+        "z = atr_jax.reports.report._fmt\n"
         "w = obj._private\n"
     )
     assert private_uses(src) == [
-        "atr_jax.quality._mm (line 2)",
+        "atr_jax.grasp.quality._mm (line 2)",
         "anneal._prepare (line 4)",
-        "atr_jax.report._fmt (line 6)",
+        "atr_jax.reports.report._fmt (line 6)",
     ]
 
 

@@ -116,7 +116,7 @@ def test_the_graph_sees_every_kind_of_import(tmp_path):
 
 def test_no_import_cycle():
     graph = import_graph()
-    assert "atr_jax.anneal" in graph and "atr_jax.bench.suite" in graph
+    assert "atr_jax.planning.anneal" in graph and "atr_jax.bench.suite" in graph
     assert find_cycle(graph) is None, " -> ".join(find_cycle(graph))
 
 
@@ -159,13 +159,13 @@ def test_the_long_function_finder():
 
 
 def test_checkpoint_verification_is_short_functions():
-    """The checkpoint module replays the loop's transitions (atr_jax/loop.py) instead of
+    """The checkpoint module replays the loop's transitions (atr_jax/atr/loop.py) instead of
     restating them: none of its functions is over 60 lines."""
-    assert long_functions((PACKAGE / "checkpoint.py").read_text(), 60) == []
+    assert long_functions((PACKAGE / "atr" / "checkpoint.py").read_text(), 60) == []
 
 
 def test_the_loop_state_is_read_by_field():
-    """The loop state is a typed object (:class:`atr_jax.loop.LoopState`): no module indexes
+    """The loop state is a typed object (:class:`atr_jax.atr.loop.LoopState`): no module indexes
     a ``state`` dict by key; only the checkpoint's JSON codec reads the JSON form."""
     bad = [
         f"{p.relative_to(PACKAGE.parent)}:{i}"

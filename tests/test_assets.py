@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from atr_jax import assets, hand, objects
+from atr_jax.model import assets, hand, objects
 
 REPO_ASSETS = Path(__file__).resolve().parents[1] / "assets"
 

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 from conftest import readme_quick_start, stop_invariant
 
-from atr_jax import cli, report
+from atr_jax import cli
+from atr_jax.reports import report
 
 FILES = [
     "config.json",
@@ -131,7 +132,7 @@ def test_smoke_writes_every_file(smoke_run):
         assert 1 <= it["mean_steps_to_threshold"] <= budget
         assert 0 <= it["planning_seconds_to_threshold"] <= it["planning_seconds"]
         assert 0 <= it["reached_threshold_fraction"] <= 1
-        surv = it["survival"]  # planning time as survival data (atr_jax.survival)
+        surv = it["survival"]  # planning time as survival data (atr_jax.planning.survival)
         assert surv["reached_share"] == it["reached_threshold_fraction"]
         assert surv["restricted_mean_steps"] <= surv["horizon"] == budget
         assert surv["median_steps_reached"] == it["median_steps_to_threshold"]
@@ -151,7 +152,7 @@ def test_smoke_writes_every_file(smoke_run):
     md = (smoke_run / "report.md").read_text()
     assert f"jax {rep['provenance']['versions']['jax']}" in md
     assert rep["provenance"]["cpu_model"] in md
-    for it in rep["iterations"]:  # the physics check of every design (atr_jax/hold.py)
+    for it in rep["iterations"]:  # the physics check of every design (atr_jax/grasp/hold.py)
         h = it["hold"]
         assert h["n_kept"] == sum(o["n_kept"] for o in it["objects"].values()) > 0
         assert 0.0 <= h["hold_fraction"] <= 1.0
@@ -260,7 +261,7 @@ def test_ctrl_c_during_an_iteration_keeps_the_checkpoint(tmp_path, strip_timings
     """The XLA planner: its smoke iteration lasts seconds, so a Ctrl-C 1 s after iteration 0's
     checkpoint lands inside iteration 1 (the fused planner's lasts about half a second).
     SIGTERM (a batch system's preemption) and SIGHUP take the same path."""
-    from atr_jax import checkpoint
+    from atr_jax.atr import checkpoint
 
     xla = ["--planner", "xla", "--quiet"]
     whole = tmp_path / "whole"

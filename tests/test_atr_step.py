@@ -1,4 +1,4 @@
-"""Tests for atr_jax.atr_step: float64 numpy reference, Table II branches, properties, vmap/jit."""
+"""Tests for atr_jax.atr.demotion: float64 numpy reference, Table II branches, properties, vmap/jit."""
 
 import functools
 
@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from atr_jax.atr_step import (
+from atr_jax.atr.demotion import (
     RANGE_TOL,
     DemotionParams,
     demote,
@@ -20,7 +20,7 @@ from atr_jax.atr_step import (
     should_stop,
     utility_index,
 )
-from atr_jax.hand import HandDesign, paper_hand
+from atr_jax.model.hand import HandDesign, paper_hand
 
 D = np.deg2rad
 ATOL = 2e-5  # radians; float32 means of ~80 values of magnitude <= 4 rad

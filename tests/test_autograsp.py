@@ -9,7 +9,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from atr_jax import autograsp, energy, hand, hand_model, objects, scene
+from atr_jax.grasp import autograsp
+from atr_jax.model import hand, hand_model, objects, scene
+from atr_jax.planning import energy
 
 PARAMS = autograsp.AutograspParams()
 CONTACT_TOL = float(PARAMS.contact_tol)  # 0.2 mm: a link "touches" (GraspIt's contact distance)

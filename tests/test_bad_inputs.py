@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from atr_jax import cli, sweep
+from atr_jax import cli
+from atr_jax.runs import sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -121,13 +122,13 @@ def test_foreign_config_json_is_refused_untouched(tmp_path, capsys, text):
 
 
 def test_analyse_takes_the_folder_lock(tmp_path, capsys):
-    from atr_jax import fileio
+    from atr_jax.util import fileio
 
     run = tmp_path / "run"
     run.mkdir()
     (run / "checkpoint.json").write_text("{}")
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from atr_jax import fileio; "
+        [sys.executable, "-c", "import sys, time; from atr_jax.util import fileio; "
          "fileio.lock_dir(sys.argv[1]); print('locked', flush=True); time.sleep(60)", str(run)],
         stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
@@ -189,7 +190,7 @@ def test_joint_range_is_bounded(tmp_path, capsys, rng):
 def test_full_disk_is_named_before_the_set_up(tmp_path, capsys, monkeypatch):
     import collections
 
-    from atr_jax import fileio
+    from atr_jax.util import fileio
 
     usage = collections.namedtuple("usage", "total used free")
     monkeypatch.setattr(fileio.shutil, "disk_usage", lambda p: usage(1 << 30, 1 << 30, 1 << 20))
@@ -203,7 +204,7 @@ def test_write_errors_name_the_file(tmp_path, monkeypatch):
     import errno
     import os as os_lib
 
-    from atr_jax import fileio
+    from atr_jax.util import fileio
 
     def no_space(fd):
         raise OSError(errno.ENOSPC, "No space left on device")
@@ -239,7 +240,8 @@ def _many_dof_hand(tmp_path, n=70):
 @pytest.mark.slow
 def test_hand_too_big_for_the_native_planner(tmp_path):
     """70 DOFs: "auto" plans with XLA, "fused" is refused naming the limit."""
-    from atr_jax import config, planner
+    from atr_jax.atr import config
+    from atr_jax.planning import planner
 
     cfg = _many_dof_hand(tmp_path)
     text = cfg.read_text()

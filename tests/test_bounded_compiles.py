@@ -5,7 +5,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from atr_jax import atr_step, hand, parallel, quality
+from atr_jax.atr import demotion
+from atr_jax.grasp import quality
+from atr_jax.model import hand
+from atr_jax.util import parallel
 
 
 def test_guard_bounds_a_jitted_function_over_many_shapes():
@@ -26,15 +29,15 @@ def test_guard_bounds_a_jitted_function_over_many_shapes():
 def test_demote_over_many_pool_sizes_compiles_a_bounded_number_of_programs(sizes):
     d = hand.paper_hand()
     rng = np.random.default_rng(0)
-    atr_step.demote_program.clear_cache()
+    demotion.demote_program.clear_cache()
     seen = 0
     for n in sizes:
         x = jnp.asarray(rng.uniform(d.lower, d.upper, (n, 24)), jnp.float32)
-        new, demoted = atr_step.demote(d, x)
-        seen = max(seen, parallel.live_programs(atr_step.demote_program))
+        new, demoted = demotion.demote(d, x)
+        seen = max(seen, parallel.live_programs(demotion.demote_program))
         if n in (1, 20, 200):  # the padded program gives the unpadded kernel's answer
-            ref, ref_demoted = atr_step.demote_kernel(
-                d, x, 4, None, "range", atr_step.DemotionParams()
+            ref, ref_demoted = demotion.demote_kernel(
+                d, x, 4, None, "range", demotion.DemotionParams()
             )
             np.testing.assert_array_equal(np.asarray(demoted), np.asarray(ref_demoted))
             np.testing.assert_allclose(np.asarray(new.lower), np.asarray(ref.lower), atol=1e-6)

@@ -11,7 +11,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from atr_jax import cache, distance, mjcf, native, provenance
+from atr_jax.model import distance
+from atr_jax.planning import native
+from atr_jax.reports import mjcf
+from atr_jax.util import cache, provenance
 
 SHAPE = (5, 6, 7)
 

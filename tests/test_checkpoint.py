@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from atr_jax import checkpoint, cli
+from atr_jax import cli
+from atr_jax.atr import checkpoint
 
 PAPER = Path(__file__).resolve().parents[1] / "docs" / "paper_h100" / "checkpoint.json"
 
@@ -222,7 +223,7 @@ def test_keyed_hash_refuses_a_forged_checkpoint(tmp_path, paper_doc):
 def test_a_checkpoint_with_flat_hold_keys_verifies_and_resumes(tmp_path, paper_doc):
     """A checkpoint of a version before the hold settings nested (flat ``hold_*`` keys)
     verifies and resumes under the same nested settings; a changed one is named dotted."""
-    from atr_jax import config
+    from atr_jax.atr import config
 
     doc = copy.deepcopy(paper_doc)
     doc["config"].update(planner="xla", hold_check=True, hold_backend="c", hold_prune=True)

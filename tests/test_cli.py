@@ -6,7 +6,8 @@ import sys
 
 import pytest
 
-from atr_jax import checkpoint, cli, config
+from atr_jax import cli
+from atr_jax.atr import checkpoint, config
 
 
 def _run(args, tmp_path):
@@ -56,7 +57,7 @@ def test_non_empty_out_dir_without_resume(tmp_path):
 
 
 def test_resume_ignores_speed_only_settings_and_names_differences():
-    from atr_jax.config import PRESETS, result_differences
+    from atr_jax.atr.config import PRESETS, result_differences
 
     cfg = PRESETS["paper"]
     saved = cfg.to_dict()
@@ -97,7 +98,7 @@ def test_config_toml_roundtrip(tmp_path):
 
 
 def test_inverted_or_nan_limits_rejected():
-    from atr_jax import hand
+    from atr_jax.model import hand
 
     d = hand.paper_hand()
     with pytest.raises(ValueError, match="inverted"):
@@ -172,7 +173,8 @@ def _wait_for(path, proc, timeout=120.0):
 
 
 def test_second_run_into_a_held_folder_exits_2_naming_the_holder(tmp_path, capsys):
-    from atr_jax import checkpoint, fileio
+    from atr_jax.atr import checkpoint
+    from atr_jax.util import fileio
 
     out = tmp_path / "D"
     first = _start(
@@ -196,13 +198,13 @@ def test_second_run_into_a_held_folder_exits_2_naming_the_holder(tmp_path, capsy
 
 
 def test_lock_is_exclusive_between_processes_and_reentrant_within_one(tmp_path):
-    from atr_jax import fileio
+    from atr_jax.util import fileio
 
     out = tmp_path / "D"
     a = fileio.lock_dir(out)
     b = fileio.lock_dir(out)  # the CLI and atr.run both take it
     assert b is a and fileio.lock_holder(out) is None  # this process is not "another run"
-    code = "from atr_jax import fileio; import sys; fileio.lock_dir(sys.argv[1])"
+    code = "from atr_jax.util import fileio; import sys; fileio.lock_dir(sys.argv[1])"
     r = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True, text=True)
     assert r.returncode != 0 and f"pid {__import__('os').getpid()}" in r.stderr
     b.release()
@@ -265,7 +267,8 @@ def test_bad_numbers_exit_2_naming_the_field(tmp_path, capsys, argv, toml, field
 
 
 def test_run_killed_in_iteration_0_is_not_a_non_empty_folder(tmp_path):
-    from atr_jax import checkpoint, fileio
+    from atr_jax.atr import checkpoint
+    from atr_jax.util import fileio
 
     out = tmp_path / "D"
     out.mkdir()
@@ -308,7 +311,8 @@ def test_ctrl_c_during_set_up_is_one_line_and_exit_130(tmp_path):
     import signal
     import time
 
-    from atr_jax import checkpoint, fileio
+    from atr_jax.atr import checkpoint
+    from atr_jax.util import fileio
 
     (tmp_path / "tiny.toml").write_text(TINY)
     out = tmp_path / "D"
@@ -339,7 +343,8 @@ def test_sigterm_and_sighup_take_the_ctrl_c_path(tmp_path, signame, code, word):
     import signal
     import time
 
-    from atr_jax import checkpoint, fileio
+    from atr_jax.atr import checkpoint
+    from atr_jax.util import fileio
 
     (tmp_path / "tiny.toml").write_text(TINY)
     out = tmp_path / "D"

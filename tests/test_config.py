@@ -9,8 +9,8 @@ import jax
 import numpy as np
 import pytest
 
-from atr_jax import config
-from atr_jax.config import RunConfig
+from atr_jax.atr import config
+from atr_jax.atr.config import RunConfig
 
 BASE = config.PRESETS["smoke"]  # n_chains 12, top_k 4, two objects
 
@@ -66,7 +66,7 @@ BAD = [
     ({"objects": ["two_liter_bottle"]}, "objects"),  # a list, not a tuple
     ({"objects": ("teapot",)}, "objects"),
     ({"objects": ("aerosol_can", "aerosol_can")}, "objects"),
-    # the physics check (atr_jax.hold): nested settings, named as users write them
+    # the physics check (atr_jax.grasp.hold): nested settings, named as users write them
     ({"hold.check": 1}, "hold.check"),
     ({"hold.settle_steps": -1}, "hold.settle_steps"),
     ({"hold.settle_steps": 100_001}, "hold.settle_steps"),
@@ -283,7 +283,7 @@ def test_bad_hold_tables_are_refused_naming_the_field(d, message):
 def test_an_older_runs_flat_hold_keys_are_the_same_settings():
     """A checkpoint or report written before the hold settings nested (flat ``hold_*`` keys)
     loads as the nested settings and resumes against them; a real change is named dotted."""
-    from atr_jax import checkpoint
+    from atr_jax.atr import checkpoint
 
     cfg = BASE.replace(hold=HOLD).validate()
     old = {k: v for k, v in cfg.to_dict().items() if k != "hold"}

@@ -7,7 +7,9 @@ import re
 
 import pytest
 
-from atr_jax import __version__, cli, config, console
+from atr_jax import __version__, cli
+from atr_jax.atr import config
+from atr_jax.util import console
 
 
 def test_progress_off_a_terminal_is_one_plain_line_per_step(tmp_path, monkeypatch):
@@ -71,7 +73,7 @@ def test_version(capsys):
 
 
 def test_plain_strips_rst_roles_and_literals():
-    text = "The ``atr-jax`` run: :func:`~atr_jax.atr.run`, :class:`HandModel`."
+    text = "The ``atr-jax`` run: :func:`~atr_jax.runs.driver.run`, :class:`HandModel`."
     assert console.plain(text) == "The atr-jax run: run, HandModel."
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from atr_jax import distance, objects, scene
+from atr_jax.model import distance, objects, scene
 
 QUICK = ("two_liter_bottle", "coffee_cup")
 
@@ -66,7 +66,7 @@ def test_grid_accuracy_all(name):
 def test_grid_sign_and_obstacles():
     obj = objects.load("coffee_cup")
     sc = scene.compile_scene(None, obj).scene
-    from atr_jax import energy
+    from atr_jax.planning import energy
 
     inside_cavity = jnp.asarray([0.0, 0.0, 0.06])  # in the cup's cavity: inside the plug
     assert float(energy.collide_distance(sc, inside_cavity)) < 0
@@ -83,7 +83,7 @@ def test_cell_distance_lipschitz_bound():
     """distance.cell_distance_lipschitz bounds the penetration distance's slope everywhere
     (inside the grid box, outside it, across its faces, with the door's half-space): the native
     kernel clears a group of spheres with one query on it."""
-    from atr_jax import energy
+    from atr_jax.planning import energy
 
     sc = scene.compile_scene(None, objects.load("doorknob")).scene
     lip = float(sc.collide_field.lipschitz)

@@ -2,7 +2,7 @@
 
 Each process is this file run as a script (``python tests/test_distributed.py ...``): it joins
 a 2-process cluster on localhost (CPU collectives: gloo, JAX's default), plans on the 4-device
-global mesh and saves what :func:`atr_jax.planner.plan` returned. Both processes must hold
+global mesh and saves what :func:`atr_jax.planning.planner.plan` returned. Both processes must hold
 every chain's results, equal to each other and to an unsharded single-process plan.
 """
 
@@ -19,8 +19,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from atr_jax import anneal, parallel, planner
-from atr_jax.hand import paper_hand
+from atr_jax.model.hand import paper_hand
+from atr_jax.planning import anneal, planner
+from atr_jax.util import parallel
 
 ROOT = Path(__file__).resolve().parents[1]
 FIELDS = ("best_energy", "best_x", "k_final", "steps_to_threshold")

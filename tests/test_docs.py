@@ -8,7 +8,7 @@ import pathlib
 import subprocess
 import sys
 
-from atr_jax import config
+from atr_jax.atr import config
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 

@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from atr_jax import anneal, energy, evaluate, hand, objects, scene
+from atr_jax.grasp import evaluate
+from atr_jax.model import hand, objects, scene
+from atr_jax.planning import anneal, energy
 
 OBJECT = "two_liter_bottle"
 

@@ -6,7 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from atr_jax import anneal, autograsp, evaluate, hand, objects, planner, scene
+from atr_jax.grasp import autograsp, evaluate
+from atr_jax.model import hand, objects, scene
+from atr_jax.planning import anneal, planner
 
 OBJECT = "two_liter_bottle"
 

@@ -15,7 +15,9 @@ import numpy as np
 import pytest
 from conftest import PROBE, probe_model
 
-from atr_jax import autograsp, energy, hand, hand_model, mjcf_hand, objects, scene
+from atr_jax.grasp import autograsp
+from atr_jax.model import hand, hand_model, mjcf_hand, objects, scene
+from atr_jax.planning import energy
 
 ROOT = Path(__file__).resolve().parents[1]
 GRIPPER = ROOT / "examples" / "gripper" / "gripper.xml"

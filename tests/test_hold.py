@@ -1,4 +1,4 @@
-"""The MJX hold check (atr_jax/hold.py) against MuJoCo C, plus its physics cases.
+"""The MJX hold check (atr_jax/grasp/hold.py) against MuJoCo C, plus its physics cases.
 
 Quick tests use the float64 MuJoCo C reference (:func:`hold.reference`, milliseconds per
 grasp); the MJX tests compile MJX's step (a minute or more on a 2-core CPU) and are
@@ -15,12 +15,13 @@ import numpy as np
 import pytest
 import trimesh
 
-from atr_jax import config as config_lib
-from atr_jax import hand, hold, objects
+from atr_jax.atr import config
+from atr_jax.grasp import hold
+from atr_jax.model import hand, objects
 
 
 class _Box(NamedTuple):
-    """The fields of :class:`atr_jax.objects.GraspObject` that the hold check reads."""
+    """The fields of :class:`atr_jax.model.objects.GraspObject` that the hold check reads."""
 
     name: str
     mesh: trimesh.Trimesh
@@ -70,7 +71,7 @@ def test_mjx_programs_are_dropped_near_the_memory_map_limit(monkeypatch):
     """Past half of vm.max_map_count, check() drops the compiled hold programs before compiling
     another (each maps thousands of regions; past the limit the next compilation segfaults),
     and its answers are unchanged."""
-    from atr_jax import parallel
+    from atr_jax.util import parallel
 
     params = hold.HoldParams(settle_steps=5, shake_steps=5)
     q, wrist = _clamp()
@@ -175,11 +176,11 @@ def test_bad_parameters_name_the_field():
     with pytest.raises(ValueError, match="HoldParams.max_rotation_deg"):
         hold.HoldParams(max_rotation_deg=float("nan")).validate()
     with pytest.raises(ValueError, match=r"^config\.hold\.max_displacement: .*-1\.0"):
-        config_lib.RunConfig(hold=config_lib.HoldSettings(max_displacement=-1.0)).validate()
+        config.RunConfig(hold=config.HoldSettings(max_displacement=-1.0)).validate()
     with pytest.raises(ValueError, match=r"^config\.hold\.prune: .*True"):
-        config_lib.RunConfig(hold=config_lib.HoldSettings(check=False, prune=True)).validate()
+        config.RunConfig(hold=config.HoldSettings(check=False, prune=True)).validate()
     with pytest.raises(ValueError, match=r"^config\.hold\.check: .*1"):
-        config_lib.RunConfig(hold=config_lib.HoldSettings(check=1)).validate()
+        config.RunConfig(hold=config.HoldSettings(check=1)).validate()
     hm = hold.hold_model(hand.paper_hand(), _box())
     with pytest.raises(ValueError, match="wrist"):
         hold.initial_state(hm, np.zeros((2, 24)), np.zeros((3, 3, 4)))
@@ -257,7 +258,7 @@ def test_mjx_every_builtin_object_is_finite(name):
 
 
 class _Result(NamedTuple):
-    """The fields of :class:`atr_jax.evaluate.ObjectResult` that check_design reads."""
+    """The fields of :class:`atr_jax.grasp.evaluate.ObjectResult` that check_design reads."""
 
     kept_index: np.ndarray
     force_closure: np.ndarray
@@ -281,7 +282,7 @@ def _design_case():
 
 
 def test_check_design_counts_kept_grasps_and_the_epsilon_table():
-    cfg = config_lib.RunConfig(top_k=3, hold=config_lib.HoldSettings(backend="c"))
+    cfg = config.RunConfig(top_k=3, hold=config.HoldSettings(backend="c"))
     summary, holds = hold.check_design(hand.paper_hand(), [_box()], [_design_case()], cfg)
     assert holds[0].tolist() == [True, False, False]
     assert summary["hold_fraction"] == 0.5 and summary["n_kept"] == 2
@@ -304,13 +305,13 @@ def test_check_design_mjx_gives_the_c_verdicts():
         hand.paper_hand(),
         [_box()],
         [r],
-        config_lib.RunConfig(top_k=3, hold=config_lib.HoldSettings(backend="c")),
+        config.RunConfig(top_k=3, hold=config.HoldSettings(backend="c")),
     )
     m = hold.check_design(
         hand.paper_hand(),
         [_box()],
         [r],
-        config_lib.RunConfig(top_k=3, hold=config_lib.HoldSettings(backend="mjx")),
+        config.RunConfig(top_k=3, hold=config.HoldSettings(backend="mjx")),
     )
     assert m[0]["backend"] == "mjx"
     assert m[0]["objects"] == c[0]["objects"]

@@ -13,7 +13,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from atr_jax import autograsp, hand, hand_model, hold, mjcf_hand, objects, scene
+from atr_jax.grasp import autograsp, hold
+from atr_jax.model import hand, hand_model, mjcf_hand, objects, scene
 
 ROOT = Path(__file__).resolve().parents[1]
 GRIPPER = ROOT / "examples" / "gripper" / "gripper.xml"

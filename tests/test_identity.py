@@ -38,7 +38,7 @@ ADDED_ROW = frozenset({"survival", "n_no_legal_state"})
 
 
 def _split_added(report: dict) -> tuple[dict, dict]:
-    from atr_jax.report import without_keys
+    from atr_jax.reports.report import without_keys
 
     report = dict(report)
     added = {k: [it.get(k) for it in report["iterations"]] for k in ADDED_ROW}
@@ -66,7 +66,7 @@ def _vector_isa() -> list[str]:
 
 
 def _machine() -> dict:
-    from atr_jax import provenance
+    from atr_jax.util import provenance
 
     return {
         "cpu_model": provenance.cpu_model(),
@@ -119,7 +119,7 @@ def _check(preset: str, tmp_path: Path) -> None:
         pytest.skip(f"records made on {made}, this machine is {machine}")
     want = records[own]
     got = _run(preset, tmp_path / "run")
-    from atr_jax import hand
+    from atr_jax.model import hand
 
     report, added = _split_added(got["report"])
     assert added["dof_names"] == list(hand.DOF_NAMES)

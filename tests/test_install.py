@@ -21,7 +21,7 @@ import pytest
 import trimesh
 
 import atr_jax
-from atr_jax import objects
+from atr_jax.model import objects
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -80,7 +80,7 @@ def _distributions(modules: set[str]) -> set[str]:
 
 def test_every_public_module_imports():
     names = [m.name for m in pkgutil.walk_packages(atr_jax.__path__, "atr_jax.")]
-    assert "atr_jax.objects" in names and "atr_jax.cli" in names
+    assert "atr_jax.model.objects" in names and "atr_jax.cli" in names
     for name in names:
         importlib.import_module(name)
 
@@ -142,7 +142,7 @@ def test_load_mesh_of_a_torus(tmp_path):
     assert obj.name == "torus"
     assert len(obj.pieces) >= 2  # a torus is not convex: bisection must split it
     # the distance field is negative inside the tube, positive in the hole
-    from atr_jax import sdf
+    from atr_jax.model import sdf
 
     inside = float(sdf.signed_distance(obj.field, np.array([0.05, 0.0, 0.0], np.float32)))
     hole = float(sdf.signed_distance(obj.field, np.array([0.0, 0.0, 0.0], np.float32)))

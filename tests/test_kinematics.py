@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from atr_jax import hand, kinematics
+from atr_jax.model import hand, kinematics
 
 
 def _random_configs(rng, design, n):

@@ -17,7 +17,10 @@ import numpy as np
 import pytest
 from conftest import stop_invariant
 
-from atr_jax import atr, checkpoint, config, evaluate, hand, loop
+from atr_jax.atr import checkpoint, config, loop
+from atr_jax.grasp import evaluate
+from atr_jax.model import hand
+from atr_jax.runs import driver
 
 ROOT = Path(__file__).resolve().parents[1]
 N, K = 10, 4  # chains per object, kept grasps per object
@@ -70,17 +73,17 @@ def _results(n_good: int) -> list:
     return [_result(e, 0), _result(e[::-1], 1)]
 
 
-def _setup() -> atr.SetUp:
+def _setup() -> driver.SetUp:
     plan = types.SimpleNamespace(planner="xla")
     design = hand.paper_hand()
-    return atr.SetUp(
+    return driver.SetUp(
         None, design, None, None, types.SimpleNamespace(plan=plan), loop.demotion_params(CFG)
     )
 
 
 def _step(state, n_good: int):
     design = loop.state_design(state)
-    return atr.advance(state, design, _results(n_good), 1.0, _setup(), CFG)
+    return driver.advance(state, design, _results(n_good), 1.0, _setup(), CFG)
 
 
 def test_stops_when_the_planned_share_falls_below_although_every_kept_grasp_is_good():
@@ -126,7 +129,7 @@ def test_stop_invariant_on_synthetic_reports():
         state = loop.new_state(hand.paper_hand())
         while state.live:
             state, _ = _step(state, n_good)
-        stop_invariant(atr.build_report(CFG, state))
+        stop_invariant(driver.build_report(CFG, state))
         assert reason in state.stopped_because
 
 
@@ -146,11 +149,11 @@ def test_recorded_runs_are_there():
 
 
 def test_should_stop_kernel_agrees_with_the_loop_rule():
-    """:func:`atr_jax.atr_step.should_stop` (the array form, for vmapped what-if sweeps) and
+    """:func:`atr_jax.atr.demotion.should_stop` (the array form, for vmapped what-if sweeps) and
     the loop's rule on the row's fraction decide alike, at the edge too."""
-    from atr_jax import atr_step
+    from atr_jax.atr import demotion
 
     for n_good in range(0, 11):
         e = np.asarray([10.0] * n_good + [30.0] * (10 - n_good), np.float32)
         share = loop.quality_share(e, 20.0)
-        assert bool(atr_step.should_stop(e, 20.0, 0.6)) == (not loop.quality_met(share, 0.6))
+        assert bool(demotion.should_stop(e, 20.0, 0.6)) == (not loop.quality_met(share, 0.6))

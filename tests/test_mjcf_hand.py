@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 from conftest import PROBE, paper_hand_xml, probe_model
 
-from atr_jax import hand, kinematics, mjcf, mjcf_hand
+from atr_jax.model import hand, kinematics, mjcf_hand
+from atr_jax.reports import mjcf
 
 ROOT = Path(__file__).resolve().parents[1]
 GRIPPER = ROOT / "examples" / "gripper" / "gripper.xml"

@@ -1,4 +1,4 @@
-"""The native energy kernel (atr_jax/native.py, csrc/) against the JAX kernel it reimplements:
+"""The native energy kernel (atr_jax/planning/native.py, csrc/) against the JAX kernel it reimplements:
 energies to float rounding and identical legality on 1e5 random states and 1e5 planner-like
 states (neighbours of legal states: both with the penetration test's sphere groups cleared at
 once and tested one by one), stacked scenes under vmap (the broadcast batch), an MJCF
@@ -17,7 +17,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from atr_jax import anneal, evaluate, hand, hand_model, mjcf_hand, native, objects, planner, scene
+from atr_jax.grasp import evaluate
+from atr_jax.model import hand, hand_model, mjcf_hand, objects, scene
+from atr_jax.planning import anneal, native, planner
 
 ROOT = Path(__file__).resolve().parents[1]
 GRIPPER = ROOT / "examples" / "gripper" / "gripper.xml"
@@ -216,7 +218,8 @@ def test_build_is_cached_by_source(tmp_path, monkeypatch):
 
 _QUERY_BATCH_SCRIPT = """
 import sys, jax, numpy as np
-from atr_jax import anneal, hand, native, objects, scene
+from atr_jax.model import hand, objects, scene
+from atr_jax.planning import anneal, native
 sc, d = scene.compile_scene(None, objects.load("doorknob")).scene, hand.paper_hand()
 keys = jax.random.split(jax.random.key(3), 4096)
 x = jax.vmap(lambda k: anneal.initial_state(k, anneal.search_space(d), "random"))(keys)
@@ -264,7 +267,7 @@ def test_cuda_source_compiles(tmp_path, flags):
 
     cmd = [
         "nvcc", "-O3", "-std=c++17", "-shared", "-Xcompiler", "-fPIC", "-arch=sm_90",
-        *flags.split(), f"-I{jax.ffi.include_dir()}", str(ROOT / "atr_jax" / "csrc" / "cuda.cu"),
+        *flags.split(), f"-I{jax.ffi.include_dir()}", str(ROOT / "atr_jax" / "planning" / "csrc" / "cuda.cu"),
         "-o", str(tmp_path / "k.so"),
     ]  # fmt: skip
     res = subprocess.run(cmd, capture_output=True, text=True, env=os.environ)
@@ -593,7 +596,7 @@ def test_resolve_planner():
 def test_resume_refuses_another_planner():
     """A run's rows record the planner; a resume that would plan with another one stops
     naming both (rows from before the field are the XLA planner's)."""
-    from atr_jax import checkpoint, config, loop
+    from atr_jax.atr import checkpoint, config, loop
 
     cfg = config.PRESETS["smoke"]
     checkpoint.check_planner(
@@ -613,7 +616,7 @@ def test_resume_refuses_another_planner():
 
 
 def test_fused_planner_is_not_sharded():
-    from atr_jax import parallel
+    from atr_jax.util import parallel
 
     mesh = parallel.chain_mesh(jax.devices()[:1])
     assert planner.resolve_planner("auto", mesh) == "fused"  # one device: nothing to shard

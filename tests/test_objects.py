@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from atr_jax import objects, sdf
+from atr_jax.model import objects, sdf
 
 MM = 1e-3
 # Bounding boxes (mm, min and max corners) implied by the OBJECTS.md profiles.

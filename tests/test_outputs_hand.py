@@ -5,7 +5,7 @@ The report and checkpoint state are synthetic (the schema atr.py writes: ``dof_n
 ``hand``, ``config["hand"]``, 6-long rows): report validation, Table III (csv, md, terminal,
 heat-map), report.md, the analysis, the sweep's DOF table, ``hand_iterNN.xml`` (the user's MJCF
 with the design's ranges, loaded by MuJoCo from another folder and read back by
-``mjcf_hand.from_mjcf``), the pictures and :func:`atr_jax.outputs.write` end to end.
+``mjcf_hand.from_mjcf``), the pictures and :func:`atr_jax.reports.outputs.write` end to end.
 """
 
 import copy
@@ -22,23 +22,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from atr_jax import (
-    analysis,
-    config,
-    hand,
-    hand_model,
-    loop,
-    mjcf,
-    mjcf_hand,
-    outputs,
-    render,
-    report_md,
-    sim,
-    sweep,
-    table3,
-)
-from atr_jax import report as rp
-from atr_jax.atr_step import levels_from_range
+from atr_jax.atr import config, loop
+from atr_jax.atr.demotion import levels_from_range
+from atr_jax.model import hand, hand_model, mjcf_hand
+from atr_jax.reports import analysis, mjcf, outputs, render, report_md, sim, table3
+from atr_jax.reports import report as rp
+from atr_jax.runs import sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 GRIPPER = ROOT / "examples" / "gripper" / "gripper.xml"

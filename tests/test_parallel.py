@@ -5,8 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from atr_jax import anneal, parallel, planner
-from atr_jax.hand import paper_hand
+from atr_jax.model.hand import paper_hand
+from atr_jax.planning import anneal, planner
+from atr_jax.util import parallel
 
 SPACE = anneal.search_space(paper_hand())
 

@@ -4,7 +4,9 @@ import jax
 import numpy as np
 import pytest
 
-from atr_jax import anneal, evaluate, hand, objects, planner, scene
+from atr_jax.grasp import evaluate
+from atr_jax.model import hand, objects, scene
+from atr_jax.planning import anneal, planner
 
 
 @pytest.mark.slow

@@ -11,8 +11,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from atr_jax import anneal, cli, hand
-from atr_jax import config as config_lib
+from atr_jax import cli
+from atr_jax.atr import config
+from atr_jax.model import hand
+from atr_jax.planning import anneal
 
 AMP, JUMP = 4.0, 2.0  # GraspIt's amplitude limits [-4, 4] and maxJump (8 / 4)
 
@@ -175,14 +177,14 @@ def test_eigen_random_start_draws_joint_values_as_the_dof_space_does():
 
 
 def test_config_records_posture_and_resume_refuses_a_change():
-    cfg = config_lib.RunConfig()
+    cfg = config.RunConfig()
     assert cfg.posture == "dof" and cfg.plan_settings().posture == "dof"
     eig = cfg.replace(posture="graspit_eigen").validate()
     assert eig.plan_settings().posture == "graspit_eigen"
     saved = cfg.to_dict()
     saved.pop("posture")  # a checkpoint written before the field: the per-DOF space
-    assert config_lib.result_differences(saved, cfg) == []
-    assert config_lib.result_differences(saved, eig) == ["posture: 'dof' -> 'graspit_eigen'"]
+    assert config.result_differences(saved, cfg) == []
+    assert config.result_differences(saved, eig) == ["posture: 'dof' -> 'graspit_eigen'"]
     with pytest.raises(ValueError, match=r"^config\.posture: invalid value 'eigen'"):
         cfg.replace(posture="eigen").validate()
 
@@ -198,10 +200,12 @@ def test_bad_posture_exits_2_naming_the_field_and_writes_nothing(tmp_path, capsy
 
 
 def test_plan_in_the_eigen_space_returns_joint_values():
-    """:func:`atr_jax.planner.plan` in the eigengrasp space (the fused planner where it builds:
+    """:func:`atr_jax.planning.planner.plan` in the eigengrasp space (the fused planner where it builds:
     it compiles in a second) returns configurations: wrist pose and joint values within the
     limits, the chains' states mapped by the space's configuration."""
-    from atr_jax import evaluate, native, objects, planner, scene
+    from atr_jax.grasp import evaluate
+    from atr_jax.model import objects, scene
+    from atr_jax.planning import native, planner
 
     d = hand.paper_hand()
     sc = scene.compile_scene(None, objects.load("two_liter_bottle")).scene
@@ -223,13 +227,14 @@ def test_plan_in_the_eigen_space_returns_joint_values():
 
 
 def test_report_records_posture_and_chains_without_a_legal_state():
-    from atr_jax import atr, report_md
+    from atr_jax.reports import report_md
+    from atr_jax.runs import driver
 
     results = [
         types.SimpleNamespace(planner_energies=np.asarray([1.0, np.inf, 3.0])),
         types.SimpleNamespace(planner_energies=np.asarray([np.inf, np.inf])),
     ]
-    assert atr.n_no_legal_state(results) == 3
+    assert driver.n_no_legal_state(results) == 3
     rep = {"config": {"posture": "graspit_eigen"}, "iterations": [{"n_no_legal_state": 3}]}
     line = report_md.posture_markdown(rep)
     assert line.startswith("- posture space: graspit_eigen (identity eigengrasps")

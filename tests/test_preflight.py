@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from atr_jax import cli, config, preflight
+from atr_jax import cli
+from atr_jax.atr import config
+from atr_jax.runs import preflight
 
 
 def _config(tmp_path, objects: str) -> str:
@@ -90,8 +92,9 @@ def test_placements_are_the_planners_legal_states():
     """The counted states are legal for the planner's energy function: re-evaluating the
     legal share with another seed gives a share of the same order (a property check), and
     every state lies within the search space."""
-    from atr_jax import anneal, hand_model, objects
-    from atr_jax import scene as scene_lib
+    from atr_jax.model import hand_model, objects
+    from atr_jax.model import scene as scene_lib
+    from atr_jax.planning import anneal
 
     hand = hand_model.load(None)
     scene = scene_lib.compile_scene(hand.design, objects.load_entry("aerosol_can"), hand).scene

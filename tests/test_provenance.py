@@ -4,7 +4,7 @@ import json
 import subprocess
 from importlib import metadata
 
-from atr_jax import provenance
+from atr_jax.util import provenance
 
 
 def test_commit_from_the_checkout_or_the_environment(tmp_path, monkeypatch):

@@ -13,8 +13,8 @@ import pytest
 from scipy.optimize import nnls
 
 from atr_jax.bench import bench_quality
-from atr_jax.evaluate import epsilons
-from atr_jax.quality import (
+from atr_jax.grasp.evaluate import epsilons
+from atr_jax.grasp.quality import (
     epsilon,
     grasp_wrenches,
     qhull_epsilon,
@@ -236,7 +236,7 @@ def test_paper_constants_eight_cone_edges_everywhere():
     default: a changed default would silently change every epsilon."""
     import inspect
 
-    from atr_jax import evaluate
+    from atr_jax.grasp import evaluate
 
     for fn in (grasp_wrenches, random_wrench_sets, evaluate.grasp_and_score):
         assert inspect.signature(fn).parameters["n_edges"].default == 8, fn.__name__
@@ -321,7 +321,7 @@ def _run_sweep(n_calls, k_range, n_range, max_live, timeout):
 
     code = textwrap.dedent(f"""
         import numpy as np, jax.numpy as jnp
-        from atr_jax import evaluate
+        from atr_jax.grasp import evaluate
         evaluate._MAX_LIVE_PROGRAMS = {max_live}
         rng = np.random.default_rng(0)
         shapes, maps, live = set(), 0, 0

@@ -1,4 +1,4 @@
-"""Gradient refinement (atr_jax.refine): its gradient against central differences in float64,
+"""Gradient refinement (atr_jax.planning.refine): its gradient against central differences in float64,
 its guarantees (never illegal, never worse, locked DOFs fixed), and the ``search`` setting."""
 
 import jax
@@ -6,8 +6,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from atr_jax import anneal, cli, energy, evaluate, hand, objects, planner, refine, scene
-from atr_jax import config as config_lib
+from atr_jax import cli
+from atr_jax.atr import config
+from atr_jax.grasp import evaluate
+from atr_jax.model import hand, objects, scene
+from atr_jax.planning import anneal, energy, planner, refine
 
 OBJECT = "two_liter_bottle"
 
@@ -54,19 +57,19 @@ def test_settings_name_the_field():
 
 
 def test_config_records_search_and_resume_refuses_a_change():
-    cfg = config_lib.RunConfig()
+    cfg = config.RunConfig()
     assert cfg.search == "anneal" and cfg.plan_settings().search == "anneal"
     ar = cfg.replace(search="anneal+refine", refine_steps=50).validate()
     ps = ar.plan_settings()
     assert ps.search == "anneal+refine" and ps.refine.n_steps == 50
     saved = cfg.to_dict()
-    for k in ("search", *config_lib.REFINE_FIELDS):
+    for k in ("search", *config.REFINE_FIELDS):
         saved.pop(k)  # a checkpoint written before the fields: annealing
-    assert config_lib.result_differences(saved, cfg) == []
-    assert "search: 'anneal' -> 'anneal+refine'" in config_lib.result_differences(saved, ar)
+    assert config.result_differences(saved, cfg) == []
+    assert "search: 'anneal' -> 'anneal+refine'" in config.result_differences(saved, ar)
     # the gradient settings are unused by annealing: changing them alone changes nothing
-    assert config_lib.result_differences(saved, cfg.replace(refine_steps=7)) == []
-    assert config_lib.result_differences(ar.to_dict(), ar.replace(refine_steps=60)) == [
+    assert config.result_differences(saved, cfg.replace(refine_steps=7)) == []
+    assert config.result_differences(ar.to_dict(), ar.replace(refine_steps=60)) == [
         "refine_steps: 50 -> 60"
     ]
 
@@ -92,7 +95,7 @@ def test_bad_search_settings_exit_2_with_one_line(tmp_path, capsys, line, field)
 
 
 def test_report_line_names_the_search():
-    from atr_jax import report_md
+    from atr_jax.reports import report_md
 
     assert report_md.search_markdown({"config": {}}) == ""
     line = report_md.search_markdown(
@@ -161,7 +164,7 @@ def test_refine_never_illegal_never_worse_and_locked_dofs_fixed(bottle):
 @pytest.mark.slow  # ~60 s: three planning programs
 @pytest.mark.parametrize("search", ["anneal+refine", "refine"])
 def test_plan_with_a_gradient_search(bottle, search):
-    """:func:`atr_jax.planner.plan` with each gradient search: legal configurations whose
+    """:func:`atr_jax.planning.planner.plan` with each gradient search: legal configurations whose
     energies the exact test reproduces, the budget counted in steps, and for
     ``"anneal+refine"`` never a worse energy than annealing alone on the same keys."""
     d = hand.paper_hand()

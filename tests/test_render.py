@@ -4,7 +4,8 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-from atr_jax import hand, render
+from atr_jax.model import hand
+from atr_jax.reports import render
 
 
 def _check_png(path, min_size=(100, 100)):

@@ -1,4 +1,4 @@
-"""A sweep's replicates as one batched ATR loop (atr_jax/replicates.py): when it applies, and
+"""A sweep's replicates as one batched ATR loop (atr_jax/runs/replicates.py): when it applies, and
 (on a smoke-like preset) the identity of every replicate with `atr-jax run` of its seed and
 settings alone: the same report (designs, levels, demotions, stopping point, every metric),
 kept grasps, planned energies and solutions, bit for bit, with one replicate masked (stopped)
@@ -13,7 +13,10 @@ import numpy as np
 import pytest
 from conftest import fingerprint
 
-from atr_jax import atr, config, evaluate, hand, objects, replicates, scene, sweep
+from atr_jax.atr import config
+from atr_jax.grasp import evaluate
+from atr_jax.model import hand, objects, scene
+from atr_jax.runs import driver, replicates, sweep
 
 # smoke, with two demotion steps, so that the replicates stop at different iterations; no hold
 # check, for time (tests/test_sweep.py runs the batched loop with it)
@@ -54,7 +57,7 @@ def test_batched_replicates_equal_single_runs(tmp_path):
     stops = set()
     for r in reps:
         single = tmp_path / f"single-{r.name}"
-        atr.run(r.config, single, progress=False, log=lambda m: None)
+        driver.run(r.config, single, progress=False, log=lambda m: None)
         got, want = fingerprint(tmp_path / "sweep" / r.name), fingerprint(single)
         for part in ("report", "grasps", "energies", "solutions"):
             assert got[part] == want[part], (r.name, part)

@@ -1,4 +1,4 @@
-"""Tests for a run's report files: schema validation (atr_jax.report), Table III (table3), the
+"""Tests for a run's report files: schema validation (atr_jax.reports.report), Table III (table3), the
 paper comparison (paper), report.md (report_md), figures and MJCF (mjcf).
 
 The synthetic report is the paper's own Table III (rows Original..7) turned into designs:
@@ -19,10 +19,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from atr_jax import checkpoint, figures, mjcf, paper, report_md, table3
-from atr_jax import report as rp
-from atr_jax.atr_step import levels_from_range
-from atr_jax.hand import DOF_NAMES, paper_hand
+from atr_jax.atr import checkpoint
+from atr_jax.atr.demotion import levels_from_range
+from atr_jax.model.hand import DOF_NAMES, paper_hand
+from atr_jax.reports import figures, mjcf, paper, report_md, table3
+from atr_jax.reports import report as rp
 
 D = np.deg2rad
 LEVEL_RANGE = {1: 0.0, 2: D(30.0), 3: D(60.0), 4: D(90.0)}
@@ -341,7 +342,7 @@ def test_atomic_write_failure_leaves_nothing(tmp_path, monkeypatch):
     def boom(src, dst):
         raise OSError("disk full")
 
-    from atr_jax import fileio
+    from atr_jax.util import fileio
 
     monkeypatch.setattr(fileio.os, "replace", boom)
     with pytest.raises(OSError, match="disk full"):
@@ -427,7 +428,7 @@ def test_stage_table_shows_draws_per_iteration_where_recorded(report):
 
 
 def test_report_devices_names_each_stretch_of_a_resumed_run():
-    from atr_jax.atr import report_devices
+    from atr_jax.runs.driver import report_devices
 
     rows = [{"index": i, "device": d} for i, d in enumerate(["gpu:H100 x1"] * 3 + ["cpu:cpu x1"])]
     assert report_devices(rows[:3], "gpu:H100 x1") == "gpu:H100 x1"
@@ -525,7 +526,7 @@ def test_validate_rejects_bad_planning_fields(report, path, value, field):
 
 
 def test_report_md_names_the_provenance(report, tmp_path):
-    from atr_jax import provenance
+    from atr_jax.util import provenance
 
     r = copy.deepcopy(report)
     r["provenance"] = provenance.provenance()
@@ -537,7 +538,7 @@ def test_report_md_names_the_provenance(report, tmp_path):
 
 
 def _with_hold(report):
-    """The synthetic report with a hold-check entry on every row (atr_jax.hold.check_design)."""
+    """The synthetic report with a hold-check entry on every row (atr_jax.grasp.hold.check_design)."""
     r = copy.deepcopy(report)
     r["config"]["objects"] = ["can", "cup"]
     for i, it in enumerate(r["iterations"]):

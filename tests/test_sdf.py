@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from atr_jax import sdf
+from atr_jax.model import sdf
 
 
 def _eval(field, pts):

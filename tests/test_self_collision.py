@@ -18,16 +18,11 @@ import numpy as np
 import pytest
 from conftest import paper_hand_xml
 
-from atr_jax import (
-    cli,
-    config,
-    energy,
-    hand_model,
-    kinematics,
-    mjcf_hand,
-    report,
-    self_collision,
-)
+from atr_jax import cli
+from atr_jax.atr import config
+from atr_jax.model import hand_model, kinematics, mjcf_hand, self_collision
+from atr_jax.planning import energy
+from atr_jax.reports import report
 
 ROOT = Path(__file__).resolve().parents[1]
 HANDS = ROOT / "tests" / "data" / "hands"

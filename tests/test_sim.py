@@ -14,9 +14,12 @@ import numpy as np
 import pytest
 
 import atr_jax
-from atr_jax import anneal, checkpoint, grasps, hand, hand_model, loop, mjcf_hand, objects, sim
-from atr_jax.config import RunConfig
-from atr_jax.hand import paper_hand
+from atr_jax.atr import checkpoint, loop
+from atr_jax.atr.config import RunConfig
+from atr_jax.model import hand, hand_model, mjcf_hand, objects
+from atr_jax.model.hand import paper_hand
+from atr_jax.planning import anneal
+from atr_jax.reports import grasps, sim
 
 ROOT = Path(__file__).resolve().parents[1]
 GRIPPER = ROOT / "examples" / "gripper" / "gripper.xml"

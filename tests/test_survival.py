@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from atr_jax import survival
+from atr_jax.planning import survival
 
 
 def _chains(rng, n_reach: int, n_censored: int, budget: int):

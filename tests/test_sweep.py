@@ -1,4 +1,4 @@
-"""`atr-jax sweep` (atr_jax/sweep.py): parsing, the replicate product, statistics over seeds
+"""`atr-jax sweep` (atr_jax/runs/sweep.py): parsing, the replicate product, statistics over seeds
 against naive numpy, sweep.md, the banded figures, and (on the smoke preset) the identity of a
 sweep's replicate with `atr-jax run` of the same seed and settings alone, and resume."""
 
@@ -12,7 +12,11 @@ import numpy as np
 import pytest
 from conftest import fingerprint
 
-from atr_jax import cli, config, hand, paper, sweep
+from atr_jax import cli
+from atr_jax.atr import config
+from atr_jax.model import hand
+from atr_jax.reports import paper
+from atr_jax.runs import sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -48,7 +52,7 @@ def test_a_sweep_over_a_nested_setting():
     """``--set hold.prune=true,false``: the replicates' configs, folder names, the batched
     loop's rule (hold settings may differ per replicate) and the resume check, which also
     takes a manifest written before the hold settings nested (flat ``hold_*`` keys)."""
-    from atr_jax import replicates
+    from atr_jax.runs import replicates
 
     smoke = config.PRESETS["smoke"]
     spec = sweep.SweepSpec.parse(smoke, "0", ["hold.prune=true,false"])
@@ -79,7 +83,7 @@ def test_a_sweep_over_a_nested_setting():
 def test_an_old_sweep_folder_resumes_as_the_same_sweep():
     """docs/paper_seeds was written with flat ``hold_*`` keys: its manifest is the sweep of
     its own base config and seeds."""
-    from atr_jax import checkpoint
+    from atr_jax.atr import checkpoint
 
     saved = json.loads((ROOT / "docs" / "paper_seeds" / "sweep.json").read_text())
     assert "hold_check" in saved["base"] and "hold" not in saved["base"]

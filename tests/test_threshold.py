@@ -8,9 +8,12 @@ import numpy as np
 import pytest
 from conftest import extracted_runs, stop_invariant
 
-from atr_jax import checkpoint, cli, rethreshold, survival, sweep
-from atr_jax import config as config_lib
+from atr_jax import cli
+from atr_jax.atr import checkpoint, config
 from atr_jax.bench import designs
+from atr_jax.planning import survival
+from atr_jax.reports import rethreshold
+from atr_jax.runs import sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDY = ROOT / "docs" / "paper_seeds" / "cpu_fused_sweep.tgz"
@@ -44,10 +47,10 @@ def test_stop_invariant_on_the_study(study):
     ],
 )
 def test_parse_threshold(value, want):
-    assert config_lib.parse_threshold(value, text_numbers=True) == want
+    assert config.parse_threshold(value, text_numbers=True) == want
     if isinstance(value, str) and not value.strip().lower().startswith("quantile"):
         with pytest.raises(ValueError, match="invalid value '12.5'"):  # a config file's string
-            config_lib.parse_threshold(value)
+            config.parse_threshold(value)
 
 
 @pytest.mark.parametrize(
@@ -56,15 +59,15 @@ def test_parse_threshold(value, want):
 )
 def test_bad_threshold_names_field_and_value(bad):
     with pytest.raises(ValueError, match=r"config\.energy_threshold: invalid value"):
-        config_lib.RunConfig(energy_threshold=bad).validate(files=False)
+        config.RunConfig(energy_threshold=bad).validate(files=False)
 
 
 def test_quantile_resolution():
     e = np.array([4.0, 1.0, 3.0, 2.0, np.inf])
-    assert config_lib.resolve_threshold("quantile:0.5", e) == 3.0
-    assert config_lib.resolve_threshold(15.0, e) == 15.0
+    assert config.resolve_threshold("quantile:0.5", e) == 3.0
+    assert config.resolve_threshold(15.0, e) == 15.0
     with pytest.raises(ValueError, match="no legal state"):
-        config_lib.resolve_threshold("quantile:0.9", e)
+        config.resolve_threshold("quantile:0.9", e)
 
 
 def test_sweep_set_takes_both_forms():
@@ -171,7 +174,7 @@ def test_quantile_run_resolves_at_iteration_0_and_resumes(tmp_path):
     assert cli.main([*argv, "--time-limit", "0.001"]) == cli.EXIT_PAUSED  # iteration 0 only
     state = json.loads((out / "checkpoint.json").read_text())["state"]
     t = state["energy_threshold"]
-    assert t == config_lib.resolve_threshold("quantile:0.8", state["energies"]["0"])
+    assert t == config.resolve_threshold("quantile:0.8", state["energies"]["0"])
     assert state["rows"][0]["quality_fraction"] == pytest.approx(0.8, abs=1 / 8)
     assert cli.main([*argv, "--resume"]) == 0  # the resolved threshold is kept, not re-made
     report = json.loads((out / "report.json").read_text())

@@ -14,7 +14,10 @@ import numpy as np
 import pytest
 from conftest import check_simulation_files
 
-from atr_jax import cli, config, hand, report
+from atr_jax import cli
+from atr_jax.atr import config
+from atr_jax.model import hand
+from atr_jax.reports import report
 
 ROOT = Path(__file__).resolve().parents[1]
 GRIPPER_TOML = ROOT / "examples" / "gripper" / "gripper.toml"

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from atr_jax import checkpoint, cli, config, hand, loop, objects, sdf
+from atr_jax import cli
+from atr_jax.atr import checkpoint, config, loop
+from atr_jax.model import hand, objects, sdf
 
 # float64 numpy points go into JAX kernels here: they must not ask JAX for float64 (a warning)
 pytestmark = pytest.mark.filterwarnings("error:Explicitly requested dtype float64:UserWarning")
@@ -167,7 +169,7 @@ def test_torus_and_mug_with_a_handle_load(files, tmp_path):
     # the plug is the grid obstacle; the table is left to the scene's half-space
     plug = np.array([0.1, 0.0, 0.01], np.float32)
     assert float(sdf.signed_distance(mug.obstacle_field, plug)) < 0
-    from atr_jax import scene
+    from atr_jax.model import scene
 
     planes, bounded = scene.split_obstacles(mug)
     assert len(planes) == 1 and len(bounded) == 1

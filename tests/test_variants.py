@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from conftest import extracted_runs
 
-from atr_jax import checkpoint, cli, variants
+from atr_jax import cli
+from atr_jax.atr import checkpoint, variants
 
 ROOT = Path(__file__).resolve().parents[1]
 ARCHIVE = ROOT / "docs" / "variants" / "h100_original_5seeds.tgz"
@@ -65,7 +66,9 @@ def test_base_rotation_variants_change_only_those_axes(tmp_path):
 
     import mujoco
 
-    from atr_jax import config, hand, mjcf
+    from atr_jax.atr import config
+    from atr_jax.model import hand
+    from atr_jax.reports import mjcf
 
     spec = importlib.util.spec_from_file_location(
         "make_base_rotation", ROOT / "examples" / "base_rotation" / "make.py"

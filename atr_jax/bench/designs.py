@@ -4,7 +4,7 @@ A run's rows may have been planned on different machines (a resumed run), so the
 not compare. :func:`bench_designs` re-plans the chosen designs of a run folder with the run's
 own config, keys and resolved threshold after one shared set-up (the programs are compiled
 before the first design is timed), and reports for each its planning seconds, its planning
-effort as survival data (:mod:`atr_jax.survival`) and whether its planned energies reproduce
+effort as survival data (:mod:`atr_jax.planning.survival`) and whether its planned energies reproduce
 the recorded ones; :func:`ratio_table` gives each design's wall-time ratio to the first.
 ``atr-jax bench designs RUN_DIR --iterations 0,K``.
 """
@@ -17,8 +17,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from atr_jax import atr, checkpoint, loop, provenance
-from atr_jax import config as config_lib
+from atr_jax.atr import checkpoint, config, loop
+from atr_jax.runs import driver
+from atr_jax.util import provenance
 
 
 def parse_iterations(text: str, n_rows: int) -> tuple[int, ...]:
@@ -53,17 +54,17 @@ def bench_designs(run_dir, iterations: str, repeats: int = 2, log=print) -> list
     if not (isinstance(repeats, int) and 1 <= repeats <= 100):
         raise ValueError(f"--repeats: expected an integer in 1..100, got {repeats!r}")
     t0 = time.perf_counter()
-    setup = atr.set_up(cfg)
-    setup = atr.with_threshold(setup, cfg, loop.threshold_of(state, cfg))
+    setup = driver.set_up(cfg)
+    setup = driver.with_threshold(setup, cfg, loop.threshold_of(state, cfg))
     log(f"set-up {time.perf_counter() - t0:.1f} s (compiled before timing)")
     base = cfg.hand_design()
-    key = config_lib.prng_key(cfg.seed)
+    key = config.prng_key(cfg.seed)
     best: dict[int, tuple] = {}
     for round_ in range(repeats):
         for i in its:
             design = checkpoint.design_at(state.rows[i], base)
             t = time.perf_counter()
-            results = atr.plan_and_rank(jax.random.fold_in(key, i), design, setup, cfg)
+            results = driver.plan_and_rank(jax.random.fold_in(key, i), design, setup, cfg)
             wall = time.perf_counter() - t
             plan_s = float(sum(r.timings["plan"] for r in results))
             if i not in best or plan_s < best[i][0]:

@@ -7,8 +7,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from atr_jax import provenance
 from atr_jax.bench.graspit import GRASPIT
+from atr_jax.util import provenance
 
 
 def bench_atr_iteration(config_fields: dict, mesh=None) -> list[dict]:
@@ -16,19 +16,19 @@ def bench_atr_iteration(config_fields: dict, mesh=None) -> list[dict]:
     epsilon, rank on every object of the original design), run twice in fresh directories:
     the first call includes compilation (and the scenes' set-up), the second is warm; the
     per-stage seconds (plan, grasp, rank) are the warm report's ``timings``."""
-    from atr_jax import atr
-    from atr_jax import config as config_lib
+    from atr_jax.atr import config
+    from atr_jax.runs import driver
 
     fields = dict(config_fields)
     if "objects" in fields:
         fields["objects"] = tuple(fields["objects"])
     changes = {"preset": "custom", **fields, "max_iterations": 0}  # nested ones dotted
-    cfg = config_lib.RunConfig().replace(**changes).validate()
+    cfg = config.RunConfig().replace(**changes).validate()
     runs = []
     for _ in range(2):
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            report = atr.run(
+            report = driver.run(
                 cfg,
                 Path(tmp) / "run",
                 progress=False,

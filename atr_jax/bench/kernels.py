@@ -16,7 +16,8 @@ import time
 import jax
 import numpy as np
 
-from atr_jax import provenance, quality
+from atr_jax.grasp import quality
+from atr_jax.util import provenance
 
 
 def _time(compiled, args, min_seconds: float = 1.0, max_reps: int = 1000) -> float:
@@ -32,13 +33,13 @@ def _time(compiled, args, min_seconds: float = 1.0, max_reps: int = 1000) -> flo
 
 def scene_of(object_name: str):
     """The collision scene of one object and the paper's hand (no MJX model)."""
-    from atr_jax import objects, scene
+    from atr_jax.model import objects, scene
 
     return scene.compile_scene(None, objects.load(object_name)).scene
 
 
 def _states(design, n: int, seed: int = 0):
-    from atr_jax import anneal
+    from atr_jax.planning import anneal
 
     space = anneal.search_space(design)
     keys = jax.random.split(jax.random.key(seed), n)
@@ -52,7 +53,8 @@ def _energy_kernel(kernel: str):
     """``state_energy(scene, lower, upper, x)`` of a kernel name: ``xla`` (the JAX kernel),
     ``native-full`` (the native kernel computing every state's energy, XLA's work) or
     ``native`` (tests in order of cost, the energy of legal states only: the planner's use)."""
-    from atr_jax import evaluate, native
+    from atr_jax.grasp import evaluate
+    from atr_jax.planning import native
 
     if kernel == "xla":
         return evaluate.state_energy
@@ -66,7 +68,7 @@ def _energy_kernel(kernel: str):
 def _kernels(kernels, name: str) -> tuple[list[str], list[dict]]:
     """The kernels that can run here, and an error row (bench ``name``) for each native one
     that cannot."""
-    from atr_jax import native
+    from atr_jax.planning import native
 
     why = None if all(k == "xla" for k in kernels) else native.why_unavailable()
     ok = [k for k in kernels if k == "xla" or why is None]
@@ -87,7 +89,7 @@ def bench_energy(
     """Contact energy + legality evaluations per second of each kernel on the same random
     states (the paper hand), with the native kernels' agreement with XLA's (legality
     mismatches, largest relative energy difference)."""
-    from atr_jax import hand
+    from atr_jax.model import hand
 
     sc, design = scene_of(object_name), hand.paper_hand()
     run_kernels, rows = _kernels(kernels, "energy")
@@ -125,8 +127,8 @@ def bench_energy(
 
 
 def _plan(key, fn, space, n_chains, n_steps, planner_name="xla"):
-    """``n_chains`` chains of ``n_steps`` from random legal starts (:func:`atr_jax.planner.plan`)."""
-    from atr_jax import anneal, planner
+    """``n_chains`` chains of ``n_steps`` from random legal starts (:func:`atr_jax.planning.planner.plan`)."""
+    from atr_jax.planning import anneal, planner
 
     chain = anneal.ChainSettings(
         n_steps=n_steps, init="random_legal", tries_per_turn=planner.auto_tries_per_turn()
@@ -143,10 +145,12 @@ def bench_anneal(
 ):
     """GraspIt-schedule annealing iterations per second (all chains together and per chain):
     ``xla`` (the XLA planner and energy), ``native`` (the XLA planner's loop with the native
-    energy kernel, :func:`atr_jax.native.energy_fn`) and ``fused`` (the fused planner: each
+    energy kernel, :func:`atr_jax.planning.native.energy_fn`) and ``fused`` (the fused planner: each
     chain's whole loop native, ``planner="fused"``). The same chains and keys, so the same
     draws where the kernels agree."""
-    from atr_jax import anneal, evaluate, hand, native
+    from atr_jax.grasp import evaluate
+    from atr_jax.model import hand
+    from atr_jax.planning import anneal, native
 
     sc, design = scene_of(object_name), hand.paper_hand()
     space = anneal.search_space(design)
@@ -183,7 +187,9 @@ def bench_anneal(
 
 def bench_autograsp(batches=(64, 512), object_name="two_liter_bottle", steps=300):
     """Autograsp + epsilon of planned preshapes, grasps per second."""
-    from atr_jax import anneal, autograsp, evaluate, hand
+    from atr_jax.grasp import autograsp, evaluate
+    from atr_jax.model import hand
+    from atr_jax.planning import anneal
 
     sc, design = scene_of(object_name), hand.paper_hand()
     fn = evaluate.energy_fn(sc, design.lower, design.upper)
@@ -213,10 +219,12 @@ def bench_autograsp(batches=(64, 512), object_name="two_liter_bottle", steps=300
 
 
 def bench_hold(batches=(16,), object_name="two_liter_bottle", steps=None, c_backend=True):
-    """MJX hold check (:mod:`atr_jax.hold`) of autograsped preshapes, grasps per second (each
+    """MJX hold check (:mod:`atr_jax.grasp.hold`) of autograsped preshapes, grasps per second (each
     grasp = settle + 6 gravity directions; ``steps`` overrides the shake steps), then (with
     ``c_backend``) the MuJoCo C backend on the same grasps, with the verdicts' agreement."""
-    from atr_jax import anneal, autograsp, evaluate, hand, hold, objects
+    from atr_jax.grasp import autograsp, evaluate, hold
+    from atr_jax.model import hand, objects
+    from atr_jax.planning import anneal
 
     sc, design = scene_of(object_name), hand.paper_hand()
     obj = objects.load(object_name)
@@ -285,8 +293,8 @@ def bench_quality(
     seed: int = 0,
     **eps_kwargs,
 ) -> list[dict]:
-    """Time epsilon (:func:`atr_jax.evaluate.epsilons`, the batch of
-    :func:`atr_jax.quality.epsilon`) against scipy's qhull on the same wrench sets.
+    """Time epsilon (:func:`atr_jax.grasp.evaluate.epsilons`, the batch of
+    :func:`atr_jax.grasp.quality.epsilon`) against scipy's qhull on the same wrench sets.
 
     Compilation is timed apart (``lower().compile()``), execution is the best of ``repeats``
     runs with ``block_until_ready``. qhull runs on the first ``n_qhull`` sets of each batch only (one
@@ -296,19 +304,19 @@ def bench_quality(
     Args:
       batch_sizes: batches to time.
       k: wrenches per set.
-      kind: wrench sets, see :func:`atr_jax.quality.random_wrench_sets`.
+      kind: wrench sets, see :func:`atr_jax.grasp.quality.random_wrench_sets`.
       n_qhull: sets per batch timed with qhull (0 to skip).
       repeats: timed executions per batch.
       seed: PRNG seed.
-      **eps_kwargs: static options forwarded to :func:`atr_jax.evaluate.epsilons` (``chunk``)
-        and :func:`atr_jax.quality.epsilon`.
+      **eps_kwargs: static options forwarded to :func:`atr_jax.grasp.evaluate.epsilons` (``chunk``)
+        and :func:`atr_jax.grasp.quality.epsilon`.
 
     Returns:
       One dict per (method, batch): ``name`` ("epsilon" or "qhull"), ``batch``, ``k``,
       ``kind``, ``grasps_per_s``, ``compile_s`` (epsilon), ``max_rel_err_inside`` (epsilon,
       against qhull), ``device``.
     """
-    from atr_jax import evaluate
+    from atr_jax.grasp import evaluate
 
     device = str(jax.devices()[0].device_kind)
     rows = []

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import jax
 
-from atr_jax import provenance
+from atr_jax.util import provenance
 
 
 def machine_info() -> dict:

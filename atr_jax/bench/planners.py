@@ -1,7 +1,7 @@
 """The three searches at equal budgets: ``atr-jax bench planners`` (table, ``--json``, a PNG).
 
 For each hand (the paper's and a user MJCF hand, by default the example three-finger
-gripper), each search (``anneal``, ``anneal+refine``, ``refine``: :data:`atr_jax.planner.SEARCHES`)
+gripper), each search (``anneal``, ``anneal+refine``, ``refine``: :data:`atr_jax.planning.planner.SEARCHES`)
 and each budget of steps per chain, :func:`bench_planners` plans ``n_chains`` chains on one
 object with the same keys and reports the best contact energy reached (the lowest and the
 median over the chains, the planner's grid field, GraspIt's mm units), the share of chains
@@ -21,7 +21,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from atr_jax import anneal, evaluate, native, planner, provenance, refine
+from atr_jax.grasp import evaluate
+from atr_jax.planning import anneal, native, planner, refine
+from atr_jax.util import provenance
 
 ROOT = Path(__file__).resolve().parents[2]
 GRIPPER = ROOT / "examples" / "gripper" / "gripper.toml"
@@ -31,10 +33,10 @@ THRESHOLDS = {"paper": 38.0, "gripper": 45.0}
 
 def hand_scene(hand: str, object_name: str):
     """``(design, scene)`` of ``hand`` (``"paper"`` or ``"gripper"``) around a built-in object."""
-    from atr_jax import config as config_lib
-    from atr_jax import hand_model, objects, scene
+    from atr_jax.atr import config
+    from atr_jax.model import hand_model, objects, scene
 
-    spec = None if hand == "paper" else config_lib.load(GRIPPER).hand
+    spec = None if hand == "paper" else config.load(GRIPPER).hand
     if hand not in THRESHOLDS:
         raise ValueError(f"bench planners: hand must be one of {tuple(THRESHOLDS)}, got {hand!r}")
     model = hand_model.load(spec)

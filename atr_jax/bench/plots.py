@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from atr_jax import fileio
 from atr_jax.bench.graspit import GRASPIT
+from atr_jax.util import fileio
 
 
 def _ok(rows, *keys):

@@ -17,12 +17,12 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from atr_jax import fileio
 from atr_jax.bench import iteration, kernels, sweeps
 from atr_jax.bench.graspit import GRASPIT_REFERENCE
 from atr_jax.bench.machine import machine_info
 from atr_jax.bench.plots import write_suite_plots
 from atr_jax.bench.tables import format_suite_markdown
+from atr_jax.util import fileio
 
 SUITE_STAGES = (
     "energy",
@@ -45,7 +45,7 @@ class SuiteSize:
       anneal_batches, anneal_steps: ``bench_anneal`` (``init="random_legal"``).
       autograsp_batches, autograsp_steps: ``bench_autograsp`` and its planning steps.
       quality_batches, quality_n_qhull, quality_repeats: ``bench_quality``.
-      atr_config: :class:`atr_jax.config.RunConfig` fields of the timed ATR iteration
+      atr_config: :class:`atr_jax.atr.config.RunConfig` fields of the timed ATR iteration
         (``max_iterations = 0``: the original design only).
       chain_counts, chain_steps, chain_chunk, chain_min_seconds: the chain-count sweep
         (``init="default"``; counts above ``chain_chunk`` run in chunks of that size).

@@ -14,8 +14,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from atr_jax import provenance
 from atr_jax.bench.kernels import error_row, scene_of
+from atr_jax.util import provenance
 
 
 def device_counts(n: int) -> list[int]:
@@ -30,7 +30,9 @@ class _Anneal:
     evaluations per chain to a few-step run). Remembers which chunk shapes it compiled."""
 
     def __init__(self, object_name: str):
-        from atr_jax import anneal, evaluate, hand
+        from atr_jax.grasp import evaluate
+        from atr_jax.model import hand
+        from atr_jax.planning import anneal
 
         sc, design = scene_of(object_name), hand.paper_hand()
         self.fn = evaluate.energy_fn(sc, design.lower, design.upper)
@@ -38,7 +40,7 @@ class _Anneal:
         self.compiled: set = set()
 
     def plan(self, seed, n, steps, chunk, mesh):
-        from atr_jax import anneal, planner
+        from atr_jax.planning import anneal, planner
 
         chain = anneal.ChainSettings(n_steps=steps, init="default")
         settings = planner.PlanSettings(n, chain, chunk_size=chunk)
@@ -128,7 +130,7 @@ def bench_device_scaling(
 ) -> list[dict]:
     """The same annealing problem on ``parallel.chain_mesh(jax.devices()[:d])`` for each ``d``
     in ``counts`` (in this process); ``efficiency = rate(d) / (d rate(1))``."""
-    from atr_jax import parallel
+    from atr_jax.util import parallel
 
     a = _Anneal(object_name)
     rows = []

@@ -1,7 +1,7 @@
 """MkDocs hooks of the documentation site: the generated configuration reference, and run folders.
 
 * ``configuration.md`` holds the marker ``<!-- runconfig-reference -->``; the build replaces it
-  with a table of every setting of :class:`atr_jax.config.RunConfig` (nested settings such as
+  with a table of every setting of :class:`atr_jax.atr.config.RunConfig` (nested settings such as
   ``hold.check`` by their dotted names; type, the three presets' values, and the field's text
   from its class's docstring), so the page cannot drift from the
   code. A field without text in the docstring is a warning, so ``mkdocs build --strict`` fails.
@@ -72,7 +72,7 @@ def _value(v) -> str:
 
 def _type(t) -> str:
     s = t if isinstance(t, str) else getattr(t, "__name__", str(t))
-    return "`" + s.replace("typing.", "").replace("atr_jax.mjcf_hand.", "") + "`"
+    return "`" + s.replace("typing.", "").replace("atr_jax.model.mjcf_hand.", "") + "`"
 
 
 def _cell(text: str) -> str:
@@ -82,8 +82,8 @@ def _cell(text: str) -> str:
 
 
 def config_reference() -> str:
-    """The markdown table of every :class:`~atr_jax.config.RunConfig` field."""
-    from atr_jax import config
+    """The markdown table of every :class:`~atr_jax.atr.config.RunConfig` field."""
+    from atr_jax.atr import config
 
     presets = [p for p in config.PRESET_NAMES if p in config.PRESETS]
     head = "| field | type | " + " | ".join(f"`{p}`" for p in presets) + " | meaning |"

@@ -10,7 +10,7 @@ axis points, at the same place:
 * ``tangential``: about the rim's tangent (a second flexion at the base, tilting the finger
   out of the palm plane).
 
-Each file is the Original design of Table I (the built-in hand's MJCF, :mod:`atr_jax.mjcf`)
+Each file is the Original design of Table I (the built-in hand's MJCF, :mod:`atr_jax.reports.mjcf`)
 with only the four ``*/base_rotation`` joint axes changed and its geoms made to collide with
 each other (the built-in hand tests self-collision itself; an MJCF hand's pairs come from
 MuJoCo's filters), with ``<exclude>`` lines for the pairs that touch at every posture (each
@@ -51,7 +51,8 @@ sag = 0.005                 # m: legality spheres about as fine as the built-in 
 
 def hand_xml(axis: str) -> str:
     """The paper hand's MJCF with every base-rotation joint about ``AXES[axis]``."""
-    from atr_jax import hand, mjcf
+    from atr_jax.model import hand
+    from atr_jax.reports import mjcf
 
     root = ET.fromstring(mjcf.hand_xml(hand.paper_hand()))
     joints = [j for j in root.iter("joint") if j.get("name", "").endswith("/base_rotation")]

@@ -1,4 +1,4 @@
-<!-- A three-finger gripper: the quick-test fixture of atr_jax.mjcf_hand.
+<!-- A three-finger gripper: the quick-test fixture of atr_jax.model.mjcf_hand.
 
 The palm is a cylinder whose pad is the plane z = 0 (approach +z); three fingers stand on its
 rim at 120 degrees, each a proximal and a distal capsule on a flexion hinge ("*_prox",

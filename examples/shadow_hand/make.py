@@ -10,7 +10,7 @@ file is read from. Run it once::
 
     python examples/shadow_hand/make.py            # -> examples/shadow_hand/shadow_with_contacts.xml
 
-then read it with ``atr_jax.mjcf_hand.from_mjcf(path, palm="rh_palm", close=CLOSE)``.
+then read it with ``atr_jax.model.mjcf_hand.from_mjcf(path, palm="rh_palm", close=CLOSE)``.
 
 Sites: ``contact_<body>`` on each finger link (proximal, middle, distal; thumb proximal,
 middle, distal), on the link's collision geom at mid-length, its z axis the pad normal: the

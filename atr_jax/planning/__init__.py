@@ -1,0 +1,1 @@
+"""The grasp planner: contact energy, simulated annealing, gradient refinement, native kernels."""

@@ -1,0 +1,1 @@
+"""The infrastructure every room uses: atomic files, the console, devices, the cache, provenance."""
