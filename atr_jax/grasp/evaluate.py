@@ -401,7 +401,6 @@ def evaluate(
     config: EvalConfig | list,
     mesh=None,
     *,
-    batched: bool = True,
     anneal_params: anneal.AnnealParams | None = None,
     grasp_params: autograsp.AutograspParams | None = None,
 ) -> list[ObjectResult | None]:
@@ -410,7 +409,9 @@ def evaluate(
     core: :func:`evaluate_object` is its one-entry case.
 
     Args:
-      keys, scenes: E keys and E same-shaped scenes.
+      keys, scenes: a list of E keys and E same-shaped scenes, planned in ONE program (a
+        vmapped entry axis: on a GPU one loop turn serves every entry's chains); or one key
+        (not a list) and a list of one scene, planned alone (a lone object's program).
       lower, upper: ``(n_dof,)`` joint limits shared by every entry, or ``(E, n_dof)`` (or a
         list of E ``(n_dof,)``): each entry its own (e.g. the (replicate, object) pairs of a
         batched sweep, each replicate with its own design).
@@ -419,8 +420,6 @@ def evaluate(
         slot, so the program's shapes and compilation stay) with the first config's threshold,
         its chains are not closed or scored, and its result is None.
       mesh: optional chain mesh (:func:`atr_jax.util.parallel.chain_mesh`).
-      batched: plan the E entries in ONE program (a vmapped entry axis: on a GPU one loop turn
-        serves every entry's chains); False: E must be 1 (a lone object's program).
       anneal_params, grasp_params: the annealer's and autograsp's parameters (defaults: the
         paper's).
 
@@ -429,12 +428,14 @@ def evaluate(
     object-batched program, whose energies may round in the last float32 bit). Each result's
     ``timings["plan"]`` is the shared planning time divided evenly between the entries.
     """
+    batched = isinstance(keys, list | tuple)
+    keys = list(keys) if batched else [keys]
     n = len(scenes)
     configs = list(config) if isinstance(config, list | tuple) else [config] * n
     if len(keys) != n or len(configs) != n:
         raise ValueError(f"evaluate: {len(keys)} keys and {len(configs)} configs for {n} scenes")
     if not batched and n != 1:
-        raise ValueError(f"evaluate: batched=False plans one scene, got {n}")
+        raise ValueError(f"evaluate: one key plans one scene, got {n} scenes")
     live = [c for c in configs if c is not None]
     if not live:
         raise ValueError("evaluate: every entry is masked")
@@ -486,13 +487,12 @@ def evaluate_object(
     """Plan, grasp, score, prune and rank for one object (see the module docstring):
     :func:`evaluate` of one entry, planned alone."""
     (res,) = evaluate(
-        [key],
+        key,
         [scene],
         lower,
         upper,
         config,
         mesh,
-        batched=False,
         anneal_params=anneal_params,
         grasp_params=grasp_params,
     )
