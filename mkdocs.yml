@@ -16,12 +16,17 @@ not_in_nav: |
   shadow_hand/
 hooks:
   - docs/hooks/pages.py
+  - docs/hooks/structure.py
 markdown_extensions:
   - admonition
   - tables
   - toc:
       permalink: true
-  - pymdownx.superfences
+  - pymdownx.superfences:
+      custom_fences:
+        - name: mermaid
+          class: mermaid
+          format: !!python/name:pymdownx.superfences.fence_code_format
 plugins:
   - search
   - mkdocstrings:

@@ -2,6 +2,9 @@
 
 * No import cycle among ``atr_jax`` modules, counting the imports inside functions too: a
   lazy import hides a cycle from Python at start-up but not from a reader.
+* The rooms (sub-packages, and the command line) import only rooms below them
+  (``docs/hooks/structure.py``: ``LAYERS``), so the room graph the architecture page draws
+  has no cycle; its arrows are counted, and so are the imports between modules.
 * The benchmarks stand outside the library: only ``atr_jax/cli.py`` and ``atr_jax/bench/``
   import ``atr_jax.bench``, and no ``atr_jax`` module imports the ``benchmarks/`` scripts.
 * Every module's docstring says in its first line what it holds, and nothing in the package
@@ -10,6 +13,7 @@
 """
 
 import ast
+import importlib.util
 import pathlib
 import re
 
@@ -17,42 +21,18 @@ PACKAGE = pathlib.Path(__file__).resolve().parents[1] / "atr_jax"
 BENCH_IMPORTERS = ("atr_jax.cli", "atr_jax.bench")  # the CLI, and the subpackage itself
 
 
-def _modules(package: pathlib.Path) -> dict[str, pathlib.Path]:
-    """``{dotted name: path}`` of every module of ``package`` (a folder)."""
-    out = {}
-    for p in sorted(package.rglob("*.py")):
-        parts = p.relative_to(package.parent).with_suffix("").parts
-        out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = p
-    return out
+def _load_structure():
+    """docs/hooks/structure.py: the import graph the architecture page draws."""
+    spec = importlib.util.spec_from_file_location(
+        "docs_structure", PACKAGE.parent / "docs" / "hooks" / "structure.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
-def _imported(name: str, path: pathlib.Path, known: set[str]) -> set[str]:
-    """Every module of ``known`` that ``name`` (at ``path``) imports, anywhere in it.
-
-    ``from P import x`` imports the module ``P.x`` where there is one, else ``P`` itself."""
-    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
-    out = set()
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
-        if isinstance(node, ast.Import):
-            targets = [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom):
-            base = node.module or ""
-            if node.level:  # relative: from the package, one level up per extra dot
-                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
-                base = ".".join(anchor + ([base] if base else []))
-            targets = [
-                f"{base}.{a.name}" if f"{base}.{a.name}" in known else base for a in node.names
-            ]
-        else:
-            continue
-        out |= {t for t in targets if t in known or t.split(".")[0] == "benchmarks"}
-    return out - {name}
-
-
-def import_graph(package: pathlib.Path = PACKAGE) -> dict[str, set[str]]:
-    """``{module: the modules (of the package, or benchmarks.*) it imports}``."""
-    mods = _modules(package)
-    return {name: _imported(name, path, set(mods)) for name, path in mods.items()}
+structure = _load_structure()
+_modules, import_graph = structure.modules, structure.import_graph
 
 
 def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
@@ -118,6 +98,50 @@ def test_no_import_cycle():
     graph = import_graph()
     assert "atr_jax.planning.anneal" in graph and "atr_jax.bench.suite" in graph
     assert find_cycle(graph) is None, " -> ".join(find_cycle(graph))
+
+
+# the counts at the last deliberate change: an arrow or import more must be meant (raise them
+# here, and see that the drawing in docs/architecture.md still reads)
+MAX_ROOM_ARROWS = 32
+MAX_MODULE_IMPORTS = 266
+
+
+def test_the_room_graph_is_acyclic_and_layered():
+    """Every module is in a room of ``LAYERS``; every import between rooms goes down the
+    layers (so the room graph has no cycle); the arrows and module imports are counted."""
+    graph = import_graph()
+    rooms = structure.room_graph(graph)
+    assert set(rooms) == set(structure.LAYERS), sorted(rooms)
+    assert find_cycle(rooms) is None, " -> ".join(find_cycle(rooms))
+    up = sorted(
+        f"{a} -> {b}"
+        for a, deps in rooms.items()
+        for b in deps
+        if structure.LAYERS.index(b) >= structure.LAYERS.index(a)
+    )
+    assert up == [], up
+    assert structure.n_arrows(rooms) <= MAX_ROOM_ARROWS < 157  # the flat house's drawing: 157
+    assert structure.n_arrows(graph) <= MAX_MODULE_IMPORTS
+    # the package's __init__ and cli are the only top-level modules
+    assert sorted(
+        m for m in graph if m.count(".") < 2 and m.split(".")[-1] not in structure.LAYERS
+    ) == ["atr_jax"]
+
+
+def test_the_room_finder_and_the_drawing():
+    graph = {
+        "atr_jax.model.hand": {"atr_jax.util.fileio", "atr_jax"},
+        "atr_jax.util.fileio": set(),
+        "atr_jax.runs.driver": {"atr_jax.model.hand", "atr_jax.runs.sweep", "benchmarks.x"},
+        "atr_jax.runs.sweep": set(),
+        "atr_jax.cli": {"atr_jax.runs.driver"},
+        "atr_jax": set(),
+    }
+    rooms = structure.room_graph(graph)
+    assert rooms == {"model": {"util"}, "util": set(), "runs": {"model"}, "cli": {"runs"}}
+    drawing = structure.mermaid(rooms)
+    assert "cli --> runs" in drawing and "runs --> model" in drawing and "model --> util" in drawing
+    assert structure.n_arrows(rooms) == 3
 
 
 def test_only_the_cli_imports_the_benchmarks():
