@@ -103,7 +103,7 @@ def test_no_import_cycle():
 # the counts at the last deliberate change: an arrow or import more must be meant (raise them
 # here, and see that the drawing in docs/architecture.md still reads)
 MAX_ROOM_ARROWS = 32
-MAX_MODULE_IMPORTS = 266
+MAX_MODULE_IMPORTS = 267
 
 
 def test_the_room_graph_is_acyclic_and_layered():
