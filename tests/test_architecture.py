@@ -120,7 +120,7 @@ def test_the_room_graph_is_acyclic_and_layered():
         if structure.LAYERS.index(b) >= structure.LAYERS.index(a)
     )
     assert up == [], up
-    assert structure.n_arrows(rooms) <= MAX_ROOM_ARROWS < 157  # the flat house's drawing: 157
+    assert structure.n_arrows(rooms) <= MAX_ROOM_ARROWS < 157  # one node per module: over 150 arrows
     assert structure.n_arrows(graph) <= MAX_MODULE_IMPORTS
     # the package's __init__ and cli are the only top-level modules
     assert sorted(
