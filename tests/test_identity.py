@@ -72,6 +72,8 @@ def _machine() -> dict:
         "cpu_model": provenance.cpu_model(),
         "jax": provenance.versions()["jax"],
         "vector_isa": _vector_isa(),
+        # the hold check runs on MuJoCo's C simulator: another version may move its verdicts
+        "mujoco": provenance.versions()["mujoco"],
     }
 
 

@@ -262,13 +262,15 @@ def next_design(design, kept: np.ndarray, cfg: config_lib.RunConfig, params):
     n_pool = len(cfg.objects) * cfg.top_k
     pool = jnp.zeros((n_pool, kept.shape[1]), jnp.float32)
     pool = pool.at[: len(kept)].set(jnp.asarray(kept, jnp.float32))
-    new, demoted = demotion.demote(
+    # at the pool's own static shape (one program per run): demote's eager padding to a power
+    # of two would sum the masked rows in another order, and round the new limits differently
+    new, demoted = demotion.demote_program(
         design,
         pool,
         n_demote=cfg.n_demote,
         mask=jnp.arange(n_pool) < len(kept),
         variant=cfg.utility_variant,
-        params=params,
+        p=demotion.DemotionParams() if params is None else params,
     )
     return new, tuple(demotion.demoted_indices(demoted))
 
