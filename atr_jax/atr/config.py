@@ -129,9 +129,6 @@ class HoldSettings:
             ("prune", self.check or not self.prune),
         ]
 
-    def replace(self, **changes) -> HoldSettings:
-        return dataclasses.replace(self, **changes)
-
 
 @dataclasses.dataclass(frozen=True)
 class RunConfig:
