@@ -98,7 +98,7 @@ PLAN_CUDA_BLOCK = 64
 # holds lanes / PLAN_SPLIT tries. PLAN_LANES: the threads per chain (None: cuda_lanes of the
 # tries times the split). Both are read when a plan is traced (the CUDA planner's layout;
 # the CPU runs one lane).
-PLAN_SPLIT = 16  # the fastest layout measured on an H100 (32 x 16: benchmarks/RESULTS.md)
+PLAN_SPLIT = 8  # the fastest over the paper budget on an H200 (32 x 8: benchmarks/RESULTS.md)
 PLAN_LANES = None
 
 
@@ -450,8 +450,36 @@ def int_blob(scene) -> np.ndarray:
         scene.distal_spheres,
         [scene.sphere_body[a] for a in groups[:-1]],
         groups,
+        unit_order(scene),
     ]
     return np.concatenate([np.asarray(p, np.int64).reshape(-1) for p in parts]).astype(np.int32)
+
+
+def unit_order(scene) -> list[int]:
+    """The legality units of the CUDA planner's split layout (``csrc/state.h``:
+    evaluate_split), ordered by finger: capsule pairs ``0..P-1``, distal spheres ``P..P+D-1``,
+    then sphere groups (:func:`sphere_groups`) ``P+D..``. A unit's fingers are the root's children
+    on the paths to its bodies; the order is by the unit's first finger, its one-finger units
+    before its pairs, so that the consecutive block of units a thread tests reads the frames of
+    few fingers. Any order gives the same legality (every test must pass)."""
+    kin = scene.kin
+    parent = list(kin.parent)
+
+    def finger(b: int) -> int:  # the root's child above body b (0: the root itself)
+        while b > 0 and parent[b] > 0:
+            b = parent[b]
+        return b
+
+    groups = sphere_groups(scene)
+    keys = []
+    for a, c in scene.capsule_pairs:
+        f = sorted((finger(scene.capsule_body[a]), finger(scene.capsule_body[c])))
+        keys.append((f[0], 1, f[1]))
+    for sp in scene.distal_spheres:
+        keys.append((finger(scene.sphere_body[sp]), 0, 0))
+    for a in groups[:-1]:
+        keys.append((finger(scene.sphere_body[a]), 0, 0))
+    return sorted(range(len(keys)), key=lambda u: (keys[u], u))
 
 
 def float_blob(scene, lower: jax.Array, upper: jax.Array) -> jax.Array:

@@ -11,6 +11,8 @@
 // or a Metropolis threshold (tests/test_native.py measures how often).
 #pragma once
 
+#include <type_traits>
+
 #include "state.h"
 
 namespace atr {
@@ -24,7 +26,7 @@ struct Key { uint32_t a, b; };
 ATR_HD uint32_t rotl(uint32_t v, int r) { return (v << r) | (v >> (32 - r)); }
 
 // threefry2x32 of one counter pair (x0 = high word, x1 = low word), 20 rounds.
-ATR_HD void threefry(Key k, uint32_t x0, uint32_t x1, uint32_t* y0, uint32_t* y1) {
+ATR_CALL void threefry(Key k, uint32_t x0, uint32_t x1, uint32_t* y0, uint32_t* y1) {
   const uint32_t ks[3] = {k.a, k.b, k.a ^ k.b ^ 0x1BD11BDAu};
   const int rot[2][4] = {{13, 15, 26, 6}, {17, 29, 16, 24}};
   x0 += ks[0];
@@ -80,10 +82,14 @@ ATR_HD Space space_of(const float* blob, int64_t n) {
           blob + 5 * n, blob + 6 * n, blob + 7 * n, blob + 8 * n};
 }
 
-// anneal.SearchSpace.configuration: the wrist pose and joints clip(offset + x) of a state x.
+// anneal.SearchSpace.configuration: the wrist pose and joints clip(offset + x) of a state x
+// (variable i: configured).
+ATR_HD float configured(const Space& sp, const float* x, int64_t i) {
+  return clampf(sp.offset[i] + x[i], sp.clamp_lower[i], sp.clamp_upper[i]);
+}
+
 ATR_HD void configuration(const Space& sp, const float* x, int64_t n, float* q) {
-  for (int64_t i = 0; i < n; ++i) q[i] = clampf(sp.offset[i] + x[i], sp.clamp_lower[i],
-                                                sp.clamp_upper[i]);
+  for (int64_t i = 0; i < n; ++i) q[i] = configured(sp, x, i);
 }
 
 // GraspIt's annealing constants (anneal.AnnealParams), 8 floats in field order.
@@ -200,32 +206,59 @@ ATR_HD float floor_mod(float v, float p) {  // jnp.mod: the result takes the div
   return r;
 }
 
-// anneal.neighbour of x (n values) at log Ty into out. Three loops: the draws (integer
-// arithmetic), every variable as a free non-circular one (branch-free: selects, no calls; the
-// compiler vectorises both), then the circular variables' wrap-around.
-ATR_HD void neighbour(Key key, const float* x, const Space& sp, float log_ty, int64_t n,
+// A neighbour's constants at log Ty (the same for every try of an iteration).
+struct Nbr { float log_l, ty, inv_t, log1p_1; };
+
+ATR_HD Nbr nbr_at(float log_ty) {
+  const float inv_t = expf(-log_ty);
+  return Nbr{softplus(-log_ty), expf(log_ty), inv_t, log1pf(inv_t)};
+}
+
+// Variable i's jump from x_i with the draw u: the free non-circular value (clamped; a fixed
+// variable its lower limit) into *out, the unclamped one returned (the circular wrap's input).
+ATR_CALL float jump(const Space& sp, const Nbr& c, int64_t i, float xi, float u, float* out) {
+  const float lo = sp.lower[i], hi = sp.upper[i], mj = sp.max_jump[i];
+  const bool circ = sp.circular[i] != 0.0f;
+  const float a = clampf((lo - xi) / mj, -1.0f, 0.0f);
+  const float b = clampf((hi - xi) / mj, 0.0f, 1.0f);
+  const float sa = ingber_s(a, c.inv_t, c.log1p_1, c.log_l);
+  const float sb = ingber_s(b, c.inv_t, c.log1p_1, c.log_l);
+  const float s_lo = circ ? -1.0f : sa, s_hi = circ ? 1.0f : sb;
+  const float s = s_lo + u * (s_hi - s_lo);
+  const float v = xi + signf(s) * c.ty * expm1_pos(fabsf(s) * c.log_l) * mj;
+  *out = sp.free[i] != 0.0f ? clampf(v, lo, hi) : lo;
+  return v;
+}
+
+ATR_HD float wrap(const Space& sp, int64_t i, float v) {  // a free circular variable's value
+  const float lo = sp.lower[i], hi = sp.upper[i];
+  return clampf(lo + floor_mod(v - lo, hi - lo), lo, hi);
+}
+
+// anneal.neighbour of x (n values) with the constants c into out. Three loops: the draws
+// (integer arithmetic), every variable as a free non-circular one (branch-free: selects, no
+// calls; the compiler vectorises both), then the circular variables' wrap-around.
+ATR_HD void neighbour(Key key, const float* x, const Space& sp, const Nbr& c, int64_t n,
                       float* out) {
-  const float log_l = softplus(-log_ty);
-  const float ty = expf(log_ty);
-  const float inv_t = expf(-log_ty), log1p_1 = log1pf(inv_t);
   float us[kMaxState], vs[kMaxState];
   for (int64_t i = 0; i < n; ++i) us[i] = uniform(key, (uint32_t)i);
-  for (int64_t i = 0; i < n; ++i) {
-    const float lo = sp.lower[i], hi = sp.upper[i], mj = sp.max_jump[i];
-    const bool circ = sp.circular[i] != 0.0f;
-    const float a = clampf((lo - x[i]) / mj, -1.0f, 0.0f);
-    const float b = clampf((hi - x[i]) / mj, 0.0f, 1.0f);
-    const float sa = ingber_s(a, inv_t, log1p_1, log_l), sb = ingber_s(b, inv_t, log1p_1, log_l);
-    const float s_lo = circ ? -1.0f : sa, s_hi = circ ? 1.0f : sb;
-    const float s = s_lo + us[i] * (s_hi - s_lo);
-    vs[i] = x[i] + signf(s) * ty * expm1_pos(fabsf(s) * log_l) * mj;
-    out[i] = sp.free[i] != 0.0f ? clampf(vs[i], lo, hi) : lo;
-  }
+  for (int64_t i = 0; i < n; ++i) vs[i] = jump(sp, c, i, x[i], us[i], &out[i]);
   for (int64_t i = 0; i < n; ++i) {
     if (sp.circular[i] == 0.0f || sp.free[i] == 0.0f) continue;
-    const float lo = sp.lower[i], hi = sp.upper[i];
-    out[i] = clampf(lo + floor_mod(vs[i] - lo, hi - lo), lo, hi);
+    out[i] = wrap(sp, i, vs[i]);
   }
+}
+
+ATR_HD void neighbour(Key key, const float* x, const Space& sp, float log_ty, int64_t n,
+                      float* out) {
+  neighbour(key, x, sp, nbr_at(log_ty), n, out);
+}
+
+// Variable i of neighbour(key, x, sp, c, n, out), alone (the same value).
+ATR_HD float neighbour_at(Key key, const float* x, const Space& sp, const Nbr& c, int64_t i) {
+  float o;
+  const float v = jump(sp, c, i, x[i], uniform(key, (uint32_t)i), &o);
+  return sp.circular[i] == 0.0f || sp.free[i] == 0.0f ? o : wrap(sp, i, v);
 }
 
 // anneal.initial_state "random" (the configuration uniform within its clamp limits, less the
@@ -277,6 +310,47 @@ ATR_HD bool legal_energy(const Q& q, const Scene& sc, const Space& sp, const flo
   return r.legal;
 }
 
+// One try of an iteration: the neighbour of x drawn with `key` into cand, then its legality
+// and energy on the query group q: neighbour() then legal_energy(), the same state, energy and
+// hint. On a group of several threads each draws every width()-th variable (neighbour_at: each
+// variable has its own counter, so the values are neighbour()'s) and they exchange them. A
+// chain's illegal try often fails the hint's test (the test that stopped its last illegal
+// state) again, so with a hint the frames that test reads (its bodies and their ancestors,
+// test_bodies) come first and a failing test ends the try there; only then come the other
+// frames the group's rank reads (`bodies`: lane_bodies) and its tests.
+template <typename Q>
+ATR_HD bool try_neighbour(const Q& q, const Scene& sc, const Space& sp, Key key,
+                          const float* x, const Nbr& nb, int64_t n, uint64_t bodies,
+                          float* cand, float* e, int32_t* hint) {
+  const int w = q.width();
+  if (w == 1) {
+    neighbour(key, x, sp, nb, n, cand);
+  } else {
+    for (int64_t i0 = 0; i0 < n; i0 += w) {
+      const int64_t i = i0 + q.rank();
+      const float v = i < n ? neighbour_at(key, x, sp, nb, i) : 0.0f;
+      for (int j = 0; j < w && i0 + j < n; ++j) cand[i0 + j] = q.shfl(v, j);
+    }
+  }
+  float c[kMaxState];
+  configuration(sp, cand, n, c);
+  V3 xpos[kMaxBodies];
+  M3 xmat[kMaxBodies];
+  uint64_t done = 0;
+  const Sizes& s = sc.s;
+  const bool hinted = *hint >= 0 && *hint < s.n_pairs + s.n_distal + s.n_spheres;
+  *e = INFINITY;
+  if (hinted) {
+    forward_some(sc, c, xpos, xmat, test_bodies(sc, *hint), &done);
+    if (!passes(sc, *hint, xpos, xmat)) return false;
+  }
+  if (!within_limits(sc, c)) return false;
+  forward_some(sc, c, xpos, xmat, bodies, &done);
+  const Result r = evaluate_frames_on(q, sc, xpos, xmat, hint, hinted);
+  *e = r.energy;
+  return r.legal;
+}
+
 // The lanes that run one chain together (the CPU: one, Solo; CUDA: a power of two up to a
 // warp, cuda.cu's Lanes; cpu.cc's EmulatedLanes). Every lane of a chain holds the same state
 // and makes the same decisions. The lanes form slots() slots of equal query groups
@@ -305,6 +379,10 @@ ATR_HD void run_chain(const Group& g, Key key, const Scene& sc, const Space& sp,
   float x[kMaxState], best[kMaxState], cand[kMaxState];
   int32_t hint = -1;  // the legality test that stopped the last illegal state
   const auto q = g.query();  // this lane's slot
+  // the frames this lane's queries read (every body for a lone thread's query batch)
+  const uint64_t bodies = std::decay_t<decltype(q)>::kBatched
+                              ? all_bodies(sc.s)
+                              : lane_bodies(sc, q.width(), q.rank());
   // the initial state
   if (cs.init == kRandomLegal) {
     bool found = false;
@@ -343,6 +421,7 @@ ATR_HD void run_chain(const Group& g, Key key, const Scene& sc, const Space& sp,
     const Key key_nbr = fold_in(key_it, 0u), key_accept = fold_in(key_it, 1u);
     const float log_ty = log_cooling(pr.t0, pr.y_c, pr.y_dims, k) + log_nbr;
     const float log_th = log_cooling(pr.t0, pr.h_c, pr.h_dims, k);
+    const Nbr nb = nbr_at(log_ty);
     bool found = false;
     float e_new = 0.0f;
     int64_t draws = cs.n_tries;
@@ -352,8 +431,8 @@ ATR_HD void run_chain(const Group& g, Key key, const Scene& sc, const Space& sp,
       bool legal = false;
       float e = 0.0f;
       if (j < cs.n_tries) {
-        neighbour(fold_in(key_nbr, (uint32_t)j), x, sp, log_ty, n, cand);
-        legal = legal_energy(q, sc, sp, cand, n, &e, &hint);
+        legal = try_neighbour(q, sc, sp, fold_in(key_nbr, (uint32_t)j), x, nb, n, bodies, cand,
+                              &e, &hint);
       }
       src = g.first(legal);
       if (src >= 0) {

@@ -13,11 +13,26 @@
 #if defined(__F16C__) && !defined(__CUDACC__)
 #include <immintrin.h>
 #endif
+#if defined(__CUDACC__)
+#include <cuda_fp16.h>
+#endif
 
 #if defined(__CUDACC__)
 #define ATR_HD __host__ __device__ __forceinline__
 #else
 #define ATR_HD inline
+#endif
+// The larger functions called from several places of the planner's loop: with ATR_NOINLINE=1
+// the CUDA build keeps one copy of each (calls) instead of inlining every call site, so the
+// planner kernel's code shrinks (instruction-cache misses: a warp's loop runs through all of
+// it); the CPU build inlines them either way.
+#ifndef ATR_NOINLINE
+#define ATR_NOINLINE 0
+#endif
+#if defined(__CUDACC__) && ATR_NOINLINE
+#define ATR_CALL __host__ __device__ __noinline__
+#else
+#define ATR_CALL ATR_HD
 #endif
 
 namespace atr {
@@ -73,7 +88,7 @@ struct Layout {  // offsets into the float blob (f) and the int blob (i)
   int64_t cap_a, cap_b, cap_radius, palm_radius, palm_thickness, com, lower, upper,
       group_centre, group_threshold, n_float;
   int64_t parent, joint_dof, joint_slide, site_body, sphere_body, capsule_body, pairs, distal,
-      group_body, group_start, n_int;
+      group_body, group_start, unit_order, n_int;
 };
 
 ATR_HD Layout layout(const Sizes& s) {
@@ -122,6 +137,7 @@ ATR_HD Layout layout(const Sizes& s) {
   l.distal = o; o += s.n_distal;
   l.group_body = o; o += s.n_groups;
   l.group_start = o; o += s.n_groups + 1;
+  l.unit_order = o; o += s.n_pairs + s.n_distal + s.n_groups;
   l.n_int = o;
   return l;
 }
@@ -316,11 +332,13 @@ ATR_HD T end_load(const Scene& sc, const Cell& c, const T& slot, Load load) {
 
 // distance.cell_distance of the penetration grid plus distance.plane_distance, from p's cell
 // and corners.
-ATR_HD float collide_value(const Scene& sc, V3 p, const Cell& c, const Corners16& h) {
+ATR_CALL float collide_value(const Scene& sc, V3 p, const Cell& c, const Corners16& h) {
   const Sizes& s = sc.s;
   float corner[8];
 #if defined(__F16C__) && !defined(__CUDACC__)
   _mm256_storeu_ps(corner, _mm256_cvtph_ps(_mm_load_si128((const __m128i*)h.h)));
+#elif defined(__CUDA_ARCH__)
+  for (int k = 0; k < 8; ++k) corner[k] = __half2float(__ushort_as_half(h.h[k]));  // exact
 #else
   for (int k = 0; k < 8; ++k) corner[k] = half_to_float(h.h[k]);
 #endif
@@ -454,7 +472,7 @@ ATR_HD float palm_distance(const Scene& sc, V3 palm_pos, const M3& palm_rot, V3 
 
 // Legality test t of a state whose frames are xpos/xmat: t < n_pairs a capsule pair, then
 // n_distal distal spheres against the palm, then n_spheres spheres against the object.
-ATR_HD bool passes(const Scene& sc, int64_t t, const V3* xpos, const M3* xmat) {
+ATR_CALL bool passes(const Scene& sc, int64_t t, const V3* xpos, const M3* xmat) {
   const Sizes& s = sc.s;
   const Layout& l = sc.l;
   const float* F = sc.f;
@@ -511,38 +529,83 @@ ATR_HD bool within_limits(const Scene& sc, const float* x) {
 // (Rodrigues, K the axis's cross-product matrix; the two products are tables,
 // native.float_blob), and the hinge about joint_pos shifts the body by
 // -(sin(angle) body_rot K + (1 - cos(angle)) body_rot K K) joint_pos: one matrix product per
-// body instead of two and the axis-angle matrix.
-ATR_HD void forward(const Scene& sc, const float* x, V3* xpos, M3* xmat) {
+// body instead of two and the axis-angle matrix. Body b's frame (b >= 1) from its parent's:
+ATR_CALL void body_frame(const Scene& sc, const float* x, int64_t b, V3* xpos, M3* xmat) {
   const Sizes& s = sc.s;
   const Layout& l = sc.l;
   const float* F = sc.f;
   const int32_t* I = sc.i;
   const float* q = x + kPose;
+  const int p = I[l.parent + b], dof = I[l.joint_dof + b];
+  M3 rot = m3(F + l.body_rot + 9 * b);  // the body in its parent's frame: rot, offset
+  V3 offset = v3(F + l.body_pos + 3 * b);
+  if (dof >= 0) {
+    float angle = q[dof];
+    if (s.general) angle = q[dof] - F[l.joint_ref + b];
+    if (s.general && I[l.joint_slide + b]) {
+      offset = add(offset, scale(mv(rot, v3(F + l.joint_axis + 3 * b)), angle));
+    } else {
+      const float sn = sinf(angle), cs = 1.0f - cosf(angle);
+      const float* rk = F + l.joint_rk + 9 * b;
+      const float* rkk = F + l.joint_rkk + 9 * b;
+      for (int i = 0; i < 9; ++i) rot.m[i] += sn * rk[i] + cs * rkk[i];
+      offset = sub(offset, add(scale(v3(F + l.joint_rk_pos + 3 * b), sn),
+                               scale(v3(F + l.joint_rkk_pos + 3 * b), cs)));
+    }
+  }
+  xpos[b] = add(xpos[p], mv(xmat[p], offset));
+  xmat[b] = mm(xmat[p], rot);
+}
+
+// The root body's frame: the wrist pose.
+ATR_HD void root_frame(const Scene& sc, const float* x, V3* xpos, M3* xmat) {
   float st = sinf(x[3]);
   V3 axis = {st * cosf(x[4]), st * sinf(x[4]), cosf(x[3])};
-  xpos[0] = add(v3(x), v3(F + l.com));
+  xpos[0] = add(v3(x), v3(sc.f + sc.l.com));
   xmat[0] = axis_angle(axis, x[5]);
-  for (int64_t b = 1; b < s.n_bodies; ++b) {
-    const int p = I[l.parent + b], dof = I[l.joint_dof + b];
-    M3 rot = m3(F + l.body_rot + 9 * b);  // the body in its parent's frame: rot, offset
-    V3 offset = v3(F + l.body_pos + 3 * b);
-    if (dof >= 0) {
-      float angle = q[dof];
-      if (s.general) angle = q[dof] - F[l.joint_ref + b];
-      if (s.general && I[l.joint_slide + b]) {
-        offset = add(offset, scale(mv(rot, v3(F + l.joint_axis + 3 * b)), angle));
-      } else {
-        const float sn = sinf(angle), cs = 1.0f - cosf(angle);
-        const float* rk = F + l.joint_rk + 9 * b;
-        const float* rkk = F + l.joint_rkk + 9 * b;
-        for (int i = 0; i < 9; ++i) rot.m[i] += sn * rk[i] + cs * rkk[i];
-        offset = sub(offset, add(scale(v3(F + l.joint_rk_pos + 3 * b), sn),
-                                 scale(v3(F + l.joint_rkk_pos + 3 * b), cs)));
-      }
-    }
-    xpos[b] = add(xpos[p], mv(xmat[p], offset));
-    xmat[b] = mm(xmat[p], rot);
+}
+
+ATR_HD void forward(const Scene& sc, const float* x, V3* xpos, M3* xmat) {
+  root_frame(sc, x, xpos, xmat);
+  for (int64_t b = 1; b < sc.s.n_bodies; ++b) body_frame(sc, x, b, xpos, xmat);
+}
+
+// The frames of the bodies of the mask `want` (bit b: body b; it holds every ancestor of its
+// bodies) that `*done` lacks, added to *done: forward's values, bit for bit.
+ATR_HD void forward_some(const Scene& sc, const float* x, V3* xpos, M3* xmat, uint64_t want,
+                         uint64_t* done) {
+  const uint64_t todo = want & ~*done;
+  if (todo & 1u) root_frame(sc, x, xpos, xmat);
+  for (int64_t b = 1; b < sc.s.n_bodies; ++b) {
+    if ((todo >> b) & 1u) body_frame(sc, x, b, xpos, xmat);
   }
+  *done |= want;
+}
+
+// Every body's bit (n_bodies <= kMaxBodies = 64).
+ATR_HD uint64_t all_bodies(const Sizes& s) {
+  return s.n_bodies >= 64 ? ~uint64_t{0} : (uint64_t{1} << s.n_bodies) - 1u;
+}
+
+// Body b and its ancestors.
+ATR_HD uint64_t with_ancestors(const Scene& sc, int64_t b) {
+  uint64_t m = 0;
+  for (; b >= 0; b = sc.i[sc.l.parent + b]) m |= uint64_t{1} << b;
+  return m;
+}
+
+// The bodies whose frames legality test t (passes()'s numbering) reads, with their ancestors.
+ATR_HD uint64_t test_bodies(const Scene& sc, int64_t t) {
+  const Sizes& s = sc.s;
+  const Layout& l = sc.l;
+  const int32_t* I = sc.i;
+  if (t < s.n_pairs) {
+    const int a = I[l.pairs + 2 * t], c = I[l.pairs + 2 * t + 1];
+    return with_ancestors(sc, I[l.capsule_body + a]) | with_ancestors(sc, I[l.capsule_body + c]);
+  }
+  t -= s.n_pairs;
+  if (t < s.n_distal) return with_ancestors(sc, I[l.sphere_body + I[l.distal + t]]) | 1u;
+  return with_ancestors(sc, I[l.sphere_body + t - s.n_distal]);
 }
 
 // The state x (kPose + n_dof floats). With `always`, the energy of every state; otherwise the
@@ -550,18 +613,28 @@ ATR_HD void forward(const Scene& sc, const float* x, V3* xpos, M3* xmat) {
 // One thread does all of a state's queries, a stage's loads issued together (begin_*, the
 // query batch): the CPU's evaluation, and the CUDA energy kernel's; evaluate_split (below)
 // spreads them over a group of threads.
+ATR_HD Result evaluate_frames(const Scene& sc, const V3* xpos, const M3* xmat, bool legal,
+                              bool always, int32_t* hint, bool hint_passed);
+
 ATR_HD Result evaluate(const Scene& sc, const float* x, bool always,
                        int32_t* hint = nullptr) {
+  bool legal = within_limits(sc, x);
+  if (!legal && !always) return Result{INFINITY, false};
+  V3 xpos[kMaxBodies];
+  M3 xmat[kMaxBodies];
+  forward(sc, x, xpos, xmat);
+  return evaluate_frames(sc, xpos, xmat, legal, always, hint, false);
+}
+
+// evaluate's tests and energy on the state's frames (`legal`: within its limits). With
+// `hint_passed`, the hint's test has passed already (the planner's lazy tries, chain.h).
+ATR_HD Result evaluate_frames(const Scene& sc, const V3* xpos, const M3* xmat, bool legal,
+                              bool always, int32_t* hint, bool hint_passed) {
   const Sizes& s = sc.s;
   const Layout& l = sc.l;
   const float* F = sc.f;
   const int32_t* I = sc.i;
-  bool legal = within_limits(sc, x);
   Result res{INFINITY, false};
-  if (!legal && !always) return res;
-  V3 xpos[kMaxBodies];
-  M3 xmat[kMaxBodies];
-  forward(sc, x, xpos, xmat);
 
   // self-collision (capsule pairs, then the distal spheres against the palm), then the
   // penetration of the object and its obstacles: test t of n_tests(s). The test that stopped
@@ -571,7 +644,7 @@ ATR_HD Result evaluate(const Scene& sc, const float* x, bool always,
   // query at a group's centre clears all of them when it is >= the group's threshold (the
   // grid's Lipschitz bound, native.group_thresholds); else they are tested one by one.
   const int64_t n_self = s.n_pairs + s.n_distal, n_tests = n_self + s.n_spheres;
-  if (hint && *hint >= 0 && *hint < n_tests && !always) {
+  if (hint && *hint >= 0 && *hint < n_tests && !always && !hint_passed) {
     if (!passes(sc, *hint, xpos, xmat)) return res;
   }
   for (int64_t t = 0; t < n_self && (legal || always); ++t) {
@@ -666,8 +739,9 @@ struct One {
 };
 
 // Sphere group g's penetration test (its centre's query clears it, else its spheres one by
-// one, as evaluate): the first failed test's number (passes()'s numbering), or -1.
-ATR_HD int64_t group_fails(const Scene& sc, int64_t g, const V3* xpos, const M3* xmat) {
+// one, as evaluate, their corners loaded together first): the first failed test's number
+// (passes()'s numbering), or -1.
+ATR_CALL int64_t group_fails(const Scene& sc, int64_t g, const V3* xpos, const M3* xmat) {
   const Layout& l = sc.l;
   const float* F = sc.f;
   const int32_t* I = sc.i;
@@ -675,14 +749,28 @@ ATR_HD int64_t group_fails(const Scene& sc, int64_t g, const V3* xpos, const M3*
   const V3 centre = add(xpos[b], mv(xmat[b], v3(F + l.group_centre + 3 * g)));
   if (collide_distance(sc, centre) >= F[l.group_threshold + g]) return -1;
   const int64_t n_self = sc.s.n_pairs + sc.s.n_distal;
-  for (int64_t k = I[l.group_start + g]; k < I[l.group_start + g + 1]; ++k) {
-    if (!passes(sc, n_self + k, xpos, xmat)) return n_self + k;
+  const int64_t k0 = I[l.group_start + g], k1 = I[l.group_start + g + 1];
+  V3 sphere[kMaxGroupSize];
+  Cell cell[kMaxGroupSize];
+  Corners16 corners[kMaxGroupSize];
+  for (int64_t k = k0; k < k1 && k - k0 < kMaxGroupSize; ++k) {
+    const int bk = I[l.sphere_body + k];
+    sphere[k - k0] = add(xpos[bk], mv(xmat[bk], v3(F + l.sphere_pos + 3 * k)));
+    cell[k - k0] = collide_cell(sc, sphere[k - k0]);
+    corners[k - k0] = load_corners(sc, cell[k - k0]);
+  }
+  for (int64_t k = k0; k < k1; ++k) {
+    const int64_t i = k - k0;
+    const bool ok = i < kMaxGroupSize ? collide_value(sc, sphere[i], cell[i], corners[i]) >=
+                                            F[l.sphere_radius + k]
+                                      : passes(sc, n_self + k, xpos, xmat);
+    if (!ok) return n_self + k;
   }
   return -1;
 }
 
 // Contact site k's term of energy.contact_energy (|d| + alignment), as evaluate's.
-ATR_HD float site_value(const Scene& sc, int64_t k, const V3* xpos, const M3* xmat) {
+ATR_CALL float site_value(const Scene& sc, int64_t k, const V3* xpos, const M3* xmat) {
   const Layout& l = sc.l;
   const float* F = sc.f;
   const int b = sc.i[l.site_body + k];
@@ -693,33 +781,94 @@ ATR_HD float site_value(const Scene& sc, int64_t k, const V3* xpos, const M3* xm
 }
 
 // evaluate(sc, x, false, hint) with one state's queries spread over the group q's ranks: every
-// rank computes the limits and the frames (the same values: no exchange), then the legality
-// tests go in rounds of q.width(), unit u in rank u % width (a capsule pair, a distal sphere,
-// then a sphere group: passes(), group_fails()), a round's failure stopping every rank (first);
-// a legal state's contact sites likewise, site k in rank k % width, and every rank adds the
-// sites' terms in the order of k (shfl from each rank in turn): the one-thread sum, so the
+// rank computes the limits and the frames its queries read (the same values: no exchange),
+// then the legality tests go in rounds, rank r taking the r-th block of the units in the
+// scene's unit order (a capsule pair, a distal sphere, then a sphere group: passes(),
+// group_fails(); native.unit_order sorts them by finger, so that a rank's units read few
+// bodies' frames: lane_bodies), a round's failure stopping every rank (first); a legal
+// state's contact sites likewise, rank r taking the r-th block of sites, and every rank adds
+// the sites' terms in the order of k (shfl from each rank in turn): the one-thread sum, so the
 // energy is evaluate's to the bit where each term is (the same functions on the same inputs)
-// and the decisions are the one-thread layout's. `*hint` (the test that stopped this group's
-// previous illegal state, run first by every rank) is the same in every rank. No arrays but
-// the frames: no query batch (a GPU thread's local memory).
+// and the decisions are the one-thread layout's (a state is legal when every test passes, in
+// any order). `*hint` (the test that stopped this group's previous illegal state, run first
+// by every rank) is the same in every rank. No arrays but the frames and a rank's site terms:
+// no query batch (a GPU thread's local memory).
+constexpr int kMaxSiteBlock = 8;  // site terms a rank holds (more: one site per rank a round)
+
+// The units and sites per rank of a group of `w` threads (blocks: ceil(n / w)); sites go in
+// blocks while a block holds at most kMaxSiteBlock of them, else round-robin.
+ATR_HD int64_t unit_block(const Sizes& s, int w) {
+  return (s.n_pairs + s.n_distal + s.n_groups + w - 1) / w;
+}
+ATR_HD int64_t site_block(const Sizes& s, int w) {
+  const int64_t b = (s.n_sites + w - 1) / w;
+  return b <= kMaxSiteBlock ? b : 0;
+}
+
+// The sites of rank r among w: its block, or (site_block 0) every w-th from r.
+ATR_HD int64_t site_of(const Sizes& s, int w, int r, int64_t j) {
+  const int64_t b = site_block(s, w);
+  return b > 0 ? r * b + j : r + j * w;
+}
+ATR_HD int64_t site_rounds(const Sizes& s, int w) {
+  const int64_t b = site_block(s, w);
+  return b > 0 ? b : (s.n_sites + w - 1) / w;
+}
+
+// The bodies (with their ancestors) whose frames rank r of a group of w threads reads in
+// evaluate_split: those of its units and its sites (all bodies for a lone thread).
+ATR_HD uint64_t lane_bodies(const Scene& sc, int w, int r) {
+  const Sizes& s = sc.s;
+  if (w <= 1) return all_bodies(s);
+  const int64_t n_self = s.n_pairs + s.n_distal, n_units = n_self + s.n_groups;
+  const int64_t per = unit_block(s, w);
+  uint64_t m = 1u;
+  for (int64_t j = 0; j < per && r * per + j < n_units; ++j) {
+    const int64_t u = sc.i[sc.l.unit_order + r * per + j];
+    m |= u < n_self ? test_bodies(sc, u) : with_ancestors(sc, sc.i[sc.l.group_body + u - n_self]);
+  }
+  for (int64_t j = 0; j < site_rounds(s, w); ++j) {
+    const int64_t k = site_of(s, w, r, j);
+    if (k < s.n_sites) m |= with_ancestors(sc, sc.i[sc.l.site_body + k]);
+  }
+  return m;
+}
+
+template <typename Q>
+ATR_CALL Result evaluate_split_frames(const Q& q, const Scene& sc, const V3* xpos,
+                                    const M3* xmat, int32_t* hint, bool hint_passed);
+
 template <typename Q>
 ATR_HD Result evaluate_split(const Q& q, const Scene& sc, const float* x, int32_t* hint) {
-  const Sizes& s = sc.s;
-  Result res{INFINITY, false};
-  if (!within_limits(sc, x)) return res;
+  if (!within_limits(sc, x)) return Result{INFINITY, false};
   V3 xpos[kMaxBodies];
   M3 xmat[kMaxBodies];
   forward(sc, x, xpos, xmat);
+  return evaluate_split_frames(q, sc, xpos, xmat, hint, false);
+}
+
+// evaluate_split's tests and energy on the state's frames (within its limits; `hint_passed`:
+// the hint's test has passed already).
+template <typename Q>
+ATR_CALL Result evaluate_split_frames(const Q& q, const Scene& sc, const V3* xpos,
+                                    const M3* xmat, int32_t* hint, bool hint_passed) {
+  const Sizes& s = sc.s;
+  Result res{INFINITY, false};
   const int64_t n_self = s.n_pairs + s.n_distal, n_tests = n_self + s.n_spheres;
   const int64_t n_units = n_self + s.n_groups;
-  if (*hint >= 0 && *hint < n_tests && !passes(sc, *hint, xpos, xmat)) return res;
-  const int w = q.width();
-  for (int64_t u0 = 0; u0 < n_units; u0 += w) {
-    const int64_t u = u0 + q.rank();
+  if (!hint_passed && *hint >= 0 && *hint < n_tests && !passes(sc, *hint, xpos, xmat)) {
+    return res;
+  }
+  const int w = q.width(), r = q.rank();
+  const int64_t per = unit_block(s, w);
+  for (int64_t j = 0; j < per; ++j) {
+    const int64_t at = r * per + j;
+    const int64_t u = at < n_units ? sc.i[sc.l.unit_order + at] : -1;
     int64_t fail = -1;
-    if (u < n_self) {
+    if (u < 0) {
+    } else if (u < n_self) {
       fail = passes(sc, u, xpos, xmat) ? -1 : u;
-    } else if (u < n_units) {
+    } else {
       fail = group_fails(sc, u - n_self, xpos, xmat);
     }
     const int src = q.first(fail >= 0);
@@ -729,10 +878,20 @@ ATR_HD Result evaluate_split(const Q& q, const Scene& sc, const float* x, int32_
     }
   }
   float total = 0.0f;
-  for (int64_t k0 = 0; k0 < s.n_sites; k0 += w) {
-    const int64_t k = k0 + q.rank();
-    const float v = k < s.n_sites ? site_value(sc, k, xpos, xmat) : 0.0f;
-    for (int j = 0; j < w && k0 + j < s.n_sites; ++j) total += q.shfl(v, j);
+  const int64_t sb = site_block(s, w);
+  if (sb > 0) {  // rank r's block of sites, then the sum in site order
+    float v[kMaxSiteBlock];
+    for (int64_t j = 0; j < sb; ++j) {
+      const int64_t k = r * sb + j;
+      v[j] = k < s.n_sites ? site_value(sc, k, xpos, xmat) : 0.0f;
+    }
+    for (int64_t k = 0; k < s.n_sites; ++k) total += q.shfl(v[k % sb], (int)(k / sb));
+  } else {
+    for (int64_t k0 = 0; k0 < s.n_sites; k0 += w) {
+      const int64_t k = k0 + r;
+      const float v = k < s.n_sites ? site_value(sc, k, xpos, xmat) : 0.0f;
+      for (int j = 0; j < w && k0 + j < s.n_sites; ++j) total += q.shfl(v, j);
+    }
   }
   res.energy = total / (float)s.n_sites;
   res.legal = std::isfinite(res.energy);
@@ -748,6 +907,18 @@ ATR_HD Result evaluate_on(const Q& q, const Scene& sc, const float* x, int32_t* 
     return evaluate(sc, x, false, hint);
   } else {
     return evaluate_split(q, sc, x, hint);
+  }
+}
+
+// evaluate_on's tests and energy on the frames of a state within its limits.
+template <typename Q>
+ATR_HD Result evaluate_frames_on(const Q& q, const Scene& sc, const V3* xpos, const M3* xmat,
+                                 int32_t* hint, bool hint_passed) {
+  if constexpr (Q::kBatched) {
+    (void)q;
+    return evaluate_frames(sc, xpos, xmat, true, false, hint, hint_passed);
+  } else {
+    return evaluate_split_frames(q, sc, xpos, xmat, hint, hint_passed);
   }
 }
 
