@@ -121,6 +121,36 @@ def test_sphere_groups_partition_the_spheres(doorknob):
         assert thresholds[g] >= need.max() + 0.5 * native.GROUP_TOL
 
 
+def test_unit_order_is_a_permutation_by_finger(doorknob):
+    """The split layout's legality units (capsule pairs, distal spheres, sphere groups) in
+    native.unit_order: each once, grouped by their first finger (the root's child above their
+    bodies), that finger's one-finger units before its pairs."""
+    sc, _ = doorknob
+    order = native.unit_order(sc)
+    n_pairs, n_distal = len(sc.capsule_pairs), len(sc.distal_spheres)
+    groups = native.sphere_groups(sc)
+    assert sorted(order) == list(range(n_pairs + n_distal + len(groups) - 1))
+    parent = list(sc.kin.parent)
+
+    def finger(b):
+        while b > 0 and parent[b] > 0:
+            b = parent[b]
+        return b
+
+    def key(u):
+        if u < n_pairs:
+            a, c = sc.capsule_pairs[u]
+            f = sorted((finger(sc.capsule_body[a]), finger(sc.capsule_body[c])))
+            return (f[0], 1)
+        if u < n_pairs + n_distal:
+            return (finger(sc.sphere_body[sc.distal_spheres[u - n_pairs]]), 0)
+        return (finger(sc.sphere_body[groups[u - n_pairs - n_distal]]), 0)
+
+    keys = [key(u) for u in order]
+    assert keys == sorted(keys)
+    assert len({k[0] for k in keys}) > 2  # the palm and several fingers
+
+
 @pytest.mark.slow  # ~80 s on 2 cores; test_fused_planner_on_stacked_entries stays quick
 def test_stacked_scenes_broadcast_as_per_object_calls():
     """Two objects' scenes stacked (the planner's object axis) and per-entry joint limits: the
@@ -259,6 +289,7 @@ def test_query_batch_of_a_build_changes_no_answer(tmp_path):
         "",
         # the layout before evaluate_split (benchmarks/fused_gpu.sh's baseline build)
         pytest.param("-DATR_CUDA_BATCHED=1 -DATR_LDG=0", marks=pytest.mark.slow, id="batched"),
+        pytest.param("-DATR_NOINLINE=0", marks=pytest.mark.slow, id="inlined"),
     ],
 )
 def test_cuda_source_compiles(tmp_path, flags):
