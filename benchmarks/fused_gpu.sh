@@ -8,7 +8,8 @@
 #   1 build (ptxas -v) and resources: registers, stack frame, spills, occupancy per kernel
 #   2 the CUDA equivalence tests (tests/test_native.py: the lane layouts, 1e5 states, replay)
 #   3 one paper design: fused layouts (LANESxSPLIT) and XLA on the same keys, warm
-#   4 the layout before evaluate_split (a build with -DATR_CUDA_BATCHED=1 -DATR_LDG=0)
+#   4 the layout before evaluate_split (a build with -DATR_CUDA_BATCHED=1 -DATR_LDG=0), and
+#     the -DATR_NOINLINE=1 build
 #   5 energy states/s; 6 the paper preset with the fastest layout, --time-limit
 T=${T:-560}
 OUT=${OUT:-benchmarks/results/gpu}
@@ -85,6 +86,14 @@ TAIL=4 step baseline 100 env ATR_NATIVE_FLAGS="-DATR_CUDA_BATCHED=1 -DATR_LDG=0"
   python3 benchmarks/fused_planner.py --planners fused --steps "$STEPS" --warm $FP_EXTRA \
   --out "$OUT/fused_10k_baseline.json"
 
+# shellcheck disable=SC2086
+# 4b: the build that keeps one copy of the kernel's larger functions (calls instead of inlined
+# copies: the planner's code 199 KB instead of 359 KB): whether instruction fetch is what a
+# try waits on
+TAIL=4 step noinline 100 env ATR_NATIVE_FLAGS="-DATR_NOINLINE=1" \
+  python3 benchmarks/fused_planner.py --planners fused --steps "$STEPS" --warm $FP_EXTRA \
+  --out "$OUT/fused_10k_noinline.json"
+
 # 5: energy + legality, states/s
 # shellcheck disable=SC2086
 TAIL=8 step energy 60 python3 -m atr_jax.cli bench energy --batch $ENERGY_BATCH --json
@@ -139,11 +148,13 @@ for r in (res or {}).get("rows", []):
           f"(occupancy {r['occupancy']:.2f}, {r['sms']} SMs)")
 print("| planner | lanes x split | s (warm) | us / iteration | same decisions | same best |")
 print("|---|---:|---:|---:|---:|---:|")
-for name in ("fused_10k.json", "fused_10k_baseline.json"):
+for name in ("fused_10k.json", "fused_10k_baseline.json", "fused_10k_noinline.json"):
     for r in (load(name) or {}).get("rows", []):
         layout = "" if r.get("lanes") is None else f"{r['lanes']}x{r['split']}"
         if "baseline" in name:
             layout += " (batched build)"
+        if "noinline" in name:
+            layout += " (noinline build)"
         warm = r["warm_seconds"] if r["warm_seconds"] is not None else float("nan")
         print(f"| {r['planner']} | {layout} | {warm:.2f} | {r['us_per_iteration']:.1f} | "
               f"{r['same_decisions']:.3f} | {r['same_best']:.3f} |")
