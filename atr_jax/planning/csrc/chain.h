@@ -310,18 +310,40 @@ ATR_HD bool legal_energy(const Q& q, const Scene& sc, const Space& sp, const flo
   return r.legal;
 }
 
+// The legality tests that stopped a chain's recent illegal states, the most recent first (-1:
+// none): a chain's illegal tries mostly fail one of a few tests (the fingertips against the
+// object as the chain cools), so try_neighbour runs these first. ATR_HINTS (a build may set
+// it) is how many are kept; 1 keeps the last one only.
+#ifndef ATR_HINTS
+#define ATR_HINTS 8
+#endif
+constexpr int kHints = ATR_HINTS;
+struct Hints { int32_t t[kHints]; };
+
+ATR_HD void hints_clear(Hints* h) {
+  for (int k = 0; k < kHints; ++k) h->t[k] = -1;
+}
+
+// Test t to the front (the oldest drops out if t was not held).
+ATR_HD void hints_front(Hints* h, int32_t t) {
+  int k = 0;
+  while (k < kHints - 1 && h->t[k] != t) ++k;
+  for (; k > 0; --k) h->t[k] = h->t[k - 1];
+  h->t[0] = t;
+}
+
 // One try of an iteration: the neighbour of x drawn with `key` into cand, then its legality
-// and energy on the query group q: neighbour() then legal_energy(), the same state, energy and
-// hint. On a group of several threads each draws every width()-th variable (neighbour_at: each
-// variable has its own counter, so the values are neighbour()'s) and they exchange them. A
-// chain's illegal try often fails the hint's test (the test that stopped its last illegal
-// state) again, so with a hint the frames that test reads (its bodies and their ancestors,
-// test_bodies) come first and a failing test ends the try there; only then come the other
-// frames the group's rank reads (`bodies`: lane_bodies) and its tests.
+// and energy on the query group q: neighbour() then legal_energy(), the same state and energy
+// (a state is legal when every test passes, in any order). On a group of several threads each
+// draws every width()-th variable (neighbour_at: each variable has its own counter, so the
+// values are neighbour()'s) and they exchange them. The hints' tests run first, on the frames
+// they read alone (their bodies and ancestors, test_bodies), and a failing one ends the try
+// there; only then come the other frames the group's rank reads (`bodies`: lane_bodies) and
+// its tests. A failed test goes to the hints' front.
 template <typename Q>
 ATR_HD bool try_neighbour(const Q& q, const Scene& sc, const Space& sp, Key key,
                           const float* x, const Nbr& nb, int64_t n, uint64_t bodies,
-                          float* cand, float* e, int32_t* hint) {
+                          float* cand, float* e, Hints* hints) {
   const int w = q.width();
   if (w == 1) {
     neighbour(key, x, sp, nb, n, cand);
@@ -336,17 +358,48 @@ ATR_HD bool try_neighbour(const Q& q, const Scene& sc, const Space& sp, Key key,
   configuration(sp, cand, n, c);
   V3 xpos[kMaxBodies];
   M3 xmat[kMaxBodies];
-  uint64_t done = 0;
+  uint64_t done = 0, want = 0;
   const Sizes& s = sc.s;
-  const bool hinted = *hint >= 0 && *hint < s.n_pairs + s.n_distal + s.n_spheres;
+  const int64_t n_tests = s.n_pairs + s.n_distal + s.n_spheres;
   *e = INFINITY;
-  if (hinted) {
-    forward_some(sc, c, xpos, xmat, test_bodies(sc, *hint), &done);
-    if (!passes(sc, *hint, xpos, xmat)) return false;
+  bool hinted = false;  // some hint was tested (and passed)
+  if (w == 1) {
+    for (int k = 0; k < kHints; ++k) {
+      if (hints->t[k] >= 0 && hints->t[k] < n_tests) want |= test_bodies(sc, hints->t[k]);
+    }
+    if (want) {
+      hinted = true;
+      forward_some(sc, c, xpos, xmat, want, &done);
+      for (int k = 0; k < kHints; ++k) {
+        const int32_t t = hints->t[k];
+        if (t >= 0 && t < n_tests && !passes(sc, t, xpos, xmat)) {
+          hints_front(hints, t);
+          return false;
+        }
+      }
+    }
+  } else {  // rank r tests hints r, r + w, ... on their own frames; the lowest failing one wins
+    hinted = hints->t[0] >= 0;
+    for (int k0 = 0; k0 < kHints && hinted; k0 += w) {
+      const int k = k0 + q.rank();
+      const int32_t t = k < kHints ? hints->t[k] : -1;
+      bool fail = false;
+      if (t >= 0 && t < n_tests) {
+        forward_some(sc, c, xpos, xmat, test_bodies(sc, t), &done);
+        fail = !passes(sc, t, xpos, xmat);
+      }
+      const int src = q.first(fail);
+      if (src >= 0) {
+        hints_front(hints, (int32_t)q.shfl((int)t, src));
+        return false;
+      }
+    }
   }
   if (!within_limits(sc, c)) return false;
   forward_some(sc, c, xpos, xmat, bodies, &done);
-  const Result r = evaluate_frames_on(q, sc, xpos, xmat, hint, hinted);
+  int32_t hint = hints->t[0];  // passed: the tests skip it
+  const Result r = evaluate_frames_on(q, sc, xpos, xmat, &hint, hinted);
+  if (hint != hints->t[0]) hints_front(hints, hint);
   *e = r.energy;
   return r.legal;
 }
@@ -377,7 +430,7 @@ ATR_HD void run_chain(const Group& g, Key key, const Scene& sc, const Space& sp,
                       const ChainOut& out, int64_t m) {
   const Key key_init = fold_in(key, 0u), key_steps = fold_in(key, 1u);  // split(key)
   float x[kMaxState], best[kMaxState], cand[kMaxState];
-  int32_t hint = -1;  // the legality test that stopped the last illegal state
+  int32_t hint = -1;  // the legality test that stopped the last illegal initial draw
   const auto q = g.query();  // this lane's slot
   // the frames this lane's queries read (every body for a lone thread's query batch)
   const uint64_t bodies = std::decay_t<decltype(q)>::kBatched
@@ -407,6 +460,9 @@ ATR_HD void run_chain(const Group& g, Key key, const Scene& sc, const Space& sp,
     default_state(sp, n, x);
   }
   for (int64_t i = 0; i < n; ++i) best[i] = x[i];
+  Hints hints;
+  hints_clear(&hints);
+  hints.t[0] = hint;
   const bool writer = g.writer();
   float* trace = out.trace + m * cs.n_blocks;
   if (writer) {
@@ -432,7 +488,7 @@ ATR_HD void run_chain(const Group& g, Key key, const Scene& sc, const Space& sp,
       float e = 0.0f;
       if (j < cs.n_tries) {
         legal = try_neighbour(q, sc, sp, fold_in(key_nbr, (uint32_t)j), x, nb, n, bodies, cand,
-                              &e, &hint);
+                              &e, &hints);
       }
       src = g.first(legal);
       if (src >= 0) {
