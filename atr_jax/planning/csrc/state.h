@@ -507,6 +507,21 @@ ATR_CALL bool passes(const Scene& sc, int64_t t, const V3* xpos, const M3* xmat)
   return collide_distance(sc, p) >= F[l.sphere_radius + t];
 }
 
+// Sphere group g's spheres (its first kMaxGroupSize): their centres, cells, and their corners'
+// loads begun together (begin_corners; end_load reads them).
+ATR_HD void begin_group(const Scene& sc, int64_t g, const V3* xpos, const M3* xmat, V3* sphere,
+                        Cell* cell, Corners16* corners) {
+  const Layout& l = sc.l;
+  const int32_t* I = sc.i;
+  const int64_t k0 = I[l.group_start + g], k1 = I[l.group_start + g + 1];
+  for (int64_t k = k0; k < k1 && k - k0 < kMaxGroupSize; ++k) {
+    const int b = I[l.sphere_body + k];
+    sphere[k - k0] = add(xpos[b], mv(xmat[b], v3(sc.f + l.sphere_pos + 3 * k)));
+    cell[k - k0] = collide_cell(sc, sphere[k - k0]);
+    begin_corners(sc, cell[k - k0], &corners[k - k0]);
+  }
+}
+
 struct Result {
   float energy;
   bool legal;
@@ -674,12 +689,7 @@ ATR_HD Result evaluate_frames(const Scene& sc, const V3* xpos, const M3* xmat, b
       V3 sphere[kMaxGroupSize];
       Cell scell[kMaxGroupSize];
       Corners16 scorners[kMaxGroupSize];
-      for (int64_t k = k0; k < k1 && k - k0 < kMaxGroupSize; ++k) {
-        const int b = I[l.sphere_body + k];
-        sphere[k - k0] = add(xpos[b], mv(xmat[b], v3(F + l.sphere_pos + 3 * k)));
-        scell[k - k0] = collide_cell(sc, sphere[k - k0]);
-        begin_corners(sc, scell[k - k0], &scorners[k - k0]);
-      }
+      begin_group(sc, g, xpos, xmat, sphere, scell, scorners);
       for (int64_t k = k0; k < k1 && (legal || always); ++k) {
         const int64_t t = n_self + k, i = k - k0;
         if (hint && t == *hint && !always) continue;
@@ -753,17 +763,14 @@ ATR_CALL int64_t group_fails(const Scene& sc, int64_t g, const V3* xpos, const M
   V3 sphere[kMaxGroupSize];
   Cell cell[kMaxGroupSize];
   Corners16 corners[kMaxGroupSize];
-  for (int64_t k = k0; k < k1 && k - k0 < kMaxGroupSize; ++k) {
-    const int bk = I[l.sphere_body + k];
-    sphere[k - k0] = add(xpos[bk], mv(xmat[bk], v3(F + l.sphere_pos + 3 * k)));
-    cell[k - k0] = collide_cell(sc, sphere[k - k0]);
-    corners[k - k0] = load_corners(sc, cell[k - k0]);
-  }
+  begin_group(sc, g, xpos, xmat, sphere, cell, corners);
   for (int64_t k = k0; k < k1; ++k) {
     const int64_t i = k - k0;
-    const bool ok = i < kMaxGroupSize ? collide_value(sc, sphere[i], cell[i], corners[i]) >=
-                                            F[l.sphere_radius + k]
-                                      : passes(sc, n_self + k, xpos, xmat);
+    const bool ok = i < kMaxGroupSize
+                        ? collide_value(sc, sphere[i], cell[i],
+                                        end_load(sc, cell[i], corners[i], load_corners)) >=
+                              F[l.sphere_radius + k]
+                        : passes(sc, n_self + k, xpos, xmat);
     if (!ok) return n_self + k;
   }
   return -1;
