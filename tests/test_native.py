@@ -289,7 +289,7 @@ def test_query_batch_of_a_build_changes_no_answer(tmp_path):
         "",
         # the layout before evaluate_split (benchmarks/fused_gpu.sh's baseline build)
         pytest.param("-DATR_CUDA_BATCHED=1 -DATR_LDG=0", marks=pytest.mark.slow, id="batched"),
-        pytest.param("-DATR_NOINLINE=0", marks=pytest.mark.slow, id="inlined"),
+        pytest.param("-DATR_NOINLINE=1", marks=pytest.mark.slow, id="noinline"),
     ],
 )
 def test_cuda_source_compiles(tmp_path, flags):
