@@ -11,8 +11,6 @@
 // or a Metropolis threshold (tests/test_native.py measures how often).
 #pragma once
 
-#include <type_traits>
-
 #include "state.h"
 
 namespace atr {
@@ -358,12 +356,13 @@ ATR_HD bool try_neighbour(const Q& q, const Scene& sc, const Space& sp, Key key,
   configuration(sp, cand, n, c);
   V3 xpos[kMaxBodies];
   M3 xmat[kMaxBodies];
-  uint64_t done = 0, want = 0;
+  uint64_t done = 0;
   const Sizes& s = sc.s;
   const int64_t n_tests = s.n_pairs + s.n_distal + s.n_spheres;
   *e = INFINITY;
   bool hinted = false;  // some hint was tested (and passed)
   if (w == 1) {
+    uint64_t want = 0;
     for (int k = 0; k < kHints; ++k) {
       if (hints->t[k] >= 0 && hints->t[k] < n_tests) want |= test_bodies(sc, hints->t[k]);
     }
@@ -432,10 +431,8 @@ ATR_HD void run_chain(const Group& g, Key key, const Scene& sc, const Space& sp,
   float x[kMaxState], best[kMaxState], cand[kMaxState];
   int32_t hint = -1;  // the legality test that stopped the last illegal initial draw
   const auto q = g.query();  // this lane's slot
-  // the frames this lane's queries read (every body for a lone thread's query batch)
-  const uint64_t bodies = std::decay_t<decltype(q)>::kBatched
-                              ? all_bodies(sc.s)
-                              : lane_bodies(sc, q.width(), q.rank());
+  // the frames this lane's queries read (every body for a lone thread)
+  const uint64_t bodies = lane_bodies(sc, q.width(), q.rank());
   // the initial state
   if (cs.init == kRandomLegal) {
     bool found = false;

@@ -18,7 +18,7 @@ namespace {
 
 // Every item of a call struct (handlers.h), one thread each (grid-stride).
 template <typename Call>
-__global__ void RunAll(const __grid_constant__ Call c) {
+__global__ void RunAll(Call c) {
   for (int64_t m = blockIdx.x * (int64_t)blockDim.x + threadIdx.x; m < c.count();
        m += (int64_t)gridDim.x * blockDim.x) {
     c.run(m);
@@ -77,7 +77,7 @@ struct Lanes {
 // Every chain of a plan call, `width` threads each in slots of `split` (grid-stride over the
 // chains).
 template <typename Call>
-__global__ void RunChains(const __grid_constant__ Call c, int width, int split) {
+__global__ void RunChains(Call c, int width, int split) {
   const int64_t t = blockIdx.x * (int64_t)blockDim.x + threadIdx.x;
   const int in_warp = (int)(threadIdx.x % 32), base = in_warp / width * width;
   const unsigned bits = width == 32 ? 0xffffffffu : (1u << width) - 1u;

@@ -872,11 +872,10 @@ ATR_CALL Result evaluate_split_frames(const Q& q, const Scene& sc, const V3* xpo
     const int64_t at = r * per + j;
     const int64_t u = at < n_units ? sc.i[sc.l.unit_order + at] : -1;
     int64_t fail = -1;
-    if (u < 0) {
-    } else if (u < n_self) {
-      fail = passes(sc, u, xpos, xmat) ? -1 : u;
-    } else {
+    if (u >= n_self) {
       fail = group_fails(sc, u - n_self, xpos, xmat);
+    } else if (u >= 0) {
+      fail = passes(sc, u, xpos, xmat) ? -1 : u;
     }
     const int src = q.first(fail >= 0);
     if (src >= 0) {
