@@ -138,9 +138,13 @@ inline double exp_d(double d) {
                                    1.0 / 362880,  1.0 / 3628800, 1.0 / 39916800,
                                    1.0 / 479001600, 1.0 / 6227020800.0};
   const double shift = 0x1.8p52;  // rounds d / ln2 to an integer in the low mantissa bits
-  const double kd = (d * 0x1.71547652b82fep0 + shift) - shift;
+  const double t = d * 0x1.71547652b82fep0 + shift;
+  const double kd = t - shift;
   const double r = (d - kd * 0x1.62e42fefa39efp-1) - kd * 0x1.abc9e3b39803fp-56;
-  return horner(inv_fact, r) * from_bits((uint64_t)((int64_t)kd + 1023) << 52);
+  // 2^k from t's bits (k = kd: its low mantissa bits less shift's): integer lanes only, no
+  // double -> int64 conversion (which AVX2 lacks), so the caller's loop still vectorises
+  const uint64_t k = to_bits(t) - to_bits(shift);
+  return horner(inv_fact, r) * from_bits((k + 1023u) << 52);
 }
 
 // log(w) for w >= 1 (+inf, NaN: themselves): w = m 2^e with m in [sqrt(1/2), sqrt(2)),
@@ -150,7 +154,9 @@ inline double log_d(double w) {
   constexpr double inv_odd[11] = {1.0,      1.0 / 3,  1.0 / 5,  1.0 / 7,  1.0 / 9, 1.0 / 11,
                                   1.0 / 13, 1.0 / 15, 1.0 / 17, 1.0 / 19, 1.0 / 21};
   const uint64_t bits = to_bits(w);
-  double e = (double)((int64_t)(bits >> 52) - 1023);
+  // the biased exponent as a double by the 2^52 trick (exact: it is below 2^11), not an int64
+  // -> double conversion (which AVX2 lacks)
+  double e = (from_bits((bits >> 52) | 0x4330000000000000ull) - 0x1p52) - 1023.0;
   double m = from_bits((bits & 0x000fffffffffffffull) | 0x3ff0000000000000ull);
   const bool big = m > 1.4142135623730951;
   m = big ? 0.5 * m : m;
@@ -235,7 +241,8 @@ ATR_HD float wrap(const Space& sp, int64_t i, float v) {  // a free circular var
 
 // anneal.neighbour of x (n values) with the constants c into out. Three loops: the draws
 // (integer arithmetic), every variable as a free non-circular one (branch-free: selects, no
-// calls; the compiler vectorises both), then the circular variables' wrap-around.
+// calls, no int64 <-> double conversions, which AVX2 lacks; the compiler vectorises both),
+// then the circular variables' wrap-around.
 ATR_HD void neighbour(Key key, const float* x, const Space& sp, const Nbr& c, int64_t n,
                       float* out) {
   float us[kMaxState], vs[kMaxState];
