@@ -262,6 +262,7 @@ print(native.library_path("cpu"))
 """
 
 
+@pytest.mark.slow  # a second build of the CPU library (~40 s on 2 cores)
 def test_query_batch_of_a_build_changes_no_answer(tmp_path):
     """$ATR_NATIVE_FLAGS reaches the compiler and makes its own cached build: the kernel with
     one query at a time (-DATR_QUERY_BATCH=1, a candidate for the GPU) gives the default
